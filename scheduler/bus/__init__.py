@@ -1,0 +1,1 @@
+"""The telemetry line: wire-time pacing, transports, and the single-writer arbiter."""

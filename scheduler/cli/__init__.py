@@ -1,0 +1,64 @@
+"""The ``bbv`` command: thin wiring from argv to the layers below.
+
+``main(argv) -> int`` parses, dispatches to a handler, and turns every known error
+into one line on stderr with a non-zero exit (1 for errors, 2 for usage, 130 for an
+interrupt). Each command group lives in its own module with a ``register(subparsers)``
+function; handlers take the parsed namespace and return an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from scheduler import __version__
+from scheduler.errors import BbvError
+
+# Command groups, in the order ``bbv --help`` lists them.
+_GROUPS = (
+    "scheduler.cli.wire",
+    "scheduler.cli.bus",
+    "scheduler.cli.sim",
+    "scheduler.cli.tours",
+    "scheduler.cli.store",
+    "scheduler.cli.engine",
+)
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bbv",
+        description=(
+            "Tours as code for BBV RS422 pan/tilt/zoom telemetry (RX457, RX557, StarCard). "
+            "Addresses are 1-96; commands are words such as 'goto 3', 'move left speed=0x20', "
+            "'wash on', 'stop'."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"bbv {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in _GROUPS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0) if isinstance(exit_.code, int) else EXIT_USAGE
+    try:
+        code: int = args.handler(args)
+    except BbvError as err:
+        print(f"bbv: error: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPT
+    except BrokenPipeError:
+        return EXIT_ERROR
+    return code

@@ -1,0 +1,1 @@
+"""The automation engine: triggers, runners, ownership of cameras, fail-safe relays."""

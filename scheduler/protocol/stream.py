@@ -1,0 +1,103 @@
+"""Readers that hunt frames in a byte stream.
+
+Bytes arrive in arbitrary chunks (a serial read returns what it has). A reader keeps
+a partial frame across calls, passes over garbage, and resynchronises. The checksum
+byte can itself be 0xB0 or 0xBF, so a STX alone proves nothing: a candidate is
+trusted only when the whole of it checks (STX, ETX in place, checksum, address), and
+on failure the reader slides one byte and hunts again. What it passes over comes out
+as :class:`Garbage`, in order with the frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from scheduler.errors import FrameError
+from scheduler.protocol.frame import FRAME_LEN, STX, Frame
+from scheduler.protocol.position import REPORT_LEN, PositionReport
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Garbage:
+    """Bytes the reader passed over because they were no lawful frame."""
+
+    data: bytes
+
+    def hex(self) -> str:
+        return " ".join(f"{b:02X}" for b in self.data)
+
+
+class _Hunter(Generic[T]):
+    def __init__(self, length: int, parse: Callable[[bytes], T]) -> None:
+        self._length = length
+        self._parse = parse
+        self._buf = bytearray()
+        self._junk = bytearray()
+        self.frames = 0
+        self.skipped = 0
+
+    def feed(self, data: bytes) -> list[T | Garbage]:
+        """Take the next chunk; return frames and garbage found so far, in order."""
+        self._buf.extend(data)
+        out: list[T | Garbage] = []
+        while self._buf:
+            start = self._buf.find(STX)
+            if start < 0:
+                self._skip(len(self._buf))
+                break
+            if start:
+                self._skip(start)
+            if len(self._buf) < self._length:
+                break
+            try:
+                item = self._parse(bytes(self._buf[: self._length]))
+            except FrameError:
+                self._skip(1)
+                continue
+            self._emit_junk(out)
+            del self._buf[: self._length]
+            self.frames += 1
+            out.append(item)
+        # Junk always precedes what is still pending, so reporting it now keeps order.
+        self._emit_junk(out)
+        return out
+
+    def flush(self) -> list[T | Garbage]:
+        """End of input: whatever is held is garbage."""
+        self._skip(len(self._buf))
+        out: list[T | Garbage] = []
+        self._emit_junk(out)
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Bytes held for a frame that may still complete."""
+        return len(self._buf)
+
+    def _skip(self, count: int) -> None:
+        self._junk.extend(self._buf[:count])
+        del self._buf[:count]
+        self.skipped += count
+
+    def _emit_junk(self, out: list[T | Garbage]) -> None:
+        if self._junk:
+            out.append(Garbage(bytes(self._junk)))
+            self._junk.clear()
+
+
+class FrameReader(_Hunter[Frame]):
+    """Hunts 8-byte command frames."""
+
+    def __init__(self) -> None:
+        super().__init__(FRAME_LEN, Frame.from_bytes)
+
+
+class PositionReader(_Hunter[PositionReport]):
+    """Hunts 12-byte REPORT POSITION answers on the return pair."""
+
+    def __init__(self) -> None:
+        super().__init__(REPORT_LEN, PositionReport.from_bytes)

@@ -1,0 +1,204 @@
+"""The words people type for commands, and the words printed for them.
+
+``describe`` prints the canonical text of a command and ``parse_command`` reads it
+back (``parse_command(describe(c).split()) == c`` for every command)::
+
+    stop                                   goto 3 | save 3 | erase 3
+    move left up pan-speed=0x20 tilt-speed=0x10
+                                           (left right up down in out near far open close;
+                                            speed=N sets both; numbers decimal or 0x hex)
+    aux 5 on | aux wash off | wash on      (lights = 1, wiper = 2, wash = 3)
+    zoom-speed 0-3    autopan    patrol 1|2    menu    tx1500 2|3|4    report-position
+    unknown B3 B4 B5 B6                    (a lawful additional command the spec does not name)
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable, Sequence
+
+from scheduler.errors import ProtocolError
+from scheduler.protocol.commands import (
+    DEFAULT_SPEED,
+    Autopan,
+    Aux,
+    AuxOff,
+    AuxOn,
+    Command,
+    DisplayMenu,
+    ErasePreset,
+    Focus,
+    GotoPreset,
+    Iris,
+    Move,
+    Pan,
+    ReportPosition,
+    RunPatrol,
+    SavePreset,
+    Stop,
+    Tilt,
+    Tx1500Key,
+    UnknownAdditional,
+    Zoom,
+    ZoomLensSpeed,
+)
+
+_DIRECTIONS: dict[str, tuple[str, Pan | Tilt | Zoom | Focus | Iris]] = {
+    "left": ("pan", Pan.LEFT),
+    "right": ("pan", Pan.RIGHT),
+    "up": ("tilt", Tilt.UP),
+    "down": ("tilt", Tilt.DOWN),
+    "in": ("zoom", Zoom.IN),
+    "out": ("zoom", Zoom.OUT),
+    "near": ("focus", Focus.NEAR),
+    "far": ("focus", Focus.FAR),
+    "open": ("iris", Iris.OPEN),
+    "close": ("iris", Iris.CLOSE),
+}
+_WORD_OF = {value: word for word, (_, value) in _DIRECTIONS.items()}
+_AUX_NAMES = {a.name.lower(): int(a) for a in Aux}
+
+
+def number(text: str, field: str) -> int:
+    """A decimal or 0x-hex integer, or a ProtocolError naming the field."""
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise ProtocolError(f"{field} must be a number, got {text!r}") from None
+
+
+def describe(command: Command) -> str:
+    """The canonical words for ``command``."""
+    match command:
+        case Move():
+            words = ["move"]
+            for axis in (command.pan, command.tilt, command.zoom, command.focus, command.iris):
+                if axis is not None:
+                    words.append(_WORD_OF[axis])
+            words.append(f"pan-speed=0x{command.pan_speed:02X}")
+            words.append(f"tilt-speed=0x{command.tilt_speed:02X}")
+            return " ".join(words)
+        case Stop():
+            return "stop"
+        case GotoPreset() | SavePreset() | ErasePreset():
+            return f"{command.kind} {command.preset}"
+        case AuxOn() | AuxOff():
+            state = "on" if isinstance(command, AuxOn) else "off"
+            name = Aux(command.aux).name.lower() if command.aux in set(Aux) else str(command.aux)
+            return f"aux {name} {state}"
+        case ZoomLensSpeed():
+            return f"zoom-speed {command.speed}"
+        case RunPatrol():
+            return f"patrol {command.patrol}"
+        case Tx1500Key():
+            return f"tx1500 {command.key}"
+        case UnknownAdditional():
+            return "unknown " + " ".join(f"{b:02X}" for b in command.payload())
+        case _:
+            return command.kind
+
+
+def parse_command(words: Sequence[str]) -> Command:
+    """Read a command from words (see the module docstring for the grammar)."""
+    if not words:
+        raise ProtocolError("no command given; try: " + ", ".join(sorted(_PARSERS)))
+    verb, args = words[0].lower(), [w.lower() for w in words[1:]]
+    if verb in _AUX_NAMES:
+        return _parse_aux([verb, *args])
+    parser = _PARSERS.get(verb)
+    if parser is None:
+        hint = difflib.get_close_matches(verb, [*_PARSERS, *_AUX_NAMES], n=1)
+        tip = f"; did you mean {hint[0]!r}?" if hint else f"; one of: {', '.join(sorted(_PARSERS))}"
+        raise ProtocolError(f"unknown command {words[0]!r}{tip}")
+    return parser(args)
+
+
+def _expect(verb: str, args: list[str], count: int, usage: str) -> None:
+    if len(args) != count:
+        raise ProtocolError(f"{verb} takes {usage}, got {' '.join(args) or 'nothing'}")
+
+
+def _parse_move(args: list[str]) -> Move:
+    axes: dict[str, Pan | Tilt | Zoom | Focus | Iris] = {}
+    speeds = {"pan-speed": DEFAULT_SPEED, "tilt-speed": DEFAULT_SPEED}
+    for word in args:
+        if "=" in word:
+            key, _, text = word.partition("=")
+            keys = ["pan-speed", "tilt-speed"] if key == "speed" else [key]
+            if any(k not in speeds for k in keys):
+                raise ProtocolError(f"move knows pan-speed=, tilt-speed= and speed=, not {key}=")
+            for k in keys:
+                speeds[k] = number(text, k)
+            continue
+        if word not in _DIRECTIONS:
+            hint = difflib.get_close_matches(word, list(_DIRECTIONS), n=1)
+            tip = f"; did you mean {hint[0]!r}?" if hint else ""
+            raise ProtocolError(f"unknown direction {word!r}{tip}")
+        axis, value = _DIRECTIONS[word]
+        if axis in axes and axes[axis] != value:
+            raise ProtocolError(f"{_WORD_OF[axes[axis]]} and {word} cannot be combined")
+        axes[axis] = value
+    if not axes:
+        raise ProtocolError("move needs a direction: " + " ".join(_DIRECTIONS))
+    return Move(
+        pan=axes.get("pan"),  # type: ignore[arg-type]
+        tilt=axes.get("tilt"),  # type: ignore[arg-type]
+        zoom=axes.get("zoom"),  # type: ignore[arg-type]
+        focus=axes.get("focus"),  # type: ignore[arg-type]
+        iris=axes.get("iris"),  # type: ignore[arg-type]
+        pan_speed=speeds["pan-speed"],
+        tilt_speed=speeds["tilt-speed"],
+    )
+
+
+def _parse_aux(args: list[str]) -> Command:
+    # "aux 3 on", "aux wash on", or the shortcut "wash on" (args[0] is then the name).
+    if args and args[0] == "aux":
+        args = args[1:]
+    _expect("aux", args, 2, "an output (1-8, lights, wiper, wash) and on/off")
+    which, state = args
+    aux = _AUX_NAMES[which] if which in _AUX_NAMES else number(which, "aux")
+    if state not in ("on", "off"):
+        raise ProtocolError(f"aux state must be on or off, got {state!r}")
+    return AuxOn(aux) if state == "on" else AuxOff(aux)
+
+
+def _one_number(
+    verb: str, field: str, build: Callable[[int], Command]
+) -> Callable[[list[str]], Command]:
+    def parse(args: list[str]) -> Command:
+        _expect(verb, args, 1, f"one {field}")
+        return build(number(args[0].rstrip("#"), field))
+
+    return parse
+
+
+def _no_args(verb: str, build: Callable[[], Command]) -> Callable[[list[str]], Command]:
+    def parse(args: list[str]) -> Command:
+        _expect(verb, args, 0, "no arguments")
+        return build()
+
+    return parse
+
+
+def _parse_unknown(args: list[str]) -> Command:
+    _expect("unknown", args, 4, "four hex bytes B3 B4 B5 B6")
+    b3, b4, b5, b6 = (number(a if a.startswith("0x") else "0x" + a, "byte") for a in args)
+    return UnknownAdditional(b3, b4, b5, b6)
+
+
+_PARSERS: dict[str, Callable[[list[str]], Command]] = {
+    "stop": _no_args("stop", Stop),
+    "move": _parse_move,
+    "goto": _one_number("goto", "preset", GotoPreset),
+    "save": _one_number("save", "preset", SavePreset),
+    "erase": _one_number("erase", "preset", ErasePreset),
+    "aux": lambda args: _parse_aux(["aux", *args]),
+    "zoom-speed": _one_number("zoom-speed", "zoom lens speed", ZoomLensSpeed),
+    "autopan": _no_args("autopan", Autopan),
+    "patrol": _one_number("patrol", "patrol", RunPatrol),
+    "menu": _no_args("menu", DisplayMenu),
+    "tx1500": _one_number("tx1500", "tx1500 key", Tx1500Key),
+    "report-position": _no_args("report-position", ReportPosition),
+    "unknown": _parse_unknown,
+}

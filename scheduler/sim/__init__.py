@@ -1,0 +1,1 @@
+"""Simulated RX457/RX557 receivers on a simulated line."""
