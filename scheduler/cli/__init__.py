@@ -22,6 +22,7 @@ _GROUPS = (
     "scheduler.cli.bus",
     "scheduler.cli.sim",
     "scheduler.cli.tours",
+    "scheduler.cli.schedule",
     "scheduler.cli.store",
     "scheduler.cli.engine",
 )

@@ -1,4 +1,4 @@
-"""Command group `store` of ``bbv`` (being built)."""
+"""``bbv db`` and the database commands of ``bbv tour`` (being built)."""
 
 from __future__ import annotations
 
@@ -6,4 +6,8 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add this group's commands to ``sub``."""
+    """Add ``bbv db`` to ``sub``."""
+
+
+def register_tour_commands(tsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``apply``, ``list``, ``show``, ... to the ``bbv tour`` group."""
