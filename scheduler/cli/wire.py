@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from typing import Any
 
-from scheduler.cli.output import emit, emit_json
+from scheduler.cli.output import emit, emit_json, warn
 from scheduler.errors import FrameError, ProtocolError
 from scheduler.protocol import Frame, FrameReader, Garbage, decode, describe, encode, parse_command
 from scheduler.protocol.commands import Command
@@ -16,17 +17,38 @@ from scheduler.protocol.text import number
 
 _EPILOG = "command words:\n" + "\n".join((GRAMMAR or "").splitlines()[4:])
 
+_FRAME_EXAMPLES = """
+examples:
+  bbv frame 1 goto 3                  B0 00 00 07 00 03 BF 0B
+  bbv frame 96 wash on                B0 5F 00 09 00 03 BF 5A
+  bbv frame 12 move left up speed=0x10
+  bbv frame 1 goto 3 --json           {"address": 1, "command": "goto 3", ...}
+"""
+
+_DECODE_EPILOG = """
+Hex may be spaced or not ("B0 00 ..", "B000..", "0xB0,0x00"); every token must hold
+whole bytes. Bytes that are no lawful frame are reported as skipped.
+
+exit status: 0 when every byte was a lawful frame, 1 when anything was skipped or
+unlawful (after printing what was found) or the input is not hex.
+
+examples:
+  bbv decode B0 00 00 07 00 03 BF 0B
+  echo B00000070003BF0B | bbv decode --json
+"""
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "frame",
         help="print the 8-byte frame for a command",
         description="Print the frame that sends COMMAND to ADDRESS (1-96), as hex bytes.",
-        epilog=_EPILOG + "\n\nexample: bbv frame 1 goto 3   ->   B0 00 00 07 00 03 BF 0B",
+        epilog=_EPILOG + "\n" + _FRAME_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("address", help="camera address 1-96")
-    p.add_argument("words", nargs=argparse.REMAINDER, metavar="COMMAND", help="command words")
+    # "+" rather than REMAINDER, so that "--json" after the words is still an option.
+    p.add_argument("words", nargs="+", metavar="COMMAND", help="command words (see below)")
     p.add_argument("--json", action="store_true", help="print a JSON object instead")
     p.set_defaults(handler=_frame)
 
@@ -34,10 +56,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "decode",
         help="decode hex bytes (arguments or stdin) into commands",
         description=(
-            "Decode frames from hex bytes given as arguments or on stdin (spaces optional). "
+            "Decode frames from hex bytes given as arguments or on stdin. "
             "Prints one frame per line and says what it skipped."
         ),
-        epilog="example: bbv decode B0 00 00 07 00 03 BF 0B",
+        epilog=_DECODE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("hex", nargs="*", help="hex bytes, e.g. B0 00 00 07 00 03 BF 0B")
     p.add_argument("--json", action="store_true", help="print JSON lines")
@@ -57,6 +80,8 @@ def frame_json(frame: Frame, command: Command | None, error: str | None = None) 
     if command is not None:
         out["kind"] = command.kind
         out["command"] = describe(command)
+        if command.spec_note:
+            out["note"] = command.spec_note
     if error is not None:
         out["error"] = error
     return out
@@ -64,34 +89,45 @@ def frame_json(frame: Frame, command: Command | None, error: str | None = None) 
 
 def _frame(args: argparse.Namespace) -> int:
     address = parse_address(args.address)
-    frame = encode(address, command_from_words(args.words))
+    command = command_from_words(args.words)
+    frame = encode(address, command)
     if args.json:
         emit_json(frame_json(frame, decode(frame)))
     else:
         emit(frame.hex())
+        if command.spec_note:
+            warn(f"bbv: note: {command.spec_note}")
     return 0
 
 
+_SEPARATORS = re.compile(r"[\s,]+")
+
+
 def parse_hex(text: str) -> bytes:
-    cleaned = "".join(text.replace(",", " ").replace("0x", " ").replace("0X", " ").split())
-    if len(cleaned) % 2:
-        raise ProtocolError(f"odd number of hex digits in {text.strip()[:40]!r}")
-    try:
-        return bytes.fromhex(cleaned)
-    except ValueError:
-        raise ProtocolError(f"not hex: {text.strip()[:40]!r}") from None
+    """Bytes from hex tokens; each token (optionally 0x-prefixed) holds whole bytes."""
+    out = bytearray()
+    for token in _SEPARATORS.split(text.strip()):
+        if not token:
+            continue
+        digits = token[2:] if token[:2] in ("0x", "0X") else token
+        # Pairing digits across spaces would turn "B0 0 0 07" into other bytes, silently.
+        if len(digits) % 2:
+            raise ProtocolError(f"hex token {token!r} has an odd number of digits")
+        try:
+            out.extend(bytes.fromhex(digits))
+        except ValueError:
+            raise ProtocolError(f"not hex: {token[:40]!r}") from None
+    return bytes(out)
 
 
 def _decode(args: argparse.Namespace) -> int:
     data = parse_hex(" ".join(args.hex) if args.hex else sys.stdin.read())
     reader = FrameReader()
-    items = [*reader.feed(data), *reader.flush()]
-    bad = 0
-    for item in items:
+    unlawful = 0
+    for item in [*reader.feed(data), *reader.flush()]:
         if isinstance(item, Garbage):
-            bad += 1
             if args.json:
-                emit_json({"skipped": item.hex()})
+                emit_json({"skipped": item.hex(), "bytes": len(item.data)})
             else:
                 emit(f"skipped {len(item.data)} byte(s): {item.hex()}")
             continue
@@ -100,13 +136,19 @@ def _decode(args: argparse.Namespace) -> int:
             error = None
         except FrameError as err:
             command, error = None, str(err)
-            bad += 1
+            unlawful += 1
         if args.json:
             emit_json(frame_json(item, command, error))
         elif command is not None:
             emit(f"{item.hex()}  address {item.address}: {describe(command)}")
         else:
             emit(f"{item.hex()}  address {item.address}: unlawful: {error}")
+    if not data:
+        raise ProtocolError("no hex bytes given (as arguments or on stdin)")
     if not reader.frames:
-        raise ProtocolError("no frame found in the input")
+        raise ProtocolError(f"no frame found in the input ({reader.skipped} byte(s) skipped)")
+    if reader.skipped or unlawful:
+        raise ProtocolError(
+            f"{reader.frames} frame(s) found, {unlawful} unlawful, {reader.skipped} byte(s) skipped"
+        )
     return 0

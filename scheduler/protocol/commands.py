@@ -8,7 +8,8 @@ Byte 4 bit 0 selects the command type. Manual movement (bit 0 = 0)::
                            | 2 PAN LEFT | 1 PAN RIGHT | 0 = 0
     byte 5: pan speed 0x00-0x40      byte 6: tilt speed 0x00-0x3F
 
-A manual frame with every movement bit clear is the stop. Additional commands
+A manual frame with every movement bit clear is the stop; it decodes as such whatever
+its (in-range) speed bytes, and encodes with them zero. Additional commands
 (bit 0 = 1) are the table rows: byte 3 = byte 5 = 0x00, byte 4 the opcode, byte 6 the
 argument. Presets 33, 94, 95, 97, 98 and 99 carry named functions (TX1500 keys, menu,
 patrols, autopan, report position): they are reachable only through those commands,
@@ -24,7 +25,7 @@ import enum
 from dataclasses import dataclass
 from typing import ClassVar, TypeVar
 
-from scheduler.errors import FrameError, RangeError, SpecGapError
+from scheduler.errors import FrameError, ProtocolError, RangeError, SpecGapError
 from scheduler.protocol.frame import Frame
 
 PAN_SPEED_MAX = 0x40
@@ -88,12 +89,24 @@ class Iris(enum.Enum):
     CLOSE = _B3_IRIS_CLOSE
 
 
+_AXES: tuple[tuple[str, type[enum.Enum]], ...] = (
+    ("pan", Pan),
+    ("tilt", Tilt),
+    ("zoom", Zoom),
+    ("focus", Focus),
+    ("iris", Iris),
+)
+
+
 class Aux(enum.IntEnum):
     """The named auxiliary outputs (24June04 revision: lights 1, wiper 2, wash 3)."""
 
     LIGHTS = 1
     WIPER = 2
     WASH = 3
+
+
+_AUX_NOTE = "1 lights, 2 wiper, 3 wash, 4-8 as wired"
 
 
 def _check_int(field: str, value: object, lo: int, hi: int, note: str = "") -> int:
@@ -109,7 +122,8 @@ def _check_user_preset(value: object) -> int:
             value,
             PRESET_MIN,
             PRESET_MAX,
-            f"{value} is special: use {SPECIAL_PRESETS[value]}",
+            # Not "use X": for save 33 or erase 99 there is no command to point to.
+            f"{value} is reserved by the spec for {SPECIAL_PRESETS[value]}",
         )
     return _check_int("preset", value, PRESET_MIN, PRESET_MAX)
 
@@ -121,6 +135,8 @@ class Command:
     kind: ClassVar[str]
     #: True for commands that start motion the receiver keeps up until told otherwise.
     latches_motion: ClassVar[bool] = False
+    #: What the spec says about this command beyond its bytes, for people to read.
+    spec_note: ClassVar[str | None] = None
 
     def payload(self) -> tuple[int, int, int, int]:
         raise NotImplementedError
@@ -142,10 +158,18 @@ class Move(Command):
     tilt_speed: int = DEFAULT_SPEED
 
     def __post_init__(self) -> None:
+        for name, axis in _AXES:
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, axis):
+                choices = ", ".join(f"{axis.__name__}.{m.name}" for m in axis)
+                raise ProtocolError(f"{name} must be {choices} or None, got {value!r}")
         _check_int("pan speed", self.pan_speed, 0, PAN_SPEED_MAX, "0x00-0x40")
         _check_int("tilt speed", self.tilt_speed, 0, TILT_SPEED_MAX, "0x00-0x3F")
         if not any((self.pan, self.tilt, self.zoom, self.focus, self.iris)):
-            raise RangeError("move", "no axis", 1, 5, "name at least one direction, or use stop")
+            raise ProtocolError(
+                "move needs at least one direction (pan, tilt, zoom, focus or iris); "
+                "with none it is a stop"
+            )
 
     def payload(self) -> tuple[int, int, int, int]:
         b3 = (self.focus.value if self.focus else 0) | (self.iris.value if self.iris else 0)
@@ -205,7 +229,7 @@ class AuxOn(Command):
     aux: int
 
     def __post_init__(self) -> None:
-        _check_int("aux", self.aux, AUX_MIN, AUX_MAX)
+        _check_int("aux", self.aux, AUX_MIN, AUX_MAX, _AUX_NOTE)
 
     def payload(self) -> tuple[int, int, int, int]:
         return (0, OP_AUX_ON, 0, int(self.aux))
@@ -219,7 +243,7 @@ class AuxOff(Command):
     aux: int
 
     def __post_init__(self) -> None:
-        _check_int("aux", self.aux, AUX_MIN, AUX_MAX)
+        _check_int("aux", self.aux, AUX_MIN, AUX_MAX, _AUX_NOTE)
 
     def payload(self) -> tuple[int, int, int, int]:
         return (0, OP_AUX_OFF, 0, int(self.aux))
@@ -284,8 +308,11 @@ class Tx1500Key(Command):
     key: int
 
     def __post_init__(self) -> None:
-        if self.key == 1:
-            raise SpecGapError("TX1500 1# has no bytes in the BBV spec (its row is blank)")
+        if self.key == 1 and not isinstance(self.key, bool):
+            raise SpecGapError(
+                "tx1500 key 1# has no bytes in the BBV spec (its row is blank); "
+                "tx1500 key must be 2-4"
+            )
         _check_int("tx1500 key", self.key, 2, 4, "1# has no bytes in the spec")
 
     def payload(self) -> tuple[int, int, int, int]:
@@ -297,6 +324,10 @@ class ReportPosition(Command):
     """REPORT POSITION: save preset 99. The spec marks the answer as proposed."""
 
     kind: ClassVar[str] = "report-position"
+    spec_note: ClassVar[str | None] = (
+        "the spec marks REPORT POSITION as proposed and not yet supported by receivers; "
+        "expect no answer"
+    )
 
     def payload(self) -> tuple[int, int, int, int]:
         return (0, OP_SAVE, 0, 99)
@@ -316,10 +347,16 @@ class UnknownAdditional(Command):
         for name in ("b3", "b4", "b5", "b6"):
             _check_int(name, getattr(self, name), 0, 0xFF)
         if not self.b4 & _B4_ADDITIONAL:
-            raise RangeError("b4", self.b4, 0, 0xFF, "bit 0 must be 1 for an additional command")
+            raise ProtocolError(
+                f"b4 must have bit 0 set in an additional command, got 0x{self.b4:02X} "
+                "(bit 0 clear is a manual command: use move or stop)"
+            )
         named = _decode_additional(self.b3, self.b4, self.b5, self.b6)
         if named is not None:
-            raise RangeError("unknown", self.payload(), 0, 0, f"these bytes are {named.kind}")
+            raise ProtocolError(
+                f"bytes {self.b3:02X} {self.b4:02X} {self.b5:02X} {self.b6:02X} are a named "
+                f"command ({named.kind}), not an unknown one"
+            )
 
     def payload(self) -> tuple[int, int, int, int]:
         return (self.b3, self.b4, self.b5, self.b6)
@@ -341,29 +378,31 @@ def decode(frame: Frame) -> Command:
 
 def _decode_manual(b3: int, b4: int, b5: int, b6: int) -> Command:
     if b3 & _B3_ALWAYS_ZERO:
-        raise FrameError("byte 3 bit 7 must be 0 in a manual command")
+        raise FrameError(f"byte 3 bit 7 must be 0 in a manual command, got 0x{b3:02X}")
     if b4 & _B4_ALWAYS_ZERO:
-        raise FrameError("byte 4 bit 7 must be 0 in a manual command")
+        raise FrameError(f"byte 4 bit 7 must be 0 in a manual command, got 0x{b4:02X}")
     if b3 & _B3_RESERVED:
-        raise FrameError(f"byte 3 bits 4-6 are future expansion, got 0x{b3:02X}")
+        raise FrameError(f"byte 3 bits 4-6 are future expansion and must be 0, got 0x{b3:02X}")
     pan = _axis(b4, Pan, "pan left and pan right")
     tilt = _axis(b4, Tilt, "tilt up and tilt down")
     zoom = _axis(b4, Zoom, "zoom in and zoom out")
     focus = _axis(b3, Focus, "focus near and focus far")
     iris = _axis(b3, Iris, "iris open and iris close")
-    if not any((pan, tilt, zoom, focus, iris)):
-        return Stop()
+    # The speed ranges are part of every manual frame's layout, the stop included.
     if b5 > PAN_SPEED_MAX:
-        raise FrameError(f"pan speed 0x{b5:02X} is above 0x40")
+        raise FrameError(f"pan speed (byte 5) must be 0x00-0x40, got 0x{b5:02X}")
     if b6 > TILT_SPEED_MAX:
-        raise FrameError(f"tilt speed 0x{b6:02X} is above 0x3F")
+        raise FrameError(f"tilt speed (byte 6) must be 0x00-0x3F, got 0x{b6:02X}")
+    if not any((pan, tilt, zoom, focus, iris)):
+        # Speeds mean nothing without a movement bit: any such frame is the stop.
+        return Stop()
     return Move(pan, tilt, zoom, focus, iris, pan_speed=b5, tilt_speed=b6)
 
 
 def _axis(byte: int, axis: type[_E], both: str) -> _E | None:
     hits = [member for member in axis if byte & member.value]
     if len(hits) > 1:
-        raise FrameError(f"{both} are both set")
+        raise FrameError(f"{both} are both set in one manual command")
     return hits[0] if hits else None
 
 

@@ -12,6 +12,9 @@ The spec numbers bytes from 1, so offset 2 is "byte 3"; the fields keep the spec
 names (``b3``..``b6``). The wire address is the person's address minus one: camera 1
 is 0x00, camera 96 is 0x5F. Only this module knows that. STX ^ ETX = 0x0F, so the
 checksum is ``0x0F ^ addr ^ b3 ^ b4 ^ b5 ^ b6`` and may itself be 0xB0 or 0xBF.
+That takes a payload byte with bit 7 set: every named command keeps bytes 2-6 below
+0x80, so its checksum is below 0x80 too, but an unnamed additional command (say
+``B0 00 00 BF 00 00 BF B0``) is lawful framing and readers must cope with it.
 """
 
 from __future__ import annotations

@@ -58,8 +58,10 @@ class PositionReport:
     def from_bytes(cls, data: bytes) -> PositionReport:
         if len(data) != REPORT_LEN:
             raise FrameError(f"a position report is {REPORT_LEN} bytes, got {len(data)}")
-        if data[0] != STX or data[10] != ETX:
-            raise FrameError("a position report starts with 0xB0 and has 0xBF at byte 11")
+        if data[0] != STX:
+            raise FrameError(f"position report byte 1 must be STX 0xB0, got 0x{data[0]:02X}")
+        if data[10] != ETX:
+            raise FrameError(f"position report byte 11 must be ETX 0xBF, got 0x{data[10]:02X}")
         expected = xor_checksum(data[:11])
         if data[11] != expected:
             raise FrameError(f"checksum is 0x{data[11]:02X}, expected 0x{expected:02X}")

@@ -8,13 +8,14 @@ back (``parse_command(describe(c).split()) == c`` for every command)::
                                            (left right up down in out near far open close;
                                             speed=N sets both; numbers decimal or 0x hex)
     aux 5 on | aux wash off | wash on      (lights = 1, wiper = 2, wash = 3)
-    zoom-speed 0-3    autopan    patrol 1|2    menu    tx1500 2|3|4    report-position
+    zoom-speed 0-3    autopan    patrol 1|2    menu    tx1500 2|3|4 (or 2#)    report-position
     unknown B3 B4 B5 B6                    (a lawful additional command the spec does not name)
 """
 
 from __future__ import annotations
 
 import difflib
+import re
 from collections.abc import Callable, Sequence
 
 from scheduler.errors import ProtocolError
@@ -59,12 +60,15 @@ _WORD_OF = {value: word for word, (_, value) in _DIRECTIONS.items()}
 _AUX_NAMES = {a.name.lower(): int(a) for a in Aux}
 
 
+# Plain decimal or 0x hex only: int(text, 0) would also take "1_0", "0b11" and "0o7".
+_NUMBER = re.compile(r"-?(?:0[xX][0-9a-fA-F]+|[0-9]+)")
+
+
 def number(text: str, field: str) -> int:
     """A decimal or 0x-hex integer, or a ProtocolError naming the field."""
-    try:
-        return int(text, 0)
-    except ValueError:
-        raise ProtocolError(f"{field} must be a number, got {text!r}") from None
+    if not _NUMBER.fullmatch(text):
+        raise ProtocolError(f"{field} must be a decimal or 0x-hex number, got {text!r}")
+    return int(text, 0)
 
 
 def describe(command: Command) -> str:
@@ -164,11 +168,13 @@ def _parse_aux(args: list[str]) -> Command:
 
 
 def _one_number(
-    verb: str, field: str, build: Callable[[int], Command]
+    verb: str, field: str, build: Callable[[int], Command], suffix: str = ""
 ) -> Callable[[list[str]], Command]:
+    # ``suffix`` lets a key be typed as printed on the keypad ("tx1500 2#").
     def parse(args: list[str]) -> Command:
         _expect(verb, args, 1, f"one {field}")
-        return build(number(args[0].rstrip("#"), field))
+        text = args[0].removesuffix(suffix) if suffix else args[0]
+        return build(number(text, field))
 
     return parse
 
@@ -198,7 +204,7 @@ _PARSERS: dict[str, Callable[[list[str]], Command]] = {
     "autopan": _no_args("autopan", Autopan),
     "patrol": _one_number("patrol", "patrol", RunPatrol),
     "menu": _no_args("menu", DisplayMenu),
-    "tx1500": _one_number("tx1500", "tx1500 key", Tx1500Key),
+    "tx1500": _one_number("tx1500", "tx1500 key", Tx1500Key, suffix="#"),
     "report-position": _no_args("report-position", ReportPosition),
     "unknown": _parse_unknown,
 }
