@@ -7,6 +7,7 @@ turns each into one line and a non-zero exit. Library errors are wrapped with
 ::
 
     BbvError
+     ├── UsageError (ValueError)           a command-line value that cannot be used
      ├── ProtocolError (ValueError)        bytes or values outside the BBV spec
      │    ├── RangeError                   a field outside its range (names both)
      │    ├── SpecGapError                 the spec defines no bytes for this
@@ -16,12 +17,15 @@ turns each into one line and a non-zero exit. Library errors are wrapped with
      │    │    └── PortLostError           a port vanished while in use
      │    ├── SecondWriterError            a line already has its arbiter
      │    ├── QueueFullError               back-pressure: the queue is full
+     │    ├── LineFormatError (ValueError) baud, data bits, parity or stop bits refused
+     │    ├── RecordError (ValueError)     a recorded line file: names file:line
      │    └── LeaseHeldError               another engine holds the bus
      ├── TourError                         a site or tour definition is invalid
      │    └── ValidationError              all problems of a set of files at once
      ├── StoreError                        the database
      │    ├── DatabaseUnavailableError     down, locked, or unreachable
      │    ├── SchemaTooNewError            the database is newer than the code
+     │    ├── SchemaTooOldError            the database needs `bbv db upgrade`
      │    ├── ConflictError                a concurrent change won (revision check)
      │    └── NotFoundError                no such tour, job or revision
      └── EngineError                       the daemon and its control API
@@ -33,6 +37,10 @@ from __future__ import annotations
 
 class BbvError(Exception):
     """Root of every error bbv-scheduler raises on purpose."""
+
+
+class UsageError(BbvError, ValueError):
+    """A command-line value that cannot be used; the message names the option."""
 
 
 class ProtocolError(BbvError, ValueError):
@@ -76,6 +84,14 @@ class QueueFullError(BusError):
     """The arbiter's bounded queue is full and the caller asked not to wait."""
 
 
+class LineFormatError(BusError, ValueError):
+    """A line format (baud, data bits, parity, stop bits) outside what a UART can do."""
+
+
+class RecordError(BusError, ValueError):
+    """A file of recorded frames that cannot be read; the message names file:line."""
+
+
 class LeaseHeldError(BusError):
     """Another engine holds the lease on this bus."""
 
@@ -105,6 +121,10 @@ class DatabaseUnavailableError(StoreError):
 
 class SchemaTooNewError(StoreError):
     """The database schema is newer than this code knows."""
+
+
+class SchemaTooOldError(StoreError):
+    """The database schema is older than this code and must be upgraded first."""
 
 
 class ConflictError(StoreError):

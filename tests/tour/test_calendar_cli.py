@@ -1,0 +1,223 @@
+"""``bbv schedule`` in-process: lines, JSON lines, --from forms and one-line errors."""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from pathlib import Path
+
+import pytest
+
+from scheduler.cli import main
+from scheduler.cli.schedule import parse_when
+from scheduler.errors import UsageError
+from scheduler.tour.schedule import Place
+
+SITE = "site: {timezone: Europe/London, latitude: 51.5, longitude: -0.12}\n"
+LONDON = Place(timezone="Europe/London", latitude=51.5, longitude=-0.12)
+
+
+def write(tmp_path: Path, text: str, name: str = "plan.yaml") -> str:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, list[str], list[str]]:
+    code = main(["schedule", *argv])
+    out, err = capsys.readouterr()
+    return code, out.splitlines(), err.splitlines()
+
+
+PLAN = (
+    SITE
+    + """\
+schedules:
+  night-perimeter: {window: {from: "22:00", to: "06:00"}, days: mon-fri}
+  wash: {cron: "0 3 * * *", except: [2026-10-26]}
+  repeat: {at: "01:30"}
+"""
+)
+
+
+def test_lines_in_time_order_across_the_autumn_change(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Friday 2026-10-23 22:00 starts a window; 10-25 is the repeat day; 10-26 is excluded.
+    path = write(tmp_path, PLAN)
+    code, out, err = run(capsys, path, "--from", "2026-10-24T23:00", "--count", "2")
+    assert (code, err) == (0, [])
+    assert out == [
+        "2026-10-25 01:30 BST Europe/London  repeat           schedule, fires (at 01:30)",
+        "2026-10-25 03:00 Europe/London      wash             "
+        "schedule, fires (cron '0 3 * * *' except 2026-10-26)",
+        "2026-10-26 01:30 Europe/London      repeat           schedule, fires (at 01:30)",
+        "2026-10-26 22:00 Europe/London      night-perimeter  schedule, window until 06:00",
+        "2026-10-27 03:00 Europe/London      wash             "
+        "schedule, fires (cron '0 3 * * *' except 2026-10-26)",
+        "2026-10-27 22:00 Europe/London      night-perimeter  schedule, window until 06:00",
+    ]
+
+
+def test_open_window_comes_first_and_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write(tmp_path, SITE + 'schedules:\n  night: {window: {from: "22:00", to: "06:00"}}\n')
+    code, out, _ = run(capsys, path, "--from", "2026-01-06T03:00", "--count", "1")
+    assert code == 0
+    assert out == ["2026-01-05 22:00 Europe/London  night  schedule, window until 06:00, open"]
+
+
+def test_json_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write(tmp_path, PLAN)
+    code, out, _ = run(capsys, path, "--from", "2026-10-25", "--count", "1", "--json")
+    assert code == 0
+    rows = [json.loads(line) for line in out]
+    assert [r["name"] for r in rows] == ["repeat", "wash", "night-perimeter"]
+    repeat, wash, night = rows
+    assert repeat == {
+        "name": "repeat",
+        "kind": "schedule",
+        "type": "trigger",
+        "start": "2026-10-25T01:30:00+01:00",
+        "end": None,
+        "start_utc": "2026-10-25T00:30:00Z",
+        "end_utc": None,
+        "timezone": "Europe/London",
+        "open": False,
+        "schedule": "at 01:30",
+    }
+    assert wash["start_utc"] == "2026-10-25T03:00:00Z"
+    assert night["type"] == "window"
+    assert (night["start"], night["end"]) == (
+        "2026-10-26T22:00:00+00:00",
+        "2026-10-27T06:00:00+00:00",
+    )
+
+
+def test_a_schedule_that_never_fires_is_reported(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = SITE + 'schedules:\n  old: {at: "12:00", dates: {to: 2025-01-01}}\n'
+    code, out, _ = run(capsys, write(tmp_path, text), "--from", "2026-01-01")
+    assert code == 0
+    assert out == ["old: no occurrence in the 732 days from --from"]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected", "reason"),
+    [
+        ("2026-12-24", datetime(2026, 12, 24, 0, tzinfo=UTC), "a date is local midnight"),
+        ("2026-07-24", datetime(2026, 7, 23, 23, tzinfo=UTC), "local midnight in BST"),
+        ("2026-07-24T22:00", datetime(2026, 7, 24, 21, tzinfo=UTC), "a naive time is local"),
+        ("2026-07-24 22:00", datetime(2026, 7, 24, 21, tzinfo=UTC), "a space works too"),
+        ("2026-07-24T22:00Z", datetime(2026, 7, 24, 22, tzinfo=UTC), "an instant stays"),
+        ("2026-07-24T22:00+02:00", datetime(2026, 7, 24, 20, tzinfo=UTC), "any offset"),
+        ("2026-03-29T01:30", datetime(2026, 3, 29, 1, tzinfo=UTC), "a gap time: transition"),
+        (" NOW ", datetime(2026, 5, 1, 12, tzinfo=UTC), "now, from the clock"),
+    ],
+)
+def test_parse_when(text: str, expected: datetime, reason: str) -> None:
+    now = datetime(2026, 5, 1, 12, tzinfo=UTC)
+    assert parse_when(text, LONDON, now=now) == expected, reason
+
+
+@pytest.mark.parametrize("text", ["tomorrow", "2026-13-01", "24/12/2026", ""])
+def test_parse_when_refuses(text: str) -> None:
+    with pytest.raises(UsageError, match="--from"):
+        parse_when(text, LONDON)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--from", "tomorrow"], "bbv: error: --from 'tomorrow': give now, a date (2026-12-24)"),
+        (["--count", "0"], "bbv: error: --count must be 1-1000, got '0'"),
+        (["--count", "many"], "bbv: error: --count must be 1-1000, got 'many'"),
+    ],
+)
+def test_bad_arguments_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    code, out, err = run(capsys, write(tmp_path, PLAN), *argv)
+    assert (code, out, len(err)) == (1, [], 1)
+    assert err[0].startswith(message)
+
+
+def test_missing_path(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(capsys, str(tmp_path / "nope.yaml"))
+    assert code == 1
+    assert err == [f"bbv: error: {tmp_path / 'nope.yaml'}: no such file or directory"]
+
+
+def test_every_problem_with_file_line_and_column(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = (
+        "site: {timezone: Europe/Londn, latitude: 51.5, longitude: -0.12}\n"
+        "schedules:\n"
+        '  a: {window: {from: "25:00", to: "06:00"}}\n'
+        "  b:\n"
+        "    at: dusc\n"
+    )
+    path = write(tmp_path, text)
+    code, out, err = run(capsys, path)
+    assert (code, out) == (1, [])
+    assert err == [
+        f"bbv: error: {path}:1:18: site.timezone: unknown time zone 'Europe/Londn' "
+        "(did you mean 'Europe/London'?); use an IANA name such as Europe/London",
+        f"bbv: error: {path}:3:22: schedules.a.window.from: '25:00' is out of range: "
+        "hours are 00-23, minutes and seconds 00-59",
+        f"bbv: error: {path}:5:9: schedules.b.at.0: unknown sun event 'dusc' "
+        "(did you mean 'dusk'?); write a time of day as HH:MM (00:00-23:59) or a sun event "
+        "(sunrise, sunset, dawn, dusk) with an optional offset such as dusk+15m",
+    ]
+
+
+def test_yaml_syntax_error_is_located(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write(tmp_path, SITE + "schedules: {a: [\n")
+    code, _, err = run(capsys, path)
+    assert code == 1 and len(err) == 1
+    assert err[0].startswith(f"bbv: error: {path}:")
+
+
+def test_directory_of_schedule_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write(tmp_path, SITE + 'schedules:\n  a: {at: "12:00"}\n', "one.yaml")
+    write(tmp_path, 'schedules:\n  b: {at: "13:00"}\n', "two.yml")
+    code, out, _ = run(capsys, str(tmp_path), "--from", "2026-01-05", "--count", "1")
+    assert code == 0
+    assert [line.split()[3] for line in out] == ["a", "b"]
+
+
+def test_help_teaches(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["schedule", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--from 2026-12-24" in text
+    assert "dusk+15m" in text
+
+
+def test_site_and_tour_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip(
+        "scheduler.tour.loader", reason="the tour loader is not importable", exc_type=ImportError
+    )
+    site = """\
+site:
+  name: harbour
+  timezone: Europe/London
+  location: {latitude: 51.5, longitude: -0.12}
+  buses:
+    main: {port: "sim://main", baud: 9600}
+  cameras:
+    gate: {address: 1, home: 1}
+tours:
+  night:
+    cameras: [gate]
+    schedule: {window: {from: "22:00", to: "06:00"}}
+    steps:
+      - goto: 3
+        dwell: 10s
+"""
+    path = write(tmp_path, site)
+    code, out, err = run(capsys, path, "--from", "2026-01-05T12:00", "--count", "1")
+    assert (code, err) == (0, [])
+    assert out == ["2026-01-05 22:00 Europe/London  night  tour, window until 06:00"]
