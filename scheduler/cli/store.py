@@ -1,13 +1,479 @@
-"""``bbv db`` and the database commands of ``bbv tour`` (being built)."""
+"""``bbv db`` and the database commands of ``bbv tour`` (apply, list, show, history, ...).
+
+Every command takes ``--db URL``; without it ``$BBV_DB``, else a SQLite file in the
+user's data directory. The tour commands create the schema in an empty database and
+refuse one whose schema is older or newer than this bbv (``bbv db upgrade`` moves an
+older one forward).
+"""
 
 from __future__ import annotations
 
 import argparse
+import getpass
+import socket
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
+from zoneinfo import ZoneInfo
+
+from scheduler.cli.output import emit, emit_json
+
+if TYPE_CHECKING:
+    from scheduler.store import TourRepository
+
+    _SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
+_KINDS = ("site", "tour", "job")
+
+DB_HELP = (
+    "database URL: sqlite:///PATH or postgresql+psycopg://USER@HOST:PORT/DB "
+    "(default: $BBV_DB, else bbv.sqlite in the user data directory)"
+)
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _db_options() -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("--db", metavar="URL", help=DB_HELP)
+    return parent
+
+
+def _kind_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--kind", choices=_KINDS, help="which one, when a site, tour or job share NAME"
+    )
+
+
+def _add(
+    sub: _SubParsers, name: str, summary: str, epilog: str, handler: Any
+) -> argparse.ArgumentParser:
+    parser = sub.add_parser(
+        name,
+        help=summary,
+        description=summary[0].upper() + summary[1:] + ".",
+        epilog=epilog,
+        parents=[_db_options()],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.set_defaults(handler=handler)
+    return parser
+
+
+# --- bbv db ----------------------------------------------------------------------------
+
+
+def register(sub: _SubParsers) -> None:
     """Add ``bbv db`` to ``sub``."""
+    db = sub.add_parser(
+        "db",
+        help="create, inspect and migrate the database",
+        description=(
+            "The database holds the site, tours and jobs, their history, runs, the audit "
+            "log and the relay journal. Any bbv command creates the schema in an empty "
+            "database; these commands show and move its schema version."
+        ),
+    )
+    dsub = db.add_subparsers(dest="db_command", metavar="SUBCOMMAND", required=True)
+    current = _add(
+        dsub,
+        "current",
+        "show the database URL and its schema revision",
+        "examples:\n  bbv db current\n"
+        "  bbv db current --db postgresql+psycopg://bbv@db1/site --json",
+        _db_current,
+    )
+    current.add_argument("--json", action="store_true", help="one JSON object")
+    upgrade = _add(
+        dsub,
+        "upgrade",
+        "migrate the schema up (to the newest revision this bbv knows)",
+        "Run it once after installing a newer bbv, with the engines stopped or updated.\n\n"
+        "examples:\n  bbv db upgrade\n  bbv db upgrade --db sqlite:///srv/bbv/site.sqlite",
+        _db_upgrade,
+    )
+    upgrade.add_argument("revision", nargs="?", default="head", help="target (default: head)")
+    downgrade = _add(
+        dsub,
+        "downgrade",
+        "migrate the schema down (drops what later revisions added, data included)",
+        "examples:\n  bbv db downgrade -1 --yes      one revision down\n"
+        "  bbv db downgrade base --yes    remove every table bbv made",
+        _db_downgrade,
+    )
+    downgrade.add_argument("revision", help="a revision id, -1 (one down) or base (empty)")
+    downgrade.add_argument("--yes", action="store_true", help="confirm that data may be lost")
 
 
-def register_tour_commands(tsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _db_current(args: argparse.Namespace) -> int:
+    from scheduler.store import Database, resolve_url, schema
+
+    with Database(resolve_url(args.db)) as db:
+        found = schema.state(db)
+    if args.json:
+        emit_json(
+            {"url": found.url, "current": found.current, "head": found.head, "status": found.status}
+        )
+    else:
+        emit(f"{found.url}: revision {found.current or 'none'} ({found.status}; head {found.head})")
+    return 0
+
+
+def _db_upgrade(args: argparse.Namespace) -> int:
+    from scheduler.store import Database, resolve_url, schema
+
+    with Database(resolve_url(args.db)) as db:
+        before, after = schema.upgrade(db, args.revision)
+        where = db.display_url
+    if before == after:
+        emit(f"{where}: already at revision {after}")
+    else:
+        emit(f"{where}: upgraded from revision {before or 'none'} to {after}")
+    return 0
+
+
+def _db_downgrade(args: argparse.Namespace) -> int:
+    from scheduler.errors import StoreError
+    from scheduler.store import Database, resolve_url, schema
+
+    if not args.yes:
+        raise StoreError("a downgrade drops tables and the data in them; add --yes to go ahead")
+    with Database(resolve_url(args.db)) as db:
+        before, after = schema.downgrade(db, args.revision)
+        where = db.display_url
+    emit(f"{where}: downgraded from revision {before} to {after or 'none (empty)'}")
+    return 0
+
+
+# --- bbv tour ... ----------------------------------------------------------------------
+
+
+def register_tour_commands(tsub: _SubParsers) -> None:
     """Add ``apply``, ``list``, ``show``, ... to the ``bbv tour`` group."""
+    apply = _add(
+        tsub,
+        "apply",
+        "validate tour files, then store all of them in one transaction (or none)",
+        "Every file is checked first, together with what the database already holds; any\n"
+        "problem means nothing is written. The site file must be among PATHs. Definitions\n"
+        "keep their enabled/disabled switch across applies.\n\n"
+        "examples:\n"
+        "  bbv tour apply tours/                 apply every .yaml below tours/\n"
+        "  bbv tour apply tours/ --dry-run       show what would change, write nothing\n"
+        "  bbv tour apply tours/ --prune         also delete what the files no longer hold",
+        _apply,
+    )
+    apply.add_argument("paths", nargs="+", metavar="PATH", help="files or directories")
+    apply.add_argument("--dry-run", action="store_true", help="report only; write nothing")
+    apply.add_argument("--prune", action="store_true", help="delete definitions not in PATHs")
+    apply.add_argument("--json", action="store_true", help="one JSON line per definition")
+
+    listing = _add(
+        tsub,
+        "list",
+        "list stored sites, tours and jobs with their schedule and next run",
+        "examples:\n  bbv tour list\n  bbv tour list --kind job\n  bbv tour list --json | jq .name",
+        _list,
+    )
+    listing.add_argument("--kind", choices=_KINDS, help="only this kind")
+    listing.add_argument("--json", action="store_true", help="one JSON line per definition")
+
+    show = _add(
+        tsub,
+        "show",
+        "show one stored definition and its document",
+        "examples:\n  bbv tour show night-perimeter\n  bbv tour show harbour --kind site --json",
+        _show,
+    )
+    show.add_argument("name", metavar="NAME")
+    _kind_option(show)
+    show.add_argument("--json", action="store_true", help="one JSON object")
+
+    for verb, summary, handler in (
+        ("enable", "let a tour or job run again", _enable),
+        ("disable", "stop a tour or job from running (kept, and kept disabled by apply)", _disable),
+    ):
+        parser = _add(tsub, verb, summary, f"example:\n  bbv tour {verb} night-perimeter", handler)
+        parser.add_argument("name", metavar="NAME")
+        _kind_option(parser)
+
+    remove = _add(
+        tsub,
+        "delete",
+        "delete a stored definition (its history stays; rollback restores it)",
+        "example:\n  bbv tour delete old-tour",
+        _delete,
+    )
+    remove.add_argument("name", metavar="NAME")
+    _kind_option(remove)
+
+    history = _add(
+        tsub,
+        "history",
+        "list every revision of a definition: who, when, what changed",
+        "examples:\n  bbv tour history night-perimeter\n  bbv tour history night-perimeter --json",
+        _history,
+    )
+    history.add_argument("name", metavar="NAME")
+    _kind_option(history)
+    history.add_argument("--json", action="store_true", help="one JSON line per revision")
+
+    rollback = _add(
+        tsub,
+        "rollback",
+        "make an earlier revision current again (recorded as a new revision)",
+        "examples:\n  bbv tour history night-perimeter\n  bbv tour rollback night-perimeter --to 2",
+        _rollback,
+    )
+    rollback.add_argument("name", metavar="NAME")
+    rollback.add_argument("--to", type=int, required=True, metavar="REV", help="revision number")
+    _kind_option(rollback)
+
+    export = _add(
+        tsub,
+        "export",
+        "print stored definitions as YAML that `bbv tour apply` takes back unchanged",
+        "Exporting one NAME includes the site it runs on, so the file applies on its own.\n\n"
+        "examples:\n  bbv tour export > backup.yaml\n"
+        "  bbv tour export night-perimeter > night.yaml",
+        _export,
+    )
+    export.add_argument("name", metavar="NAME", nargs="?", help="one definition (default: all)")
+    _kind_option(export)
+
+
+@contextmanager
+def _repository(args: argparse.Namespace) -> Iterator[TourRepository]:
+    from scheduler.store import TourRepository, open_database
+
+    db = open_database(args.db)
+    try:
+        yield TourRepository(db)
+    finally:
+        db.close()
+
+
+def _who() -> str:
+    """Who makes a change: ``user@host``."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "unknown"
+    return f"{user}@{socket.gethostname()}"
+
+
+def _problems(problems: Sequence[str], what: str) -> int:
+    for problem in problems:
+        sys.stderr.write(problem + "\n")
+    count = len(problems)
+    sys.stderr.write(f"bbv: error: {count} problem{'s' * (count != 1)}; {what}\n")
+    return 1
+
+
+def _apply(args: argparse.Namespace) -> int:
+    from scheduler.clock import SystemClock
+    from scheduler.errors import ValidationError
+    from scheduler.tour.loader import load_paths
+
+    try:
+        bundle = load_paths(args.paths, now=SystemClock().now())
+    except ValidationError as err:
+        return _problems(err.problems, "nothing applied")
+    with _repository(args) as repo:
+        try:
+            report = repo.apply(
+                bundle.definitions(),
+                changed_by=_who(),
+                dry_run=args.dry_run,
+                prune=args.prune,
+                calendar_checked=True,
+            )
+        except ValidationError as err:
+            return _problems(err.problems, "nothing applied")
+    groups = (
+        ("created", report.created),
+        ("changed", report.changed),
+        ("unchanged", report.unchanged),
+        ("pruned", report.pruned),
+    )
+    width = max((len(c.name) for _, changes in groups for c in changes), default=0)
+    for action, changes in groups:
+        for change in changes:
+            if args.json:
+                emit_json({"action": action, "dry_run": report.dry_run, **change.model_dump()})
+                continue
+            revision = {
+                "created": f"revision {change.revision}",
+                "changed": f"revision {change.revision - 1} -> {change.revision}",
+                "unchanged": f"revision {change.revision}",
+                "pruned": f"deleted as revision {change.revision}",
+            }[action]
+            emit(f"{action:<10} {change.kind:<5} {change.name:<{width}}  {revision}")
+            for line in change.diff:
+                emit(f"{'':<17}{line}")
+    if not args.json:
+        counts = ", ".join(f"{len(changes)} {action}" for action, changes in groups)
+        tail = "dry run: nothing written" if report.dry_run else "applied"
+        emit(f"{tail}: {counts}")
+    return 0
+
+
+def _site_zone(infos: Sequence[Any]) -> ZoneInfo:
+    for info in infos:
+        if info.kind == "site":
+            try:
+                return ZoneInfo(str(info.document.get("timezone")))
+            except (ValueError, KeyError):
+                break
+    return ZoneInfo("UTC")
+
+
+def _when(instant: datetime | None, zone: ZoneInfo, now: datetime) -> str:
+    """A next run in the site's zone; a window already open says since when."""
+    if instant is None:
+        return "-"
+    local = instant.astimezone(zone)
+    if instant <= now:
+        return f"running since {local:%H:%M %Z}"
+    return f"{local:%a %d %b %H:%M %Z}"
+
+
+def _list(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        everything = repo.definitions(with_next_run=True)
+    infos = [i for i in everything if args.kind is None or i.kind == args.kind]
+    if args.json:
+        for info in infos:
+            emit_json(info.model_dump(mode="json", exclude={"document"}))
+        return 0
+    if not infos:
+        emit("nothing stored yet: bbv tour apply PATH...")
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    zone, now = _site_zone(everything), datetime.now(UTC)
+    table = Table(box=None, pad_edge=False, header_style="bold")
+    for column in ("NAME", "KIND", "CAMERAS", "SCHEDULE", "NEXT RUN", "ENABLED", "REV"):
+        table.add_column(column, justify="right" if column == "REV" else "left")
+    for info in infos:
+        cameras = f"{len(info.cameras)} cameras" if info.kind == "site" else ", ".join(info.cameras)
+        table.add_row(
+            info.name,
+            info.kind,
+            cameras,
+            info.schedule or "-",
+            _when(info.next_run, zone, now) if info.enabled else "-",
+            "yes" if info.enabled else "no",
+            str(info.revision),
+        )
+    Console(file=sys.stdout, width=max(Console().width, 120)).print(table)
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        info = repo.show(args.name, kind=args.kind)
+        zone = _site_zone(repo.definitions())
+    if args.json:
+        emit_json(info.model_dump(mode="json"))
+        return 0
+    now = datetime.now(UTC)
+    state = "enabled" if info.enabled else "disabled"
+    emit(f"{info.kind} {info.name}: revision {info.revision}, {state}")
+    emit(f"  cameras:  {', '.join(info.cameras) or '-'}")
+    if info.kind != "site":
+        emit(f"  schedule: {info.schedule or '-'}")
+        emit(f"  next run: {_when(info.next_run, zone, now) if info.enabled else '-'}")
+    emit(f"  changed:  {info.changed_at:%Y-%m-%d %H:%M:%S %Z} by {info.changed_by}")
+    emit("  document:")
+    for line in _yaml(info.document).splitlines():
+        emit(f"    {line}")
+    return 0
+
+
+def _yaml(document: dict[str, Any]) -> str:
+    import io
+
+    from ruamel.yaml import YAML
+
+    yaml = YAML(typ="safe", pure=True)
+    yaml.default_flow_style = False
+    out = io.StringIO()
+    yaml.dump(document, out)
+    return out.getvalue()
+
+
+def _set_enabled(args: argparse.Namespace, enabled: bool) -> int:
+    with _repository(args) as repo:
+        before = repo.show(args.name, kind=args.kind)
+        after = repo.set_enabled(args.name, enabled, changed_by=_who(), kind=args.kind)
+    word = "enabled" if enabled else "disabled"
+    if after.revision == before.revision:
+        emit(f"{after.kind} {after.name} was already {word} (revision {after.revision})")
+    else:
+        emit(f"{word} {after.kind} {after.name} (revision {after.revision})")
+    return 0
+
+
+def _enable(args: argparse.Namespace) -> int:
+    return _set_enabled(args, True)
+
+
+def _disable(args: argparse.Namespace) -> int:
+    return _set_enabled(args, False)
+
+
+def _delete(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        change = repo.delete(args.name, changed_by=_who(), kind=args.kind)
+    emit(
+        f"deleted {change.kind} {change.name} as revision {change.revision}; "
+        f"`bbv tour rollback {change.name} --to {change.revision - 1}` restores it"
+    )
+    return 0
+
+
+def _history(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        revisions = repo.history(args.name, kind=args.kind)
+    for revision in revisions:
+        if args.json:
+            emit_json(revision.model_dump(mode="json", exclude={"document"}))
+            continue
+        when = f"{revision.changed_at:%Y-%m-%d %H:%M:%S %Z}"
+        note = f"  ({revision.note})" if revision.note else ""
+        emit(f"{revision.revision:>4}  {revision.action:<8} {when}  {revision.changed_by}{note}")
+        for line in revision.diff:
+            emit(f"{'':<6}{line}")
+    return 0
+
+
+def _rollback(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        before = repo.history(args.name, kind=args.kind)[-1]
+        change = repo.rollback(args.name, args.to, changed_by=_who(), kind=args.kind)
+    if change.revision == before.revision and before.action != "delete":
+        emit(f"{change.kind} {change.name} is already as revision {args.to} was")
+        return 0
+    emit(
+        f"rolled {change.kind} {change.name} back to revision {args.to}: now revision "
+        f"{change.revision}"
+    )
+    for line in change.diff:
+        emit(f"  {line}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    with _repository(args) as repo:
+        text = repo.export(args.name, kind=args.kind)
+        disabled = [
+            i.name
+            for i in repo.definitions()
+            if not i.enabled and (args.name is None or i.name == args.name)
+        ]
+    if disabled:
+        # Files carry no enabled switch; say so, since applying elsewhere enables them.
+        sys.stdout.write(f"# disabled in the database: {', '.join(disabled)}\n")
+    sys.stdout.write(text)
+    return 0

@@ -1,0 +1,147 @@
+"""The schema version of a database: where it stands, moving it, and opening it safely.
+
+:func:`open_database` is what the CLI and the engine call: it creates the schema in an
+empty database, accepts one at the code's head, and refuses one it cannot serve with a
+line that says what to do. A database *behind* the code is not upgraded silently (with
+PostgreSQL, engines on other hosts may still run the older code against it); a
+database *ahead* of the code (:class:`SchemaTooNewError`) would be misread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from alembic import command
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from alembic.util import CommandError
+
+from scheduler import __version__
+from scheduler.errors import SchemaTooNewError, SchemaTooOldError, StoreError
+from scheduler.store.db import Database, alembic_config, resolve_url
+
+
+@dataclass(frozen=True)
+class SchemaState:
+    """Where a database stands against the migrations this code ships."""
+
+    url: str
+    current: str | None
+    head: str
+    known: bool
+
+    @property
+    def status(self) -> str:
+        if self.current is None:
+            return "empty"
+        if not self.known:
+            return "newer than this bbv"
+        return "up to date" if self.current == self.head else "behind"
+
+
+def scripts() -> ScriptDirectory:
+    return ScriptDirectory.from_config(alembic_config())
+
+
+def head_revision() -> str:
+    head = scripts().get_current_head()
+    if head is None:
+        raise StoreError("the migrations directory holds no revisions; reinstall")
+    return head
+
+
+def current_revision(db: Database) -> str | None:
+    """The revision stamped in the database, or None for an empty one."""
+    with db.connect() as connection:
+        current = MigrationContext.configure(connection).get_current_revision()
+        connection.rollback()
+    return current
+
+
+def state(db: Database) -> SchemaState:
+    current = current_revision(db)
+    known = current is None or _is_known(current)
+    return SchemaState(db.display_url, current, head_revision(), known)
+
+
+def upgrade(db: Database, target: str = "head") -> tuple[str | None, str | None]:
+    """Migrate up to ``target``; returns (before, after)."""
+    before = _refuse_unknown(db)
+    _run(db, command.upgrade, target)
+    return before, current_revision(db)
+
+
+def downgrade(db: Database, target: str) -> tuple[str | None, str | None]:
+    """Migrate down to ``target`` (a revision, ``-1`` or ``base``); returns (before, after)."""
+    before = _refuse_unknown(db)
+    if before is None:
+        raise StoreError(f"database {db.display_url} is empty; nothing to downgrade")
+    _run(db, command.downgrade, target)
+    return before, current_revision(db)
+
+
+def ensure_schema(db: Database) -> SchemaState:
+    """Create the schema in an empty database; refuse one that is behind or ahead."""
+    found = state(db)
+    if found.status == "empty":
+        upgrade(db)
+        return state(db)
+    if found.status == "newer than this bbv":
+        raise _too_new(db, found.current or "", found.head)
+    if found.status == "behind":
+        raise SchemaTooOldError(
+            f"database {db.display_url} has schema revision {found.current}; this bbv "
+            f"needs {found.head}: run `bbv db upgrade --db URL` once all engines are updated"
+        )
+    return found
+
+
+def open_database(
+    url: str | None = None, *, busy_timeout: float = 5.0, connect_timeout: float = 5.0
+) -> Database:
+    """A :class:`Database` for ``url`` (or the default), with its schema ready to use."""
+    db = Database(resolve_url(url), busy_timeout=busy_timeout, connect_timeout=connect_timeout)
+    try:
+        ensure_schema(db)
+    except BaseException:
+        db.close()
+        raise
+    return db
+
+
+def _is_known(revision: str) -> bool:
+    try:
+        return scripts().get_revision(revision) is not None
+    except CommandError:
+        return False
+
+
+def _refuse_unknown(db: Database) -> str | None:
+    current = current_revision(db)
+    if current is not None and not _is_known(current):
+        raise _too_new(db, current, head_revision())
+    return current
+
+
+def _too_new(db: Database, current: str, head: str) -> SchemaTooNewError:
+    return SchemaTooNewError(
+        f"database {db.display_url} has schema revision {current}, newer than this bbv "
+        f"{__version__} knows (its newest is {head}); upgrade bbv-scheduler"
+    )
+
+
+def _run(db: Database, operation: Any, target: str) -> None:
+    with db.connect(write=True) as connection:
+        sqlite = db.backend == "sqlite"
+        if sqlite:
+            # SQLite's own recipe for schema changes: foreign keys off outside the
+            # transaction, so rebuilding a parent table cannot cascade into its children.
+            connection.connection.driver_connection.execute("PRAGMA foreign_keys = OFF")  # type: ignore[union-attr]
+        try:
+            operation(alembic_config(connection), target)
+        except CommandError as err:
+            raise StoreError(f"database {db.display_url}: {err}") from err
+        finally:
+            if sqlite:
+                connection.connection.driver_connection.execute("PRAGMA foreign_keys = ON")  # type: ignore[union-attr]

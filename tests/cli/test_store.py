@@ -1,0 +1,288 @@
+"""``bbv db`` and ``bbv tour apply/list/show/...`` in-process, on a SQLite file."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sqlite3
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+
+import pytest
+
+import scheduler.store
+from scheduler.cli import main
+
+TOURS = Path(__file__).resolve().parents[2] / "tours"
+
+Run = Callable[..., tuple[int, str, str]]
+
+
+@pytest.fixture
+def db_file(tmp_path: Path) -> Path:
+    return tmp_path / "cli.sqlite"
+
+
+@pytest.fixture
+def bbv(db_file: Path, capsys: pytest.CaptureFixture[str]) -> Run:
+    """Run ``bbv ARGS --db <tmp file>``; returns (exit code, stdout, stderr)."""
+
+    def run(*args: str, db: str | None = None) -> tuple[int, str, str]:
+        code = main([*args, "--db", db or f"sqlite:///{db_file}"])
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+@pytest.fixture
+def tours(tmp_path: Path) -> Path:
+    """A copy of the example tours, free to edit."""
+    if not any(TOURS.glob("*.yaml")):
+        pytest.skip("tours/ holds no example files")
+    return Path(shutil.copytree(TOURS, tmp_path / "tours"))
+
+
+def _revisions(bbv: Run) -> dict[str, int]:
+    code, out, _ = bbv("tour", "list", "--json")
+    assert code == 0
+    return {row["name"]: row["revision"] for row in map(json.loads, out.splitlines())}
+
+
+# --- bbv db ----------------------------------------------------------------------------
+
+
+def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
+    code, out, _ = bbv("db", "current")
+    assert (code, out) == (0, f"sqlite:///{db_file}: revision none (empty; head 0001)\n")
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0001\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0001\n"
+    code, out, _ = bbv("db", "current", "--json")
+    assert json.loads(out) == {
+        "url": f"sqlite:///{db_file}",
+        "current": "0001",
+        "head": "0001",
+        "status": "up to date",
+    }
+    code, _, err = bbv("db", "downgrade", "base")
+    assert (code, err) == (
+        1,
+        "bbv: error: a downgrade drops tables and the data in them; add --yes to go ahead\n",
+    )
+    code, out, _ = bbv("db", "downgrade", "base", "--yes")
+    assert (code, out) == (
+        0,
+        f"sqlite:///{db_file}: downgraded from revision 0001 to none (empty)\n",
+    )
+
+
+def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:
+    bbv("db", "upgrade")
+    with sqlite3.connect(db_file) as connection:
+        connection.execute("UPDATE alembic_version SET version_num = 'abcdef123456'")
+    code, out, err = bbv("tour", "list")
+    assert (code, out) == (1, "")
+    assert err.startswith(
+        f"bbv: error: database sqlite:///{db_file} has schema revision "
+        "abcdef123456, newer than this bbv"
+    )
+    assert err.count("\n") == 1
+
+
+# --- apply ----------------------------------------------------------------------------
+
+
+def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path) -> None:
+    code, out, _ = bbv("tour", "apply", str(tours), "--dry-run")
+    assert code == 0
+    assert (
+        out.splitlines()[-1]
+        == "dry run: nothing written: 8 created, 0 changed, 0 unchanged, 0 pruned"
+    )
+    assert _revisions(bbv) == {}
+    code, out, _ = bbv("tour", "apply", str(tours))
+    assert (code, out.splitlines()[-1]) == (
+        0,
+        "applied: 8 created, 0 changed, 0 unchanged, 0 pruned",
+    )
+    assert out.splitlines()[0].split() == ["created", "site", "harbour-yard", "revision", "1"]
+    code, out, _ = bbv("tour", "apply", str(tours))
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+
+
+def test_a_change_is_shown_with_its_diff(bbv: Run, tours: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    night = tours / "night.yaml"
+    night.write_text(night.read_text().replace("dwell: 12s", "dwell: 14s", 1))
+    code, out, _ = bbv("tour", "apply", str(tours))
+    assert code == 0
+    lines = out.splitlines()
+    changed = next(i for i, line in enumerate(lines) if line.startswith("changed"))
+    assert lines[changed].split() == [
+        "changed",
+        "tour",
+        "night-perimeter",
+        "revision",
+        "1",
+        "->",
+        "2",
+    ]
+    assert lines[changed + 1].strip() == '~ steps[0].dwell: "12s" -> "14s"'
+
+
+def test_a_bad_file_among_good_ones_changes_nothing(bbv: Run, tours: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    before = _revisions(bbv)
+    night = tours / "night.yaml"
+    night.write_text(night.read_text().replace("dwell: 12s", "dwell: 13s", 1))
+    (tours / "zz-bad.yaml").write_text(
+        "tours:\n  broken:\n    cameras: [gaet]\n    schedule: {window: {from: dusk, to: dawn}}\n"
+        "    steps:\n      - goto: 3\n"
+    )
+    code, out, err = bbv("tour", "apply", str(tours))
+    assert (code, out) == (1, "")
+    lines = err.splitlines()
+    assert lines[0].startswith(f"{tours / 'zz-bad.yaml'}:3:")
+    assert "gaet" in lines[0]
+    assert lines[-1].startswith("bbv: error: ") and lines[-1].endswith("nothing applied")
+    assert _revisions(bbv) == before
+
+
+def test_prune_removes_what_the_files_dropped(bbv: Run, tours: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    (tours / "lights.yaml").unlink()
+    code, out, _ = bbv("tour", "apply", str(tours))
+    assert out.splitlines()[-1].endswith(" 0 pruned")
+    code, out, _ = bbv("tour", "apply", str(tours), "--prune", "--json")
+    assert code == 0
+    pruned = [row for row in map(json.loads, out.splitlines()) if row["action"] == "pruned"]
+    assert pruned and all(row["dry_run"] is False for row in pruned)
+    assert not {row["name"] for row in pruned} & set(_revisions(bbv))
+
+
+# --- list, show, enable/disable, history, rollback, delete, export ------------------------
+
+
+def test_list_shows_a_table_and_json_lines(bbv: Run, tours: Path) -> None:
+    code, out, _ = bbv("tour", "list")
+    assert (code, out) == (0, "nothing stored yet: bbv tour apply PATH...\n")
+    bbv("tour", "apply", str(tours))
+    code, out, _ = bbv("tour", "list")
+    header = out.splitlines()[0].split()
+    assert header == ["NAME", "KIND", "CAMERAS", "SCHEDULE", "NEXT", "RUN", "ENABLED", "REV"]
+    assert "night-perimeter" in out
+    code, out, _ = bbv("tour", "list", "--kind", "job", "--json")
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert rows and {row["kind"] for row in rows} == {"job"}
+    assert all(row["next_run"] for row in rows), "every enabled job has a next run"
+    assert "document" not in rows[0]
+
+
+def test_show_enable_disable_history_rollback_delete(bbv: Run, tours: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    code, out, _ = bbv("tour", "show", "night-perimeter")
+    assert out.splitlines()[0] == "tour night-perimeter: revision 1, enabled"
+    assert "  document:" in out and "    steps:" in out
+    assert (
+        bbv("tour", "disable", "night-perimeter")[1]
+        == "disabled tour night-perimeter (revision 2)\n"
+    )
+    assert bbv("tour", "disable", "night-perimeter")[1] == (
+        "tour night-perimeter was already disabled (revision 2)\n"
+    )
+    assert json.loads(bbv("tour", "show", "night-perimeter", "--json")[1])["enabled"] is False
+    assert (
+        bbv("tour", "enable", "night-perimeter")[1] == "enabled tour night-perimeter (revision 3)\n"
+    )
+    code, out, _ = bbv("tour", "rollback", "night-perimeter", "--to", "2")
+    assert out == "rolled tour night-perimeter back to revision 2: now revision 4\n"
+    code, out, _ = bbv("tour", "history", "night-perimeter")
+    actions = [line.split()[:2] for line in out.splitlines() if not line.startswith(" " * 6)]
+    assert actions == [["1", "create"], ["2", "disable"], ["3", "enable"], ["4", "rollback"]]
+    assert "(rolled back to revision 2)" in out.splitlines()[-1]
+    code, out, _ = bbv("tour", "delete", "wiper-sweep")
+    assert code == 0
+    assert out == (
+        "deleted job wiper-sweep as revision 2; "
+        "`bbv tour rollback wiper-sweep --to 1` restores it\n"
+    )
+    assert "wiper-sweep" not in _revisions(bbv)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ("tour", "show", "night-perimiter"),
+            "no tour, job or site named 'night-perimiter'; did you mean 'night-perimeter'?",
+        ),
+        (
+            ("tour", "rollback", "night-perimeter", "--to", "9"),
+            "tour night-perimeter has no revision 9 (it has revisions 1)",
+        ),
+        (("tour", "disable", "harbour-yard"), "site harbour-yard cannot be disabled"),
+    ],
+    ids=["a typo gets a suggestion", "a revision that never was", "sites have no switch"],
+)
+def test_mistakes_get_one_clear_line(
+    bbv: Run, tours: Path, args: tuple[str, ...], message: str
+) -> None:
+    bbv("tour", "apply", str(tours))
+    code, out, err = bbv(*args)
+    assert (code, out) == (1, "")
+    assert err.startswith(f"bbv: error: {message}")
+    assert err.count("\n") == 1
+
+
+def test_export_then_apply_changes_nothing(bbv: Run, tours: Path, tmp_path: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    bbv("tour", "disable", "day-watch")
+    code, out, _ = bbv("tour", "export")
+    assert out.startswith("# disabled in the database: day-watch\nsite:\n")
+    exported = tmp_path / "export.yaml"
+    exported.write_text(out)
+    code, out, _ = bbv("tour", "apply", str(exported))
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+    code, out, _ = bbv("tour", "export", "night-perimeter")
+    one = tmp_path / "one.yaml"
+    one.write_text(out)
+    code, out, _ = bbv("tour", "apply", str(one))
+    assert (code, out.splitlines()[-1]) == (
+        0,
+        "applied: 0 created, 0 changed, 2 unchanged, 0 pruned",
+    )
+
+
+# --- a database that is not there -------------------------------------------------------
+
+
+def test_a_dead_database_gives_one_line(bbv: Run) -> None:
+    code, out, err = bbv("tour", "list", db="postgresql+psycopg://postgres:pw@127.0.0.1:1/test")
+    assert (code, out) == (1, "")
+    assert err.startswith(
+        "bbv: error: database postgresql+psycopg://postgres:***@127.0.0.1:1/test is unavailable: "
+    )
+    assert err.count("\n") == 1 and "pw@" not in err
+
+
+@pytest.mark.slow
+def test_a_locked_database_gives_one_line_and_writes_nothing(
+    bbv: Run, tours: Path, db_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    bbv("tour", "apply", str(tours))
+    night = tours / "night.yaml"
+    night.write_text(night.read_text().replace("dwell: 12s", "dwell: 13s", 1))
+    monkeypatch.setattr(
+        scheduler.store, "open_database", partial(scheduler.store.open_database, busy_timeout=0.2)
+    )
+    holder = sqlite3.connect(db_file, isolation_level=None)
+    holder.execute("BEGIN IMMEDIATE")
+    try:
+        code, out, err = bbv("tour", "apply", str(tours))
+    finally:
+        holder.rollback()
+        holder.close()
+    assert (code, out) == (1, "")
+    assert err.startswith(f"bbv: error: database sqlite:///{db_file} is locked by another writer")
+    assert _revisions(bbv)["night-perimeter"] == 1

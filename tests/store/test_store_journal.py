@@ -1,0 +1,99 @@
+"""The engine's records on both backends: runs, audit log, relay journal, leases."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+import pytest
+
+from scheduler.store import Database, Journal
+from scheduler.testing import FakeClock
+
+
+@pytest.fixture
+def journal(db: Database, store_clock: FakeClock) -> Journal:
+    return Journal(db, clock=store_clock)
+
+
+def test_a_run_is_open_until_it_ends(journal: Journal, store_clock: FakeClock) -> None:
+    start = store_clock.now()
+    run = journal.start_run(kind="tour", name="night", camera="gate", bus="main", address=1)
+    assert [r.id for r in journal.runs(open_only=True)] == [run]
+    store_clock.advance(90)
+    journal.end_run(run, outcome="completed")
+    journal.end_run(run, outcome="failed")  # a run ends once; the second is ignored
+    (record,) = journal.runs(name="night")
+    assert (record.outcome, record.started_at, record.ended_at) == (
+        "completed",
+        start,
+        start + timedelta(seconds=90),
+    )
+    assert journal.runs(open_only=True) == []
+
+
+def test_an_unknown_outcome_is_refused(journal: Journal) -> None:
+    run = journal.start_run(kind="job", name="wash", camera="gate")
+    with pytest.raises(ValueError, match="outcome must be one of"):
+        journal.end_run(run, outcome="exploded")
+
+
+def test_runs_left_open_by_a_crash_are_closed_per_bus(journal: Journal) -> None:
+    journal.start_run(kind="tour", name="night", camera="gate", bus="main")
+    journal.start_run(kind="tour", name="night", camera="mast", bus="north")
+    assert journal.close_open_runs(buses=["main"]) == 1
+    assert [(r.bus, r.outcome) for r in journal.runs(name="night")] == [
+        ("north", None),
+        ("main", "interrupted"),
+    ]
+
+
+def test_audit_entries_come_back_newest_first(journal: Journal, store_clock: FakeClock) -> None:
+    journal.audit(actor="ops@host", action="move left", camera="gate", detail={"speed": 32})
+    store_clock.advance(5)
+    journal.audit(actor="ops@host", action="release", camera="gate", source="api")
+    store_clock.advance(5)
+    journal.audit(actor="ops@host", action="hold", camera="quay")
+    assert [e.action for e in journal.audit_log(camera="gate")] == ["release", "move left"]
+    assert journal.audit_log(limit=1)[0].action == "hold"
+    assert journal.audit_log(camera="gate")[1].detail == {"speed": 32}
+
+
+def test_relay_journal_keeps_one_open_entry_per_relay(
+    journal: Journal, store_clock: FakeClock
+) -> None:
+    first = store_clock.now()
+    journal.record_on("main", 1, 3, since=first, tag="wash/step 2", expected_off_by=first)
+    store_clock.advance(1)
+    journal.record_on("main", 1, 3, since=store_clock.now(), tag="again")
+    journal.record_on("north", 5, 1, since=store_clock.now(), tag="lights", camera="mast")
+    (entry,) = journal.open_entries("main")
+    assert (entry.address, entry.aux, entry.since, entry.tag) == (1, 3, first, "wash/step 2")
+    assert [(e.bus, e.address) for e in journal.open_entries()] == [("main", 1), ("north", 5)]
+    journal.record_off("main", 1, 3, at=store_clock.now(), reason="watchdog")
+    assert journal.open_entries("main") == []
+    (closed,) = journal.relay_history(bus="main")
+    assert (closed.off_reason, closed.off_at) == ("watchdog", store_clock.now())
+
+
+def test_a_relay_entry_survives_the_process(db_url: str, db: Database, clock: FakeClock) -> None:
+    Journal(db, clock=clock).record_on("main", 2, 2, since=clock.now(), tag="wiper")
+    from scheduler.store import open_database
+
+    with open_database(db_url) as fresh:
+        assert [e.address for e in Journal(fresh).open_entries()] == [2]
+
+
+def test_a_lease_is_held_until_it_lapses(journal: Journal, store_clock: FakeClock) -> None:
+    held = journal.acquire_lease("main", "engine-a", ttl=10)
+    assert held is not None and held.holder == "engine-a"
+    assert journal.acquire_lease("main", "engine-b", ttl=10) is None
+    store_clock.advance(5)
+    assert journal.renew_lease("main", "engine-a", ttl=10)
+    store_clock.advance(9)
+    assert journal.acquire_lease("main", "engine-b", ttl=10) is None, "renewed: still held"
+    store_clock.advance(2)
+    taken = journal.acquire_lease("main", "engine-b", ttl=10)
+    assert taken is not None and taken.acquired_at == store_clock.now()
+    assert not journal.renew_lease("main", "engine-a", ttl=10), "a lapsed holder learns it"
+    journal.release_lease("main", "engine-b")
+    assert journal.leases() == []

@@ -1,0 +1,113 @@
+"""Migrations on both backends: up, down, agreement with the models, version guards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Column, Integer, MetaData, inspect, text
+
+from scheduler.errors import SchemaTooNewError, SchemaTooOldError
+from scheduler.store import Database, open_database, schema
+from scheduler.store.db import alembic_config, migrations_dir
+from scheduler.store.models import Base
+
+TABLES = {
+    "definitions",
+    "definition_revisions",
+    "sites",
+    "buses",
+    "cameras",
+    "runs",
+    "audit_log",
+    "relay_journal",
+    "engine_leases",
+}
+
+
+def _tables(db: Database) -> set[str]:
+    with db.connect() as connection:
+        return set(inspect(connection).get_table_names()) - {"alembic_version"}
+
+
+def _diff(db: Database, metadata: MetaData) -> list[object]:
+    with db.connect() as connection:
+        context = MigrationContext.configure(
+            connection, opts={"compare_type": True, "target_metadata": metadata}
+        )
+        return list(compare_metadata(context, metadata))
+
+
+def test_migrations_directory_is_found_with_a_single_head() -> None:
+    where = migrations_dir()
+    assert (where / "env.py").is_file()
+    scripts = ScriptDirectory.from_config(alembic_config())
+    assert len(scripts.get_heads()) == 1, "the chain must not fork"
+    chain = list(scripts.walk_revisions())
+    assert chain[-1].down_revision is None, "the chain starts at one initial migration"
+
+
+def test_an_empty_database_is_created_on_first_use(db_url: str) -> None:
+    with open_database(db_url) as db:
+        assert schema.current_revision(db) == schema.head_revision()
+        assert _tables(db) == TABLES
+
+
+def test_migrations_go_down_to_nothing_and_up_again(db: Database) -> None:
+    before, after = schema.downgrade(db, "base")
+    assert (before, after) == (schema.head_revision(), None)
+    assert _tables(db) == set()
+    before, after = schema.upgrade(db)
+    assert (before, after) == (None, schema.head_revision())
+    assert _tables(db) == TABLES
+
+
+def test_models_and_migrations_agree(db: Database) -> None:
+    assert _diff(db, Base.metadata) == []
+
+
+def test_the_agreement_check_sees_a_difference(db: Database) -> None:
+    # Without this, an empty diff could mean a comparison that compares nothing.
+    changed = MetaData(naming_convention=Base.metadata.naming_convention)
+    for table in Base.metadata.tables.values():
+        table.to_metadata(changed)
+    changed.tables["runs"].append_column(Column("extra", Integer))
+    assert any("extra" in repr(item) for item in _diff(db, changed))
+
+
+def test_a_database_newer_than_the_code_is_refused(db: Database) -> None:
+    with db.connect() as connection:
+        connection.execute(text("UPDATE alembic_version SET version_num = 'ffff9999'"))
+        connection.commit()
+    with pytest.raises(SchemaTooNewError, match=r"ffff9999.*newer than this bbv"):
+        schema.ensure_schema(db)
+    with pytest.raises(SchemaTooNewError):
+        schema.upgrade(db)
+
+
+def test_a_database_behind_the_code_is_not_upgraded_silently(
+    db: Database, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Only one migration exists yet: pretend the code has a newer one.
+    current = schema.head_revision()
+    monkeypatch.setattr(schema, "head_revision", lambda: "0002")
+    with pytest.raises(SchemaTooOldError, match=rf"{current}.*needs 0002.*bbv db upgrade"):
+        schema.ensure_schema(db)
+
+
+def test_sqlite_runs_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
+    with open_database(f"sqlite:///{tmp_path / 'x.sqlite'}") as db, db.connect() as connection:
+        assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+
+
+@pytest.mark.pg
+def test_postgresql_tables_live_in_the_test_schema(pg_db_url: str) -> None:
+    with open_database(pg_db_url) as db, db.connect() as connection:
+        where = connection.execute(text("SELECT current_schema()")).scalar()
+        in_public = inspect(connection).get_table_names(schema="public")
+    assert str(where).startswith("bbv_test_")
+    assert not TABLES & set(in_public)
