@@ -7,8 +7,63 @@ File commands (``validate``, ``preview``) are registered here; database commands
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Sequence
+from datetime import UTC, date, datetime, time, timedelta
+from pathlib import Path
+from typing import Any
 
 from scheduler.cli import store
+from scheduler.cli.output import emit, emit_json
+from scheduler.errors import UsageError, ValidationError
+from scheduler.protocol import describe
+from scheduler.tour.calendar import local_instant
+from scheduler.tour.checks import DEFAULT_HORIZON, check_calendar
+from scheduler.tour.compiler import END_STEP
+from scheduler.tour.fields import format_duration, parse_duration
+from scheduler.tour.loader import load_paths
+from scheduler.tour.model import Bundle
+from scheduler.tour.problems import format_problems
+from scheduler.tour.svg import render_svg
+from scheduler.tour.timeline import BusLoad, Row, arbitrate, bus_loads, plans, rows
+
+MAX_PREVIEW = timedelta(days=31)
+
+_WHEN_HELP = (
+    'WHEN is "now", a date (2026-12-24: midnight in the site\'s time zone), a local time '
+    '(2026-12-24T22:00 or "2026-12-24 22:00", in the site\'s zone) or an instant with an '
+    "offset (2026-12-24T22:00Z)."
+)
+
+_VALIDATE_EPILOG = f"""\
+Checks YAML syntax, every field of the site, tours, jobs and relays, the references
+between them (cameras, presets, aux outputs, relay limits), and over the next
+--horizon from --at: overlapping tours at the same priority, relay on-times and the
+load on each bus. Every problem is printed with file:line:column.
+
+exit status: 0 valid, 1 problems found (all of them are printed).
+
+examples:
+  bbv tour validate tours/
+  bbv tour validate tours/site.yaml tours/night.yaml --at 2026-12-21
+  bbv tour validate tours/ --json
+
+{_WHEN_HELP}
+"""
+
+_PREVIEW_EPILOG = f"""\
+Prints each command the engine would send, one per line: the wall-clock time (site
+time zone, milliseconds), the camera, the command, the tour or job and its step; then,
+per bus, the frames it must carry against what its line can (stops count twice: the
+engine sends each stop twice).
+
+examples:
+  bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m
+  bbv tour preview tours/ --from 2026-01-06 --for 1d --camera gate --svg day.svg
+  bbv tour preview tours/ --from now --for 2h --camera 3 --json | jq .command
+
+{_WHEN_HELP} DURATION is written with units: 90s, 30m, 2h, 1d.
+"""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -24,3 +79,295 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``tour validate`` and ``tour preview``."""
+    p = tsub.add_parser(
+        "validate",
+        help="check tour files and print every problem",
+        description="Check a site and its tours, jobs and relays (files or directories).",
+        epilog=_VALIDATE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("paths", nargs="+", metavar="PATH", help="YAML files or directories")
+    p.add_argument("--at", default="now", metavar="WHEN", help="start of the calendar checks")
+    p.add_argument(
+        "--horizon",
+        default=format_duration(DEFAULT_HORIZON),
+        metavar="DURATION",
+        help="how far ahead the calendar checks look (default 14d)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_validate)
+
+    p = tsub.add_parser(
+        "preview",
+        help="print the compiled timeline of commands",
+        description="Compile every tour and job between --from and --from + --for and print it.",
+        epilog=_PREVIEW_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("paths", nargs="+", metavar="PATH", help="YAML files or directories")
+    p.add_argument(
+        "--from", dest="from_", default="now", metavar="WHEN", help="start (default now)"
+    )
+    p.add_argument(
+        "--for", dest="duration", default="1h", metavar="DURATION", help="length (default 1h)"
+    )
+    p.add_argument(
+        "--camera",
+        action="append",
+        metavar="N|NAME",
+        help="only this camera (address 1-96, BUS:ADDRESS, or name); repeatable",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument("--svg", metavar="FILE", help="also write a timeline picture to FILE")
+    p.set_defaults(handler=_preview)
+
+
+# --- arguments --------------------------------------------------------------------
+
+
+def _now() -> datetime:
+    from scheduler.clock import SystemClock
+
+    return SystemClock().now()
+
+
+def parse_when(text: str, option: str, bundle: Bundle) -> datetime:
+    """``--from`` / ``--at`` text -> an aware UTC instant (naive: the site's zone)."""
+    cleaned = text.strip()
+    if cleaned.lower() == "now":
+        return _now().astimezone(UTC)
+    zone = bundle.site.zone
+    try:
+        if len(cleaned) == 10:
+            return local_instant(datetime.combine(date.fromisoformat(cleaned), time(0)), zone)
+        value = datetime.fromisoformat(cleaned.replace(" ", "T", 1))
+    except ValueError:
+        raise UsageError(
+            f"{option} {text!r}: give now, a date (2026-12-24), a local time "
+            "(2026-12-24T22:00) or an instant (2026-12-24T22:00Z)"
+        ) from None
+    if value.tzinfo is None:
+        return local_instant(value, zone)
+    return value.astimezone(UTC)
+
+
+def _duration(text: str, option: str, most: timedelta) -> timedelta:
+    try:
+        value = parse_duration(text, most=None)
+    except ValueError as err:
+        raise UsageError(f"{option} {text!r}: write a duration such as 30m, 2h or 1d") from err
+    if not timedelta(0) < value <= most:
+        raise UsageError(f"{option} must be more than 0s and at most {format_duration(most)}")
+    return value
+
+
+def _cameras(bundle: Bundle, wanted: Sequence[str] | None) -> list[str] | None:
+    if not wanted:
+        return None
+    site = bundle.site
+    out: list[str] = []
+    for text in wanted:
+        if text in site.cameras:
+            out.append(text)
+            continue
+        bus, _, number = text.rpartition(":")
+        if number.isdigit():
+            hits = [
+                name
+                for name, cam in site.cameras.items()
+                if cam.address == int(number) and (not bus or cam.bus == bus)
+            ]
+            if len(hits) == 1:
+                out.append(hits[0])
+                continue
+            if len(hits) > 1:
+                raise UsageError(
+                    f"--camera {text}: address {number} is on several buses; write BUS:{number}"
+                )
+        names = ", ".join(f"{name} ({cam.address})" for name, cam in site.cameras.items())
+        raise UsageError(f"--camera {text!r}: no such camera; the site has {names}")
+    return out
+
+
+# --- loading -------------------------------------------------------------------------
+
+
+def _report(lines: Sequence[str]) -> None:
+    for line in lines:
+        sys.stderr.write(line + "\n")
+    count = len(lines)
+    sys.stderr.write(f"bbv: error: {count} problem{'s' if count != 1 else ''} found\n")
+
+
+# --- validate -------------------------------------------------------------------------
+
+
+def _validate(args: argparse.Namespace) -> int:
+    horizon = _duration(args.horizon, "--horizon", timedelta(days=366))
+    where = " ".join(args.paths)
+    try:
+        bundle = load_paths(args.paths)
+    except ValidationError as err:
+        return _invalid(args, where, err.problems)
+    now = parse_when(args.at, "--at", bundle)
+    problems = format_problems(check_calendar(bundle, now, horizon=horizon), bundle.origins)
+    if problems:
+        return _invalid(args, where, problems)
+    counts = {
+        "sites": 1,
+        "cameras": len(bundle.site.cameras),
+        "tours": len(bundle.tours),
+        "jobs": len(bundle.jobs),
+    }
+    if args.json:
+        emit_json({"paths": list(args.paths), "valid": True, **counts})
+        return 0
+    emit(
+        f"{where}: 1 site, {_n(counts['cameras'], 'camera')}, {_n(counts['tours'], 'tour')}, "
+        f"{_n(counts['jobs'], 'job')}: valid"
+    )
+    return 0
+
+
+def _n(count: int, word: str) -> str:
+    return f"{count} {word}{'' if count == 1 else 's'}"
+
+
+def _invalid(args: argparse.Namespace, where: str, problems: Sequence[str]) -> int:
+    if args.json:
+        emit_json({"paths": list(args.paths), "valid": False, "problems": list(problems)})
+        return 1
+    _report(problems)
+    return 1
+
+
+# --- preview ---------------------------------------------------------------------------
+
+
+def _preview(args: argparse.Namespace) -> int:
+    span = _duration(args.duration, "--for", MAX_PREVIEW)
+    try:
+        bundle = load_paths(args.paths)
+    except ValidationError as err:
+        _report(err.problems)
+        return 1
+    start = parse_when(args.from_, "--from", bundle)
+    end = start + span
+    cameras = _cameras(bundle, args.camera)
+    problems = check_calendar(bundle, start, horizon=max(span, timedelta(days=1)))
+    if problems:
+        _report(format_problems(problems, bundle.origins))
+        return 1
+    everything = plans(bundle, start, end)
+    compiled = everything
+    if cameras is not None:
+        wanted = set(cameras)
+        compiled = [p for p in everything if wanted & set(p.cameras())]
+    selected, held = arbitrate(rows(compiled, start, end, cameras=cameras), everything)
+    loads = bus_loads(bundle, everything, start, end)
+    if args.svg:
+        _write_svg(Path(args.svg), render_svg(bundle, compiled, start, end, cameras=cameras))
+    if args.json:
+        for row in selected:
+            emit_json(_row_json(bundle, row))
+        for load in loads:
+            emit_json(_load_json(load))
+        return 0
+    zone = bundle.site.zone
+    width = max((len(n) for n in (cameras or bundle.site.cameras)), default=4)
+    for row in selected:
+        emit(_row_text(bundle, row, width))
+    if not selected:
+        emit(
+            f"nothing runs from {_clock(start, zone)} to {_clock(end, zone)}"
+            + (f" on {', '.join(cameras)}" if cameras else "")
+        )
+    emit("")
+    if held:
+        emit(
+            f"held back: {_n(held, 'command')} of tours and jobs while a higher one drove "
+            "the camera (maintenance over tours, then priority)"
+        )
+    for load in loads:
+        emit(_load_text(bundle, load))
+    return 0
+
+
+def _write_svg(path: Path, text: str) -> None:
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        reason = (err.strerror or str(err)).lower()
+        raise UsageError(f"--svg {path}: cannot write: {reason}") from err
+
+
+def _clock(instant: datetime, zone: Any) -> str:
+    local = instant.astimezone(zone)
+    return f"{local:%Y-%m-%d %H:%M:%S}.{local.microsecond // 1000:03d} {local:%Z}"
+
+
+def _step_words(row: Row) -> str:
+    tag = row.command.tag
+    if tag.step == END_STEP:
+        return tag.label
+    rnd = f" (round {tag.round + 1})" if tag.round else ""
+    return f"step {tag.step + 1}: {tag.label}{rnd}"
+
+
+def _row_text(bundle: Bundle, row: Row, width: int) -> str:
+    command = row.command
+    camera = f"{command.camera:<{width}} #{command.address:<2}"
+    return (
+        f"{_clock(row.due, bundle.site.zone)}  {camera}  {describe(command.command):<42}  "
+        f"{row.plan.source}  {_step_words(row)}"
+    )
+
+
+def _row_json(bundle: Bundle, row: Row) -> dict[str, Any]:
+    command = row.command
+    local = row.due.astimezone(bundle.site.zone)
+    return {
+        "type": "command",
+        "time": local.isoformat(timespec="milliseconds"),
+        "utc": row.due.isoformat(timespec="milliseconds"),
+        "camera": command.camera,
+        "address": command.address,
+        "bus": bundle.site.cameras[command.camera].bus,
+        "command": describe(command.command),
+        "lane": command.lane.name.lower(),
+        "source": row.plan.source,
+        "kind": row.plan.kind,
+        "step": None if command.tag.step == END_STEP else command.tag.step + 1,
+        "round": command.tag.round + 1,
+        "label": command.tag.label,
+    }
+
+
+def _load_text(bundle: Bundle, load: BusLoad) -> str:
+    zone = bundle.site.zone
+    share = 100 * load.peak_frames / load.window_capacity if load.window_capacity else 0.0
+    peak = (
+        f"peak {load.peak_frames} frames/s at {_clock(load.peak_at, zone)}"
+        if load.peak_at is not None
+        else "peak 0 frames/s"
+    )
+    flag = "  OVER CAPACITY" if load.over else ""
+    return (
+        f"bus {load.bus}: {load.frames} frames, mean {load.mean_fps:.3f} frames/s, {peak} "
+        f"({share:.0f}% of {load.window_capacity} frames/s){flag}"
+    )
+
+
+def _load_json(load: BusLoad) -> dict[str, Any]:
+    return {
+        "type": "bus",
+        "bus": load.bus,
+        "frames": load.frames,
+        "seconds": load.seconds,
+        "mean_fps": round(load.mean_fps, 6),
+        "peak_fps": load.peak_fps,
+        "peak_at": load.peak_at.isoformat(timespec="milliseconds") if load.peak_at else None,
+        "peak_sources": list(load.peak_sources),
+        "capacity_fps": load.window_capacity,
+        "over": load.over,
+    }

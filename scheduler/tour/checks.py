@@ -1,0 +1,511 @@
+"""PURE: the rules that span definitions: references, relay limits, overlaps, bus load.
+
+Schema rules (ranges, shapes) live in the models; this module checks what one model
+cannot see alone. Each problem names a path in the files' tree, so the loader can
+point at the line.
+
+Static (no calendar):
+  - a site's cameras sit on buses it has, one camera per address and bus;
+  - a routine's cameras exist (the nearest name is suggested); ``home`` / ``wash``
+    presets, relay outputs and the end position exist on every camera it drives;
+  - a relay step or a relay schedule's ``for`` is within the site's on-time limit.
+
+Over ``[now, now + horizon)`` (the calendar):
+  - two tours, or two maintenance jobs, on one camera at the same priority must not
+    overlap (tour < maintenance, so a job over a tour is the normal case);
+  - a relay schedule's window is within the on-time limit of its output;
+  - no tour or job switches an output that a relay schedule holds on at the time;
+  - each bus's busiest second is within what its line carries (``load_horizon``).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from zoneinfo import ZoneInfo
+
+from scheduler.tour.calendar import Occurrence, occurrences
+from scheduler.tour.compiler import camera_extents
+from scheduler.tour.fields import format_duration, ms, suggest
+from scheduler.tour.model import (
+    DEFAULT_RELAY_LIMITS,
+    AuxStep,
+    Bundle,
+    Camera,
+    GotoStep,
+    LightsStep,
+    RelayJob,
+    Routine,
+    Site,
+    StepRoutine,
+    WashStep,
+    WiperStep,
+    section_of,
+)
+from scheduler.tour.problems import Path, Problem
+from scheduler.tour.timeline import bus_loads, load_bounds, plans
+
+__all__ = [
+    "DEFAULT_HORIZON",
+    "DEFAULT_LOAD_HORIZON",
+    "check_bundle",
+    "check_calendar",
+    "check_camera_names",
+    "check_routine",
+    "check_site",
+]
+
+DEFAULT_HORIZON = timedelta(days=14)
+# Frames are counted by compiling every plan, the costliest check: one day from `now`
+# holds a whole night and a whole day (bench/compile.py: about 0.5 s for 96 cameras).
+DEFAULT_LOAD_HORIZON = timedelta(days=1)
+
+
+def check_bundle(
+    bundle: Bundle,
+    *,
+    now: datetime | None = None,
+    horizon: timedelta = DEFAULT_HORIZON,
+    load_horizon: timedelta = DEFAULT_LOAD_HORIZON,
+) -> list[Problem]:
+    """Every problem of a bundle; the calendar checks only with ``now`` and only when
+    the static checks pass (a plan cannot be compiled against a missing camera)."""
+    problems = check_site(bundle.site)
+    for routine in bundle.routines():
+        problems.extend(check_routine(bundle.site, routine))
+    if now is not None and not problems:
+        problems.extend(
+            check_calendar(bundle, now, horizon=horizon, load_horizon=min(load_horizon, horizon))
+        )
+    return problems
+
+
+# --- static --------------------------------------------------------------------------
+
+
+def check_site(site: Site) -> list[Problem]:
+    problems: list[Problem] = []
+    buses = list(site.buses)
+    taken: dict[tuple[str, int], str] = {}
+    for name, camera in site.cameras.items():
+        here: Path = ("site", "cameras", name)
+        if camera.bus is None:
+            problems.append(
+                Problem(here, f"bus: required, the site has several buses ({', '.join(buses)})")
+            )
+            continue
+        if camera.bus not in site.buses:
+            problems.append(
+                Problem((*here, "bus"), f"no bus {camera.bus!r}{_or_list(camera.bus, buses)}")
+            )
+            continue
+        slot = (camera.bus, camera.address)
+        if slot in taken:
+            problems.append(
+                Problem(
+                    (*here, "address"),
+                    f"address {camera.address} on bus {camera.bus} is already camera {taken[slot]}",
+                )
+            )
+        else:
+            taken[slot] = name
+    if "all" in site.cameras:
+        problems.append(
+            Problem(("site", "cameras", "all"), "'all' means every camera; name it otherwise", True)
+        )
+    outputs = {aux for camera in site.cameras.values() for aux in camera.aux}
+    for key in site.defaults.relay_limits:
+        if key in DEFAULT_RELAY_LIMITS or key in outputs:
+            continue
+        problems.append(
+            Problem(
+                ("site", "defaults", "relay_limits", key),
+                f"no camera has an output called {key!r}{_or_list(key, sorted(outputs))}",
+                at_key=True,
+            )
+        )
+    return problems
+
+
+def _or_list(word: str, choices: list[str]) -> str:
+    tip = suggest(word, choices)
+    return tip or (f"; the site has {', '.join(choices)}" if choices else "")
+
+
+def _outputs(camera: Camera) -> str:
+    if not camera.aux:
+        return "no aux outputs"
+    return ", ".join(f"{name} {number}" for name, number in camera.aux.items())
+
+
+class _Grouped:
+    """Problems that differ only by camera, gathered into one line per path."""
+
+    def __init__(self) -> None:
+        self._rows: dict[tuple[Path, str], list[str]] = {}
+
+    def add(self, path: Path, template: str, camera: str) -> None:
+        self._rows.setdefault((path, template), []).append(camera)
+
+    def problems(self) -> list[Problem]:
+        out: list[Problem] = []
+        for (path, template), cameras in self._rows.items():
+            who = (
+                f"camera {cameras[0]}"
+                if len(cameras) == 1
+                else f"cameras {', '.join(cameras[:-1])} and {cameras[-1]}"
+            )
+            out.append(Problem(path, template.format(who=who)))
+        return out
+
+
+def check_camera_names(site: Site, base: Path, cameras: object) -> tuple[list[str], list[Problem]]:
+    """The cameras of ``cameras`` (a CameraSet, or raw YAML data) that the site has, and
+    a problem for each it lacks, with the nearest name suggested."""
+    if cameras == "all":
+        return list(site.cameras), []
+    listed = [cameras] if isinstance(cameras, str) else cameras
+    if not isinstance(listed, list | tuple):
+        return [], []
+    names: list[str] = []
+    problems: list[Problem] = []
+    for index, name in enumerate(listed):
+        if not isinstance(name, str):
+            continue
+        if name in site.cameras:
+            names.append(name)
+            continue
+        problems.append(
+            Problem(
+                (*base, "cameras", index),
+                f"no camera {name!r} on site {site.name}{_or_list(name, list(site.cameras))}",
+            )
+        )
+    return names, problems
+
+
+def check_routine(site: Site, routine: Routine) -> list[Problem]:
+    section = section_of(routine)
+    base: Path = (section, routine.name)
+    names, problems = check_camera_names(site, base, routine.cameras)
+    grouped = _Grouped()
+    if isinstance(routine, RelayJob):
+        _check_relay_job(site, routine, names, base=base, grouped=grouped, problems=problems)
+    else:
+        _check_steps(site, routine, names, base=base, grouped=grouped, problems=problems)
+    return problems + grouped.problems()
+
+
+def _check_relay_job(
+    site: Site,
+    job: RelayJob,
+    names: list[str],
+    *,
+    base: Path,
+    grouped: _Grouped,
+    problems: list[Problem],
+) -> None:
+    for name in names:
+        camera = site.cameras[name]
+        number = camera.aux_number(job.aux)
+        if number is None:
+            grouped.add((*base, "aux"), f"{{who}} has no {job.aux!r} output", name)
+            continue
+        limit = site.relay_limit(camera.aux_name(number))
+        if job.for_ is not None and job.for_ > limit:
+            problems.append(
+                Problem(
+                    (*base, "for"),
+                    f"{_aux_words(camera, number)} on for {format_duration(job.for_)} is over "
+                    f"the site's limit of {format_duration(limit)} (site.defaults.relay_limits)",
+                )
+            )
+
+
+def _aux_words(camera: Camera, number: int) -> str:
+    name = camera.aux_name(number)
+    return f"{name} (aux {number})" if name else f"aux {number}"
+
+
+def _check_steps(
+    site: Site,
+    routine: StepRoutine,
+    names: list[str],
+    *,
+    base: Path,
+    grouped: _Grouped,
+    problems: list[Problem],
+) -> None:
+    over: dict[Path, str] = {}
+    for index, step in enumerate(routine.steps):
+        here: Path = (*base, "steps", index)
+        for name in names:
+            camera = site.cameras[name]
+            if isinstance(step, GotoStep) and step.goto == "home" and camera.home is None:
+                grouped.add((*here, "goto"), "{who} has no home preset (home: in the site)", name)
+            if isinstance(step, GotoStep) and step.goto == "wash" and camera.wash_preset is None:
+                grouped.add(
+                    (*here, "goto"), "{who} has no wash preset (wash_preset: in the site)", name
+                )
+            if isinstance(step, WashStep | WiperStep | LightsStep | AuxStep):
+                key = step.verb
+                number = camera.aux_number(step.output)
+                if number is None:
+                    need = (
+                        "a wash step needs a camera with a wash output; {who} has "
+                        if isinstance(step, WashStep)
+                        else f"{{who}} has no {step.output!r} output; it has "
+                    )
+                    grouped.add((*here, key), need + _outputs(camera), name)
+                    continue
+                limit = site.relay_limit(camera.aux_name(number))
+                if step.duration > limit and (*here, key) not in over:
+                    over[(*here, key)] = (
+                        f"{_aux_words(camera, number)} on for {format_duration(step.duration)} "
+                        f"is over the site's limit of {format_duration(limit)} "
+                        "(site.defaults.relay_limits)"
+                    )
+    problems.extend(Problem(path, message) for path, message in over.items())
+    for name in names:
+        camera = site.cameras[name]
+        if routine.end == "home" and camera.home is None:
+            grouped.add(
+                (*base, "end"),
+                "{who} has no home preset for end: home (the default for tours); "
+                "give the camera home: or set end: stay",
+                name,
+            )
+        if _round_ms(site, routine, name) == 0:
+            grouped.add(
+                (*base, "steps"), "a round of steps takes no time on {who}; give a dwell", name
+            )
+
+
+def _round_ms(site: Site, routine: StepRoutine, camera: str) -> int:
+    total = 0
+    for step in routine.steps:
+        if isinstance(step, GotoStep):
+            transit = step.transit if step.transit is not None else site.transit_of(camera)
+            dwell = step.dwell if step.dwell is not None else routine.dwell
+            total += ms(transit) + ms(dwell) + ms(routine.jitter)
+        else:
+            total += 1  # every other step has a positive duration by its schema
+    return total
+
+
+# --- calendar ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Busy:
+    start: datetime
+    end: datetime
+    routine: Routine
+
+
+def check_calendar(
+    bundle: Bundle,
+    now: datetime,
+    *,
+    horizon: timedelta = DEFAULT_HORIZON,
+    load_horizon: timedelta = DEFAULT_LOAD_HORIZON,
+) -> list[Problem]:
+    site = bundle.site
+    until = now + horizon
+    found: dict[str, list[Occurrence]] = {
+        r.name: occurrences(r.schedule, site.place, now, until) for r in bundle.routines()
+    }
+    busy = _busy_cameras(bundle, found)
+    problems = _overlaps(bundle, busy)
+    problems.extend(_relay_windows(bundle, found, busy))
+    problems.extend(_bus_load(bundle, now, now + load_horizon))
+    return problems
+
+
+def _busy_cameras(bundle: Bundle, found: dict[str, list[Occurrence]]) -> dict[str, list[_Busy]]:
+    """``camera -> intervals`` in which each routine holds it, in start order."""
+    site = bundle.site
+    busy: dict[str, list[_Busy]] = defaultdict(list)
+    for routine in bundle.routines():
+        repeatable = isinstance(routine, RelayJob) or not (routine.random or routine.jitter)
+        cache: dict[timedelta | None, dict[str, tuple[float, float]]] = {}
+        for occurrence in found[routine.name]:
+            length = occurrence.duration
+            if repeatable and length in cache:
+                extents = cache[length]
+            else:
+                extents = camera_extents(site, routine, occurrence)
+                cache[length] = extents
+            for camera, (lo, hi) in extents.items():
+                busy[camera].append(
+                    _Busy(
+                        occurrence.start + timedelta(seconds=lo),
+                        occurrence.start + timedelta(seconds=hi),
+                        routine,
+                    )
+                )
+    for intervals in busy.values():
+        intervals.sort(key=lambda b: (b.start, b.end))
+    return busy
+
+
+def _class(routine: Routine) -> str:
+    return "tour" if routine.kind == "tour" else "maintenance job"
+
+
+def _when(instant: datetime, zone: ZoneInfo) -> str:
+    local = instant.astimezone(zone)
+    return local.strftime("%Y-%m-%d %H:%M:%S %Z (%a)")
+
+
+def _overlaps(bundle: Bundle, busy: dict[str, list[_Busy]]) -> list[Problem]:
+    zone = bundle.site.zone
+    order = {r.name: i for i, r in enumerate(bundle.routines())}
+    first: dict[tuple[str, str], tuple[datetime, datetime, str]] = {}
+    for camera, intervals in busy.items():
+        groups: dict[tuple[str, int], list[_Busy]] = defaultdict(list)
+        for item in intervals:
+            if isinstance(item.routine, RelayJob):
+                continue  # relay schedules switch an output; they do not drive the head
+            groups[(_class(item.routine), item.routine.priority)].append(item)
+        for group in groups.values():
+            for i, a in enumerate(group):
+                for b in group[i + 1 :]:
+                    if b.start >= a.end:
+                        break
+                    if a.routine.name == b.routine.name and a.start == b.start:
+                        continue
+                    pair = tuple(sorted((a.routine.name, b.routine.name), key=order.__getitem__))
+                    key = (pair[0], pair[1])
+                    lo, hi = max(a.start, b.start), min(a.end, b.end)
+                    if key not in first or lo < first[key][0]:
+                        first[key] = (lo, hi, camera)
+    problems: list[Problem] = []
+    for (one, two), (lo, hi, camera) in first.items():
+        later = bundle.routine(two)
+        what = f"{_class(later)}s"
+        priority = later.priority
+        if one == two:
+            text = (
+                f"{_class(later)} {one} overlaps itself on camera {camera}: a run lasts past "
+                f"the next start, first {_when(lo, zone)} to {_when(hi, zone)}"
+            )
+        else:
+            text = (
+                f"{what} {one} and {two} both drive camera {camera} at priority {priority}: "
+                f"first overlap {_when(lo, zone)} to {_when(hi, zone)}; "
+                "give one a higher priority or move its schedule"
+            )
+        problems.append(Problem((section_of(later), two, "schedule"), text))
+    return problems
+
+
+def _relay_windows(
+    bundle: Bundle, found: dict[str, list[Occurrence]], busy: dict[str, list[_Busy]]
+) -> list[Problem]:
+    site = bundle.site
+    zone = site.zone
+    problems: list[Problem] = []
+    for routine in bundle.routines():
+        if not isinstance(routine, RelayJob) or routine.for_ is not None:
+            continue
+        reported = False
+        for occurrence in found[routine.name]:
+            length = occurrence.duration
+            if length is None or reported:
+                continue
+            for name in bundle.cameras_of(routine):
+                camera = site.cameras[name]
+                number = camera.aux_number(routine.aux)
+                assert number is not None  # checked statically
+                limit = site.relay_limit(camera.aux_name(number))
+                lead = timedelta(milliseconds=ms(routine.stagger)) * bundle.cameras_of(
+                    routine
+                ).index(name)
+                held = length - lead
+                if held > limit:
+                    problems.append(
+                        Problem(
+                            ("relays", routine.name, "schedule"),
+                            f"{_aux_words(camera, number)} of camera {name} would stay on "
+                            f"{format_duration(held)} from {_when(occurrence.start + lead, zone)}, "
+                            f"over the site's limit of {format_duration(limit)} "
+                            "(site.defaults.relay_limits)",
+                        )
+                    )
+                    reported = True
+                    break
+    problems.extend(_relay_conflicts(bundle, busy))
+    return problems
+
+
+def _switched(site: Site, routine: Routine, camera: str) -> set[int]:
+    """The outputs a routine switches on a camera."""
+    cam = site.cameras[camera]
+    if isinstance(routine, RelayJob):
+        number = cam.aux_number(routine.aux)
+        return {number} if number is not None else set()
+    out: set[int] = set()
+    for step in routine.steps:
+        if isinstance(step, WashStep | WiperStep | LightsStep | AuxStep):
+            number = cam.aux_number(step.output)
+            if number is not None:
+                out.add(number)
+    return out
+
+
+def _relay_conflicts(bundle: Bundle, busy: dict[str, list[_Busy]]) -> list[Problem]:
+    site = bundle.site
+    zone = site.zone
+    reported: set[tuple[str, str]] = set()
+    problems: list[Problem] = []
+    for camera, intervals in busy.items():
+        holds = [b for b in intervals if isinstance(b.routine, RelayJob)]
+        for hold in holds:
+            held = _switched(site, hold.routine, camera)
+            for other in intervals:
+                if other is hold or other.start >= hold.end or other.end <= hold.start:
+                    continue
+                if other.routine.name == hold.routine.name:
+                    continue
+                shared = held & _switched(site, other.routine, camera)
+                key = tuple(sorted((hold.routine.name, other.routine.name)))
+                if not shared or (key[0], key[1]) in reported:
+                    continue
+                reported.add((key[0], key[1]))
+                number = min(shared)
+                at = max(hold.start, other.start)
+                word = "relay" if isinstance(other.routine, RelayJob) else _class(other.routine)
+                problems.append(
+                    Problem(
+                        (section_of(other.routine), other.routine.name, "schedule"),
+                        f"{word} {other.routine.name} switches "
+                        f"{_aux_words(site.cameras[camera], number)} of camera {camera} while "
+                        f"relay {hold.routine.name} holds it on, first at {_when(at, zone)}",
+                    )
+                )
+    return problems
+
+
+def _bus_load(bundle: Bundle, start: datetime, end: datetime) -> list[Problem]:
+    site = bundle.site
+    problems: list[Problem] = []
+    # A bound from frame times first (no plans built); only a bus that may be over
+    # is counted exactly, to name its worst second.
+    if not any(load.over for load in load_bounds(bundle, start, end)):
+        return problems
+    for load in bus_loads(bundle, plans(bundle, start, end), start, end):
+        if not load.over or load.peak_at is None:
+            continue
+        bus = site.buses[load.bus]
+        problems.append(
+            Problem(
+                ("site", "buses", load.bus),
+                f"bus {load.bus} must carry {load.peak_frames} frames in the second from "
+                f"{_when(load.peak_at, site.zone)} ({', '.join(load.peak_sources[:3])}), "
+                f"more than the {load.window_capacity} its line carries at {bus.baud} "
+                f"{bus.format}; stagger the cameras or lengthen the dwells",
+            )
+        )
+    return problems

@@ -1,0 +1,742 @@
+"""PURE: one occurrence of a tour or job -> a FrameSchedule of timed, typed commands.
+
+The compiler owns the safety shape of every plan: each movement (manual move, native
+patrol, autopan) is followed by a Stop when its step ends, each relay ON by its OFF,
+and when a window closes the step in progress is cut short (its Stop / OFF moved to
+the close) and the camera goes to its end position. Offsets are whole milliseconds
+from the occurrence start, so the same inputs give the same plan to the millisecond.
+
+Randomness (random order, dwell jitter) comes from a seed: the routine's ``seed`` if
+it has one, else one derived from its name and the occurrence start, so a restart
+recompiles exactly the plan that was running. Each camera draws from its own stream.
+
+Times inside one camera's plan::
+
+    lead (i x stagger) | step | step | ... | step (cut at the window end) | end position
+    0 ................................................................ duration
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+from bisect import bisect_left
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime, timedelta
+from functools import cached_property
+from itertools import accumulate, compress, repeat
+from operator import itemgetter
+from typing import Literal, NamedTuple
+
+from scheduler.bus.lanes import Lane
+from scheduler.errors import TourError
+from scheduler.protocol import (
+    Autopan,
+    AuxOff,
+    AuxOn,
+    Command,
+    GotoPreset,
+    Move,
+    RunPatrol,
+    Stop,
+    ZoomLensSpeed,
+)
+from scheduler.protocol.commands import DEFAULT_SPEED
+from scheduler.tour.calendar import Occurrence
+from scheduler.tour.fields import DIRECTIONS, ms
+from scheduler.tour.model import (
+    AutopanStep,
+    AuxStep,
+    Camera,
+    GotoStep,
+    LightsStep,
+    MoveStep,
+    PatrolStep,
+    RelayJob,
+    Routine,
+    Site,
+    Step,
+    StepRoutine,
+    WaitStep,
+    WashStep,
+    WiperStep,
+)
+
+__all__ = [
+    "END_STEP",
+    "Event",
+    "FrameSchedule",
+    "FrameTimes",
+    "SpanRow",
+    "StepSpan",
+    "Tag",
+    "TimedCommand",
+    "camera_extents",
+    "compile_occurrence",
+    "derive_seed",
+    "frame_times",
+    "longest_run",
+    "resolve_cameras",
+]
+
+#: ``Tag.step`` of the commands that close a plan (the end position).
+END_STEP = -1
+
+
+class Tag(NamedTuple):
+    """Where a command came from: the routine, the step (index into its steps, or
+    END_STEP), the step's words, and the round of the repeat (0 first)."""
+
+    source: str
+    step: int
+    label: str
+    round: int = 0
+
+
+class TimedCommand(NamedTuple):
+    """One command, ``offset_s`` seconds after the occurrence start, for ``address``
+    (1-96) on the bus of ``camera``."""
+
+    offset_s: float
+    address: int
+    command: Command
+    lane: Lane
+    tag: Tag
+    camera: str
+
+
+class StepSpan(NamedTuple):
+    """When one step runs on one camera, in seconds from the occurrence start."""
+
+    camera: str
+    address: int
+    step: int
+    round: int
+    verb: str
+    label: str
+    start_s: float
+    end_s: float
+
+    def contains(self, offset_s: float) -> bool:
+        return self.start_s <= offset_s < self.end_s
+
+
+#: One command in compact form: (offset ms, camera index, index into the plan's
+#: ``command_table``, step, round).
+Event = tuple[int, int, int, int, int]
+#: One step in compact form: (start ms, end ms, camera index, step, round).
+SpanRow = tuple[int, int, int, int, int]
+
+_SAFETY_TYPES = (Stop, AuxOff)
+
+
+@dataclass(frozen=True)
+class FrameSchedule:
+    """The compiled plan of one occurrence: sorted commands, step spans, duration.
+
+    ``start`` is the occurrence start (aware, UTC); a command is due at
+    ``start + offset_s``. ``commands`` are sorted by offset, ties kept in camera order
+    and then in the order they must reach the wire (a Stop before the next step);
+    ``spans`` are the steps, by start. ``duration_s`` is the window length for a
+    window occurrence, else when the last camera is done.
+
+    The plan is held in compact rows (``events``, ``span_rows``: tuples of ints, the
+    offsets in milliseconds, the rest indexes into ``camera_names`` and
+    ``command_table``); ``commands`` and ``spans`` are built from them on first use.
+    A day of 96 cameras is ~460,000 commands. A row of plain ints costs about an eighth
+    of a NamedTuple to build (0.04 us against 0.36 us, timeit) and, holding no
+    objects, drops out of the garbage collector's scans: with rows holding Command
+    objects the collector took about half of a day's compile (0.94 s with it on,
+    0.44 s off, measured on the bench site).
+    """
+
+    source: str
+    kind: Literal["tour", "job"]
+    priority: int
+    start: datetime
+    duration_s: float
+    seed: int
+    camera_names: tuple[str, ...]
+    addresses: tuple[int, ...]
+    labels: tuple[str, ...]
+    verbs: tuple[str, ...]
+    end_labels: tuple[str, ...]
+    command_table: tuple[Command, ...]
+    events: tuple[Event, ...]
+    span_rows: tuple[SpanRow, ...]
+
+    @property
+    def end(self) -> datetime:
+        return self.start + timedelta(seconds=self.duration_s)
+
+    def due(self, command: TimedCommand) -> datetime:
+        """The wall-clock instant (UTC) a command is due."""
+        return self.start + timedelta(milliseconds=round(command.offset_s * 1000))
+
+    @cached_property
+    def commands(self) -> tuple[TimedCommand, ...]:
+        tags: dict[int, Tag] = {}
+        names, addresses, table = self.camera_names, self.addresses, self.command_table
+        lanes = [Lane.SAFETY if isinstance(c, _SAFETY_TYPES) else Lane.SCHEDULED for c in table]
+        # tuple.__new__ skips the NamedTuple's Python-level __new__ (a third of the cost).
+        new = tuple.__new__
+        out: list[TimedCommand] = []
+        for offset, camera, which, step, rnd in self.events:
+            key = rnd << 16 | step if step != END_STEP else -1 - camera
+            tag = tags.get(key)
+            if tag is None:
+                tag = tags[key] = Tag(self.source, step, self._label(step, camera), rnd)
+            row = (offset / 1000, addresses[camera], table[which], lanes[which], tag, names[camera])
+            out.append(new(TimedCommand, row))
+        return tuple(out)
+
+    @cached_property
+    def spans(self) -> tuple[StepSpan, ...]:
+        names, addresses = self.camera_names, self.addresses
+        return tuple(
+            StepSpan(
+                names[camera],
+                addresses[camera],
+                step,
+                rnd,
+                "end" if step == END_STEP else self.verbs[step],
+                self._label(step, camera),
+                start / 1000,
+                end / 1000,
+            )
+            for start, end, camera, step, rnd in self.span_rows
+        )
+
+    def _label(self, step: int, camera: int) -> str:
+        return self.end_labels[camera] if step == END_STEP else self.labels[step]
+
+    def cameras(self) -> list[str]:
+        """The cameras this plan gives steps to, in the routine's order."""
+        used = {row[2] for row in self.span_rows}
+        return [name for i, name in enumerate(self.camera_names) if i in used]
+
+    def for_camera(self, camera: str) -> FrameSchedule:
+        """The part of the plan for one camera."""
+        index = self.camera_names.index(camera) if camera in self.camera_names else -1
+        return replace(
+            self,
+            events=tuple(e for e in self.events if e[1] == index),
+            span_rows=tuple(s for s in self.span_rows if s[2] == index),
+        )
+
+    def extents(self) -> dict[str, tuple[float, float]]:
+        """``camera -> (start_s, end_s)``: from its first step to its end position."""
+        out: dict[int, tuple[int, int]] = {}
+        for start, end, camera, _, _ in self.span_rows:
+            lo, hi = out.get(camera, (start, end))
+            out[camera] = (min(lo, start), max(hi, end))
+        return {self.camera_names[c]: (lo / 1000, hi / 1000) for c, (lo, hi) in out.items()}
+
+    def step_spans(self, camera: str) -> dict[tuple[int, int], tuple[float, float]]:
+        """``(round, step index) -> (start_s, end_s)`` for one camera."""
+        return {(s.round, s.step): (s.start_s, s.end_s) for s in self.spans if s.camera == camera}
+
+
+def derive_seed(name: str, start: datetime) -> int:
+    """A seed from a routine's name and an occurrence start (stable across processes)."""
+    text = f"{name}\n{start.astimezone(UTC).isoformat()}"
+    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "big")
+
+
+def _camera_rng(seed: int, camera: str) -> random.Random:
+    text = f"{seed}:{camera}"
+    return random.Random(int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest()))
+
+
+def resolve_cameras(site: Site, routine: Routine) -> list[str]:
+    """The cameras a routine drives, in order; TourError for a name the site lacks."""
+    if routine.cameras == "all":
+        return list(site.cameras)
+    missing = [name for name in routine.cameras if name not in site.cameras]
+    if missing:
+        raise TourError(f"{routine.name}: no camera {missing[0]!r} on site {site.name}")
+    return list(routine.cameras)
+
+
+def compile_occurrence(
+    site: Site, routine: Routine, occurrence: Occurrence, *, seed: int | None = None
+) -> FrameSchedule:
+    """The plan of ``routine`` for one occurrence (see the module docstring)."""
+    seed, window, names, stagger = _setup(site, routine, occurrence, seed)
+    events: list[Event] = []
+    spans: list[SpanRow] = []
+    table: dict[Command, int] = {}
+    end_labels: list[str] = []
+    finish = 0
+    for index, name in enumerate(names):
+        lead = index * stagger
+        plan = _CameraPlan(site, routine, name, index, _Rows(events, spans, table))
+        if window is None or lead < window:
+            # Staggered past the close, a camera has no turn this time.
+            if isinstance(routine, RelayJob):
+                plan.relay_hold(routine, lead, window)
+            else:
+                plan.steps(routine, lead, window, _camera_rng(seed, name))
+            finish = max(finish, plan.t)
+        end_labels.append(plan.end_label)
+    # Rows come camera by camera, each camera's closes before its starts; a stable sort
+    # on the offset alone keeps ties in camera order, then a Stop / OFF before the next
+    # step's command.
+    events.sort(key=_first)
+    spans.sort(key=_first)
+    labels: tuple[str, ...]
+    verbs: tuple[str, ...]
+    if isinstance(routine, RelayJob):
+        labels, verbs = (routine.label(),), ("relay",)
+    else:
+        labels = tuple(step.label() for step in routine.steps)
+        verbs = tuple(step.verb for step in routine.steps)
+    return FrameSchedule(
+        source=routine.name,
+        kind=routine.kind,
+        priority=routine.priority,
+        start=occurrence.start.astimezone(UTC),
+        duration_s=(window if window is not None else finish) / 1000,
+        seed=seed,
+        camera_names=tuple(names),
+        addresses=tuple(site.cameras[n].address for n in names),
+        labels=labels,
+        verbs=verbs,
+        end_labels=tuple(end_labels),
+        command_table=tuple(table),
+        events=tuple(events),
+        span_rows=tuple(spans),
+    )
+
+
+_first = itemgetter(0)
+
+
+def _setup(
+    site: Site, routine: Routine, occurrence: Occurrence, seed: int | None
+) -> tuple[int, int | None, list[str], int]:
+    """The seed, the window (ms, None for a trigger), the cameras and the stagger."""
+    if seed is None:
+        own = None if isinstance(routine, RelayJob) else routine.seed
+        seed = own if own is not None else derive_seed(routine.name, occurrence.start)
+    window = ms(occurrence.end - occurrence.start) if occurrence.end is not None else None
+    if window is not None and window <= 0:
+        raise TourError(f"{routine.name}: occurrence at {occurrence.start} has no length")
+    return seed, window, resolve_cameras(site, routine), ms(routine.stagger)
+
+
+def longest_run(site: Site, routine: Routine) -> timedelta | None:
+    """An upper bound on how long one run lasts, or None if only its window ends it."""
+    count = len(resolve_cameras(site, routine))
+    lead = routine.stagger * max(0, count - 1)
+    if isinstance(routine, RelayJob):
+        return None if routine.for_ is None else lead + routine.for_
+    if isinstance(routine.repeat, timedelta):
+        return lead + routine.repeat
+    if routine.repeat == "forever":
+        return None
+    widest = timedelta(0)
+    for name in resolve_cameras(site, routine):
+        total = timedelta(0)
+        for step in routine.steps:
+            total += _step_bound(site, routine, step, name)
+        widest = max(widest, total)
+    return lead + widest * routine.repeat
+
+
+def _step_bound(site: Site, routine: StepRoutine, step: Step, camera: str) -> timedelta:
+    match step:
+        case GotoStep():
+            transit = step.transit if step.transit is not None else site.transit_of(camera)
+            dwell = step.dwell if step.dwell is not None else routine.dwell
+            return transit + dwell + routine.jitter
+        case PatrolStep() | MoveStep() | AuxStep():
+            return step.for_
+        case AutopanStep():
+            return step.autopan
+        case WashStep() | WiperStep() | LightsStep():
+            return step.duration
+        case WaitStep():
+            return step.wait
+    raise AssertionError(step)  # pragma: no cover
+
+
+def camera_extents(
+    site: Site, routine: Routine, occurrence: Occurrence
+) -> dict[str, tuple[float, float]]:
+    """When each camera is busy with this occurrence, ``camera -> (start_s, end_s)``.
+
+    A routine that repeats until its window closes holds each camera from its
+    stagger lead to the close, so no compile is needed; the rest are compiled.
+    """
+    names = resolve_cameras(site, routine)
+    stagger = ms(routine.stagger) / 1000
+    if occurrence.end is not None:
+        window = (occurrence.end - occurrence.start).total_seconds()
+        holds = isinstance(routine, RelayJob) or routine.repeat == "forever"
+        if holds:
+            return {
+                name: (i * stagger, window) for i, name in enumerate(names) if i * stagger < window
+            }
+    return compile_occurrence(site, routine, occurrence).extents()
+
+
+@dataclass(frozen=True)
+class FrameTimes:
+    """When each command of one occurrence is due, per camera, without the commands.
+
+    ``times[i]`` are the offsets (ms from ``start``) of every command camera ``i``
+    of ``camera_names`` gets, in no particular order; ``stops[i]`` those of them that
+    are Stops. The same plan as :func:`compile_occurrence` (same timeline code, same
+    seed), at a fraction of the cost: a load count needs no more.
+    """
+
+    start: datetime
+    camera_names: tuple[str, ...]
+    times: tuple[list[int], ...]
+    stops: tuple[list[int], ...]
+
+
+def frame_times(
+    site: Site, routine: Routine, occurrence: Occurrence, *, seed: int | None = None
+) -> FrameTimes:
+    """:class:`FrameTimes` of ``routine`` for one occurrence."""
+    seed, window, names, stagger = _setup(site, routine, occurrence, seed)
+    rows = _Rows([], [], {})
+    times: list[list[int]] = []
+    stops: list[list[int]] = []
+    for index, name in enumerate(names):
+        lead = index * stagger
+        plan = _CameraPlan(site, routine, name, index, rows, times_only=True)
+        if window is None or lead < window:
+            if isinstance(routine, RelayJob):
+                plan.relay_hold(routine, lead, window)
+            else:
+                plan.steps(routine, lead, window, _camera_rng(seed, name))
+        assert plan.times is not None and plan.stops is not None
+        times.append(plan.times)
+        stops.append(plan.stops)
+    return FrameTimes(occurrence.start.astimezone(UTC), tuple(names), tuple(times), tuple(stops))
+
+
+# A prepared step, as command-table indexes (-1: none): the first command that starts
+# it and any more, the one that closes it (Stop / aux OFF), its transit and dwell (ms;
+# 0 and its length for steps that are not goto), whether its dwell has jitter, and
+# whether its close is a Stop.
+_Prepared = tuple[int, tuple[int, ...], int, int, int, bool, bool]
+_NEVER = 1 << 62
+# Steps summed at a time; bounds the memory of one pass for very short steps.
+_CHUNK_STEPS = 50_000
+
+
+@dataclass
+class _Rows:
+    """The rows of a plan being built, shared by its cameras."""
+
+    events: list[Event]
+    spans: list[SpanRow]
+    table: dict[Command, int]
+
+    def command(self, command: Command) -> int:
+        return self.table.setdefault(command, len(self.table))
+
+
+class _CameraPlan:
+    """The rows of one camera (ms integers); with ``times_only``, just when each
+    command is due (``times``) and which of them are Stops (``stops``)."""
+
+    def __init__(
+        self,
+        site: Site,
+        routine: Routine,
+        name: str,
+        index: int,
+        rows: _Rows,
+        *,
+        times_only: bool = False,
+    ) -> None:
+        self.site = site
+        self.routine = routine
+        self.name = name
+        self.index = index
+        self.camera: Camera = site.cameras[name]
+        self.rows = rows
+        self.events = rows.events
+        self.spans = rows.spans
+        self.times: list[int] | None = [] if times_only else None
+        self.stops: list[int] | None = [] if times_only else None
+        self.t = 0
+        self.end_label = ""
+
+    # -- relay schedules -------------------------------------------------------------
+
+    def relay_hold(self, job: RelayJob, lead: int, window: int | None) -> None:
+        number = self._aux(job.aux)
+        if window is not None:
+            end = window
+        else:
+            assert job.for_ is not None  # the model requires for: on a trigger schedule
+            end = lead + ms(job.for_)
+        self.t = end
+        if self.times is not None:
+            self.times.extend((lead, end))
+            return
+        self.events.append((lead, self.index, self.rows.command(AuxOn(number)), 0, 0))
+        self.events.append((end, self.index, self.rows.command(AuxOff(number)), 0, 0))
+        self.spans.append((lead, end, self.index, 0, 0))
+
+    # -- step routines ---------------------------------------------------------------
+
+    def steps(
+        self, routine: StepRoutine, lead: int, window: int | None, rng: random.Random
+    ) -> None:
+        limit = window
+        if isinstance(routine.repeat, timedelta):
+            until = lead + ms(routine.repeat)
+            limit = until if limit is None else min(limit, until)
+        rounds = routine.repeat if isinstance(routine.repeat, int) else None
+        if rounds is None and limit is None:
+            raise TourError(f"{routine.name}: repeat forever needs a window to end it")
+        prepared = [self._prepare(routine, step) for step in routine.steps]
+        order, rounds_of, starts, ends = _timeline(
+            routine,
+            prepared,
+            lead=lead,
+            stop_at=_NEVER if limit is None else limit,
+            last_round=_NEVER if rounds is None else rounds,
+            rng=rng,
+        )
+        if self.times is None:
+            self._rows(prepared, order, rounds_of, starts, ends)
+        else:
+            self._times(prepared, order, starts, ends)
+        self.t = ends[-1] if ends else lead
+        self._end(routine)
+
+    def _rows(
+        self,
+        prepared: list[_Prepared],
+        order: list[int],
+        rounds_of: list[int],
+        starts: list[int],
+        ends: list[int],
+    ) -> None:
+        """Append the camera's rows: closes first, then starts, so that at one instant
+        a Stop / OFF ends a step before the next step's command (the sort that merges
+        the cameras is stable)."""
+        camera = repeat(self.index)
+        closes = [prepared[i][2] for i in order]
+        if any(p[2] >= 0 for p in prepared):
+            rows = zip(ends, camera, closes, order, rounds_of, strict=False)
+            self.events.extend(compress(rows, [c >= 0 for c in closes]))
+        firsts = [prepared[i][0] for i in order]
+        rows = zip(starts, camera, firsts, order, rounds_of, strict=False)
+        if all(p[0] >= 0 for p in prepared):
+            self.events.extend(rows)
+        else:
+            self.events.extend(compress(rows, [f >= 0 for f in firsts]))
+        for step, (_, more, *_) in enumerate(prepared):
+            for extra in more:
+                self.events.extend(
+                    (start, self.index, extra, step, rnd)
+                    for start, index, rnd in zip(starts, order, rounds_of, strict=True)
+                    if index == step
+                )
+        self.spans.extend(zip(starts, ends, camera, order, rounds_of, strict=False))
+
+    def _times(
+        self, prepared: list[_Prepared], order: list[int], starts: list[int], ends: list[int]
+    ) -> None:
+        """Only when each command is due, and which are Stops: what a load count needs."""
+        assert self.times is not None and self.stops is not None
+        per_step = [1 + len(p[1]) if p[0] >= 0 else 0 for p in prepared]
+        if all(n == 1 for n in per_step):
+            self.times.extend(starts)  # one command starts each step: the usual case
+        else:
+            for start, index in zip(starts, order, strict=True):
+                self.times.extend([start] * per_step[index])
+        if any(p[2] >= 0 for p in prepared):
+            self.times.extend(compress(ends, [prepared[i][2] >= 0 for i in order]))
+        if any(p[6] for p in prepared):
+            self.stops.extend(compress(ends, [prepared[i][6] for i in order]))
+
+    def _prepare(self, routine: StepRoutine, step: Step) -> _Prepared:
+        starts, close, transit, dwell, jittered = self._step(routine, step)
+        index = self.rows.command
+        numbers = [index(c) for c in starts]
+        return (
+            numbers[0] if numbers else -1,
+            tuple(numbers[1:]),
+            -1 if close is None else index(close),
+            transit,
+            dwell,
+            jittered,
+            isinstance(close, Stop),
+        )
+
+    def _step(
+        self, routine: StepRoutine, step: Step
+    ) -> tuple[tuple[Command, ...], Command | None, int, int, bool]:
+        """What a step does on this camera, worked out once (commands are values)."""
+        match step:
+            case GotoStep():
+                transit = step.transit if step.transit is not None else None
+                transit_ms = ms(transit if transit is not None else self.site.transit_of(self.name))
+                dwell = ms(step.dwell if step.dwell is not None else routine.dwell)
+                starts: tuple[Command, ...] = (GotoPreset(self._preset(step.goto)),)
+                return starts, None, transit_ms, dwell, bool(routine.jitter)
+            case PatrolStep():
+                return (RunPatrol(step.patrol),), Stop(), 0, ms(step.for_), False
+            case AutopanStep():
+                return (Autopan(),), Stop(), 0, ms(step.autopan), False
+            case MoveStep():
+                return self._move(step), Stop(), 0, ms(step.for_), False
+            case WashStep() | WiperStep() | LightsStep() | AuxStep():
+                number = self._aux(step.output)
+                return (AuxOn(number),), AuxOff(number), 0, ms(step.duration), False
+            case WaitStep():
+                return (), None, 0, ms(step.wait), False
+        raise AssertionError(step)  # pragma: no cover - the union is closed
+
+    def _end(self, routine: StepRoutine) -> None:
+        end = routine.end
+        if end == "stay":
+            return
+        if isinstance(end, int):
+            preset, label = end, f"end: goto {end}"
+        else:
+            if self.camera.home is None:
+                if end == "return":
+                    return  # nothing to fall back to; the engine hands the camera back
+                raise TourError(f"{routine.name}: camera {self.name} has no home preset")
+            preset = self.camera.home
+            label = f"end: {end} (goto {preset})"
+        self.end_label = label
+        if self.times is not None:
+            self.times.append(self.t)
+            return
+        goto = self.rows.command(GotoPreset(preset))
+        self.events.append((self.t, self.index, goto, END_STEP, 0))
+        self.spans.append((self.t, self.t, self.index, END_STEP, 0))
+
+    # -- resolution against the camera ------------------------------------------------
+
+    def _preset(self, ref: int | str) -> int:
+        if isinstance(ref, int):
+            return ref
+        preset = self.camera.home if ref == "home" else self.camera.wash_preset
+        if preset is None:
+            field = "home" if ref == "home" else "wash_preset"
+            raise TourError(f"{self.routine.name}: camera {self.name} has no {field}")
+        return preset
+
+    def _aux(self, ref: int | str) -> int:
+        number = self.camera.aux_number(ref)
+        if number is None:
+            raise TourError(f"{self.routine.name}: camera {self.name} has no {ref!r} output")
+        return number
+
+    def _move(self, step: MoveStep) -> tuple[Command, ...]:
+        axes = {type(DIRECTIONS[word]).__name__.lower(): DIRECTIONS[word] for word in step.move}
+        both = step.speed if step.speed is not None else DEFAULT_SPEED
+        move = Move(
+            pan=axes.get("pan"),  # type: ignore[arg-type]
+            tilt=axes.get("tilt"),  # type: ignore[arg-type]
+            zoom=axes.get("zoom"),  # type: ignore[arg-type]
+            focus=axes.get("focus"),  # type: ignore[arg-type]
+            iris=axes.get("iris"),  # type: ignore[arg-type]
+            pan_speed=step.pan_speed if step.pan_speed is not None else both,
+            tilt_speed=step.tilt_speed if step.tilt_speed is not None else both,
+        )
+        if step.zoom_speed is not None:
+            return (ZoomLensSpeed(step.zoom_speed), move)
+        return (move,)
+
+
+def _timeline(
+    routine: StepRoutine,
+    prepared: list[_Prepared],
+    *,
+    lead: int,
+    stop_at: int,
+    last_round: int,
+    rng: random.Random,
+) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Which step runs in which round, and when each starts and ends (ms).
+
+    Rounds are drawn a chunk at a time (enough to fill the window at the shortest
+    round length), then summed and cut at the close by C-level accumulate and bisect
+    rather than a Python loop per step. Within a round the shuffle is drawn first,
+    then each dwell's jitter in step order, so a plan's first hour is the same
+    whatever the window's length.
+    """
+    count = len(prepared)
+    transits = [p[3] for p in prepared]
+    dwells = [p[4] for p in prepared]
+    jittered = [p[5] for p in prepared]
+    fixed = [t + d for t, d in zip(transits, dwells, strict=True)]
+    jitter = ms(routine.jitter)
+    spread = 2 * jitter + 1
+    draw = rng.random
+    shortest = sum(
+        t + (max(0, d - jitter) if j else d)
+        for t, d, j in zip(transits, dwells, jittered, strict=True)
+    )
+    order: list[int] = []
+    rounds_of: list[int] = []
+    starts: list[int] = []
+    ends: list[int] = []
+    t, rnd = lead, 0
+    while rnd < last_round and t < stop_at:
+        wanted = (stop_at - t) // shortest + 1 if shortest and stop_at != _NEVER else 1
+        chunk = max(1, min(wanted, last_round - rnd, _CHUNK_STEPS // count))
+        picked_all: list[int] = []
+        lengths: list[int] = []
+        for r in range(rnd, rnd + chunk):
+            picked = _order(routine, r, count, rng)
+            picked_all.extend(picked)
+            rounds_of.extend([r] * len(picked))
+            if jitter:
+                lengths.extend(
+                    [
+                        transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
+                        if jittered[i]
+                        else fixed[i]
+                        for i in picked
+                    ]
+                )
+            else:
+                lengths.extend([fixed[i] for i in picked])
+        marks = list(accumulate(lengths, initial=t))
+        if marks[-1] == t:
+            raise TourError(f"{routine.name}: a round of steps takes no time")
+        # Steps that start before the close run; the last of them is cut at it.
+        taken = bisect_left(marks, stop_at, 0, len(picked_all))
+        del rounds_of[len(rounds_of) - len(picked_all) + taken :]
+        order.extend(picked_all[:taken])
+        starts.extend(marks[:taken])
+        cut = marks[1 : taken + 1]
+        if cut and cut[-1] > stop_at:
+            cut[-1] = stop_at
+        ends.extend(cut)
+        if taken < len(picked_all):
+            break
+        t = marks[-1]
+        rnd += chunk
+    return order, rounds_of, starts, ends
+
+
+def _order(routine: StepRoutine, rnd: int, count: int, rng: random.Random) -> Sequence[int]:
+    if count < 2:
+        return range(count)
+    if routine.random:
+        return rng.sample(range(count), count)
+    if routine.direction == "backward":
+        return range(count - 1, -1, -1)
+    if routine.direction == "alternate" and rnd % 2:
+        # Turning round: the step just run is not run twice in a row.
+        return range(count - 2, -1, -1)
+    if routine.direction == "alternate" and rnd:
+        return range(1, count)
+    return range(count)

@@ -1,0 +1,372 @@
+"""The value types of tour files: durations, presets, addresses, speeds, aux outputs, names.
+
+Each type is an ``Annotated`` pydantic type whose validator gives one clear message
+naming the range (``must be 1-96, got 97``), so a file's errors read the same whatever
+field they are in. Ranges come from :mod:`scheduler.protocol`, never from here.
+
+Durations are written with units and have millisecond resolution::
+
+    10s   2m   1h30m   1.5s   250ms   1d
+
+A bare number is refused (is ``10`` seconds or minutes?), as in schedules.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from datetime import timedelta
+from typing import Annotated, Any, Literal
+
+from pydantic import BeforeValidator, PlainSerializer, WithJsonSchema
+from pydantic_core import PydanticCustomError
+
+from scheduler.protocol import ADDRESS_MAX, ADDRESS_MIN, Focus, Iris, Pan, Tilt, Zoom
+from scheduler.protocol.commands import (
+    AUX_MAX,
+    AUX_MIN,
+    PAN_SPEED_MAX,
+    PRESET_MAX,
+    PRESET_MIN,
+    SPECIAL_PRESETS,
+    TILT_SPEED_MAX,
+    ZOOM_SPEED_MAX,
+)
+
+__all__ = [
+    "DIRECTIONS",
+    "AddressField",
+    "AuxNumber",
+    "AuxRef",
+    "CameraSet",
+    "Directions",
+    "Duration",
+    "EndPosition",
+    "Name",
+    "PanSpeed",
+    "PatrolNumber",
+    "PositiveDuration",
+    "Preset",
+    "PresetRef",
+    "Priority",
+    "RepeatField",
+    "Speed",
+    "TiltSpeed",
+    "ZoomSpeed",
+    "bbv_error",
+    "format_duration",
+    "ms",
+    "parse_duration",
+    "suggest",
+]
+
+MAX_DURATION = timedelta(days=7)
+PRIORITY_MAX = 99
+
+_DURATION_HELP = "write a duration with units, such as 500ms, 10s, 2m or 1h30m"
+_DURATION_RE = re.compile(
+    r"(?:(\d+)d)?(?:(\d+)h)?(?:(\d+)m(?!s))?(?:(\d+(?:\.\d{1,3})?)s)?(?:(\d+)ms)?"
+)
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+def bbv_error(message: str) -> PydanticCustomError:
+    """A pydantic error whose message is exactly ``message`` (no 'Value error,' prefix)."""
+    # Through the context, so braces in the text are not read as template fields.
+    return PydanticCustomError("bbv", "{message}", {"message": message})
+
+
+def suggest(word: str, choices: list[str] | tuple[str, ...]) -> str:
+    """``"; did you mean 'x'?"`` for the nearest of ``choices``, or an empty string."""
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def ms(value: timedelta) -> int:
+    """Whole milliseconds of ``value`` (durations are stored at that resolution)."""
+    return (value.days * 86_400 + value.seconds) * 1000 + value.microseconds // 1000
+
+
+# --- durations --------------------------------------------------------------------
+
+
+def parse_duration(
+    value: object, what: str = "duration", *, most: timedelta | None = MAX_DURATION
+) -> timedelta:
+    """``"1h30m"``, ``"2.5s"``, ``"250ms"`` -> timedelta; units d, h, m, s, ms in that order.
+
+    Values in files are at most ``most`` (7 days: no step or limit is longer).
+    """
+    if isinstance(value, timedelta):
+        if value < timedelta(0):
+            raise bbv_error(f"{what} must not be negative")
+        return timedelta(milliseconds=ms(value))
+    if not isinstance(value, str):
+        shown = f"{value}s" if _is_int(value) or isinstance(value, float) else "10s"
+        raise bbv_error(f"{what} {value!r} has no unit; write {shown}, or {_DURATION_HELP}")
+    text = value.strip().lower().replace(" ", "")
+    match = _DURATION_RE.fullmatch(text)
+    if not text or match is None or not any(match.groups()):
+        raise bbv_error(f"{what} {value!r} is not a duration; {_DURATION_HELP}")
+    days, hours, minutes, seconds, millis = match.groups()
+    total = timedelta(
+        days=int(days or 0),
+        hours=int(hours or 0),
+        minutes=int(minutes or 0),
+        milliseconds=round(float(seconds or 0) * 1000) + int(millis or 0),
+    )
+    if most is not None and total > most:
+        raise bbv_error(f"{what} {value!r} is longer than {format_duration(most)}")
+    return total
+
+
+def format_duration(value: timedelta) -> str:
+    """The shortest text :func:`parse_duration` reads back as ``value`` (``"1h30m"``)."""
+    total = ms(value)
+    if total == 0:
+        return "0s"
+    if total < 1000:
+        return f"{total}ms"
+    parts: list[str] = []
+    for unit, size in (("d", 86_400_000), ("h", 3_600_000), ("m", 60_000)):
+        count, total = divmod(total, size)
+        if count:
+            parts.append(f"{count}{unit}")
+    if total:
+        seconds = f"{total / 1000:.3f}".rstrip("0").rstrip(".")
+        parts.append(f"{seconds}s")
+    return "".join(parts)
+
+
+def _positive_duration(value: object) -> timedelta:
+    parsed = parse_duration(value)
+    if not parsed:
+        raise bbv_error("must be longer than 0s")
+    return parsed
+
+
+_DURATION_SCHEMA = WithJsonSchema({"type": "string", "examples": ["10s", "2m", "1h30m"]})
+Duration = Annotated[
+    timedelta,
+    BeforeValidator(parse_duration),
+    PlainSerializer(format_duration, return_type=str),
+    _DURATION_SCHEMA,
+]
+PositiveDuration = Annotated[
+    timedelta,
+    BeforeValidator(_positive_duration),
+    PlainSerializer(format_duration, return_type=str),
+    _DURATION_SCHEMA,
+]
+
+
+# --- integers with ranges -----------------------------------------------------------
+
+
+def _number(value: object, what: str) -> int:
+    """An int, or a decimal / 0x-hex string of one (speeds are often written in hex)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str):
+        try:
+            return int(value.strip(), 0)
+        except ValueError:
+            pass
+    raise bbv_error(f"{what} must be a whole number, got {value!r}")
+
+
+def _ranged(what: str, lo: int, hi: int, *, hex_: bool = False) -> Any:
+    def check(value: object) -> int:
+        number = _number(value, what) if hex_ else value
+        if not _is_int(number):
+            raise bbv_error(f"{what} must be a whole number {lo}-{hi}, got {value!r}")
+        assert isinstance(number, int)
+        if not lo <= number <= hi:
+            if hex_:
+                raise bbv_error(
+                    f"{what} must be 0x{lo:02X}-0x{hi:02X} ({lo}-{hi}), "
+                    f"got 0x{number:02X} ({number})"
+                )
+            raise bbv_error(f"{what} must be {lo}-{hi}, got {number}")
+        return number
+
+    return BeforeValidator(check)
+
+
+def _preset(value: object) -> int:
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise bbv_error(f"preset must be a number {PRESET_MIN}-{PRESET_MAX}, got {value!r}")
+    if value in SPECIAL_PRESETS:
+        raise bbv_error(f"preset {value} is special: use {SPECIAL_PRESETS[value]}")
+    if not PRESET_MIN <= value <= PRESET_MAX:
+        raise bbv_error(f"preset must be {PRESET_MIN}-{PRESET_MAX}, got {value}")
+    return value
+
+
+AddressField = Annotated[int, _ranged("address", ADDRESS_MIN, ADDRESS_MAX)]
+Preset = Annotated[int, BeforeValidator(_preset)]
+PanSpeed = Annotated[int, _ranged("pan speed", 0, PAN_SPEED_MAX, hex_=True)]
+TiltSpeed = Annotated[int, _ranged("tilt speed", 0, TILT_SPEED_MAX, hex_=True)]
+# One number for both axes must suit the narrower one (tilt tops out at 0x3F).
+Speed = Annotated[int, _ranged("speed (pan and tilt)", 0, TILT_SPEED_MAX, hex_=True)]
+ZoomSpeed = Annotated[int, _ranged("zoom lens speed", 0, ZOOM_SPEED_MAX)]
+AuxNumber = Annotated[int, _ranged("aux", AUX_MIN, AUX_MAX)]
+Priority = Annotated[int, _ranged("priority", 0, PRIORITY_MAX)]
+PatrolNumber = Annotated[int, _ranged("patrol", 1, 2)]
+
+
+# --- names and references -----------------------------------------------------------
+
+
+def _name(value: object) -> str:
+    if not isinstance(value, str) or not _NAME_RE.fullmatch(value):
+        raise bbv_error(
+            f"name {value!r} must be 1-64 letters, digits, '-', '_' or '.', "
+            "starting with a letter or digit"
+        )
+    return value
+
+
+Name = Annotated[str, BeforeValidator(_name)]
+
+PRESET_NAMES = ("home", "wash")
+
+
+def _preset_ref(value: object) -> int | str:
+    if isinstance(value, str):
+        word = value.strip().lower()
+        if word in PRESET_NAMES:
+            return word
+        raise bbv_error(
+            f"{value!r} is not a preset; use 1-32, home or wash{suggest(word, PRESET_NAMES)}"
+        )
+    return _preset(value)
+
+
+PresetRef = Annotated[int | str, BeforeValidator(_preset_ref)]
+
+END_WORDS = ("home", "stay", "return")
+
+
+def _end_position(value: object) -> int | str:
+    if isinstance(value, str):
+        word = value.strip().lower()
+        if word in END_WORDS:
+            return word
+        raise bbv_error(
+            f"end {value!r} must be home, stay, return or a preset 1-32{suggest(word, END_WORDS)}"
+        )
+    return _preset(value)
+
+
+EndPosition = Annotated[int | str, BeforeValidator(_end_position)]
+
+
+def _aux_ref(value: object) -> int | str:
+    if isinstance(value, str):
+        return _name(value.strip().lower())
+    if not _is_int(value) or not AUX_MIN <= value <= AUX_MAX:  # type: ignore[operator]
+        raise bbv_error(f"aux must be {AUX_MIN}-{AUX_MAX} or an output name, got {value!r}")
+    return value  # type: ignore[return-value]
+
+
+AuxRef = Annotated[int | str, BeforeValidator(_aux_ref)]
+
+
+def _camera_set(value: object) -> Any:
+    if value == "all":
+        return "all"
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list | tuple) or not items:
+        raise bbv_error(f"cameras must be a camera name, a list of names or all, got {value!r}")
+    names = tuple(_name(item) for item in items)
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise bbv_error(f"camera {name!r} is listed twice")
+        seen.add(name)
+    return names
+
+
+CameraSet = Annotated[Literal["all"] | tuple[str, ...], BeforeValidator(_camera_set)]
+
+
+# --- repeat -------------------------------------------------------------------------
+
+
+def _repeat(value: object) -> int | str | timedelta:
+    if isinstance(value, str) and value.strip().lower() in ("forever", "once"):
+        return "forever" if value.strip().lower() == "forever" else 1
+    if _is_int(value):
+        if value < 1:  # type: ignore[operator]
+            raise bbv_error(f"repeat must be at least 1 round, got {value}")
+        return value  # type: ignore[return-value]
+    if isinstance(value, str | timedelta):
+        try:
+            return _positive_duration(value)
+        except PydanticCustomError:
+            pass
+    raise bbv_error(
+        f"repeat {value!r} must be forever, once, a number of rounds (3) or a duration (2h)"
+    )
+
+
+def _repeat_out(value: int | str | timedelta) -> int | str:
+    return format_duration(value) if isinstance(value, timedelta) else value
+
+
+RepeatField = Annotated[
+    Literal["forever"] | int | timedelta,
+    BeforeValidator(_repeat),
+    PlainSerializer(_repeat_out),
+]
+
+
+# --- movement directions ------------------------------------------------------------
+
+DIRECTIONS: dict[str, Pan | Tilt | Zoom | Focus | Iris] = {
+    "left": Pan.LEFT,
+    "right": Pan.RIGHT,
+    "up": Tilt.UP,
+    "down": Tilt.DOWN,
+    "in": Zoom.IN,
+    "out": Zoom.OUT,
+    "near": Focus.NEAR,
+    "far": Focus.FAR,
+    "open": Iris.OPEN,
+    "close": Iris.CLOSE,
+}
+_AXIS_ORDER = (Pan, Tilt, Zoom, Focus, Iris)
+
+
+def _directions(value: object) -> tuple[str, ...]:
+    words: list[object]
+    if isinstance(value, str):
+        words = list(value.replace(",", " ").split())
+    elif isinstance(value, list | tuple):
+        words = list(value)
+    else:
+        words = []
+    if not words:
+        raise bbv_error(f"move needs a direction: {' '.join(DIRECTIONS)}")
+    by_axis: dict[type, str] = {}
+    for word in words:
+        if not isinstance(word, str) or word.lower() not in DIRECTIONS:
+            tip = suggest(str(word).lower(), list(DIRECTIONS))
+            raise bbv_error(f"unknown direction {word!r}{tip or '; use ' + ' '.join(DIRECTIONS)}")
+        axis = type(DIRECTIONS[word.lower()])
+        if axis in by_axis and by_axis[axis] != word.lower():
+            raise bbv_error(f"{by_axis[axis]} and {word.lower()} cannot be combined")
+        by_axis[axis] = word.lower()
+    return tuple(by_axis[axis] for axis in _AXIS_ORDER if axis in by_axis)
+
+
+Directions = Annotated[
+    tuple[str, ...],
+    BeforeValidator(_directions),
+    PlainSerializer(" ".join, return_type=str),
+]

@@ -1,0 +1,388 @@
+"""Tour files (YAML) and stored documents -> a validated :class:`Bundle`, or every error.
+
+A file says what it holds by its top-level keys, any of::
+
+    site:    the one site (exactly one across all files)
+    tours:   name -> tour
+    jobs:    name -> maintenance job
+    relays:  name -> relay schedule (stored as a job of type relay)
+
+Paths may be files or directories (every ``*.yaml`` / ``*.yml`` below, in name
+order). Everything is checked before anything is returned: YAML syntax, the schema of
+each definition, references between them (:mod:`scheduler.tour.checks`), and, given
+``now``, the calendar checks over the next ``horizon`` (overlaps, relay on-times, bus
+load). All problems of all files come back at once in one
+:class:`scheduler.errors.ValidationError`, one line each::
+
+    tours/night.yaml:14:16: tours.night.steps[2].dwell: dwell '10' has no unit; write 10s, ...
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+from pydantic import ValidationError as PydanticValidationError
+
+from scheduler.errors import ValidationError
+from scheduler.tour import checks
+from scheduler.tour.documents import definitions, to_yaml
+from scheduler.tour.fields import suggest
+from scheduler.tour.model import (
+    JOB_ADAPTER,
+    Bundle,
+    Definition,
+    DefinitionKind,
+    MaintenanceJob,
+    Mark,
+    Origin,
+    RelayJob,
+    Site,
+    Tour,
+)
+from scheduler.tour.problems import Problem, format_problems, from_pydantic
+from scheduler.tour.yamlsource import Parsed, YamlSyntaxError, parse_yaml
+
+__all__ = [
+    "DEFAULT_HORIZON",
+    "SECTIONS",
+    "Bundle",
+    "Definition",
+    "bundle_from_documents",
+    "definitions",
+    "load_paths",
+    "load_texts",
+    "to_yaml",
+]
+
+SECTIONS = ("site", "tours", "jobs", "relays")
+DEFAULT_HORIZON = checks.DEFAULT_HORIZON
+_ROUTINE_MODELS: dict[str, type[BaseModel]] = {
+    "tours": Tour,
+    "jobs": MaintenanceJob,
+    "relays": RelayJob,
+}
+_SECTION_WORDS = {"tours": "tour", "jobs": "job", "relays": "relay"}
+
+
+@dataclass
+class _Entry:
+    section: str
+    name: str
+    body: Any
+    file: str
+    key_mark: Mark | None
+
+
+@dataclass
+class _Collected:
+    entries: list[_Entry]
+    origins: dict[tuple[str, str], Origin]
+    file_problems: list[tuple[str, Mark | None, str]]
+    problems: list[Problem]
+
+
+def load_paths(
+    paths: Sequence[str | Path],
+    *,
+    now: datetime | None = None,
+    horizon: timedelta = DEFAULT_HORIZON,
+) -> Bundle:
+    """Load and validate files and directories; ValidationError lists every problem.
+
+    Without ``now`` only the checks that need no calendar run (schema, references,
+    relay step limits); with it, the overlap, relay on-time and bus load checks over
+    ``[now, now + horizon)`` run too.
+    """
+    texts: dict[str, str] = {}
+    unreadable: list[tuple[str, Mark | None, str]] = []
+    for shown, path in _files(paths, unreadable):
+        try:
+            texts[shown] = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            unreadable.append((shown, None, f"cannot read: {_reason(err)}"))
+    return _load(texts, unreadable, now=now, horizon=horizon, where=_joined(paths))
+
+
+def load_texts(
+    files: Mapping[str, str],
+    *,
+    now: datetime | None = None,
+    horizon: timedelta = DEFAULT_HORIZON,
+) -> Bundle:
+    """Like :func:`load_paths` for texts in memory (``{shown file name: YAML text}``)."""
+    return _load(dict(files), [], now=now, horizon=horizon, where=", ".join(files) or "(none)")
+
+
+def bundle_from_documents(
+    documents: Iterable[tuple[DefinitionKind, Mapping[str, Any]] | Definition],
+    *,
+    now: datetime | None = None,
+    horizon: timedelta = DEFAULT_HORIZON,
+) -> Bundle:
+    """A bundle from stored documents (``Definition.document``), validated again.
+
+    The same checks run as for files; messages name the definition and field
+    (``tours.night.steps[2].dwell: ...``) since there is no file to point at.
+    """
+    problems: list[Problem] = []
+    sites: list[Site] = []
+    tours: dict[str, Tour] = {}
+    jobs: dict[str, MaintenanceJob | RelayJob] = {}
+    taken: dict[str, str] = {}
+    for item in documents:
+        kind, doc = (item.kind, item.document) if isinstance(item, Definition) else item
+        doc = dict(doc)
+        name = str(doc.get("name", "?"))
+        if kind == "site":
+            prefix: tuple[str | int, ...] = ("site",)
+            try:
+                sites.append(Site.model_validate(doc))
+            except PydanticValidationError as err:
+                problems.extend(from_pydantic(err, doc, prefix, Site))
+            continue
+        if kind not in ("tour", "job"):
+            problems.append(Problem((name,), f"unknown kind {kind!r}; use site, tour or job"))
+            continue
+        section = (
+            "tours" if kind == "tour" else ("relays" if doc.get("type") == "relay" else "jobs")
+        )
+        if name in taken:
+            problems.append(Problem((section, name), f"name {name!r} is used twice"))
+            continue
+        taken[name] = section
+        try:
+            if kind == "tour":
+                tours[name] = Tour.model_validate(doc)
+            else:
+                jobs[name] = JOB_ADAPTER.validate_python(doc)
+        except PydanticValidationError as err:
+            model = _ROUTINE_MODELS[section]
+            problems.extend(from_pydantic(err, doc, (section, name), model))
+    if len(sites) != 1:
+        problems.append(Problem(("site",), f"expected one site document, got {len(sites)}"))
+        raise ValidationError(format_problems(problems, {}))
+    bundle = Bundle(site=sites[0], tours=tours, jobs=jobs)
+    # As for files: references always, the calendar only for otherwise clean documents.
+    problems.extend(checks.check_bundle(bundle, now=None if problems else now, horizon=horizon))
+    if problems:
+        raise ValidationError(format_problems(problems, {}))
+    return bundle
+
+
+# --- files ------------------------------------------------------------------------
+
+
+def _joined(paths: Sequence[str | Path]) -> str:
+    return " ".join(str(p) for p in paths) or "(no paths)"
+
+
+def _reason(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror.lower()
+    return str(err)
+
+
+def _files(
+    paths: Sequence[str | Path], problems: list[tuple[str, Mark | None, str]]
+) -> list[tuple[str, Path]]:
+    """``(name as shown, path)`` for each YAML file, each file once."""
+    out: list[tuple[str, Path]] = []
+    seen: set[Path] = set()
+    if not paths:
+        problems.append(("(no paths)", None, "give one or more files or directories"))
+    for given in paths:
+        path = Path(given)
+        if path.is_dir():
+            found = sorted(
+                p for p in path.rglob("*") if p.suffix in (".yaml", ".yml") and p.is_file()
+            )
+            if not found:
+                problems.append((str(given), None, "no .yaml or .yml files in this directory"))
+            for file in found:
+                shown = str(Path(given) / file.relative_to(path))
+                key = file.resolve()
+                if key not in seen:
+                    seen.add(key)
+                    out.append((shown, file))
+        elif path.exists():
+            key = path.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append((str(given), path))
+        else:
+            problems.append((str(given), None, "no such file or directory"))
+    return out
+
+
+def _load(
+    texts: dict[str, str],
+    file_problems: list[tuple[str, Mark | None, str]],
+    *,
+    now: datetime | None,
+    horizon: timedelta,
+    where: str,
+) -> Bundle:
+    collected = _Collected([], {}, list(file_problems), [])
+    for file, text in texts.items():
+        _collect_file(file, text, collected)
+    site_entries = [e for e in collected.entries if e.section == "site"]
+    if not site_entries and not collected.file_problems:
+        collected.file_problems.append(
+            (where, None, "no site found; one file needs a top-level site: (see tours/site.yaml)")
+        )
+    site = _validate_site(site_entries[0], collected) if site_entries else None
+    tours: dict[str, Tour] = {}
+    jobs: dict[str, MaintenanceJob | RelayJob] = {}
+    for entry in collected.entries:
+        if entry.section == "site":
+            continue
+        routine = _validate_routine(entry, collected, site)
+        if isinstance(routine, Tour):
+            tours[entry.name] = routine
+        elif isinstance(routine, MaintenanceJob | RelayJob):
+            jobs[entry.name] = routine
+    bundle = None
+    if site is not None:
+        bundle = Bundle(site=site, tours=tours, jobs=jobs, origins=dict(collected.origins))
+        clean = not collected.problems and not collected.file_problems
+        collected.problems.extend(
+            checks.check_bundle(bundle, now=now if clean else None, horizon=horizon)
+        )
+    if collected.problems or collected.file_problems or bundle is None:
+        lines = format_problems(
+            collected.problems, collected.origins, file_problems=collected.file_problems
+        )
+        raise ValidationError(lines or [f"{where}: invalid"])
+    return bundle
+
+
+def _collect_file(file: str, text: str, out: _Collected) -> None:
+    try:
+        parsed = parse_yaml(text)
+    except YamlSyntaxError as err:
+        out.file_problems.append((file, err.mark, f"not valid YAML: {err.message}"))
+        return
+    data = parsed.data
+    root = parsed.values.get(()) or Mark(1, 1)
+    if data is None:
+        out.file_problems.append(
+            (file, None, "empty file; expected top-level site:, tours:, jobs: or relays:")
+        )
+        return
+    if not isinstance(data, dict):
+        out.file_problems.append(
+            (file, root, "expected a mapping with site:, tours:, jobs: or relays: at the top")
+        )
+        return
+    for key, value in data.items():
+        key_mark = parsed.keys.get((key,))
+        if key not in SECTIONS:
+            out.file_problems.append(
+                (file, key_mark, f"unknown top-level key {key!r}{_tip(key, SECTIONS)}")
+            )
+            continue
+        if key == "site":
+            _collect_site(file, value, parsed, key_mark, out)
+            continue
+        if not isinstance(value, dict):
+            word = _SECTION_WORDS[key]
+            shape = "a list" if isinstance(value, list) else repr(value)
+            out.file_problems.append(
+                (
+                    file,
+                    parsed.values.get((key,), key_mark),
+                    f"{key}: must map each {word} name to its definition "
+                    f"(night-perimeter: {{...}}), not {shape}",
+                )
+            )
+            continue
+        for name, body in value.items():
+            _collect_routine(file, key, name, body=body, parsed=parsed, out=out)
+
+
+def _tip(word: str, choices: Sequence[str]) -> str:
+    hint = suggest(word, list(choices))
+    return hint or f"; expected {', '.join(choices)}"
+
+
+def _origin(file: str, parsed: Parsed) -> Origin:
+    return Origin(file=file, values=parsed.values, keys=parsed.keys)
+
+
+def _collect_site(
+    file: str, body: Any, parsed: Parsed, key_mark: Mark | None, out: _Collected
+) -> None:
+    first = next((e for e in out.entries if e.section == "site"), None)
+    if first is not None:
+        where = f"{first.file}:{first.key_mark.line}" if first.key_mark else first.file
+        out.file_problems.append(
+            (file, key_mark, f"a second site: (the first is at {where}); give one site only")
+        )
+        return
+    out.entries.append(_Entry("site", "", body, file, key_mark))
+    out.origins[("site", "")] = _origin(file, parsed)
+
+
+def _collect_routine(
+    file: str, section: str, name: str, *, body: Any, parsed: Parsed, out: _Collected
+) -> None:
+    key_mark = parsed.keys.get((section, name))
+    clash = next((e for e in out.entries if e.section != "site" and e.name == name), None)
+    if clash is not None:
+        where = f"{clash.file}:{clash.key_mark.line}" if clash.key_mark else clash.file
+        word = _SECTION_WORDS[clash.section]
+        out.file_problems.append(
+            (file, key_mark, f"name {name!r} is taken by {word} {name} at {where}")
+        )
+        return
+    out.entries.append(_Entry(section, name, body, file, key_mark))
+    out.origins[(section, name)] = _origin(file, parsed)
+
+
+def _validate_site(entry: _Entry, out: _Collected) -> Site | None:
+    if not isinstance(entry.body, dict):
+        out.problems.append(Problem(("site",), "site: must be a mapping (name:, timezone:, ...)"))
+        return None
+    try:
+        return Site.model_validate(entry.body)
+    except PydanticValidationError as err:
+        out.problems.extend(from_pydantic(err, entry.body, ("site",), Site))
+        return None
+
+
+def _validate_routine(entry: _Entry, out: _Collected, site: Site | None) -> BaseModel | None:
+    prefix = (entry.section, entry.name)
+    word = _SECTION_WORDS[entry.section]
+    if not isinstance(entry.body, dict):
+        out.problems.append(
+            Problem(prefix, f"a {word} must be a mapping (cameras:, schedule:, ...)")
+        )
+        return None
+    if "name" in entry.body:
+        out.problems.append(
+            Problem(
+                (*prefix, "name"),
+                f"the name is the key above ({entry.name!r}); drop name:",
+                at_key=True,
+            )
+        )
+        return None
+    body = {**entry.body, "name": entry.name}
+    model = _ROUTINE_MODELS[entry.section]
+    try:
+        return model.model_validate(body)
+    except PydanticValidationError as err:
+        for found in from_pydantic(err, body, prefix, model):
+            if found.path == (*prefix, "name"):
+                found = Problem(prefix, found.message, at_key=True)  # noqa: PLW2901
+            out.problems.append(found)
+        if site is not None:
+            # The rest of this definition is unusable, but its camera names can still
+            # be checked, so one run shows every mistake.
+            out.problems.extend(checks.check_camera_names(site, prefix, body.get("cameras"))[1])
+        return None

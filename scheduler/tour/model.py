@@ -1,0 +1,738 @@
+"""The site and tour schema: pydantic models with every range from the BBV spec.
+
+What a file may hold, and what each value means::
+
+    site:                                  # exactly one, in any file
+      name: harbour
+      timezone: Europe/London
+      location: {latitude: 51.5, longitude: -0.12}
+      defaults: {resume_after: 2m, transit: 3s, relay_limits: {wash: 10s}}
+      buses:
+        main: {port: sim://main, baud: 9600, format: 8N1, address_gap: 80ms}
+      cameras:
+        gate: {address: 1, home: 1, wash_preset: 9, aux: {lights: 1, wiper: 2, wash: 3}}
+    tours:                                 # window schedules; repeat until the window ends
+      night-perimeter:
+        cameras: [gate, quay]
+        schedule: {window: {from: dusk, to: dawn}}
+        steps:
+          - goto: 3
+            dwell: 10s
+          - patrol: 1
+            for: 2m
+          - move: left
+            speed: 0x20
+            for: 3s
+          - wait: 5s
+    jobs:                                  # maintenance: once per trigger, then back
+      wash: {cameras: all, schedule: {cron: "0 3 * * *"}, stagger: 90s,
+             steps: [{goto: wash}, {wash: 8s}, {wiper: 6s}]}
+    relays:                                # an aux output held on through a window
+      yard-lights: {cameras: [gate], aux: lights, schedule: {window: {from: dusk+10m, to: dawn}}}
+
+Steps are one-key mappings whose key says what they do: ``goto`` (preset 1-32, home or
+wash; ``dwell``, ``transit``), ``patrol`` (1 or 2, ``for``), ``autopan`` (a duration),
+``move`` (directions, ``speed`` or ``pan_speed``/``tilt_speed``, ``zoom_speed`` 0-3,
+``for``), ``wash``/``wiper``/``lights`` (a duration), ``aux`` (1-8 or a name, ``for``)
+and ``wait``. Tours and jobs share the routine options ``repeat`` (forever, N, or a
+duration), ``direction`` (forward, backward, alternate), ``random``, ``jitter`` (dwell
++/-), ``stagger`` (between cameras), ``end`` (home, stay, return or a preset), ``seed``
+and ``priority`` (0-99, higher wins among routines of the same class).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from datetime import timedelta
+from functools import cached_property, lru_cache
+from typing import Annotated, Any, ClassVar, Literal
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError, available_timezones
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from scheduler.bus.pacing import BAUD_MAX, BAUD_MIN, LineFormat, slot_time
+from scheduler.errors import LineFormatError
+from scheduler.protocol import Aux
+from scheduler.tour.fields import (
+    AddressField,
+    AuxNumber,
+    AuxRef,
+    CameraSet,
+    Directions,
+    Duration,
+    EndPosition,
+    Name,
+    PanSpeed,
+    PatrolNumber,
+    PositiveDuration,
+    Preset,
+    PresetRef,
+    Priority,
+    RepeatField,
+    Speed,
+    TiltSpeed,
+    ZoomSpeed,
+    bbv_error,
+    format_duration,
+    suggest,
+)
+from scheduler.tour.schedule import Place, Schedule
+
+__all__ = [
+    "DEFAULT_AUX",
+    "DEFAULT_RELAY_LIMITS",
+    "STEP_VERBS",
+    "AutopanStep",
+    "AuxStep",
+    "Bundle",
+    "Bus",
+    "Camera",
+    "Defaults",
+    "Definition",
+    "DefinitionKind",
+    "GotoStep",
+    "Job",
+    "LightsStep",
+    "Location",
+    "MaintenanceJob",
+    "Mark",
+    "MoveStep",
+    "Origin",
+    "PatrolStep",
+    "RelayJob",
+    "RelayStep",
+    "Routine",
+    "Site",
+    "Step",
+    "StepRoutine",
+    "Tour",
+    "WaitStep",
+    "WashStep",
+    "WiperStep",
+    "section_of",
+]
+
+_MODEL = ConfigDict(
+    frozen=True,
+    extra="forbid",
+    validate_by_name=True,
+    validate_by_alias=True,
+    serialize_by_alias=True,
+)
+
+# The 24June04 revision of the spec: lights 1, wiper 2, wash 3. A site renames or adds
+# outputs per camera where its wiring differs.
+DEFAULT_AUX: dict[str, int] = {a.name.lower(): int(a) for a in Aux}
+# Maximum time an output may be held on. Wash pumps run dry and wear fast, so wash gets
+# a small limit; lights must last a winter night (about 16 h dusk to dawn in London).
+DEFAULT_RELAY_LIMITS: dict[str, timedelta] = {
+    "wash": timedelta(seconds=10),
+    "wiper": timedelta(minutes=1),
+    "lights": timedelta(hours=18),
+    "default": timedelta(hours=1),
+}
+
+
+class _Model(BaseModel):
+    model_config = _MODEL
+
+
+# --- the site -----------------------------------------------------------------------
+
+
+class Location(_Model):
+    """Where the site is, for sun times (degrees; elevation in metres, optional)."""
+
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    elevation: float | None = Field(default=None, ge=0, le=9000)
+
+
+class Bus(_Model):
+    """One RS422 line: the port URL (any pyserial URL, or sim://) and its framing."""
+
+    port: str = Field(min_length=1, examples=["/dev/ttyUSB0", "socket://10.0.0.5:4001"])
+    baud: int = Field(default=9600, ge=BAUD_MIN, le=BAUD_MAX)
+    format: str = Field(default="8N1", examples=["8N1", "8E1", "7E2"])
+    gap: Duration = Field(default=timedelta(0), description="extra time after every frame")
+    address_gap: Duration = Field(
+        default=timedelta(0), description="least time between two frames to one address"
+    )
+
+    @field_validator("format", mode="before")
+    @classmethod
+    def _valid_format(cls, value: object) -> str:
+        if not isinstance(value, str):
+            raise bbv_error(f"format must look like 8N1, got {value!r}")
+        try:
+            return LineFormat.parse(value).label
+        except LineFormatError as err:
+            raise bbv_error(str(err)) from None
+
+    @property
+    def line_format(self) -> LineFormat:
+        return LineFormat.parse(self.format, baud=self.baud)
+
+    @property
+    def slot_s(self) -> float:
+        """Seconds from one frame start to the next on a saturated line (frame + gap)."""
+        return slot_time(self.line_format, self.gap.total_seconds())
+
+    @property
+    def capacity_fps(self) -> float:
+        """Frames per second the line carries back to back: 120 at 9600 8N1."""
+        return 1.0 / self.slot_s
+
+
+def _aux_map(value: object) -> object:
+    """``[wiper, wash]`` -> the spec's numbers for those names; mappings pass through."""
+    if isinstance(value, list | tuple):
+        out: dict[str, int] = {}
+        for item in value:
+            if not isinstance(item, str) or item not in DEFAULT_AUX:
+                raise bbv_error(
+                    "aux list items are lights, wiper or wash (for other outputs write a "
+                    f"mapping such as {{floodlight: 4}}), got {item!r}"
+                    f"{suggest(str(item), list(DEFAULT_AUX))}"
+                )
+            out[item] = DEFAULT_AUX[item]
+        return out
+    return value
+
+
+class Camera(_Model):
+    """One receiver on a bus. ``aux`` names its outputs (default lights 1, wiper 2, wash 3)."""
+
+    address: AddressField
+    bus: Name | None = Field(default=None, description="the site's only bus if left out")
+    home: Preset | None = None
+    wash_preset: Preset | None = None
+    transit: Duration | None = Field(default=None, description="time a preset move takes")
+    aux: Annotated[dict[Name, AuxNumber], Field(validate_default=True)] = Field(
+        default_factory=lambda: dict(DEFAULT_AUX)
+    )
+    description: str = ""
+
+    @field_validator("aux", mode="before")
+    @classmethod
+    def _aux_list(cls, value: object) -> object:
+        return _aux_map(value)
+
+    @field_validator("aux")
+    @classmethod
+    def _aux_unique(cls, value: dict[str, int]) -> dict[str, int]:
+        seen: dict[int, str] = {}
+        for name, number in value.items():
+            if number in seen:
+                raise bbv_error(f"aux {number} is named both {seen[number]!r} and {name!r}")
+            seen[number] = name
+        return value
+
+    def aux_number(self, ref: int | str) -> int | None:
+        """The output number for a name or number, or None if the camera lacks it."""
+        if isinstance(ref, int):
+            return ref
+        return self.aux.get(ref)
+
+    def aux_name(self, number: int) -> str | None:
+        for name, value in self.aux.items():
+            if value == number:
+                return name
+        return None
+
+
+def _limits(value: object) -> object:
+    if isinstance(value, Mapping):
+        return {**{k: format_duration(v) for k, v in DEFAULT_RELAY_LIMITS.items()}, **value}
+    return value
+
+
+class Defaults(_Model):
+    """Site-wide defaults: how long manual control holds a camera, relay on-time limits."""
+
+    resume_after: PositiveDuration = Field(
+        default=timedelta(minutes=2), description="manual control lapses after this idle time"
+    )
+    transit: Duration = Field(
+        default=timedelta(seconds=3), description="time a preset move takes, unless a camera says"
+    )
+    relay_limits: Annotated[dict[Name, PositiveDuration], Field(validate_default=True)] = Field(
+        default_factory=lambda: dict(DEFAULT_RELAY_LIMITS),
+        description="longest time an output may stay on, by output name; 'default' for others",
+    )
+
+    @field_validator("relay_limits", mode="before")
+    @classmethod
+    def _merge_limits(cls, value: object) -> object:
+        return _limits(value)
+
+
+@lru_cache(maxsize=1)
+def _zone_names() -> tuple[str, ...]:
+    return tuple(sorted(available_timezones()))
+
+
+class Site(_Model):
+    """The whole installation: where it is, its lines and its cameras."""
+
+    name: Name
+    timezone: str = Field(examples=["Europe/London"])
+    location: Location
+    buses: dict[Name, Bus] = Field(min_length=1)
+    cameras: dict[Name, Camera] = Field(min_length=1)
+    defaults: Defaults = Field(default_factory=Defaults)
+
+    @field_validator("timezone")
+    @classmethod
+    def _valid_zone(cls, value: str) -> str:
+        try:
+            ZoneInfo(value)
+        except (ZoneInfoNotFoundError, ValueError):
+            tip = suggest(value, _zone_names()) or "; use an IANA name such as Europe/London"
+            raise bbv_error(f"unknown time zone {value!r}{tip}") from None
+        return value
+
+    @model_validator(mode="before")
+    @classmethod
+    def _only_bus(cls, data: Any) -> Any:
+        # With one bus, cameras need not name it; filled in here so every stored
+        # camera says where it is.
+        if not isinstance(data, dict):
+            return data
+        buses, cameras = data.get("buses"), data.get("cameras")
+        if isinstance(buses, dict) and len(buses) == 1 and isinstance(cameras, dict):
+            only = next(iter(buses))
+            cameras = {
+                name: ({**cam, "bus": only} if isinstance(cam, dict) and "bus" not in cam else cam)
+                for name, cam in cameras.items()
+            }
+            data = {**data, "cameras": cameras}
+        return data
+
+    @cached_property
+    def place(self) -> Place:
+        """Time zone and position, as the calendar wants them."""
+        return Place(
+            timezone=self.timezone,
+            latitude=self.location.latitude,
+            longitude=self.location.longitude,
+            elevation=self.location.elevation,
+        )
+
+    @cached_property
+    def zone(self) -> ZoneInfo:
+        return ZoneInfo(self.timezone)
+
+    def transit_of(self, camera: str) -> timedelta:
+        own = self.cameras[camera].transit
+        return self.defaults.transit if own is None else own
+
+    def relay_limit(self, name: str | None) -> timedelta:
+        """The longest on-time for an output called ``name`` (None: an unnamed output)."""
+        limits = self.defaults.relay_limits
+        if name is not None and name in limits:
+            return limits[name]
+        return limits.get("default", DEFAULT_RELAY_LIMITS["default"])
+
+
+# --- steps --------------------------------------------------------------------------
+
+
+class GotoStep(_Model):
+    """Go to a preset and stay there: ``transit`` (the move) then ``dwell``."""
+
+    verb: ClassVar[str] = "goto"
+    goto: PresetRef
+    dwell: Duration | None = Field(default=None, description="the routine's dwell if left out")
+    transit: Duration | None = Field(default=None, description="the camera's transit if left out")
+
+    def label(self) -> str:
+        return f"goto {self.goto}"
+
+
+class PatrolStep(_Model):
+    """Run the receiver's own patrol 1 or 2 for a while, then stop it."""
+
+    verb: ClassVar[str] = "patrol"
+    patrol: PatrolNumber
+    for_: PositiveDuration = Field(alias="for")
+
+    def label(self) -> str:
+        return f"patrol {self.patrol} for {format_duration(self.for_)}"
+
+
+class AutopanStep(_Model):
+    """Autopan for a while, then stop it."""
+
+    verb: ClassVar[str] = "autopan"
+    autopan: PositiveDuration
+
+    def label(self) -> str:
+        return f"autopan for {format_duration(self.autopan)}"
+
+
+class MoveStep(_Model):
+    """A manual move at given speeds for a while; always followed by a stop."""
+
+    verb: ClassVar[str] = "move"
+    move: Directions
+    speed: Speed | None = None
+    pan_speed: PanSpeed | None = None
+    tilt_speed: TiltSpeed | None = None
+    zoom_speed: ZoomSpeed | None = None
+    for_: PositiveDuration = Field(alias="for")
+
+    @model_validator(mode="after")
+    def _one_speed(self) -> MoveStep:
+        if self.speed is not None and (self.pan_speed is not None or self.tilt_speed is not None):
+            raise bbv_error("give speed (both axes) or pan_speed/tilt_speed, not both")
+        return self
+
+    def label(self) -> str:
+        return f"move {' '.join(self.move)} for {format_duration(self.for_)}"
+
+
+class _RelayMixin:
+    """What every relay step answers: which output, and for how long."""
+
+    @property
+    def output(self) -> int | str:
+        raise NotImplementedError
+
+    @property
+    def duration(self) -> timedelta:
+        raise NotImplementedError
+
+    def label(self) -> str:
+        return f"{self.output} on for {format_duration(self.duration)}"
+
+
+class WashStep(_RelayMixin, _Model):
+    verb: ClassVar[str] = "wash"
+    wash: PositiveDuration
+
+    @property
+    def output(self) -> int | str:
+        return "wash"
+
+    @property
+    def duration(self) -> timedelta:
+        return self.wash
+
+
+class WiperStep(_RelayMixin, _Model):
+    verb: ClassVar[str] = "wiper"
+    wiper: PositiveDuration
+
+    @property
+    def output(self) -> int | str:
+        return "wiper"
+
+    @property
+    def duration(self) -> timedelta:
+        return self.wiper
+
+
+class LightsStep(_RelayMixin, _Model):
+    verb: ClassVar[str] = "lights"
+    lights: PositiveDuration
+
+    @property
+    def output(self) -> int | str:
+        return "lights"
+
+    @property
+    def duration(self) -> timedelta:
+        return self.lights
+
+
+class AuxStep(_RelayMixin, _Model):
+    """Any output by number (1-8) or by the name the site gives it."""
+
+    verb: ClassVar[str] = "aux"
+    aux: AuxRef
+    for_: PositiveDuration = Field(alias="for")
+
+    @property
+    def output(self) -> int | str:
+        return self.aux
+
+    @property
+    def duration(self) -> timedelta:
+        return self.for_
+
+    def label(self) -> str:
+        name = f"aux {self.aux}" if isinstance(self.aux, int) else self.aux
+        return f"{name} on for {format_duration(self.for_)}"
+
+
+class WaitStep(_Model):
+    verb: ClassVar[str] = "wait"
+    wait: PositiveDuration
+
+    def label(self) -> str:
+        return f"wait {format_duration(self.wait)}"
+
+
+RelayStep = WashStep | WiperStep | LightsStep | AuxStep
+_STEP_TYPES: tuple[type[_Model], ...] = (
+    GotoStep,
+    PatrolStep,
+    AutopanStep,
+    MoveStep,
+    WashStep,
+    WiperStep,
+    LightsStep,
+    AuxStep,
+    WaitStep,
+)
+STEP_VERBS: tuple[str, ...] = tuple(t.verb for t in _STEP_TYPES)  # type: ignore[attr-defined]
+
+
+def _verbs_in(data: object) -> list[str]:
+    if isinstance(data, BaseModel):
+        return [str(getattr(data, "verb", ""))]
+    if isinstance(data, Mapping):
+        return [key for key in data if key in STEP_VERBS]
+    return []
+
+
+def _step_verb(data: object) -> str | None:
+    verbs = _verbs_in(data)
+    return verbs[0] if len(verbs) == 1 else None
+
+
+def _check_step_shape(data: object) -> object:
+    # Runs before the union picks a model, so a missing or doubled verb gets a message
+    # that says what a step looks like instead of pydantic's tag error.
+    if isinstance(data, BaseModel):
+        return data
+    if not isinstance(data, Mapping):
+        raise bbv_error(f"a step is a mapping such as {{goto: 3, dwell: 10s}}, got {data!r}")
+    verbs = _verbs_in(data)
+    if len(verbs) > 1:
+        raise bbv_error(
+            f"one step per list item, found {' and '.join(verbs)}; start each step with '- '"
+        )
+    if not verbs:
+        keys = [str(k) for k in data]
+        hint = next((suggest(k, STEP_VERBS) for k in keys if suggest(k, STEP_VERBS)), "")
+        raise bbv_error(
+            f"a step needs one of {', '.join(STEP_VERBS)} (got {', '.join(keys) or 'nothing'})"
+            f"{hint}"
+        )
+    return data
+
+
+Step = (
+    GotoStep
+    | PatrolStep
+    | AutopanStep
+    | MoveStep
+    | WashStep
+    | WiperStep
+    | LightsStep
+    | AuxStep
+    | WaitStep
+)
+# The key that is a verb picks the model; a plain union would try all nine and report
+# nine errors for one typo.
+_StepField = Annotated[
+    Annotated[GotoStep, Tag("goto")]
+    | Annotated[PatrolStep, Tag("patrol")]
+    | Annotated[AutopanStep, Tag("autopan")]
+    | Annotated[MoveStep, Tag("move")]
+    | Annotated[WashStep, Tag("wash")]
+    | Annotated[WiperStep, Tag("wiper")]
+    | Annotated[LightsStep, Tag("lights")]
+    | Annotated[AuxStep, Tag("aux")]
+    | Annotated[WaitStep, Tag("wait")],
+    Discriminator(_step_verb),
+    BeforeValidator(_check_step_shape),
+]
+
+
+# --- routines: tours, maintenance jobs, relay schedules ---------------------------------
+
+
+class _RoutineBase(_Model):
+    name: Name
+    description: str = ""
+    cameras: CameraSet
+    schedule: Schedule
+    priority: Priority = 0
+
+
+class StepRoutine(_RoutineBase):
+    """What tours and maintenance jobs share: steps and how to go through them."""
+
+    kind: ClassVar[Literal["tour", "job"]]
+    steps: tuple[_StepField, ...] = Field(min_length=1)
+    # validate_default: the rules on repeat need the schedule, even when repeat is left out.
+    repeat: RepeatField = Field(default="forever", validate_default=True)
+    random: bool = Field(default=False, description="shuffle the steps each round")
+    direction: Literal["forward", "backward", "alternate"] = "forward"
+    dwell: Duration = Field(default=timedelta(seconds=10), description="dwell of goto steps")
+    jitter: Duration = Field(default=timedelta(0), description="dwell varies by up to +/- this")
+    stagger: Duration = Field(default=timedelta(0), description="start of each next camera")
+    end: EndPosition = "home"
+    seed: int | None = Field(default=None, description="from name and start time if left out")
+
+    @field_validator("repeat")
+    @classmethod
+    def _bounded(cls, value: object, info: ValidationInfo) -> object:
+        schedule = info.data.get("schedule")
+        if value == "forever" and isinstance(schedule, Schedule) and schedule.kind == "trigger":
+            raise bbv_error(
+                "repeat forever needs a window schedule to end it; give a number of rounds "
+                "(repeat: 3) or a duration (repeat: 20m)"
+            )
+        return value
+
+    @field_validator("direction")
+    @classmethod
+    def _not_random(cls, value: str, info: ValidationInfo) -> str:
+        if value != "forward" and info.data.get("random"):
+            raise bbv_error(f"random order has no direction; drop direction: {value}")
+        return value
+
+
+class Tour(StepRoutine):
+    """A camera tour: runs through its steps while its window is open."""
+
+    kind: ClassVar[Literal["tour", "job"]] = "tour"
+
+
+class MaintenanceJob(StepRoutine):
+    """A maintenance job (wash cycle, wiper sweep): once per trigger, then back."""
+
+    kind: ClassVar[Literal["tour", "job"]] = "job"
+    type: Literal["maintenance"] = "maintenance"
+    repeat: RepeatField = Field(default=1, validate_default=True)
+    end: EndPosition = "return"
+
+
+class RelayJob(_RoutineBase):
+    """An output held on through each window (or for ``for`` after each trigger)."""
+
+    kind: ClassVar[Literal["tour", "job"]] = "job"
+    type: Literal["relay"] = "relay"
+    aux: AuxRef
+    for_: PositiveDuration | None = Field(default=None, alias="for", validate_default=True)
+    stagger: Duration = Field(default=timedelta(0), description="start of each next camera")
+
+    @field_validator("for_")
+    @classmethod
+    def _for_or_window(cls, value: timedelta | None, info: ValidationInfo) -> timedelta | None:
+        schedule = info.data.get("schedule")
+        if isinstance(schedule, Schedule):
+            if schedule.kind == "window" and value is not None:
+                raise bbv_error("for: is for trigger schedules; a window already says how long")
+            if schedule.kind == "trigger" and value is None:
+                raise bbv_error("a relay on a trigger schedule needs for: (how long it stays on)")
+        return value
+
+    def label(self) -> str:
+        name = f"aux {self.aux}" if isinstance(self.aux, int) else self.aux
+        return f"{name} on"
+
+
+Job = Annotated[MaintenanceJob | RelayJob, Field(discriminator="type")]
+Routine = Tour | MaintenanceJob | RelayJob
+JOB_ADAPTER: TypeAdapter[MaintenanceJob | RelayJob] = TypeAdapter(Job)
+
+
+# --- the validated whole --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Mark:
+    """A place in a file: 1-based line and column."""
+
+    line: int
+    column: int
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Where a definition came from: its file and the marks of every key and value in it."""
+
+    file: str
+    values: Mapping[tuple[str | int, ...], Mark] = field(default_factory=dict)
+    keys: Mapping[tuple[str | int, ...], Mark] = field(default_factory=dict)
+
+
+DefinitionKind = Literal["site", "tour", "job"]
+
+
+@dataclass(frozen=True)
+class Definition:
+    """One stored unit: a site, a tour or a job, as a JSON-able document.
+
+    ``document`` is ``model_dump(mode="json")`` of the model; a store keeps it and
+    :func:`scheduler.tour.loader.bundle_from_documents` validates it again.
+    ``cameras`` are the names the definition drives (every camera for the site) and
+    ``schedule`` is a one-line summary for listings.
+    """
+
+    kind: DefinitionKind
+    name: str
+    document: dict[str, Any]
+    cameras: list[str]
+    schedule: str
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """A validated site with its tours and jobs (relay schedules are jobs).
+
+    ``origins`` maps ``("site", "")``, ``("tours", name)``, ``("jobs", name)`` or
+    ``("relays", name)`` to where each came from, for messages; it is empty for a
+    bundle built from stored documents.
+    """
+
+    site: Site
+    tours: Mapping[str, Tour] = field(default_factory=dict)
+    jobs: Mapping[str, MaintenanceJob | RelayJob] = field(default_factory=dict)
+    origins: Mapping[tuple[str, str], Origin] = field(default_factory=dict)
+
+    def routines(self) -> list[Routine]:
+        """Tours, then jobs, each in the order they were defined."""
+        return [*self.tours.values(), *self.jobs.values()]
+
+    def routine(self, name: str) -> Routine:
+        if name in self.tours:
+            return self.tours[name]
+        return self.jobs[name]
+
+    def cameras_of(self, routine: Routine) -> list[str]:
+        """The camera names a routine drives, in its order (``all``: the site's order)."""
+        if routine.cameras == "all":
+            return list(self.site.cameras)
+        return [name for name in routine.cameras if name in self.site.cameras]
+
+    def definitions(self) -> list[Definition]:
+        """One :class:`Definition` per site, tour and job, as a store keeps them."""
+        from scheduler.tour.documents import definitions
+
+        return definitions(self)
+
+
+def section_of(routine: Routine) -> Literal["tours", "jobs", "relays"]:
+    """The top-level key a routine is written under."""
+    if isinstance(routine, Tour):
+        return "tours"
+    return "relays" if isinstance(routine, RelayJob) else "jobs"

@@ -1,0 +1,347 @@
+"""PURE: a bundle's plans over a stretch of time, and the load they put on each bus.
+
+:func:`plans` compiles every occurrence of every tour and job that runs at some
+instant of ``[start, end)``; :func:`bus_loads` counts the frames each bus must carry
+and finds its busiest second. A Stop counts twice, because the arbiter sends every
+stop twice (receivers drop a frame with a bad checksum silently, and a missed stop
+leaves a head moving).
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from itertools import repeat
+from operator import sub
+
+from scheduler.protocol import Stop
+from scheduler.tour.calendar import Occurrence, occurrences
+from scheduler.tour.compiler import (
+    FrameSchedule,
+    TimedCommand,
+    compile_occurrence,
+    frame_times,
+    longest_run,
+)
+from scheduler.tour.model import Bundle, Routine
+
+__all__ = [
+    "LOAD_WINDOW_S",
+    "STOP_COPIES",
+    "BusLoad",
+    "Row",
+    "arbitrate",
+    "bus_loads",
+    "load_bounds",
+    "plans",
+    "rows",
+    "running",
+]
+
+STOP_COPIES = 2
+LOAD_WINDOW_S = 1.0
+# Events are packed as time_ms << _SHIFT | source index: one flat int sort.
+_SHIFT = 20
+_MASK = (1 << _SHIFT) - 1
+# A trigger job that started before the range may still be running in it: look back
+# by its longest run (or a day, if its window bounds it instead).
+TRIGGER_LOOKBACK = timedelta(days=1)
+
+
+def plans(
+    bundle: Bundle,
+    start: datetime,
+    end: datetime,
+    *,
+    routines: Iterable[Routine] | None = None,
+) -> list[FrameSchedule]:
+    """Every occurrence running at some instant of ``[start, end)``, compiled."""
+    out: list[FrameSchedule] = []
+    for routine, occurrence in running(bundle, start, end, routines=routines):
+        plan = compile_occurrence(bundle.site, routine, occurrence)
+        if plan.end > start or (plan.duration_s == 0 and plan.start >= start):
+            out.append(plan)
+    return out
+
+
+def running(
+    bundle: Bundle,
+    start: datetime,
+    end: datetime,
+    *,
+    routines: Iterable[Routine] | None = None,
+) -> list[tuple[Routine, Occurrence]]:
+    """Every occurrence that may run at some instant of ``[start, end)``: the windows
+    open then, and the triggers back to each job's longest run before ``start``."""
+    site = bundle.site
+    out: list[tuple[Routine, Occurrence]] = []
+    for routine in bundle.routines() if routines is None else routines:
+        schedule = routine.schedule
+        since = start
+        if schedule.kind == "trigger":
+            longest = longest_run(site, routine)
+            since = start - (TRIGGER_LOOKBACK if longest is None else longest)
+        out.extend((routine, o) for o in occurrences(schedule, site.place, since, end))
+    return out
+
+
+def load_bounds(bundle: Bundle, start: datetime, end: datetime) -> list[BusLoad]:
+    """Per bus, the frames due in ``[start, end)`` and an upper bound on its busiest
+    second, from frame times alone (:func:`scheduler.tour.compiler.frame_times`).
+
+    The bound is the two fullest adjacent whole seconds (any one-second window lies
+    within two), so a bus under its capacity here is under it exactly; ``peak_at``
+    is None. For the exact peak, :func:`bus_loads` of compiled plans.
+    """
+    site = bundle.site
+    lo, hi = _epoch_ms(start), _epoch_ms(end)
+    window = round(LOAD_WINDOW_S * 1000)
+    buckets: dict[str, Counter[int]] = {name: Counter() for name in site.buses}
+    frames = dict.fromkeys(site.buses, 0)
+    for routine, occurrence in running(bundle, start, end):
+        times = frame_times(site, routine, occurrence)
+        base = _epoch_ms(times.start)
+        for name, due, stops in zip(times.camera_names, times.times, times.stops, strict=True):
+            bus = site.cameras[name].bus
+            if bus not in buckets:
+                continue
+            seconds = [at // window for at in map(base.__add__, due) if lo <= at < hi]
+            doubled = [at // window for at in map(base.__add__, stops) if lo <= at < hi]
+            buckets[bus].update(seconds)
+            for _ in range(STOP_COPIES - 1):
+                buckets[bus].update(doubled)
+            frames[bus] += len(seconds) + len(doubled) * (STOP_COPIES - 1)
+    out = []
+    for name, counts in buckets.items():
+        peak = max((n + counts.get(key + 1, 0) for key, n in counts.items()), default=0)
+        capacity = site.buses[name].capacity_fps
+        out.append(BusLoad(name, frames[name], (hi - lo) / 1000, capacity, peak, None, ()))
+    return out
+
+
+@dataclass(frozen=True)
+class Row:
+    """One command of a plan at its wall-clock instant (UTC)."""
+
+    due: datetime
+    plan: FrameSchedule
+    command: TimedCommand
+
+
+def rows(
+    schedules: Iterable[FrameSchedule],
+    start: datetime,
+    end: datetime,
+    *,
+    cameras: Sequence[str] | None = None,
+) -> list[Row]:
+    """The commands of ``schedules`` due in ``[start, end)``, in time order (ties: the
+    order of the schedules, then each schedule's own order)."""
+    wanted = set(cameras) if cameras is not None else None
+    out: list[tuple[datetime, int, int, Row]] = []
+    for p_index, plan in enumerate(schedules):
+        for c_index, command in enumerate(plan.commands):
+            if wanted is not None and command.camera not in wanted:
+                continue
+            due = plan.due(command)
+            if start <= due < end:
+                out.append((due, p_index, c_index, Row(due, plan, command)))
+    out.sort(key=lambda item: (item[0], item[1], item[2]))
+    return [item[3] for item in out]
+
+
+@dataclass(frozen=True)
+class _Hold:
+    start: datetime
+    end: datetime
+    rank: tuple[int, int, datetime]
+    plan: FrameSchedule
+
+
+def _holds(schedules: Sequence[FrameSchedule]) -> dict[str, list[_Hold]]:
+    out: dict[str, list[_Hold]] = {}
+    for plan in schedules:
+        if plan.verbs == ("relay",):
+            continue  # a relay schedule switches an output; it does not drive the head
+        for camera, (lo, hi) in plan.extents().items():
+            rank = (1 if plan.kind == "job" else 0, plan.priority, plan.start)
+            out.setdefault(camera, []).append(
+                _Hold(
+                    plan.start + timedelta(seconds=lo),
+                    plan.start + timedelta(seconds=hi),
+                    rank,
+                    plan,
+                )
+            )
+    return out
+
+
+def arbitrate(selected: Sequence[Row], schedules: Sequence[FrameSchedule]) -> tuple[list[Row], int]:
+    """The rows the engine would send, and how many it holds back.
+
+    A camera has one driver at a time: maintenance jobs over tours, a higher priority
+    over a lower, the newer run at a tie. A command is held back while a higher run
+    drives its camera, and so is the rest of any step that started meanwhile (the
+    lower run resumes at its next step). A job's ``end: return`` goto is dropped when
+    a lower run takes the camera back at that moment.
+    """
+    holds = _holds(schedules)
+    span_start: dict[tuple[int, str, int, int], datetime] = {}
+    for plan in schedules:
+        for start, _, camera, step, rnd in plan.span_rows:
+            key = (id(plan), plan.camera_names[camera], rnd, step)
+            span_start[key] = plan.start + timedelta(milliseconds=start)
+    kept: list[Row] = []
+    held = 0
+    for row in selected:
+        command = row.command
+        mine = (1 if row.plan.kind == "job" else 0, row.plan.priority, row.plan.start)
+        began = span_start.get((id(row.plan), command.camera, command.tag.round, command.tag.step))
+        blocked = False
+        for hold in holds.get(command.camera, ()):
+            if hold.plan is row.plan:
+                continue
+            if hold.rank > mine:
+                inside = hold.start <= row.due < hold.end
+                started_inside = began is not None and hold.start <= began < hold.end
+                if inside or started_inside:
+                    blocked = True
+                    break
+            elif command.tag.label.startswith("end: return") and hold.start <= row.due < hold.end:
+                blocked = True
+                break
+        if blocked:
+            held += 1
+        else:
+            kept.append(row)
+    return kept, held
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Frames one bus must carry over a stretch, against what its line can carry.
+
+    ``peak_frames`` is the most frames in any ``LOAD_WINDOW_S`` window, which starts at
+    ``peak_at``; ``peak_sources`` are the routines with frames in it, most first.
+    """
+
+    bus: str
+    frames: int
+    seconds: float
+    capacity_fps: float
+    peak_frames: int
+    peak_at: datetime | None
+    peak_sources: tuple[str, ...]
+
+    @property
+    def mean_fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def peak_fps(self) -> float:
+        return self.peak_frames / LOAD_WINDOW_S
+
+    @property
+    def window_capacity(self) -> int:
+        """Frames the line carries in one load window (120 in a second at 9600 8N1)."""
+        return int(self.capacity_fps * LOAD_WINDOW_S + 1e-9)
+
+    @property
+    def over(self) -> bool:
+        return self.peak_frames > self.window_capacity
+
+
+def bus_loads(
+    bundle: Bundle, schedules: Iterable[FrameSchedule], start: datetime, end: datetime
+) -> list[BusLoad]:
+    """Per bus (in the site's order), the frames due in ``[start, end)`` and the exact
+    busiest second, with the routines that fill it."""
+    site = bundle.site
+    start_ms, end_ms = _epoch_ms(start), _epoch_ms(end)
+    seconds = (end_ms - start_ms) / 1000
+    window = round(LOAD_WINDOW_S * 1000)
+    per_bus = _due_rows(bundle, schedules, start_ms, end_ms)
+    out: list[BusLoad] = []
+    for name, parts in per_bus.items():
+        capacity = site.buses[name].capacity_fps
+        frames = sum(len(rows) + len(stops) * (STOP_COPIES - 1) for _, _, rows, stops in parts)
+        out.append(_exact(name, parts, window, frames=frames, seconds=seconds, capacity=capacity))
+    return out
+
+
+# What one plan puts on one bus: its start (epoch ms), its name, the rows due in the
+# range, and those of them that are stops (sent STOP_COPIES times).
+_Part = tuple[int, str, list[tuple[int, int, int, int, int]], list[tuple[int, int, int, int, int]]]
+
+
+def _due_rows(
+    bundle: Bundle, schedules: Iterable[FrameSchedule], start_ms: int, end_ms: int
+) -> dict[str, list[_Part]]:
+    bus_of = {name: camera.bus for name, camera in bundle.site.cameras.items()}
+    per_bus: dict[str, list[_Part]] = {name: [] for name in bundle.site.buses}
+    for plan in schedules:
+        base = _epoch_ms(plan.start)
+        stops = {i for i, c in enumerate(plan.command_table) if isinstance(c, Stop)}
+        # Rows are in time order: cut the range by bisection, not a test per row.
+        lo = bisect_left(plan.events, (start_ms - base,))
+        hi = bisect_left(plan.events, (end_ms - base,))
+        due = list(plan.events[lo:hi])
+        buses = {bus_of.get(name) for name in plan.camera_names}
+        for bus in buses:
+            if bus not in per_bus:
+                continue
+            assert bus is not None
+            mine = due
+            if len(buses) > 1:
+                on_bus = {i for i, n in enumerate(plan.camera_names) if bus_of.get(n) == bus}
+                mine = [row for row in due if row[1] in on_bus]
+            per_bus[bus].append((base, plan.source, mine, [r for r in mine if r[2] in stops]))
+    return per_bus
+
+
+def _exact(
+    name: str, parts: list[_Part], window: int, *, frames: int, seconds: float, capacity: float
+) -> BusLoad:
+    sources: list[str] = []
+    index_of: dict[str, int] = {}
+    items: list[int] = []
+    for base, source_name, rows, stops in parts:
+        source = index_of.setdefault(source_name, len(index_of))
+        if source == len(sources):
+            sources.append(source_name)
+        # One int per frame, time_ms << _SHIFT | source: a flat int sort, no key.
+        items.extend([(base + row[0]) << _SHIFT | source for row in rows])
+        for _ in range(STOP_COPIES - 1):
+            items.extend([(base + row[0]) << _SHIFT | source for row in stops])
+    items.sort()
+    peak, peak_first = _busiest(items, window)
+    peak_at = None
+    ranked: tuple[str, ...] = ()
+    if items:
+        peak_at = datetime.fromtimestamp((items[peak_first] >> _SHIFT) / 1000, UTC)
+        counts = Counter(event & _MASK for event in items[peak_first : peak_first + peak])
+        ranked = tuple(
+            sources[i] for i, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+        )
+    return BusLoad(name, frames, seconds, capacity, peak, peak_at, ranked)
+
+
+def _busiest(items: list[int], window: int) -> tuple[int, int]:
+    """``(count, first index)`` of the fullest ``window`` ms in sorted events."""
+    if not items:
+        return 0, 0
+    # For each event, where the window that opens with it closes: C-level bisects over
+    # the list instead of a Python two-pointer loop (a million events a day).
+    ends = [((event >> _SHIFT) + window) << _SHIFT for event in items]
+    reach = list(map(bisect_left, repeat(items), ends, range(len(items))))
+    counts = list(map(sub, reach, range(len(items))))
+    peak = max(counts)
+    return peak, counts.index(peak)
+
+
+def _epoch_ms(instant: datetime) -> int:
+    delta = instant.astimezone(UTC) - datetime(1970, 1, 1, tzinfo=UTC)
+    return (delta.days * 86_400 + delta.seconds) * 1000 + delta.microseconds // 1000

@@ -1,0 +1,267 @@
+"""``bbv tour validate`` and ``bbv tour preview``, run in-process."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from scheduler.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SITE = """\
+site:
+  name: cli-site
+  timezone: Europe/London
+  location: {latitude: 51.5, longitude: -0.12}
+  buses: {main: {port: "loop://"}}
+  cameras:
+    gate: {address: 1, home: 1}
+"""
+
+
+@pytest.fixture(autouse=True)
+def _at_the_root(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(ROOT)
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# --- validate ------------------------------------------------------------------
+
+
+def test_validate_the_example_site(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(capsys, "tour", "validate", "tours/", "--at", "2026-01-05")
+    assert (code, out, err) == (0, "tours/: 1 site, 5 cameras, 3 tours, 4 jobs: valid\n", "")
+
+
+def test_validate_as_json(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "tour", "validate", "tours/", "--at", "2026-06-21T12:00Z", "--json")
+    assert code == 0
+    assert json.loads(out) == {
+        "paths": ["tours/"],
+        "valid": True,
+        "sites": 1,
+        "cameras": 5,
+        "tours": 3,
+        "jobs": 4,
+    }
+
+
+def _bad(tmp_path: Path) -> Path:
+    (tmp_path / "site.yaml").write_text(SITE)
+    (tmp_path / "tours.yaml").write_text(
+        "tours:\n"
+        "  walk:\n"
+        "    cameras: [gat]\n"
+        "    schedule: {window: {from: dusk, to: dawn}}\n"
+        "    steps:\n"
+        "      - goto: 98\n"
+    )
+    return tmp_path
+
+
+def test_validate_prints_every_problem_with_its_place(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    where = _bad(tmp_path)
+    code, out, err = run(capsys, "tour", "validate", str(where))
+    assert code == 1
+    assert out == ""
+    assert err.splitlines() == [
+        f"{where}/tours.yaml:3:15: tours.walk.cameras[0]: no camera 'gat' on site cli-site; "
+        "did you mean 'gate'?",
+        f"{where}/tours.yaml:6:15: tours.walk.steps[0].goto: preset 98 is special: use patrol 2 "
+        "(go to preset 98)",
+        "bbv: error: 2 problems found",
+    ]
+
+
+def test_validate_problems_as_json(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, out, _ = run(capsys, "tour", "validate", str(_bad(tmp_path)), "--json")
+    assert code == 1
+    document = json.loads(out)
+    assert document["valid"] is False
+    assert len(document["problems"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["tour", "validate", "tours/", "--at", "yesterday"],
+            "bbv: error: --at 'yesterday': give now, a date (2026-12-24), a local time "
+            "(2026-12-24T22:00) or an instant (2026-12-24T22:00Z)\n",
+        ),
+        (
+            ["tour", "validate", "tours/", "--horizon", "soon"],
+            "bbv: error: --horizon 'soon': write a duration such as 30m, 2h or 1d\n",
+        ),
+        (
+            ["tour", "preview", "tours/", "--for", "40d"],
+            "bbv: error: --for must be more than 0s and at most 31d\n",
+        ),
+        (
+            ["tour", "preview", "tours/", "--from", "2026-01-06", "--camera", "9"],
+            "bbv: error: --camera '9': no such camera; the site has gate (1), quay (2), "
+            "pontoon (3), car-park (4), workshop (5)\n",
+        ),
+    ],
+)
+def test_bad_arguments_are_one_line(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    code, out, err = run(capsys, *argv)
+    assert (code, out, err) == (1, "", message)
+
+
+def test_no_such_path(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(capsys, "tour", "validate", "no/such/dir")
+    assert code == 1
+    assert err.splitlines() == [
+        "no/such/dir: no such file or directory",
+        "bbv: error: 1 problem found",
+    ]
+
+
+# --- preview -------------------------------------------------------------------
+
+
+def test_preview_the_nightly_wash_on_the_gate(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(
+        capsys,
+        "tour",
+        "preview",
+        "tours/",
+        "--from",
+        "2026-01-06T03:19:58",
+        "--for",
+        "1m",
+        "--camera",
+        "gate",
+    )
+    assert (code, err) == (0, "")
+    wash = [line for line in out.splitlines() if "nightly-wash" in line]
+    # gate: 2 s transit and 2 s at the wash preset, 8 s of wash, 6 s of wiper; the
+    # return goto is dropped because the night tour takes the camera back.
+    assert [" ".join(line.split()) for line in wash] == [
+        "2026-01-06 03:20:00.000 GMT gate #1 goto 20 nightly-wash step 1: goto wash",
+        "2026-01-06 03:20:04.000 GMT gate #1 aux wash on nightly-wash step 2: wash on for 8s",
+        "2026-01-06 03:20:12.000 GMT gate #1 aux wash off nightly-wash step 2: wash on for 8s",
+        "2026-01-06 03:20:12.000 GMT gate #1 aux wiper on nightly-wash step 3: wiper on for 6s",
+        "2026-01-06 03:20:18.000 GMT gate #1 aux wiper off nightly-wash step 3: wiper on for 6s",
+    ]
+    assert all(" gate " in line for line in out.splitlines() if line.startswith("2026"))
+    assert any(line.startswith("held back: ") for line in out.splitlines())
+    summary = out.splitlines()[-1]
+    assert summary.startswith("bus main: ")
+    assert summary.endswith("of 120 frames/s)")
+
+
+def test_preview_json_lines(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(
+        capsys,
+        "tour",
+        "preview",
+        "tours/",
+        "--from",
+        "2026-01-06T03:20:00Z",
+        "--for",
+        "20s",
+        "--camera",
+        "1",
+        "--json",
+    )
+    assert code == 0
+    records = [json.loads(line) for line in out.splitlines()]
+    commands = [r for r in records if r["type"] == "command"]
+    assert commands[0] == {
+        "type": "command",
+        "time": "2026-01-06T03:20:00.000+00:00",
+        "utc": "2026-01-06T03:20:00.000+00:00",
+        "camera": "gate",
+        "address": 1,
+        "bus": "main",
+        "command": "goto 20",
+        "lane": "scheduled",
+        "source": "nightly-wash",
+        "kind": "job",
+        "step": 1,
+        "round": 1,
+        "label": "goto wash",
+    }
+    assert {c["lane"] for c in commands if c["command"].endswith("off")} == {"safety"}
+    (bus,) = [r for r in records if r["type"] == "bus"]
+    assert bus["bus"] == "main"
+    assert bus["capacity_fps"] == 120
+    assert bus["over"] is False
+
+
+def test_preview_across_the_autumn_repeat_hour(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(
+        capsys,
+        "tour",
+        "preview",
+        "tours/",
+        "--from",
+        "2026-10-25T00:30+01:00",
+        "--for",
+        "2h",
+        "--camera",
+        "quay",
+    )
+    assert code == 0
+    one_oclock = [line.split()[2] for line in out.splitlines() if line[11:13] == "01"]
+    assert set(one_oclock) == {"BST", "GMT"}  # 01:xx happens twice; the zone tells them apart
+
+
+def test_preview_when_nothing_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    (tmp_path / "site.yaml").write_text(SITE)
+    code, out, _ = run(
+        capsys, "tour", "preview", str(tmp_path), "--from", "2026-01-06T12:00", "--for", "1h"
+    )
+    assert code == 0
+    assert out.splitlines()[0] == (
+        "nothing runs from 2026-01-06 12:00:00.000 GMT to 2026-01-06 13:00:00.000 GMT"
+    )
+    assert out.splitlines()[-1].startswith(
+        "bus main: 0 frames, mean 0.000 frames/s, peak 0 frames/s"
+    )
+
+
+def test_preview_writes_a_picture(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    picture = tmp_path / "day.svg"
+    code, _, _ = run(
+        capsys,
+        "tour",
+        "preview",
+        "tours/",
+        "--from",
+        "2026-01-06",
+        "--for",
+        "1d",
+        "--svg",
+        str(picture),
+    )
+    assert code == 0
+    assert picture.read_text().startswith("<svg ")
+    nowhere = tmp_path / "no" / "dir.svg"
+    code, _, err = run(
+        capsys, "tour", "preview", "tours/", "--from", "2026-01-06", "--svg", str(nowhere)
+    )
+    assert code == 1
+    assert err == f"bbv: error: --svg {nowhere}: cannot write: no such file or directory\n"
+
+
+def test_help_teaches_with_examples(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "tour", "preview", "--help")
+    assert code == 0
+    assert "bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m" in out
+    code, out, _ = run(capsys, "tour", "validate", "--help")
+    assert "file:line:column" in out

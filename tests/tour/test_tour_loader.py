@@ -1,0 +1,283 @@
+"""Files and directories in, a bundle (or every problem) out; stored documents and YAML back."""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from pathlib import Path
+
+import pytest
+from tourkit import NIGHT, NOW, SITE, load, problems, tours_text, without_place
+
+from scheduler.errors import ValidationError
+from scheduler.tour.loader import bundle_from_documents, load_paths, load_texts, to_yaml
+from scheduler.tour.model import Definition, MaintenanceJob, RelayJob, Tour
+
+TOURS = Path(__file__).resolve().parents[2] / "tours"
+
+
+# --- the example site -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "now",
+    [
+        datetime(2026, 1, 5, 12, tzinfo=UTC),  # winter: long nights
+        datetime(2026, 6, 21, 12, tzinfo=UTC),  # midsummer: dusk after 21:00
+        datetime(2026, 3, 28, 12, tzinfo=UTC),  # the night the clocks go forward
+        datetime(2026, 10, 24, 12, tzinfo=UTC),  # the night they go back
+    ],
+    ids=["winter", "midsummer", "spring-forward", "autumn-back"],
+)
+def test_the_example_site_is_valid_all_year(now: datetime) -> None:
+    bundle = load_paths([TOURS], now=now)
+    assert list(bundle.site.cameras) == ["gate", "quay", "pontoon", "car-park", "workshop"]
+    assert sorted(bundle.tours) == ["day-watch", "night-perimeter", "pontoon-sweep"]
+    assert sorted(bundle.jobs) == ["nightly-wash", "wiper-sweep", "workshop-flood", "yard-lights"]
+    assert isinstance(bundle.jobs["yard-lights"], RelayJob)
+    assert isinstance(bundle.jobs["nightly-wash"], MaintenanceJob)
+
+
+def test_the_example_site_uses_the_specs_aux_numbers_and_a_rename() -> None:
+    site = load_paths([TOURS]).site
+    assert site.cameras["gate"].aux == {"lights": 1, "wiper": 2, "wash": 3}
+    assert site.cameras["car-park"].aux == {"lights": 1, "wiper": 2}
+    assert site.cameras["workshop"].aux == {"wiper": 2, "wash": 3, "floodlight": 4}
+    assert site.buses["main"].capacity_fps == pytest.approx(120.0)
+
+
+def test_files_and_directories_each_file_once(tmp_path: Path) -> None:
+    (tmp_path / "site.yaml").write_text(SITE)
+    (tmp_path / "more").mkdir()
+    (tmp_path / "more" / "night.yml").write_text(
+        tours_text({"night": {"cameras": ["gate"], "schedule": NIGHT, "steps": [{"goto": 3}]}})
+    )
+    (tmp_path / "more" / "notes.txt").write_text("not yaml, not read")
+    bundle = load_paths([tmp_path, tmp_path / "site.yaml"])
+    assert list(bundle.tours) == ["night"]
+    origin = bundle.origins[("tours", "night")]
+    assert origin.file == str(tmp_path / "more" / "night.yml")
+
+
+# --- problems with files as a whole -------------------------------------------
+
+
+def test_paths_that_are_not_there(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValidationError) as caught:
+        load_paths([tmp_path / "nope.yaml", tmp_path / "empty"])
+    assert caught.value.problems == [
+        f"{tmp_path / 'empty'}: no .yaml or .yml files in this directory",
+        f"{tmp_path / 'nope.yaml'}: no such file or directory",
+    ]
+
+
+def test_a_file_that_is_not_text(tmp_path: Path) -> None:
+    (tmp_path / "site.yaml").write_text(SITE)
+    (tmp_path / "bin.yaml").write_bytes(b"tours: \xff\xfe\n")
+    with pytest.raises(ValidationError) as caught:
+        load_paths([tmp_path])
+    assert len(caught.value.problems) == 1
+    assert caught.value.problems[0].startswith(f"{tmp_path / 'bin.yaml'}: cannot read: ")
+
+
+@pytest.mark.parametrize(
+    ("text", "expected", "why"),
+    [
+        ("", "t.yaml: empty file; expected top-level site:, tours:, jobs: or relays:", "empty"),
+        (
+            "# only a comment\n",
+            "t.yaml: empty file; expected top-level site:, tours:, jobs: or relays:",
+            "comment only",
+        ),
+        (
+            "- a\n- b\n",
+            "t.yaml:1:1: expected a mapping with site:, tours:, jobs: or relays: at the top",
+            "a list",
+        ),
+        (
+            "tours: 3\n",
+            "t.yaml:1:8: tours: must map each tour name to its definition "
+            "(night-perimeter: {...}), not 3",
+            "a number",
+        ),
+        (
+            "relay: {}\n",
+            "t.yaml:1:1: unknown top-level key 'relay'; did you mean 'relays'?",
+            "typo",
+        ),
+        (
+            "stuff: {}\n",
+            "t.yaml:1:1: unknown top-level key 'stuff'; expected site, tours, jobs, relays",
+            "no near name",
+        ),
+        (
+            "tours:\n  a: {x: 1}\n  a: {x: 2}\n",
+            't.yaml:3:3: not valid YAML: while constructing a mapping found duplicate key "a" '
+            "with value \"{'x': 2}\" (original value: \"{'x': 1}\")",
+            "duplicate keys",
+        ),
+    ],
+    ids=lambda v: v if isinstance(v, str) and len(v) < 20 else None,
+)
+def test_file_shapes(text: str, expected: str, why: str) -> None:
+    found = problems({"t.yaml": text})
+    assert expected in found, f"{why}: {found}"
+
+
+def test_no_site_anywhere() -> None:
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"t.yaml": "tours: {}\n"})
+    assert caught.value.problems == [
+        "t.yaml: no site found; one file needs a top-level site: (see tours/site.yaml)"
+    ]
+
+
+def test_a_name_is_used_once_across_tours_jobs_and_relays() -> None:
+    tour = {"cameras": ["gate"], "schedule": NIGHT, "steps": [{"goto": 3}]}
+    relay = {"cameras": ["gate"], "aux": "lights", "schedule": NIGHT}
+    found = problems(
+        {"a.yaml": tours_text({"same": tour}), "b.yaml": tours_text({"same": relay}, "relays")}
+    )
+    # (JSON text: the name is on line 3 of each file.)
+    assert found == ["b.yaml:3:5: name 'same' is taken by tour same at a.yaml:3"]
+
+
+def test_the_name_comes_from_the_key() -> None:
+    body = {"name": "other", "cameras": ["gate"], "schedule": NIGHT, "steps": [{"goto": 3}]}
+    found = [without_place(p) for p in problems({"t.yaml": tours_text({"t": body})})]
+    assert found == ["tours.t.name: the name is the key above ('t'); drop name:"]
+
+
+def test_a_bad_key_name() -> None:
+    body = {"cameras": ["gate"], "schedule": NIGHT, "steps": [{"goto": 3}]}
+    found = problems({"t.yaml": tours_text({"night walk": body})})
+    assert found == [
+        "t.yaml:3:5: tours.night walk: name 'night walk' must be 1-64 letters, digits, '-', '_' "
+        "or '.', starting with a letter or digit"
+    ]
+
+
+def test_calendar_checks_run_only_when_files_are_otherwise_valid() -> None:
+    # The overlap below would be an error from NOW, but the schema error comes alone:
+    # no calendar is consulted for files that do not load.
+    evening = {
+        "cameras": ["gate"],
+        "schedule": {"window": {"from": "18:00", "to": "23:00"}},
+        "steps": [{"goto": 3}],
+    }
+    night = {"cameras": ["gate"], "schedule": NIGHT, "steps": [{"goto": 40}]}
+    found = [
+        without_place(p)
+        for p in problems({"t.yaml": tours_text({"e": evening, "n": night})}, now=NOW)
+    ]
+    assert found == ["tours.n.steps[0].goto: preset must be 1-32, got 40"]
+
+
+# --- stored documents -------------------------------------------------------------
+
+
+def test_definitions_of_the_example_site() -> None:
+    definitions = load_paths([TOURS]).definitions()
+    kinds = [(d.kind, d.name) for d in definitions]
+    assert kinds[0] == ("site", "harbour-yard")
+    assert ("tour", "night-perimeter") in kinds
+    assert ("job", "yard-lights") in kinds
+    wash = next(d for d in definitions if d.name == "nightly-wash")
+    assert wash.cameras == ["gate", "quay", "pontoon", "workshop"]
+    assert wash.schedule == "cron '20 3 * * *'"
+    assert wash.enabled is True
+    sweep = next(d for d in definitions if d.name == "wiper-sweep")
+    assert sweep.cameras == ["gate", "quay", "pontoon", "car-park", "workshop"]  # cameras: all
+    # Documents are plain JSON and use the keys people write.
+    night = next(d for d in definitions if d.name == "night-perimeter")
+    text = json.dumps(night.document)
+    assert '"from": "dusk"' in text
+    assert night.document["steps"][3] == {
+        "move": "left",
+        "speed": 24,
+        "pan_speed": None,
+        "tilt_speed": None,
+        "zoom_speed": None,
+        "for": "4s",
+    }
+
+
+def test_documents_give_back_the_same_bundle() -> None:
+    bundle = load_paths([TOURS])
+    again = bundle_from_documents((d.kind, d.document) for d in bundle.definitions())
+    assert again.site == bundle.site
+    assert dict(again.tours) == dict(bundle.tours)
+    assert dict(again.jobs) == dict(bundle.jobs)
+    assert again.origins == {}
+    # Definition objects are accepted as they are.
+    assert bundle_from_documents(bundle.definitions()).site == bundle.site
+
+
+def test_bad_documents_name_the_definition_and_field() -> None:
+    site = load_paths([TOURS]).definitions()[0]
+    tour = {"name": "t", "cameras": ["gaet"], "schedule": NIGHT, "steps": [{"goto": 99}]}
+    with pytest.raises(ValidationError) as caught:
+        bundle_from_documents([site, ("tour", tour), ("job", {"name": "j", "type": "weird"})])
+    assert caught.value.problems == [
+        "tours.t.steps[0].goto: preset 99 is special: use autopan (go to preset 99) / "
+        "report-position (save preset 99)",
+        "jobs.j: type must be 'maintenance', 'relay'",
+    ]
+
+
+def test_documents_need_exactly_one_site() -> None:
+    with pytest.raises(ValidationError) as caught:
+        bundle_from_documents([])
+    assert caught.value.problems == ["site: expected one site document, got 0"]
+
+
+def test_documents_run_the_same_cross_checks() -> None:
+    site = load_paths([TOURS]).definitions()[0]
+    tour = {"name": "t", "cameras": ["gaet"], "schedule": NIGHT, "steps": [{"goto": 3}]}
+    with pytest.raises(ValidationError) as caught:
+        bundle_from_documents([site, ("tour", tour)])
+    assert caught.value.problems == [
+        "tours.t.cameras[0]: no camera 'gaet' on site harbour-yard; did you mean 'gate'?"
+    ]
+
+
+# --- YAML back out ----------------------------------------------------------------
+
+
+def test_to_yaml_round_trips_the_example_site() -> None:
+    bundle = load_paths([TOURS])
+    text = to_yaml(bundle)
+    again = load_texts({"export.yaml": text})
+    assert again.site == bundle.site
+    assert dict(again.tours) == dict(bundle.tours)
+    assert dict(again.jobs) == dict(bundle.jobs)
+    # From definitions it is the same text, and exporting again changes nothing.
+    assert to_yaml(bundle.definitions()) == text
+    assert to_yaml(again) == text
+
+
+def test_to_yaml_is_short_and_reads_like_the_files() -> None:
+    text = to_yaml(load_paths([TOURS]))
+    assert "    speed: 0x18\n" in text  # speeds in hex, as written
+    assert 'schedule: {cron: "20 3 * * *"}' in text
+    assert "      - goto: wash\n        dwell: 2s\n" in text  # the verb first
+    assert "bus: main" not in text  # the only bus is implied
+    assert "pan_speed: null" not in text  # defaults left out
+    assert "relays:\n  yard-lights:\n" in text
+
+
+def test_to_yaml_of_documents_that_do_not_validate() -> None:
+    broken = Definition("tour", "t", {"name": "t"}, [], "")
+    with pytest.raises(ValidationError):
+        to_yaml([broken])
+
+
+def test_a_tour_for_all_cameras_stays_all() -> None:
+    body = {"cameras": "all", "schedule": NIGHT, "steps": [{"goto": 3}], "end": "stay"}
+    bundle = load({"t.yaml": tours_text({"t": body})})
+    tour = bundle.tours["t"]
+    assert isinstance(tour, Tour)
+    assert tour.cameras == "all"
+    assert bundle.cameras_of(tour) == ["gate", "yard", "dock"]
+    assert "cameras: all" in to_yaml(bundle)

@@ -1,0 +1,109 @@
+"""Plans over a stretch of time: who drives a camera when, and the picture of a day."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+from tourkit import NIGHT, load, tours_text
+
+from scheduler.protocol import describe
+from scheduler.tour.loader import load_paths
+from scheduler.tour.svg import render_svg
+from scheduler.tour.timeline import arbitrate, plans, rows
+
+TOURS = Path(__file__).resolve().parents[2] / "tours"
+SVG = "{http://www.w3.org/2000/svg}"
+
+
+def _bundle():  # type: ignore[no-untyped-def]
+    walk = {"cameras": ["gate", "yard"], "schedule": NIGHT, "steps": [{"goto": 3}]}
+    wash = {
+        "cameras": ["gate"],
+        "schedule": {"cron": "0 23 * * *"},
+        "steps": [{"goto": "wash"}, {"wash": "5s"}],
+    }
+    return load(
+        {"t.yaml": tours_text({"walk": walk}), "j.yaml": tours_text({"wash": wash}, "jobs")}
+    )
+
+
+def test_a_job_holds_the_camera_and_the_tour_resumes_at_its_next_step() -> None:
+    bundle = _bundle()
+    start = datetime(2026, 1, 5, 22, 59, 50, tzinfo=UTC)
+    end = start + timedelta(seconds=40)
+    compiled = plans(bundle, start, end)
+    kept, held = arbitrate(rows(compiled, start, end, cameras=["gate"]), compiled)
+    # The tour's gotos fall every 13 s from 22:00 (3 s transit + 10 s dwell): 23:00:01
+    # and 23:00:14 come while the wash (23:00:00-23:00:18) drives the camera, so they
+    # are held back; so is the wash's "return" goto, as the tour takes the camera back.
+    assert [
+        (r.due.strftime("%H:%M:%S"), r.plan.source, describe(r.command.command)) for r in kept
+    ] == [
+        ("23:00:00", "wash", "goto 9"),
+        ("23:00:13", "wash", "aux wash on"),
+        ("23:00:18", "wash", "aux wash off"),
+        ("23:00:27", "walk", "goto 3"),
+    ]
+    assert held == 3
+
+
+def test_rows_for_one_camera_in_time_order() -> None:
+    bundle = _bundle()
+    start = datetime(2026, 1, 5, 22, 0, tzinfo=UTC)
+    selected = rows(
+        plans(bundle, start, start + timedelta(minutes=1)),
+        start,
+        start + timedelta(minutes=1),
+        cameras=["yard"],
+    )
+    assert [r.due.strftime("%H:%M:%S") for r in selected] == [
+        "22:00:00",
+        "22:00:11",
+        "22:00:22",
+        "22:00:33",
+        "22:00:44",
+        "22:00:55",
+    ]
+    assert {r.command.camera for r in selected} == {"yard"}
+
+
+def test_a_trigger_job_that_began_before_the_range_is_included() -> None:
+    bundle = _bundle()
+    start = datetime(2026, 1, 5, 23, 0, 10, tzinfo=UTC)
+    sources = [p.source for p in plans(bundle, start, start + timedelta(seconds=5))]
+    assert sources == ["walk", "wash"]
+
+
+def test_the_picture_of_a_day_is_svg_with_a_row_per_camera() -> None:
+    bundle = load_paths([TOURS])
+    start = datetime(2026, 1, 6, tzinfo=UTC)
+    end = start + timedelta(days=1)
+    compiled = plans(bundle, start, end)
+    text = render_svg(bundle, compiled, start, end)
+    assert text == render_svg(bundle, compiled, start, end)  # the same plan, the same picture
+    root = ET.fromstring(text)
+    assert root.tag == f"{SVG}svg"
+    labels = [t.text for t in root.iter(f"{SVG}text") if t.get("class") == "cam"]
+    assert labels == list(bundle.site.cameras)
+    nights = [r for r in root.iter(f"{SVG}rect") if r.get("class") == "night"]
+    assert len(nights) == 2  # the end of one night and the start of the next
+    relays = [r for r in root.iter(f"{SVG}rect") if r.get("class") == "relay"]
+    assert any(r.get("fill") == "#f2c230" for r in relays)  # the yard lights
+    titles = " ".join(t.text or "" for t in root.iter(f"{SVG}title"))
+    assert "nightly-wash" in titles
+
+
+def test_the_picture_of_one_camera_on_the_autumn_day() -> None:
+    bundle = load_paths([TOURS])
+    start = datetime(2026, 10, 24, 23, 0, tzinfo=UTC)  # 00:00 BST on the 25-hour day
+    end = datetime(2026, 10, 26, 0, 0, tzinfo=UTC)  # 00:00 GMT the next day
+    text = render_svg(bundle, plans(bundle, start, end), start, end, cameras=["gate"])
+    root = ET.fromstring(text)
+    ticks = [t.text for t in root.iter(f"{SVG}text") if t.get("class") == "tick-label"]
+    # 25 real hours, a tick every 2 hours in local time: 01:00 is skipped (odd) both
+    # times it happens; 02:00 GMT comes three real hours after midnight.
+    assert ticks[:3] == ["Sun 25", "02:00", "04:00"]
+    assert ticks[-1] == "Mon 26"
+    assert [t.text for t in root.iter(f"{SVG}text") if t.get("class") == "cam"] == ["gate"]
