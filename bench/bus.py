@@ -1,0 +1,330 @@
+"""Bus arbiter benchmark over a real pty: throughput, spacing, integrity, stop latency, idle CPU.
+
+A pty accepts bytes instantly, the worst case for pacing: nothing but the arbiter's
+own wire-time arithmetic stands between it and a burst. The arbiter writes to the pty's
+device side; a separate reader process (so that it competes for no interpreter lock)
+reads the other side and stamps every chunk with ``time.monotonic_ns`` (the same
+system-wide clock the arbiter uses). Every byte is decoded with ``FrameReader``.
+
+Phases: saturation (a producer keeps the scheduled lane full with frames for every
+address, while stops are injected in the safety lane at random instants), drain, then
+an idle stretch with the arbiter running and nothing queued.
+
+Run:  .venv/bin/python bench/bus.py [--duration 20] [--idle 3] [--json] [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import multiprocessing
+import multiprocessing.connection
+import os
+import random
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import BusEvent, SentFrame
+from scheduler.bus.lanes import Lane
+from scheduler.bus.pacing import LineFormat
+from scheduler.bus.stats import percentile
+from scheduler.errors import QueueFullError
+from scheduler.protocol import Command, Frame, FrameReader, Garbage, GotoPreset, Stop, ZoomLensSpeed
+
+TARGET_THROUGHPUT = 0.99
+TARGET_MIN_SPACING = 0.99
+TARGET_STOP_P99 = 2.0
+TARGET_IDLE_CPU = 0.01  # share of one core
+
+
+def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) -> None:
+    """Child process: read the pty until the device side closes; send back the chunks."""
+    os.close(slave)
+    chunks: list[tuple[int, bytes]] = []
+    while True:
+        try:
+            data = os.read(fd, 4096)
+        except OSError:
+            break  # EIO: every device-side descriptor is closed
+        if not data:
+            break
+        chunks.append((time.monotonic_ns(), data))
+    conn.send(chunks)
+    conn.close()
+
+
+@dataclass
+class Run:
+    sent: list[SentFrame] = field(default_factory=list)
+    stops: list[tuple[float, int]] = field(default_factory=list)  # (submitted, address)
+    saturation: tuple[float, float] = (0.0, 0.0)
+    cpu_saturated: float = 0.0
+    idle: tuple[float, float] = (0.0, 0.0)  # (wall seconds, cpu seconds)
+
+
+def _traffic(addresses: int) -> list[tuple[int, Command]]:
+    """One frame per address with varied payloads (so that interleaving would show)."""
+    out: list[tuple[int, Command]] = []
+    for address in range(1, addresses + 1):
+        command: Command = (
+            GotoPreset(1 + address % 32) if address % 3 else ZoomLensSpeed(address % 4)
+        )
+        out.append((address, command))
+    return out
+
+
+def _produce(bus: BusArbiter, addresses: int, until: float, stop: threading.Event) -> None:
+    # Fill the lane, then sleep while it drains a little: the line stays saturated and
+    # the producer wakes a few times a second rather than once per frame.
+    traffic, i = _traffic(addresses), 0
+    while time.monotonic() < until and not stop.is_set():
+        try:
+            while True:
+                address, command = traffic[i % len(traffic)]
+                bus.submit(address, command, lane=Lane.SCHEDULED, block=False, coalesce=False)
+                i += 1
+        except QueueFullError:
+            stop.wait(0.25)
+
+
+def _inject_stops(
+    bus: BusArbiter, args: argparse.Namespace, until: float, run: Run, stop: threading.Event
+) -> None:
+    rate, addresses = args.stops, args.addresses
+    rng = random.Random(457)
+    stop.wait(0.5)  # let the queue fill first
+    while not stop.is_set():
+        stop.wait(rng.uniform(0.5, 1.5) / rate)
+        if time.monotonic() >= until or stop.is_set():
+            break
+        address = rng.randint(1, addresses)
+        submitted = time.monotonic()
+        bus.submit(address, Stop(), lane=Lane.SAFETY)
+        run.stops.append((submitted, address))
+
+
+def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
+    run = Run()
+    bus = BusArbiter(path, fmt)
+
+    def listen(event: BusEvent) -> None:
+        if isinstance(event, SentFrame):
+            run.sent.append(event)
+
+    bus.add_listener(listen)
+    with bus:
+        begin = time.monotonic()
+        cpu0 = time.process_time()
+        until = begin + args.duration
+        halt = threading.Event()
+        workers = [
+            threading.Thread(target=_produce, args=(bus, args.addresses, until, halt)),
+            threading.Thread(target=_inject_stops, args=(bus, args, until, run, halt)),
+        ]
+        for worker in workers:
+            worker.start()
+        for worker in workers:
+            worker.join()
+        run.saturation = (begin, until)
+        run.cpu_saturated = time.process_time() - cpu0
+        while bus.stats().queued:  # drain what is left, then measure the idle line
+            time.sleep(0.1)
+        time.sleep(0.5)
+        cpu1, wall1 = time.process_time(), time.monotonic()
+        time.sleep(args.idle)
+        run.idle = (time.monotonic() - wall1, time.process_time() - cpu1)
+    return run
+
+
+def _spacing(times: list[float], unit: float) -> dict[str, float]:
+    gaps = [(b - a) / unit for a, b in itertools.pairwise(times)]
+    return {
+        "min": min(gaps),
+        "p1": percentile(gaps, 1),
+        "median": percentile(gaps, 50),
+        "p99": percentile(gaps, 99),
+        "max": max(gaps),
+    }
+
+
+def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict[str, Any]:
+    ft = fmt.frame_time()
+    reader = FrameReader()
+    seen: list[tuple[float, Frame]] = []
+    garbage = 0
+    for stamp, data in chunks:
+        for item in reader.feed(data):
+            if isinstance(item, Garbage):
+                garbage += len(item.data)
+            else:
+                seen.append((stamp / 1e9, item))
+    garbage += sum(len(g.data) for g in reader.flush() if isinstance(g, Garbage))
+    sent_frames = [e.frame for e in run.sent]
+    mismatched = sum(1 for a, (_, b) in zip(sent_frames, seen, strict=False) if a != b)
+    mismatched += abs(len(sent_frames) - len(seen))
+
+    begin, end = run.saturation
+    # Saturated stretch: from the first frame until the producer stopped.
+    window = [i for i, e in enumerate(run.sent) if begin <= e.at_monotonic <= end]
+    own = [run.sent[i].at_monotonic for i in window]
+    wire = [seen[i][0] for i in window if i < len(seen)]
+
+    def rate(times: list[float]) -> float:
+        return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else math.nan
+
+    limit = fmt.frames_per_second()
+    latencies_own: list[float] = []
+    latencies_wire: list[float] = []
+    for submitted, address in run.stops:
+        for i, event in enumerate(run.sent):
+            due = event.at_monotonic >= submitted and event.address == address
+            if due and isinstance(event.command, Stop):
+                latencies_own.append((event.at_monotonic - submitted) / ft)
+                if i < len(seen):
+                    latencies_wire.append((seen[i][0] - submitted) / ft)
+                break
+    # How long after the arbiter's write-start stamp the reader saw each frame.
+    transit = [(seen[i][0] - run.sent[i].at_monotonic) * 1e3 for i in window if i < len(seen)]
+    idle_wall, idle_cpu = run.idle
+    return {
+        "line": str(fmt),
+        "frame_time_ms": ft * 1e3,
+        "line_limit_fps": limit,
+        "frames_sent": len(run.sent),
+        "frames_read": len(seen),
+        "saturated_s": end - begin,
+        "throughput_ratio": {"arbiter": rate(own) / limit, "reader": rate(wire) / limit},
+        "spacing_frame_times": {"arbiter": _spacing(own, ft), "reader": _spacing(wire, ft)},
+        "reader_after_arbiter_ms": {
+            "min": min(transit, default=math.nan),
+            "median": percentile(transit, 50),
+            "p99": percentile(transit, 99),
+        },
+        "garbage_bytes": garbage,
+        "frames_not_as_sent": mismatched,
+        "stop_latency_frame_times": {
+            "count": len(latencies_own),
+            "arbiter": {
+                "p50": percentile(latencies_own, 50),
+                "p99": percentile(latencies_own, 99),
+                "max": max(latencies_own, default=math.nan),
+            },
+            "reader": {
+                "p50": percentile(latencies_wire, 50),
+                "p99": percentile(latencies_wire, 99),
+                "max": max(latencies_wire, default=math.nan),
+            },
+        },
+        "cpu_saturated_share": run.cpu_saturated / (end - begin),
+        "cpu_idle_share": idle_cpu / idle_wall,
+        "idle_s": idle_wall,
+    }
+
+
+def _verdicts(r: dict[str, Any]) -> list[tuple[str, bool]]:
+    return [
+        (
+            f"throughput >= {TARGET_THROUGHPUT} of line limit",
+            min(r["throughput_ratio"].values()) >= TARGET_THROUGHPUT,
+        ),
+        (
+            f"arbiter spacing >= {TARGET_MIN_SPACING} frame time",
+            r["spacing_frame_times"]["arbiter"]["min"] >= TARGET_MIN_SPACING,
+        ),
+        ("zero corrupt or interleaved frames", r["garbage_bytes"] == 0 == r["frames_not_as_sent"]),
+        (
+            f"stop latency p99 <= {TARGET_STOP_P99} frame times",
+            r["stop_latency_frame_times"]["reader"]["p99"] <= TARGET_STOP_P99,
+        ),
+        (f"idle CPU < {TARGET_IDLE_CPU:.0%} of a core", r["cpu_idle_share"] < TARGET_IDLE_CPU),
+    ]
+
+
+def _report(r: dict[str, Any]) -> None:
+    def row(name: str, values: dict[str, float]) -> str:
+        return f"  {name:<8} " + "  ".join(f"{k} {v:.4f}" for k, v in values.items())
+
+    print(
+        f"bus bench over a pty: {r['line']}, frame {r['frame_time_ms']:.3f} ms, "
+        f"limit {r['line_limit_fps']:.1f} frames/s"
+    )
+    print(
+        f"frames sent {r['frames_sent']}, read {r['frames_read']}, "
+        f"saturated {r['saturated_s']:.1f} s"
+    )
+    print("achieved frames/s over the line limit:")
+    print("  " + "  ".join(f"{k} {v:.4f}" for k, v in r["throughput_ratio"].items()))
+    print("start-to-start spacing over the frame time (arbiter: its own write-start stamps;")
+    print("reader: arrival stamps in the reader process, which add its wake-up jitter):")
+    for side, values in r["spacing_frame_times"].items():
+        print(row(side, values))
+    transit = r["reader_after_arbiter_ms"]
+    print(
+        "reader stamp minus arbiter stamp, ms: "
+        + "  ".join(f"{k} {v:.3f}" for k, v in transit.items())
+    )
+    print(
+        f"corrupt: {r['garbage_bytes']} garbage byte(s), "
+        f"{r['frames_not_as_sent']} frame(s) not as sent"
+    )
+    lat = r["stop_latency_frame_times"]
+    print(
+        f"stop latency under saturation, submit -> start on the wire, in frame times "
+        f"({lat['count']} stops):"
+    )
+    for side in ("arbiter", "reader"):
+        print(row(side, lat[side]))
+    print(
+        f"CPU: saturated {r['cpu_saturated_share']:.1%} of a core, "
+        f"idle {r['cpu_idle_share']:.2%} over {r['idle_s']:.1f} s"
+    )
+    for name, ok in _verdicts(r):
+        print(f"  [{'PASS' if ok else 'FAIL'}] {name}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--duration", type=float, default=20.0, help="saturated seconds (20)")
+    parser.add_argument("--idle", type=float, default=3.0, help="idle seconds measured (3)")
+    parser.add_argument("--addresses", type=int, default=96, help="addresses in the traffic (96)")
+    parser.add_argument("--stops", type=float, default=4.0, help="stops injected per second (4)")
+    parser.add_argument("--baud", type=int, default=9600)
+    parser.add_argument("--format", default="8N1")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--check", action="store_true", help="exit 1 when a target is missed")
+    args = parser.parse_args(argv)
+    fmt = LineFormat.parse(args.format, args.baud)
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    parent_end, child_end = multiprocessing.Pipe(duplex=False)
+    # Fork before any thread exists; the child keeps only the reading side.
+    child = multiprocessing.get_context("fork").Process(
+        target=_reader, args=(master, slave, child_end), daemon=True
+    )
+    child.start()
+    os.close(master)
+    try:
+        run = _drive(path, fmt, args)
+    finally:
+        os.close(slave)
+    chunks: list[tuple[int, bytes]] = parent_end.recv() if parent_end.poll(10) else []
+    child.join(5)
+    result = _analyse(run, chunks, fmt)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        _report(result)
+    return 1 if args.check and not all(ok for _, ok in _verdicts(result)) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

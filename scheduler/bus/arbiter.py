@@ -1,0 +1,579 @@
+"""The bus arbiter: the single writer of one telemetry line.
+
+One :class:`BusArbiter` per line per process (a second one for the same port raises
+:class:`~scheduler.errors.SecondWriterError`). Callers ``submit`` commands from any
+thread; one thread of the arbiter's own puts them on the wire, paced from computed wire
+time, by lane and deadline (see :mod:`scheduler.bus.core` for the decisions and
+:mod:`scheduler.bus.pacing` for the arithmetic). That thread waits on an event with the
+injected clock, so an idle line costs no CPU; on the system clock it polls the clock
+for the last fraction of a millisecond before a due frame, so that the frame starts on
+its slot (see :mod:`scheduler.bus.waker`). A test drives the same steps by hand with
+``pump()`` on a fake clock.
+
+Submissions never wake the thread for nothing: it is woken only when a new frame could
+leave (or expire) before the time it already planned to wake.
+
+A port that vanishes is an event, not a crash: the arbiter reports it (``state`` and a
+:class:`~scheduler.bus.events.PortEvent`), keeps the queue, reopens with capped
+exponential back-off, and resumes; frames whose deadline passed meanwhile are dropped
+by the late policy, and the rest leave at line pace, never as a burst.
+
+::
+
+    with BusArbiter("/dev/ttyUSB0") as bus:
+        bus.submit(1, GotoPreset(3))
+        bus.submit(1, Stop(), lane=Lane.SAFETY).wait(1.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import weakref
+from collections.abc import Callable, Mapping
+from types import TracebackType
+
+from scheduler.bus import pacing
+from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send
+from scheduler.bus.events import DropReason, LatePolicy, Listener, PortEvent, PortState
+from scheduler.bus.lanes import Lane
+from scheduler.bus.queue import QueuedFrame
+from scheduler.bus.stats import BusStats
+from scheduler.bus.ticket import Ticket
+from scheduler.bus.transport import (
+    DEFAULT_WRITE_TIMEOUT,
+    Transport,
+    TransportFactory,
+    normalise_url,
+    open_transport,
+)
+from scheduler.bus.waker import WakeTuner
+from scheduler.clock import Clock, SystemClock
+from scheduler.errors import BusError, QueueFullError, SecondWriterError
+from scheduler.protocol import Command
+from scheduler.protocol.frame import check_address
+
+log = logging.getLogger(__name__)
+
+_STEP_FAILURE_PAUSE = 1.0
+
+_writers: weakref.WeakValueDictionary[str, BusArbiter] = weakref.WeakValueDictionary()
+_writers_lock = threading.Lock()
+
+
+def _claim(key: str, arbiter: BusArbiter) -> None:
+    with _writers_lock:
+        holder = _writers.get(key)
+        if holder is not None and not holder.closed:
+            raise SecondWriterError(
+                f"{key} already has a bus arbiter in this process (one writer per line)"
+            )
+        _writers[key] = arbiter
+
+
+def _release(key: str, arbiter: BusArbiter) -> None:
+    with _writers_lock:
+        if _writers.get(key) is arbiter:
+            del _writers[key]
+
+
+class BusArbiter:
+    """The one writer of a line: queue, pace, prioritise, repeat stops, report.
+
+    ``port`` is a URL or device path (opened with :func:`open_transport`), or a factory
+    returning an open :class:`Transport` (called again to reopen after a loss; pass
+    ``name`` so that two factories for one line collide as they should).
+    """
+
+    def __init__(
+        self,
+        port: str | TransportFactory,
+        fmt: pacing.LineFormat | None = None,
+        clock: Clock | None = None,
+        *,
+        name: str | None = None,
+        extra_gap: float = 0.0,
+        address_gap: float = 0.0,
+        slack: float = pacing.DEFAULT_SLACK,
+        capacity: int = DEFAULT_CAPACITY,
+        redundancy: Mapping[str, int] | None = None,
+        repeat_gap: float = DEFAULT_REPEAT_GAP,
+        late_policy: LatePolicy = LatePolicy.DROP,
+        retry_initial: float = 0.5,
+        retry_max: float = 10.0,
+        stats_window: float = 10.0,
+        write_timeout: float = DEFAULT_WRITE_TIMEOUT,
+        poll: bool | None = None,
+    ) -> None:
+        self.fmt = fmt or pacing.LineFormat()
+        self._clock: Clock = clock or SystemClock()
+        if isinstance(port, str):
+            url = port.strip()
+            self._factory: TransportFactory = lambda: open_transport(
+                url, self.fmt, write_timeout=write_timeout
+            )
+            label, key = name or url, normalise_url(url)
+        else:
+            self._factory = port
+            label = name or f"<transport factory {id(port):#x}>"
+            key = normalise_url(name) if name else label
+        if not 0 < retry_initial <= retry_max:
+            raise BusError(
+                f"retry back-off must be 0 < initial <= max, got {retry_initial}, {retry_max}"
+            )
+        self.url = label
+        self._key = key
+        self._core = BusCore(
+            self.fmt,
+            extra_gap=extra_gap,
+            address_gap=address_gap,
+            slack=slack,
+            capacity=capacity,
+            redundancy=redundancy,
+            repeat_gap=repeat_gap,
+            late_policy=late_policy,
+            stats_window=stats_window,
+        )
+        self._retry_initial, self._retry_max = retry_initial, retry_max
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._waiters: set[threading.Event] = set()
+        self._listeners: list[Listener] = []
+        self._transport: Transport | None = None
+        self._state = PortState.CLOSED
+        self._in_flight: QueuedFrame | None = None
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self.closed = False
+        self._retry_at = 0.0
+        self._retry_delay = retry_initial
+        self._attempt = 0
+        self._tuner = WakeTuner(
+            poll=isinstance(self._clock, SystemClock) if poll is None else poll,
+            max_lead=self._core.tolerance,
+        )
+        self._polled_until: float | None = None
+        self._step_earliest: float | None = None
+        # The thread's plan, made atomically with its decision: awake (it will decide
+        # again before sleeping), or asleep until a time (None: until woken).
+        self._awake = True
+        self._sleep_target: float | None = None
+        _claim(self._key, self)
+
+    # Properties ------------------------------------------------------------------
+
+    @property
+    def state(self) -> PortState:
+        return self._state
+
+    @property
+    def frame_time(self) -> float:
+        """Seconds one 8-byte frame occupies the wire."""
+        return self.fmt.frame_time()
+
+    @property
+    def slot(self) -> float:
+        """Seconds from frame start to frame start when saturated (frame time + extra gap)."""
+        return self._core.slot
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # Life cycle -----------------------------------------------------------------------
+
+    def open(self, *, require_port: bool = True) -> None:
+        """Open the port without starting the thread (``start`` does both).
+
+        With ``require_port=False`` a port that cannot be opened yet is treated as lost:
+        the arbiter keeps retrying with back-off instead of raising.
+        """
+        self._check_open()
+        if self._state is not PortState.CLOSED:
+            return
+        now = self._clock.monotonic()
+        self._core.stats.started(now)
+        try:
+            transport = self._factory()
+        except Exception as err:
+            if require_port:
+                raise
+            with self._lock:
+                self._lose(err, now)
+            return
+        with self._lock:
+            self._transport = transport
+            self._state = PortState.OPEN
+            self._core.note(PortEvent(now, self._clock.now(), self.url, PortState.OPEN))
+
+    def start(self, *, require_port: bool = True) -> BusArbiter:
+        """Open the port and start the writer thread; returns self."""
+        self.open(require_port=require_port)
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._run, name=f"bbv-bus {self.url}", daemon=True
+            )
+            self._thread.start()
+        return self
+
+    def close(self, *, drain: bool = True, timeout: float | None = 5.0) -> None:
+        """Stop: with ``drain``, first let the queue empty (at most ``timeout`` seconds);
+        whatever is left is dropped (DropReason.CLOSED). The port is then closed and the
+        line is free for another arbiter."""
+        if self.closed:
+            return
+        current = threading.current_thread()
+        if drain and self.running and self._thread is not current:
+            self._clock.wait(self._idle, timeout)
+        self._stopping = True
+        self._wake.set()
+        if self._thread is not None and self._thread is not current:
+            self._thread.join()
+        with self._lock:
+            now, wall = self._clock.monotonic(), self._clock.now()
+            self._core.drop_all(DropReason.CLOSED, now, wall)
+            self._close_transport()
+            if self._state is not PortState.CLOSED:
+                self._core.note(PortEvent(now, wall, self.url, PortState.CLOSED))
+            self._state = PortState.CLOSED
+            self.closed = True
+            self._idle.set()
+        _release(self._key, self)
+        self._dispatch()
+        self._notify_room()
+
+    def __enter__(self) -> BusArbiter:
+        try:
+            return self.start()
+        except BaseException:
+            self.close(drain=False)
+            raise
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close(drain=exc_type is None)
+
+    # The API -------------------------------------------------------------------------
+
+    def submit(
+        self,
+        address: int,
+        command: Command,
+        *,
+        lane: Lane = Lane.SCHEDULED,
+        not_before: float | None = None,
+        latest: float | None = None,
+        tag: str | None = None,
+        block: bool = True,
+        timeout: float | None = None,
+        coalesce: bool = True,
+        copies: int | None = None,
+    ) -> Ticket:
+        """Queue ``command`` for ``address`` (1-96).
+
+        ``not_before`` and ``latest`` are monotonic seconds on the arbiter's clock (now,
+        and no deadline, by default). A full lane blocks up to ``timeout`` seconds
+        (forever when None) or, with ``block=False``, raises QueueFullError at once.
+        ``coalesce=False`` keeps this frame from replacing or being replaced;
+        ``copies`` overrides the redundancy configured for its kind.
+        """
+        check_address(address)
+        if not isinstance(command, Command):
+            raise BusError(f"not a command: {command!r}")
+        start = self._clock.monotonic()
+        not_before = start if not_before is None else not_before
+        for name, value in (("not_before", not_before), ("latest", latest)):
+            if value is not None and not math.isfinite(value):
+                raise BusError(f"{name} must be a finite monotonic time, got {value}")
+        item = self._core.make_item(
+            address,
+            command,
+            lane=Lane(lane),
+            not_before=not_before,
+            latest=latest,
+            tag=tag,
+            clock=self._clock,
+            coalesce=coalesce,
+            copies=copies,
+        )
+        deadline = None if timeout is None else start + timeout
+        while True:
+            with self._lock:
+                self._check_open()
+                now = self._clock.monotonic()
+                if self._core.admits(item, now):
+                    self._core.enqueue(item, now, self._clock.now())
+                    self._idle.clear()
+                    wake = self._needs_wake(item, now)
+                    break
+                remaining = None if deadline is None else deadline - now
+                if not block or (remaining is not None and remaining <= 0):
+                    raise QueueFullError(
+                        f"queue of lane {item.lane.name.lower()} on {self.url} is full "
+                        f"({self._core.queue.capacity} frames)"
+                    )
+                room = threading.Event()
+                self._waiters.add(room)
+            try:
+                self._clock.wait(room, remaining)
+            finally:
+                with self._lock:
+                    self._waiters.discard(room)
+        if wake:
+            self._wake.set()
+        return item.ticket
+
+    def cancel(self, what: str | Callable[[QueuedFrame], bool]) -> int:
+        """Drop queued frames whose tag starts with ``what`` (or that ``what`` accepts).
+
+        The frame on the wire is past recall. Returns how many frames were dropped."""
+        match: Callable[[QueuedFrame], bool]
+        if isinstance(what, str):
+            prefix = what
+
+            def match(item: QueuedFrame) -> bool:
+                return item.tag is not None and item.tag.startswith(prefix)
+
+        else:
+            match = what
+        with self._lock:
+            count = self._core.cancel(match, self._clock.monotonic(), self._clock.now())
+            self._update_idle()
+        self._notify_room()
+        self._wake.set()
+        return count
+
+    def stats(self) -> BusStats:
+        with self._lock:
+            return self._core.snapshot(self._clock.monotonic(), self.url, self._state)
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(event)`` for every SentFrame, DroppedFrame and PortEvent."""
+        with self._lock:
+            self._listeners.append(listener)
+
+    def remove_listener(self, listener: Listener) -> None:
+        with self._lock:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+    # One step ---------------------------------------------------------------------------
+
+    def pump(self) -> float | None:
+        """Do what is due now (send at most one frame, or retry the port); return the
+        monotonic time the next step is due, or None when only a submission can make
+        anything happen. The thread runs the same step; tests call this by hand on a
+        fake clock (never while the thread runs)."""
+        if self.running and threading.current_thread() is not self._thread:
+            raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
+        return self._step()
+
+    def _step(self) -> float | None:
+        self._step_earliest = None
+        now, wall = self._clock.monotonic(), self._clock.now()
+        if self._state is PortState.CLOSED:
+            raise BusError(f"the arbiter for {self.url} is not open")
+        if self._state is PortState.LOST:
+            next_at = self._while_lost(now)
+            if next_at is not None:
+                return next_at
+        with self._lock:
+            self._awake = True
+            action = self._core.next_action(now, wall)
+            if isinstance(action, Send):
+                self._in_flight = action.item
+            else:
+                self._update_idle()
+                self._plan(action.until)
+        if isinstance(action, Send):
+            self._send(action)
+            self._finish_step()
+            return self._clock.monotonic()
+        self._finish_step()
+        self._step_earliest = action.earliest
+        return action.until
+
+    def _send(self, action: Send) -> None:
+        transport = self._transport
+        began = self._clock.monotonic()
+        polled, self._polled_until = self._polled_until, None
+        if polled is not None:
+            self._tuner.decided(began - polled)
+        try:
+            if transport is None:
+                raise BusError(f"port {self.url} is not open")
+            transport.write(action.item.data)
+        except Exception as err:
+            with self._lock:
+                self._in_flight = None
+                self._core.requeue(action.item)
+                self._lose(err, self._clock.monotonic())
+            return
+        ended = self._clock.monotonic()
+        with self._lock:
+            self._in_flight = None
+            self._core.commit(action, began, ended, self._clock.now())
+            self._update_idle()
+
+    def _while_lost(self, now: float) -> float | None:
+        """Retry the port when due; the next step's time, or None once it is back."""
+        if now + EPSILON < self._retry_at:
+            with self._lock:
+                expiry = self._core.expire(now, self._clock.now())
+                self._update_idle()
+                next_at = self._retry_at if expiry is None else min(expiry, self._retry_at)
+                self._plan(next_at)
+            self._finish_step()
+            return next_at
+        self._attempt += 1
+        try:
+            transport = self._factory()
+        except Exception as err:
+            with self._lock:
+                self._core.stats.reopen_attempts += 1
+                self._retry_delay = min(self._retry_delay * 2, self._retry_max)
+                self._retry_at = now + self._retry_delay
+                self._plan(self._retry_at)
+                self._core.note(
+                    PortEvent(
+                        now,
+                        self._clock.now(),
+                        self.url,
+                        PortState.LOST,
+                        error=str(err),
+                        attempt=self._attempt,
+                        retry_at=self._retry_at,
+                    )
+                )
+            self._finish_step()
+            return self._retry_at
+        with self._lock:
+            self._core.stats.reopen_attempts += 1
+            self._transport = transport
+            self._state = PortState.OPEN
+            self._core.note(
+                PortEvent(now, self._clock.now(), self.url, PortState.OPEN, attempt=self._attempt)
+            )
+        log.info("bus %s: port back after %d attempt(s)", self.url, self._attempt)
+        return None
+
+    def _lose(self, err: BaseException, now: float) -> None:
+        """The port failed: close it and schedule the first reopen. Lock held."""
+        self._close_transport()
+        self._state = PortState.LOST
+        self._core.stats.port_losses += 1
+        self._attempt = 0
+        self._retry_delay = self._retry_initial
+        self._retry_at = now + self._retry_delay
+        message = str(err) or type(err).__name__
+        self._core.note(
+            PortEvent(
+                now,
+                self._clock.now(),
+                self.url,
+                PortState.LOST,
+                error=message,
+                retry_at=self._retry_at,
+            )
+        )
+        log.warning("bus %s: %s; reopening with back-off", self.url, message)
+
+    # The thread ---------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stopping:
+            self._wake.clear()
+            try:
+                next_at = self._step()
+            except Exception:
+                # A bug must not kill the line's only writer, nor spin: log and pause.
+                log.exception("bus %s: arbiter step failed", self.url)
+                next_at = self._clock.monotonic() + _STEP_FAILURE_PAUSE
+            if self._stopping:
+                break
+            self._sleep_until(next_at)
+
+    def _sleep_until(self, next_at: float | None) -> None:
+        """Sleep (or, for the last stretch, poll the clock) until ``next_at`` or a wake."""
+        self._polled_until = None
+        if next_at is None:
+            self._clock.wait(self._wake, None)
+            return
+        # Poll up to the write's lead before the slot, but not past what the step allows.
+        until = next_at - self._tuner.lead
+        if self._step_earliest is not None:
+            until = max(until, self._step_earliest)
+        remaining = until - self._clock.monotonic()
+        if remaining <= 0:
+            return
+        timeout = self._tuner.timeout(remaining)
+        if timeout is None:
+            while self._clock.monotonic() < until and not self._wake.is_set():
+                pass
+            self._polled_until = self._clock.monotonic()
+            return
+        asked = self._clock.monotonic() + timeout
+        if not self._clock.wait(self._wake, timeout):
+            self._tuner.overslept(self._clock.monotonic() - asked)
+
+    # Internals ------------------------------------------------------------------------
+
+    def _plan(self, until: float | None) -> None:
+        """Record that the thread will sleep until ``until``. Lock held."""
+        self._awake = False
+        self._sleep_target = until
+
+    def _needs_wake(self, item: QueuedFrame, now: float) -> bool:
+        """Whether a new item could go (or expire) before the thread's planned wake-up;
+        waking it for nothing would cost a timer wake-up's jitter. Lock held."""
+        if self._awake:
+            return False  # it decides again before it sleeps, and will see the item
+        target = self._sleep_target
+        if target is None:
+            return True
+        if item.latest is not None and item.latest < target:
+            return True
+        return self._core.soonest_start(item, now) < target - self._core.tolerance - EPSILON
+
+    def _check_open(self) -> None:
+        if self.closed or self._stopping:
+            raise BusError(f"the arbiter for {self.url} is closed")
+
+    def _close_transport(self) -> None:
+        transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+
+    def _update_idle(self) -> None:
+        if not len(self._core.queue) and self._in_flight is None:
+            self._idle.set()
+        else:
+            self._idle.clear()
+
+    def _finish_step(self) -> None:
+        self._dispatch()
+        self._notify_room()
+
+    def _dispatch(self) -> None:
+        with self._lock:
+            events = self._core.take_events()
+            listeners = list(self._listeners)
+        for event in events:
+            for listener in listeners:
+                try:
+                    listener(event)
+                except Exception:
+                    log.exception("bus %s: listener %r failed", self.url, listener)
+
+    def _notify_room(self) -> None:
+        with self._lock:
+            waiters = list(self._waiters)
+        for room in waiters:
+            room.set()

@@ -1,0 +1,349 @@
+"""The arbiter's decisions, with no thread, lock, clock or port: a deterministic core.
+
+:class:`BusCore` is driven step by step. ``next_action(now)`` answers "send this frame"
+or "wait until T" (None: until something is submitted); after the write, ``commit``
+books it. Every instant comes in as an argument, so tests drive it on a fake clock and
+the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it.
+
+Choosing the next frame: among the frames that are ready (not-before reached and the
+address's minimum gap passed), the most urgent lane wins, then the earliest deadline,
+then submission order. The line is never idle while a ready frame waits, and a stop in
+the safety lane waits behind at most the frame already on the wire. Pacing is
+:mod:`scheduler.bus.pacing`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from datetime import datetime
+
+from scheduler.bus import pacing
+from scheduler.bus.events import (
+    BusEvent,
+    DroppedFrame,
+    DropReason,
+    LatePolicy,
+    PortState,
+    SentFrame,
+)
+from scheduler.bus.lanes import Lane
+from scheduler.bus.queue import (
+    FrameQueue,
+    QueuedFrame,
+    coalescing_group,
+    conflict_key,
+    order_key,
+)
+from scheduler.bus.stats import BusStats, LastFrame, StatsRecorder
+from scheduler.bus.ticket import Ticket
+from scheduler.clock import Clock
+from scheduler.errors import BusError, LineFormatError
+from scheduler.protocol import Command, describe, encode
+
+# Float instants (a fake clock's advance_to, sums of slots) can land a hair short of a
+# deadline; anything within this counts as reached, so a step never waits for nothing.
+EPSILON = 1e-9
+DEFAULT_REDUNDANCY: Mapping[str, int] = {"stop": 2}
+DEFAULT_REPEAT_GAP = 0.1  # NOTES.md: controllers repeat a stop about 100 ms later
+DEFAULT_CAPACITY = 256
+
+
+@dataclass(frozen=True, slots=True)
+class Send:
+    """Put ``item`` on the wire now; ``planned`` is the start the schedule booked."""
+
+    item: QueuedFrame
+    planned: float
+
+
+@dataclass(frozen=True, slots=True)
+class Wait:
+    """Nothing to send before ``until`` (monotonic seconds; None: until a submission).
+
+    ``earliest`` is the soonest a step could act (a frame may start a tolerance before
+    its slot, never before the spacing floor): a waker that aims early stops there."""
+
+    until: float | None
+    earliest: float | None = None
+
+
+Action = Send | Wait
+
+
+def _earliest(*times: float | None) -> float | None:
+    finite = [t for t in times if t is not None and not math.isinf(t)]
+    return min(finite) if finite else None
+
+
+class BusCore:
+    """Queue, pacing state, redundancy, late policy and statistics of one line."""
+
+    def __init__(
+        self,
+        fmt: pacing.LineFormat,
+        *,
+        extra_gap: float = 0.0,
+        address_gap: float = 0.0,
+        slack: float = pacing.DEFAULT_SLACK,
+        capacity: int = DEFAULT_CAPACITY,
+        redundancy: Mapping[str, int] | None = None,
+        repeat_gap: float = DEFAULT_REPEAT_GAP,
+        late_policy: LatePolicy = LatePolicy.DROP,
+        stats_window: float = 10.0,
+    ) -> None:
+        self.fmt = fmt
+        self.slot = pacing.slot_time(fmt, extra_gap)
+        for name, value in (("address gap", address_gap), ("repeat gap", repeat_gap)):
+            if not math.isfinite(value) or value < 0:
+                raise LineFormatError(f"{name} must be 0 or more seconds, got {value}")
+        if not 0.0 <= slack < 0.5:
+            raise LineFormatError(f"slack must be 0 to 0.5 of a frame time, got {slack}")
+        self.redundancy = dict(DEFAULT_REDUNDANCY if redundancy is None else redundancy)
+        for kind, copies in self.redundancy.items():
+            if isinstance(copies, bool) or not isinstance(copies, int) or not 1 <= copies <= 10:
+                raise BusError(f"redundancy for {kind!r} must be 1-10 copies, got {copies!r}")
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise BusError(f"queue capacity must be at least 1 per lane, got {capacity!r}")
+        self.address_gap = address_gap
+        self.repeat_gap = repeat_gap
+        self.slack = slack
+        self.tolerance = slack * self.slot
+        self.late_policy = late_policy
+        self.queue = FrameQueue(capacity)
+        self.stats = StatsRecorder(fmt.frame_time(), self.slot, stats_window)
+        self._due: float | None = None
+        self._last_start: float | None = None
+        self._address_last: dict[int, float] = {}
+        self._seq = 0
+        self._events: list[BusEvent] = []
+
+    # Submission -----------------------------------------------------------------
+
+    def make_item(
+        self,
+        address: int,
+        command: Command,
+        *,
+        lane: Lane,
+        not_before: float,
+        latest: float | None,
+        tag: str | None,
+        clock: Clock,
+        coalesce: bool = True,
+        copies: int | None = None,
+    ) -> QueuedFrame:
+        """A queue entry (with its ticket) for one submission; raises on bad values."""
+        frame = encode(address, command)
+        if latest is not None and latest < not_before:
+            raise BusError(f"latest deadline {latest:.3f} is before not-before {not_before:.3f}")
+        count = self.redundancy.get(command.kind, 1) if copies is None else copies
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 10:
+            raise BusError(f"copies must be 1-10, got {count!r}")
+        ticket = Ticket(address, command, frame, lane=lane, tag=tag, clock=clock)
+        self._seq += 1
+        return QueuedFrame(
+            seq=self._seq,
+            origin=self._seq,
+            address=address,
+            command=command,
+            frame=frame,
+            data=frame.to_bytes(),
+            lane=Lane(lane),
+            not_before=not_before,
+            latest=latest,
+            tag=tag,
+            ticket=ticket,
+            copies=count,
+            coalesce=coalesce,
+            group=coalescing_group(address, command),
+            order=order_key(address, command),
+            conflict=conflict_key(address, command),
+        )
+
+    def admits(self, item: QueuedFrame, now: float) -> bool:
+        """Room in the item's lane, or an older frame it would replace."""
+        return self.queue.has_room(item.lane) or bool(self.queue.replaceable_by(item, now))
+
+    def enqueue(self, item: QueuedFrame, now: float, wall: datetime) -> None:
+        """Queue ``item``, replacing what it supersedes. Capacity is the caller's check."""
+        for old in self.queue.replaceable_by(item, now):
+            self._drop(old, DropReason.SUPERSEDED, now, wall)
+        item.ticket._add_copy()
+        self.queue.add(item)
+
+    def cancel(self, match: Callable[[QueuedFrame], bool], now: float, wall: datetime) -> int:
+        """Drop every queued frame ``match`` accepts; how many were dropped."""
+        doomed = [item for item in self.queue if match(item)]
+        for item in doomed:
+            self._drop(item, DropReason.CANCELLED, now, wall)
+        return len(doomed)
+
+    def drop_all(self, reason: DropReason, now: float, wall: datetime) -> int:
+        """Drop everything queued (closing); how many frames were dropped."""
+        doomed = list(self.queue)
+        for item in doomed:
+            self._drop(item, reason, now, wall)
+        return len(doomed)
+
+    # The step ----------------------------------------------------------------------
+
+    def next_action(self, now: float, wall: datetime) -> Action:
+        """What to do at ``now``: a frame to send, or how long nothing can happen."""
+        expiry = self.expire(now, wall)
+        if not len(self.queue):
+            return Wait(None)
+        line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
+        if line.earliest > now + EPSILON:
+            return Wait(_earliest(line.target, expiry), _earliest(line.earliest, expiry))
+        reach = now + self.tolerance + EPSILON
+        self.queue.release(reach)
+        promoted, blocked = self._relay_chains()
+        best: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
+        soonest = math.inf
+        for lane in Lane:
+            for item in self.queue.ready(lane):
+                if id(item) in blocked:
+                    continue
+                free = pacing.address_free(self._address_last.get(item.address), self.address_gap)
+                if free > reach:
+                    soonest = min(soonest, free)
+                    continue
+                lifted = promoted.get(id(item))
+                key = (int(lifted[0] if lifted else lane), item.deadline, item.seq)
+                if best is None or key < best[0]:
+                    best = (key, item, pacing.ready_time(item.not_before, free))
+                break  # the ready list is in EDF order: the rest of this lane can wait
+        # A relay's first frame lifted to a more urgent lane competes there too, even if
+        # its own lane's scan stopped before reaching it.
+        for lane, head in promoted.values():
+            if not head.released:
+                continue
+            free = pacing.address_free(self._address_last.get(head.address), self.address_gap)
+            key = (int(lane), head.deadline, head.seq)
+            if free <= reach and (best is None or key < best[0]):
+                best = (key, head, pacing.ready_time(head.not_before, free))
+        if best is not None:
+            _, item, ready = best
+            self.queue.remove(item)
+            return Send(item, pacing.planned_start(self._due, ready, now, self.tolerance))
+        pending = self.queue.next_not_before()
+        if pending is not None:
+            soonest = min(soonest, pending)
+        return Wait(
+            _earliest(max(line.target, soonest), expiry),
+            _earliest(max(line.earliest, soonest - self.tolerance), expiry),
+        )
+
+    def soonest_start(self, item: QueuedFrame, now: float) -> float:
+        """A lower bound of when ``item`` could start (relay order aside)."""
+        line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
+        free = pacing.address_free(self._address_last.get(item.address), self.address_gap)
+        return max(now, line.earliest, item.not_before - self.tolerance, free - self.tolerance)
+
+    def commit(self, send: Send, began: float, ended: float, wall: datetime) -> SentFrame:
+        """Book a frame that went out: the write began at ``began`` and returned at ``ended``."""
+        item = send.item
+        start = pacing.effective_start(began, ended, self.tolerance)
+        self._due = pacing.next_due(send.planned, start, self.slot)
+        self._last_start = start
+        self._address_last[item.address] = start
+        for moot in self.queue.moot_repeats(item):
+            self._drop(moot, DropReason.WITHDRAWN, ended, wall)
+        if item.copy < item.copies:
+            self._seq += 1
+            repeat = dataclasses.replace(
+                item,
+                seq=self._seq,
+                copy=item.copy + 1,
+                not_before=start + self.repeat_gap,
+                latest=None,
+            )
+            item.ticket._add_copy()
+            self.queue.add(repeat)
+        late = item.latest is not None and start > item.latest + EPSILON
+        item.ticket._copy_sent(start)
+        lateness = start - item.not_before
+        last = LastFrame(wall, describe(item.command), item.frame.hex())
+        self.stats.sent(
+            start,
+            nbytes=len(item.data),
+            lateness=lateness,
+            address=item.address,
+            last=last,
+            late=late,
+        )
+        event = SentFrame(
+            at_monotonic=start,
+            wall=wall,
+            address=item.address,
+            command=item.command,
+            frame=item.frame,
+            lane=item.lane,
+            tag=item.tag,
+            lateness=lateness,
+            copy=item.copy,
+            late=late,
+        )
+        self._events.append(event)
+        return event
+
+    def requeue(self, item: QueuedFrame) -> None:
+        """Put back a frame whose write failed (the port went away under it)."""
+        self.queue.add(item)
+
+    # Reporting ---------------------------------------------------------------------
+
+    def note(self, event: BusEvent) -> None:
+        """Add an event from the arbiter (the port's state) to the ordered stream."""
+        self._events.append(event)
+
+    def take_events(self) -> list[BusEvent]:
+        events, self._events = self._events, []
+        return events
+
+    def snapshot(self, now: float, url: str, state: PortState) -> BusStats:
+        return self.stats.snapshot(now, url, state, self.queue.depths())
+
+    # Internals -----------------------------------------------------------------------
+
+    def expire(self, now: float, wall: datetime) -> float | None:
+        """Drop frames past their latest deadline (policy DROP); the next such deadline."""
+        if self.late_policy is not LatePolicy.DROP:
+            return None
+        for item in self.queue.past_deadline(now - EPSILON):
+            self._drop(item, DropReason.LATE, now, wall)
+        deadline = self.queue.next_deadline()
+        # Wake just after it: at the deadline itself the frame may still lawfully go.
+        return None if deadline is None else deadline + 2 * EPSILON
+
+    def _relay_chains(self) -> tuple[dict[int, tuple[Lane, QueuedFrame]], set[int]]:
+        """Per relay, only the first frame may go; it takes the most urgent lane behind it."""
+        promoted: dict[int, tuple[Lane, QueuedFrame]] = {}
+        blocked: set[int] = set()
+        for chain in self.queue.relay_chains():
+            head = chain[0]
+            lane = min(q.lane for q in chain)
+            if lane < head.lane:
+                promoted[id(head)] = (lane, head)
+            blocked.update(id(q) for q in chain[1:])
+        return promoted, blocked
+
+    def _drop(self, item: QueuedFrame, reason: DropReason, now: float, wall: datetime) -> None:
+        self.queue.remove(item)
+        item.ticket._copy_dropped(reason)
+        self.stats.dropped(reason)
+        self._events.append(
+            DroppedFrame(
+                at_monotonic=now,
+                wall=wall,
+                address=item.address,
+                command=item.command,
+                lane=item.lane,
+                tag=item.tag,
+                reason=reason,
+                copy=item.copy,
+            )
+        )

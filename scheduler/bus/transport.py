@@ -1,0 +1,158 @@
+"""Transports: a small byte-pipe interface, and its one implementation over pyserial.
+
+Every port goes through ``serial.serial_for_url``, so one code path serves device
+paths (``/dev/ttyUSB0``), ``socket://host:port`` (serial device servers),
+``rfc2217://host:port``, ``loop://`` and ``sim://`` (the in-process line of simulated
+receivers, whose URL handler is ``scheduler.sim.protocol_sim``). Device paths are
+opened exclusively (``flock``), so a second program cannot write to the same line.
+
+pyserial's errors become :class:`~scheduler.errors.TransportError` (cannot open or
+configure) and :class:`~scheduler.errors.PortLostError` (failed while in use), each
+one line that names the port.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import re
+from collections.abc import Callable
+from typing import Protocol
+
+import serial
+
+from scheduler.bus.pacing import LineFormat
+from scheduler.errors import PortLostError, TransportError
+
+# serial_for_url looks up "<package>.protocol_<scheme>" in these packages, in order.
+SIM_HANDLER_PACKAGE = "scheduler.sim"
+if SIM_HANDLER_PACKAGE not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append(SIM_HANDLER_PACKAGE)
+
+DEFAULT_WRITE_TIMEOUT = 2.0
+_PYSERIAL_PREFIX = re.compile(r"^(?:\[Errno \d+\] )?could not open port \S+: ", re.IGNORECASE)
+_REASONS = {
+    errno.ENOENT: "no such device",
+    errno.EACCES: "permission denied (is the user in the dialout group?)",
+    errno.EBUSY: "device busy",
+    errno.EAGAIN: "in use by another program (it holds the exclusive lock)",
+    errno.ENXIO: "no such device (unplugged?)",
+    errno.ENODEV: "no such device (unplugged?)",
+    errno.EIO: "input/output error (unplugged?)",
+}
+
+
+class Transport(Protocol):
+    """A byte pipe to a telemetry line. ``write`` sends everything or raises."""
+
+    @property
+    def url(self) -> str: ...
+
+    @property
+    def is_open(self) -> bool: ...
+
+    def write(self, data: bytes) -> None: ...
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        """Up to ``size`` bytes; fewer (or none) when ``timeout`` seconds pass first."""
+        ...
+
+    def close(self) -> None: ...
+
+
+TransportFactory = Callable[[], Transport]
+
+
+def is_device_path(url: str) -> bool:
+    return "://" not in url
+
+
+def normalise_url(url: str) -> str:
+    """One spelling per line: a device path resolved through symlinks
+    (``/dev/serial/by-id/...`` and ``/dev/ttyUSB0`` are one port), a URL's scheme lower-cased."""
+    text = url.strip()
+    if is_device_path(text):
+        return os.path.realpath(text)
+    scheme, _, rest = text.partition("://")
+    return f"{scheme.lower()}://{rest}"
+
+
+def _reason(err: BaseException) -> str:
+    code = getattr(err, "errno", None)
+    if isinstance(code, int) and code in _REASONS:
+        return _REASONS[code]
+    text = str(err).strip() or type(err).__name__
+    return _PYSERIAL_PREFIX.sub("", text)
+
+
+class SerialTransport:
+    """A pyserial port behind :class:`Transport`."""
+
+    def __init__(self, port: serial.SerialBase, url: str) -> None:
+        self._port = port
+        self._url = url
+        self._timeout: float | None = port.timeout
+
+    @property
+    def url(self) -> str:
+        return self._url
+
+    @property
+    def is_open(self) -> bool:
+        return bool(self._port.is_open)
+
+    def write(self, data: bytes) -> None:
+        try:
+            written = self._port.write(data)
+        except serial.SerialTimeoutException as err:
+            raise PortLostError(f"port {self._url}: write timed out (line stuck?)") from err
+        except (serial.SerialException, OSError, ValueError, TypeError) as err:
+            # pyserial raises TypeError/ValueError on some ports closed under it.
+            raise PortLostError(f"port {self._url} lost: {_reason(err)}") from err
+        if written is not None and written != len(data):
+            raise PortLostError(f"port {self._url}: wrote {written} of {len(data)} bytes")
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        try:
+            if timeout != self._timeout:
+                # Setting the timeout reconfigures the port on some platforms: only on change.
+                self._port.timeout = timeout
+                self._timeout = timeout
+            return bytes(self._port.read(size))
+        except (serial.SerialException, OSError, ValueError, TypeError) as err:
+            raise PortLostError(f"port {self._url} lost: {_reason(err)}") from err
+
+    def close(self) -> None:
+        # Closing a vanished port fails, and there is nothing left to release.
+        with contextlib.suppress(serial.SerialException, OSError):
+            self._port.close()
+
+    def __repr__(self) -> str:
+        return f"<SerialTransport {self._url}>"
+
+
+def open_transport(
+    url: str, fmt: LineFormat | None = None, *, write_timeout: float = DEFAULT_WRITE_TIMEOUT
+) -> SerialTransport:
+    """Open ``url`` with the line format ``fmt`` (9600 8N1 by default)."""
+    fmt = fmt or LineFormat()
+    text = url.strip()
+    if not text:
+        raise TransportError("no port given (a device path such as /dev/ttyUSB0, or a URL)")
+    stop_bits = int(fmt.stop_bits) if fmt.stop_bits.is_integer() else fmt.stop_bits
+    try:
+        port = serial.serial_for_url(
+            text,
+            baudrate=fmt.baud,
+            bytesize=fmt.data_bits,
+            parity=fmt.parity,
+            stopbits=stop_bits,
+            timeout=None,
+            write_timeout=write_timeout,
+            # flock on POSIX device paths; URL handlers have no such thing (None).
+            exclusive=True if is_device_path(text) else None,
+        )
+    except (serial.SerialException, OSError, ValueError) as err:
+        raise TransportError(f"cannot open port {text}: {_reason(err)}") from err
+    return SerialTransport(port, text)
