@@ -176,7 +176,7 @@ def test_next_occurrences_agree_with_occurrences(
     if len(got) < count:
         # Nothing more within the next year (the horizon is longer still).
         later = after + timedelta(days=366)
-        assert occurrences(schedule, place, after, later) == got
+        assert occurrences(schedule, place, after, later) == [o for o in got if o.start < later]
 
 
 @FAST
