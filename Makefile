@@ -1,11 +1,11 @@
 # The two set-up commands of the README:
-#   make demo   install into .venv and run the main job on a simulated bus
+#   make run    install into .venv and run the engine on the example site, simulated bus
 #   make test   install into .venv and run lint, types and the whole test suite
 PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: demo test lint types unit bench clean
+.PHONY: run test lint types unit bench clean
 
 $(BIN)/bbv: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,8 +13,8 @@ $(BIN)/bbv: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(BIN)/bbv
 
-demo: $(BIN)/bbv
-	$(BIN)/bbv demo
+run: $(BIN)/bbv
+	$(BIN)/bbv run
 
 test: $(BIN)/bbv lint types unit
 
@@ -30,6 +30,8 @@ unit: $(BIN)/bbv
 
 bench: $(BIN)/bbv
 	$(BIN)/python bench/bus.py
+	$(BIN)/python bench/compile.py
+	$(BIN)/python bench/soak.py
 
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache .hypothesis
