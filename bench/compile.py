@@ -74,10 +74,15 @@ jobs:
 
 
 def best(runs: int, work: Callable[[], T]) -> tuple[float, T]:
-    """The fastest of ``runs`` timings of ``work`` and its last result."""
+    """The fastest of ``runs`` timings of ``work`` and its last result.
+
+    The previous run's result is dropped before the clock starts: freeing a day's
+    plan (about 0.1 s for 460,000 rows) is not part of compiling the next one.
+    """
     fastest = float("inf")
     result: T | None = None
     for _ in range(runs):
+        result = None
         began = time.perf_counter()
         result = work()
         fastest = min(fastest, time.perf_counter() - began)

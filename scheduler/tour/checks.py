@@ -20,9 +20,11 @@ Over ``[now, now + horizon)`` (the calendar):
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections import defaultdict
-from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
+from itertools import compress, islice, repeat
+from operator import eq, itemgetter, lt
 from zoneinfo import ZoneInfo
 
 from scheduler.tour.calendar import Occurrence, occurrences
@@ -297,11 +299,21 @@ def _round_ms(site: Site, routine: StepRoutine, camera: str) -> int:
 # --- calendar ------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Busy:
-    start: datetime
-    end: datetime
-    routine: Routine
+# Who holds a camera when: (start, end, index into the bundle's routines), in whole
+# microseconds since the epoch. Plain int tuples: a 14-day horizon of an hourly job on
+# 96 cameras is 32,000 of them, and datetimes cost ten times as much to make and sort.
+_Interval = tuple[int, int, int]
+_START, _END, _ROUTINE = itemgetter(0), itemgetter(1), itemgetter(2)
+_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def _micros(instant: datetime) -> int:
+    delta = instant - _EPOCH
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+
+
+def _instant(micros: int) -> datetime:
+    return _EPOCH + timedelta(microseconds=micros)
 
 
 def check_calendar(
@@ -323,30 +335,30 @@ def check_calendar(
     return problems
 
 
-def _busy_cameras(bundle: Bundle, found: dict[str, list[Occurrence]]) -> dict[str, list[_Busy]]:
+def _busy_cameras(bundle: Bundle, found: dict[str, list[Occurrence]]) -> dict[str, list[_Interval]]:
     """``camera -> intervals`` in which each routine holds it, in start order."""
     site = bundle.site
-    busy: dict[str, list[_Busy]] = defaultdict(list)
-    for routine in bundle.routines():
+    busy: dict[str, list[_Interval]] = defaultdict(list)
+    for index, routine in enumerate(bundle.routines()):
         repeatable = isinstance(routine, RelayJob) or not (routine.random or routine.jitter)
-        cache: dict[timedelta | None, dict[str, tuple[float, float]]] = {}
+        cache: dict[timedelta | None, list[tuple[str, int, int]]] = {}
         for occurrence in found[routine.name]:
             length = occurrence.duration
-            if repeatable and length in cache:
-                extents = cache[length]
-            else:
+            spans = cache.get(length) if repeatable else None
+            if spans is None:
                 extents = camera_extents(site, routine, occurrence)
-                cache[length] = extents
-            for camera, (lo, hi) in extents.items():
-                busy[camera].append(
-                    _Busy(
-                        occurrence.start + timedelta(seconds=lo),
-                        occurrence.start + timedelta(seconds=hi),
-                        routine,
-                    )
-                )
+                # Seconds (from milliseconds) to microseconds, as timedelta(seconds=) rounds.
+                spans = [
+                    (camera, round(lo * 1_000_000), round(hi * 1_000_000))
+                    for camera, (lo, hi) in extents.items()
+                ]
+                cache[length] = spans
+            start = _micros(occurrence.start)
+            for camera, lo, hi in spans:
+                busy[camera].append((start + lo, start + hi, index))
     for intervals in busy.values():
-        intervals.sort(key=lambda b: (b.start, b.end))
+        # Ties on (start, end) keep the routines' order, as a stable sort on both would.
+        intervals.sort()
     return busy
 
 
@@ -359,50 +371,65 @@ def _when(instant: datetime, zone: ZoneInfo) -> str:
     return local.strftime("%Y-%m-%d %H:%M:%S %Z (%a)")
 
 
-def _overlaps(bundle: Bundle, busy: dict[str, list[_Busy]]) -> list[Problem]:
+def _overlaps(bundle: Bundle, busy: dict[str, list[_Interval]]) -> list[Problem]:
     zone = bundle.site.zone
-    order = {r.name: i for i, r in enumerate(bundle.routines())}
-    first: dict[tuple[str, str], tuple[datetime, datetime, str]] = {}
+    routines = bundle.routines()
+    # Relay schedules switch an output; they do not drive the head.
+    groups_of = [None if isinstance(r, RelayJob) else (_class(r), r.priority) for r in routines]
+    first: dict[tuple[int, int], tuple[int, int, str]] = {}
     for camera, intervals in busy.items():
-        groups: dict[tuple[str, int], list[_Busy]] = defaultdict(list)
-        for item in intervals:
-            if isinstance(item.routine, RelayJob):
-                continue  # relay schedules switch an output; they do not drive the head
-            groups[(_class(item.routine), item.routine.priority)].append(item)
-        for group in groups.values():
-            for i, a in enumerate(group):
-                for b in group[i + 1 :]:
-                    if b.start >= a.end:
+        labels = list(map(groups_of.__getitem__, map(_ROUTINE, intervals)))
+        for label in dict.fromkeys(labels):  # in order of first appearance
+            if label is None:
+                continue
+            group = list(compress(intervals, map(eq, labels, repeat(label))))
+            if not _any_overlap(group):
+                continue
+            # In start order, so each interval meets only those that start before it
+            # ends: a sweep, not every pair.
+            count = len(group)
+            for i, (a_start, a_end, a_index) in enumerate(group):
+                for j in range(i + 1, count):
+                    b_start, b_end, b_index = group[j]
+                    if b_start >= a_end:
                         break
-                    if a.routine.name == b.routine.name and a.start == b.start:
+                    if a_index == b_index and a_start == b_start:
                         continue
-                    pair = tuple(sorted((a.routine.name, b.routine.name), key=order.__getitem__))
-                    key = (pair[0], pair[1])
-                    lo, hi = max(a.start, b.start), min(a.end, b.end)
+                    key = (a_index, b_index) if a_index <= b_index else (b_index, a_index)
+                    lo = b_start  # the later start: the group is in start order
                     if key not in first or lo < first[key][0]:
-                        first[key] = (lo, hi, camera)
+                        first[key] = (lo, min(a_end, b_end), camera)
     problems: list[Problem] = []
-    for (one, two), (lo, hi, camera) in first.items():
-        later = bundle.routine(two)
+    for (one_index, two_index), (lo, hi, camera) in first.items():
+        one, later = routines[one_index].name, routines[two_index]
+        two = later.name
         what = f"{_class(later)}s"
         priority = later.priority
+        when = f"{_when(_instant(lo), zone)} to {_when(_instant(hi), zone)}"
         if one == two:
             text = (
                 f"{_class(later)} {one} overlaps itself on camera {camera}: a run lasts past "
-                f"the next start, first {_when(lo, zone)} to {_when(hi, zone)}"
+                f"the next start, first {when}"
             )
         else:
             text = (
                 f"{what} {one} and {two} both drive camera {camera} at priority {priority}: "
-                f"first overlap {_when(lo, zone)} to {_when(hi, zone)}; "
-                "give one a higher priority or move its schedule"
+                f"first overlap {when}; give one a higher priority or move its schedule"
             )
         problems.append(Problem((section_of(later), two, "schedule"), text))
     return problems
 
 
+def _any_overlap(group: list[_Interval]) -> bool:
+    """Whether some interval of ``group`` (in start order) starts before an earlier one
+    ends. If none starts before the one just before it ends, each end is the latest
+    so far, so comparing neighbours is enough: C-level maps, the usual answer no."""
+    ends = map(_END, group)
+    return any(map(lt, map(_START, islice(group, 1, None)), ends))
+
+
 def _relay_windows(
-    bundle: Bundle, found: dict[str, list[Occurrence]], busy: dict[str, list[_Busy]]
+    bundle: Bundle, found: dict[str, list[Occurrence]], busy: dict[str, list[_Interval]]
 ) -> list[Problem]:
     site = bundle.site
     zone = site.zone
@@ -455,34 +482,57 @@ def _switched(site: Site, routine: Routine, camera: str) -> set[int]:
     return out
 
 
-def _relay_conflicts(bundle: Bundle, busy: dict[str, list[_Busy]]) -> list[Problem]:
+def _relay_conflicts(bundle: Bundle, busy: dict[str, list[_Interval]]) -> list[Problem]:
     site = bundle.site
     zone = site.zone
+    routines = bundle.routines()
+    relays = [isinstance(r, RelayJob) for r in routines]
     reported: set[tuple[str, str]] = set()
     problems: list[Problem] = []
     for camera, intervals in busy.items():
-        holds = [b for b in intervals if isinstance(b.routine, RelayJob)]
-        for hold in holds:
-            held = _switched(site, hold.routine, camera)
-            for other in intervals:
-                if other is hold or other.start >= hold.end or other.end <= hold.start:
+        if not any(relays[item[2]] for item in intervals):
+            continue
+        switched: dict[int, set[int]] = {}
+
+        def outputs(
+            index: int, camera: str = camera, switched: dict[int, set[int]] = switched
+        ) -> set[int]:
+            if index not in switched:
+                switched[index] = _switched(site, routines[index], camera)
+            return switched[index]
+
+        # Intervals are in start order: one that starts more than the longest interval
+        # before a hold cannot reach it, and none that starts after it ends can.
+        longest = max(end - start for start, end, _ in intervals)
+        for position, (hold_start, hold_end, hold_index) in enumerate(intervals):
+            if not relays[hold_index]:
+                continue
+            hold = routines[hold_index]
+            held = outputs(hold_index)
+            first = bisect_left(intervals, (hold_start - longest,))
+            for other_position in range(first, len(intervals)):
+                other_start, other_end, other_index = intervals[other_position]
+                if other_start >= hold_end:
+                    break
+                if other_position == position or other_end <= hold_start:
                     continue
-                if other.routine.name == hold.routine.name:
+                other = routines[other_index]
+                if other.name == hold.name:
                     continue
-                shared = held & _switched(site, other.routine, camera)
-                key = tuple(sorted((hold.routine.name, other.routine.name)))
+                shared = held & outputs(other_index)
+                key = tuple(sorted((hold.name, other.name)))
                 if not shared or (key[0], key[1]) in reported:
                     continue
                 reported.add((key[0], key[1]))
                 number = min(shared)
-                at = max(hold.start, other.start)
-                word = "relay" if isinstance(other.routine, RelayJob) else _class(other.routine)
+                at = _instant(max(hold_start, other_start))
+                word = "relay" if isinstance(other, RelayJob) else _class(other)
                 problems.append(
                     Problem(
-                        (section_of(other.routine), other.routine.name, "schedule"),
-                        f"{word} {other.routine.name} switches "
+                        (section_of(other), other.name, "schedule"),
+                        f"{word} {other.name} switches "
                         f"{_aux_words(site.cameras[camera], number)} of camera {camera} while "
-                        f"relay {hold.routine.name} holds it on, first at {_when(at, zone)}",
+                        f"relay {hold.name} holds it on, first at {_when(at, zone)}",
                     )
                 )
     return problems

@@ -21,12 +21,13 @@ from __future__ import annotations
 import hashlib
 import random
 from bisect import bisect_left
-from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
 from functools import cached_property
-from itertools import accumulate, compress, repeat
-from operator import itemgetter
+from itertools import accumulate, compress, repeat, starmap
+from math import floor
+from operator import add, itemgetter, mul
 from typing import Literal, NamedTuple
 
 from scheduler.bus.lanes import Lane
@@ -244,7 +245,11 @@ def derive_seed(name: str, start: datetime) -> int:
     return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "big")
 
 
-def _camera_rng(seed: int, camera: str) -> random.Random:
+def _camera_rng(seed: int, camera: str, routine: Routine) -> random.Random | None:
+    """The camera's own stream; None for a routine that draws nothing (seeding one costs
+    as much as planning a one-step job)."""
+    if isinstance(routine, RelayJob) or not (routine.random or routine.jitter):
+        return None
     text = f"{seed}:{camera}"
     return random.Random(int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest()))
 
@@ -269,15 +274,16 @@ def compile_occurrence(
     table: dict[Command, int] = {}
     end_labels: list[str] = []
     finish = 0
+    rows = _Rows(events, spans, table)
     for index, name in enumerate(names):
         lead = index * stagger
-        plan = _CameraPlan(site, routine, name, index, _Rows(events, spans, table))
+        plan = _CameraPlan(site, routine, name, index, rows)
         if window is None or lead < window:
             # Staggered past the close, a camera has no turn this time.
             if isinstance(routine, RelayJob):
                 plan.relay_hold(routine, lead, window)
             else:
-                plan.steps(routine, lead, window, _camera_rng(seed, name))
+                plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
             finish = max(finish, plan.t)
         end_labels.append(plan.end_label)
     # Rows come camera by camera, each camera's closes before its starts; a stable sort
@@ -387,9 +393,10 @@ class FrameTimes:
     """When each command of one occurrence is due, per camera, without the commands.
 
     ``times[i]`` are the offsets (ms from ``start``) of every command camera ``i``
-    of ``camera_names`` gets, in no particular order; ``stops[i]`` those of them that
-    are Stops. The same plan as :func:`compile_occurrence` (same timeline code, same
-    seed), at a fraction of the cost: a load count needs no more.
+    of ``camera_names`` gets, in ascending order; ``stops[i]`` those of them that
+    are Stops, likewise. The same plan as :func:`compile_occurrence` (same timeline
+    code, same seed), at a fraction of the cost: a load count needs no more. (Sorted,
+    a range of them is a bisection: a few long runs, so sorting costs little.)
     """
 
     start: datetime
@@ -413,8 +420,10 @@ def frame_times(
             if isinstance(routine, RelayJob):
                 plan.relay_hold(routine, lead, window)
             else:
-                plan.steps(routine, lead, window, _camera_rng(seed, name))
+                plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
         assert plan.times is not None and plan.stops is not None
+        plan.times.sort()
+        plan.stops.sort()
         times.append(plan.times)
         stops.append(plan.stops)
     return FrameTimes(occurrence.start.astimezone(UTC), tuple(names), tuple(times), tuple(stops))
@@ -437,6 +446,8 @@ class _Rows:
     events: list[Event]
     spans: list[SpanRow]
     table: dict[Command, int]
+    # Prepared steps by what they read of a camera: cameras alike share one.
+    prepared: dict[tuple[object, ...], list[_Prepared]] = field(default_factory=dict)
 
     def command(self, command: Command) -> int:
         return self.table.setdefault(command, len(self.table))
@@ -489,7 +500,7 @@ class _CameraPlan:
     # -- step routines ---------------------------------------------------------------
 
     def steps(
-        self, routine: StepRoutine, lead: int, window: int | None, rng: random.Random
+        self, routine: StepRoutine, lead: int, window: int | None, rng: random.Random | None
     ) -> None:
         limit = window
         if isinstance(routine.repeat, timedelta):
@@ -498,7 +509,17 @@ class _CameraPlan:
         rounds = routine.repeat if isinstance(routine.repeat, int) else None
         if rounds is None and limit is None:
             raise TourError(f"{routine.name}: repeat forever needs a window to end it")
-        prepared = [self._prepare(routine, step) for step in routine.steps]
+        camera = self.camera
+        alike = (
+            self.site.transit_of(self.name),
+            camera.home,
+            camera.wash_preset,
+            *camera.aux.items(),
+        )
+        prepared = self.rows.prepared.get(alike)
+        if prepared is None:
+            prepared = [self._prepare(routine, step) for step in routine.steps]
+            self.rows.prepared[alike] = prepared
         order, rounds_of, starts, ends = _timeline(
             routine,
             prepared,
@@ -526,16 +547,19 @@ class _CameraPlan:
         a Stop / OFF ends a step before the next step's command (the sort that merges
         the cameras is stable)."""
         camera = repeat(self.index)
-        closes = [prepared[i][2] for i in order]
-        if any(p[2] >= 0 for p in prepared):
+        present = (-1).__lt__  # a command-table index, not -1 (none)
+        closes_of = [p[2] for p in prepared]
+        if any(map(present, closes_of)):
+            closes = list(map(closes_of.__getitem__, order))
             rows = zip(ends, camera, closes, order, rounds_of, strict=False)
-            self.events.extend(compress(rows, [c >= 0 for c in closes]))
-        firsts = [prepared[i][0] for i in order]
+            self.events.extend(compress(rows, map(present, closes)))
+        firsts_of = [p[0] for p in prepared]
+        firsts = list(map(firsts_of.__getitem__, order))
         rows = zip(starts, camera, firsts, order, rounds_of, strict=False)
-        if all(p[0] >= 0 for p in prepared):
+        if all(map(present, firsts_of)):
             self.events.extend(rows)
         else:
-            self.events.extend(compress(rows, [f >= 0 for f in firsts]))
+            self.events.extend(compress(rows, map(present, firsts)))
         for step, (_, more, *_) in enumerate(prepared):
             for extra in more:
                 self.events.extend(
@@ -661,7 +685,7 @@ def _timeline(
     lead: int,
     stop_at: int,
     last_round: int,
-    rng: random.Random,
+    rng: random.Random | None,
 ) -> tuple[list[int], list[int], list[int], list[int]]:
     """Which step runs in which round, and when each starts and ends (ms).
 
@@ -678,11 +702,20 @@ def _timeline(
     fixed = [t + d for t, d in zip(transits, dwells, strict=True)]
     jitter = ms(routine.jitter)
     spread = 2 * jitter + 1
-    draw = rng.random
+    draw = rng.random if rng is not None else _no_draw
     shortest = sum(
         t + (max(0, d - jitter) if j else d)
         for t, d, j in zip(transits, dwells, jittered, strict=True)
     )
+    # When every step's dwell is jittered and at least the jitter, a length is
+    # ``fixed - jitter + int(draw() * spread)`` with no clamp at zero: the draws and
+    # sums then run as C-level maps (the same draws in the same order, so the same
+    # plan), a third of the cost of a comprehension per step.
+    mapped = bool(jitter) and all(jittered) and all(d >= jitter for d in dwells)
+    lows = [f - jitter for f in fixed]
+    # Only a random order draws from the stream; other orders let a whole chunk's
+    # jitter be drawn at once.
+    whole_chunk = mapped and not (routine.random and count > 1)
     order: list[int] = []
     rounds_of: list[int] = []
     starts: list[int] = []
@@ -697,7 +730,11 @@ def _timeline(
             picked = _order(routine, r, count, rng)
             picked_all.extend(picked)
             rounds_of.extend([r] * len(picked))
-            if jitter:
+            if whole_chunk:
+                continue
+            if mapped:
+                lengths.extend(_jittered(lows, picked, draw, spread))
+            elif jitter:
                 lengths.extend(
                     [
                         transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
@@ -707,7 +744,9 @@ def _timeline(
                     ]
                 )
             else:
-                lengths.extend([fixed[i] for i in picked])
+                lengths.extend(map(fixed.__getitem__, picked))
+        if whole_chunk:
+            lengths = list(_jittered(lows, picked_all, draw, spread))
         marks = list(accumulate(lengths, initial=t))
         if marks[-1] == t:
             raise TourError(f"{routine.name}: a round of steps takes no time")
@@ -727,10 +766,27 @@ def _timeline(
     return order, rounds_of, starts, ends
 
 
-def _order(routine: StepRoutine, rnd: int, count: int, rng: random.Random) -> Sequence[int]:
+def _jittered(
+    lows: list[int], picked: Sequence[int], draw: Callable[[], float], spread: int
+) -> Iterator[int]:
+    """``lows[i] + int(draw() * spread)`` for each ``i`` of ``picked``, in order.
+
+    ``floor`` is ``int`` here (the product is never negative) and a little quicker;
+    the spread as a float is the very conversion ``draw() * spread`` makes.
+    """
+    products = map(mul, starmap(draw, repeat((), len(picked))), repeat(float(spread)))
+    return map(add, map(lows.__getitem__, picked), map(floor, products))
+
+
+def _no_draw() -> float:
+    raise AssertionError("a routine without random order or jitter drew a number")
+
+
+def _order(routine: StepRoutine, rnd: int, count: int, rng: random.Random | None) -> Sequence[int]:
     if count < 2:
         return range(count)
     if routine.random:
+        assert rng is not None
         return rng.sample(range(count), count)
     if routine.direction == "backward":
         return range(count - 1, -1, -1)

@@ -14,8 +14,8 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from itertools import repeat
-from operator import sub
+from itertools import islice, repeat
+from operator import add, floordiv, sub
 
 from scheduler.protocol import Stop
 from scheduler.tour.calendar import Occurrence, occurrences
@@ -99,26 +99,32 @@ def load_bounds(bundle: Bundle, start: datetime, end: datetime) -> list[BusLoad]
     site = bundle.site
     lo, hi = _epoch_ms(start), _epoch_ms(end)
     window = round(LOAD_WINDOW_S * 1000)
-    buckets: dict[str, Counter[int]] = {name: Counter() for name in site.buses}
-    frames = dict.fromkeys(site.buses, 0)
+    origin = lo - lo % window  # the whole second the range starts in
+    # Per bus, one entry per frame: its whole second counted from ``origin``. Kept to
+    # small ints (epoch ms are two-digit ints, slow to add) and made by C-level maps,
+    # then counted once per bus.
+    seconds: dict[str, list[int]] = {name: [] for name in site.buses}
     for routine, occurrence in running(bundle, start, end):
         times = frame_times(site, routine, occurrence)
-        base = _epoch_ms(times.start)
+        offset = _epoch_ms(times.start) - origin  # ms of a frame time -> ms from origin
+        low, high = lo - origin - offset, hi - origin - offset  # the range, as frame times
         for name, due, stops in zip(times.camera_names, times.times, times.stops, strict=True):
-            bus = site.cameras[name].bus
-            if bus not in buckets:
+            found = seconds.get(site.cameras[name].bus or "")
+            if found is None:
                 continue
-            seconds = [at // window for at in map(base.__add__, due) if lo <= at < hi]
-            doubled = [at // window for at in map(base.__add__, stops) if lo <= at < hi]
-            buckets[bus].update(seconds)
-            for _ in range(STOP_COPIES - 1):
-                buckets[bus].update(doubled)
-            frames[bus] += len(seconds) + len(doubled) * (STOP_COPIES - 1)
+            for part in (due, *repeat(stops, STOP_COPIES - 1)):
+                # Frame times are sorted: the range is a slice.
+                kept = islice(part, bisect_left(part, low), bisect_left(part, high))
+                shifted = map(offset.__add__, kept) if offset else kept
+                found.extend(map(floordiv, shifted, repeat(window)))
     out = []
-    for name, counts in buckets.items():
-        peak = max((n + counts.get(key + 1, 0) for key, n in counts.items()), default=0)
+    for name, found in seconds.items():
+        counts = Counter(found)
+        # Each second with the one after it: C-level maps over the counted seconds.
+        following = map(counts.get, map((1).__add__, counts), repeat(0))
+        peak = max(map(add, counts.values(), following), default=0)
         capacity = site.buses[name].capacity_fps
-        out.append(BusLoad(name, frames[name], (hi - lo) / 1000, capacity, peak, None, ()))
+        out.append(BusLoad(name, len(found), (hi - lo) / 1000, capacity, peak, None, ()))
     return out
 
 
