@@ -1,7 +1,9 @@
 """``bbv schedule``: the next occurrences of every tour and job, cron-style.
 
-Reads site and tour files (through :mod:`scheduler.tour.loader`) or, to try a schedule
-out, a file of bare named schedules::
+Reads the enabled site, tours and jobs of the database (``--db URL``, else ``$BBV_DB``,
+else the SQLite file in the user's data directory, as the other store commands do);
+or, given PATHs, site and tour files (through :mod:`scheduler.tour.loader`) or, to try
+a schedule out, a file of bare named schedules::
 
     site: {timezone: Europe/London, latitude: 51.5, longitude: -0.12}
     schedules:
@@ -14,7 +16,6 @@ and prints every routine's next occurrences in time order, in the site's time zo
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -25,13 +26,19 @@ from typing import Any
 from pydantic import ValidationError as PydanticValidationError
 
 from scheduler.cli.output import emit, emit_json, warn
-from scheduler.errors import TourError, UsageError, ValidationError
+from scheduler.cli.store import DB_HELP
+from scheduler.errors import NotFoundError, TourError, UsageError, ValidationError
 from scheduler.tour.calendar import Occurrence, horizon, local_instant, next_occurrences
+from scheduler.tour.loader import bundle_from_documents, load_paths
+from scheduler.tour.model import Bundle, section_of
 from scheduler.tour.schedule import Place, Schedule
 
 _EPILOG = """\
 examples:
-  bbv schedule tours/                        the next 5 of every tour and job from now
+  bbv schedule                               the next 5 of every enabled tour and job
+                                             in the database, from now
+  bbv schedule --db postgresql+psycopg://bbv@db1/site --from 2026-12-24 --count 3
+  bbv schedule tours/                        the same for files, before `bbv tour apply`
   bbv schedule tours/ --from 2026-12-24 --count 3
   bbv schedule tours/ --from "2026-03-29 00:30" --json
   bbv schedule try.yaml                      a file of bare schedules (see below)
@@ -61,13 +68,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "schedule",
         help="list the next occurrences of every tour and job",
         description=(
-            "List the next occurrences of every tour and job in PATH (files or "
-            "directories), in time order, in the site's time zone."
+            "List the next occurrences of every enabled tour and job in the database, "
+            "or of every one in PATH (files or directories), in time order, in the "
+            "site's time zone."
         ),
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("paths", nargs="+", metavar="PATH", help="site and tour files or directories")
+    p.add_argument(
+        "paths",
+        nargs="*",
+        metavar="PATH",
+        help="site and tour files or directories (default: read the database)",
+    )
+    p.add_argument("--db", metavar="URL", help=f"without PATH, read this {DB_HELP}")
     p.add_argument(
         "--from",
         dest="from_",
@@ -179,27 +193,46 @@ def _located(
     return out
 
 
-def _bundle_entries(paths: Sequence[str]) -> tuple[Place, list[Entry]]:
-    """Site and routines through the tour loader (schema and reference checks only)."""
-    try:
-        loader = importlib.import_module("scheduler.tour.loader")
-    except ImportError as err:
-        raise TourError(f"the tour loader cannot be imported: {err}") from err
-    bundle = loader.load_paths(list(paths))
-    section = getattr(importlib.import_module("scheduler.tour.model"), "section_of", None)
-    entries = []
-    for routine in bundle.routines():
-        kind = section(routine).rstrip("s") if section else "routine"
-        entries.append(Entry(routine.name, kind, routine.schedule))
-    place: Place = bundle.site.place
-    return place, entries
+def _bundle_entries(bundle: Bundle) -> tuple[Place, list[Entry]]:
+    """The site's place and a named schedule per routine (``tour``, ``job``, ``relay``)."""
+    entries = [
+        Entry(routine.name, section_of(routine).rstrip("s"), routine.schedule)
+        for routine in bundle.routines()
+    ]
+    return bundle.site.place, entries
 
 
 def load_entries(paths: Sequence[str]) -> tuple[Place, list[Entry]]:
     """The site's place and every named schedule in ``paths``."""
     files = _files(paths)
     bare = _bare_schedules(files)
-    return bare if bare is not None else _bundle_entries(paths)
+    # Schema and reference checks only: a schedule listing needs no calendar checks.
+    return bare if bare is not None else _bundle_entries(load_paths(list(paths)))
+
+
+def stored_entries(url: str | None) -> tuple[Place, list[Entry], str]:
+    """The place and named schedules of the enabled definitions in the database at
+    ``url`` (None: the default), and the database as shown to people.
+
+    They are validated again as the engine does (schema and references); a database
+    with no site is a NotFoundError that says how to store one.
+    """
+    from scheduler.store import TourRepository, open_database
+
+    db = open_database(url)
+    try:
+        infos = TourRepository(db).enabled_definitions()
+        where = db.display_url
+    finally:
+        db.close()
+    if not any(info.kind == "site" for info in infos):
+        raise NotFoundError(
+            f"{where} holds no site yet: apply one with `bbv tour apply tours/`, "
+            "or give PATHs to read files"
+        )
+    bundle = bundle_from_documents([(info.kind, info.document) for info in infos])
+    place, entries = _bundle_entries(bundle)
+    return place, entries, where
 
 
 # --- arguments --------------------------------------------------------------------------
@@ -328,12 +361,21 @@ def _print_lines(rows: list[Row], place: Place) -> None:
 
 def _schedule(args: argparse.Namespace) -> int:
     count = parse_count(args.count)
+    if args.paths and args.db is not None:
+        raise UsageError("--db reads the database; give it without PATH, or PATH without --db")
+    stored = None
     try:
-        place, entries = load_entries(args.paths)
+        if args.paths:
+            place, entries = load_entries(args.paths)
+        else:
+            place, entries, stored = stored_entries(args.db)
     except ValidationError as err:
         for problem in err.problems[:-1]:  # every problem, the last one by main()
             warn(f"bbv: error: {problem}")
         raise ValidationError(err.problems[-1:]) from err
+    if stored is not None and not entries:
+        emit(f"{stored}: no enabled tours or jobs (bbv tour apply PATH..., bbv tour enable NAME)")
+        return 0
     start = parse_when(args.from_, place)
     rows = _rows(entries, place, start, count)
     quiet = [e for e in entries if all(r.entry is not e for r in rows)]

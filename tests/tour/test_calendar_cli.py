@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from scheduler.errors import UsageError
 from scheduler.tour.schedule import Place
 
 SITE = "site: {timezone: Europe/London, latitude: 51.5, longitude: -0.12}\n"
+TOURS = Path(__file__).resolve().parents[2] / "tours"
 LONDON = Place(timezone="Europe/London", latitude=51.5, longitude=-0.12)
 
 
@@ -221,3 +223,102 @@ tours:
     code, out, err = run(capsys, path, "--from", "2026-01-05T12:00", "--count", "1")
     assert (code, err) == (0, [])
     assert out == ["2026-01-05 22:00 Europe/London  night  tour, window until 06:00"]
+
+
+# --- against the database ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def applied(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A SQLite file holding the example site, applied once for the module."""
+    db = tmp_path_factory.mktemp("store") / "site.sqlite"
+    assert main(["tour", "apply", str(TOURS), "--db", f"sqlite:///{db}"]) == 0
+    return db
+
+
+@pytest.fixture
+def stored(applied: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> str:
+    """The URL of a copy of ``applied`` that a test may change."""
+    copy = tmp_path / "site.sqlite"
+    shutil.copyfile(applied, copy)
+    capsys.readouterr()  # the apply report, if it was printed in this test's capture
+    return f"sqlite:///{copy}"
+
+
+def _names(lines: list[str]) -> list[str]:
+    return [line.split()[3] for line in lines]  # date, time, zone, name
+
+
+def test_without_path_the_database_is_read(stored: str, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(capsys, "--db", stored, "--from", "2026-12-24", "--count", "1")
+    assert (code, err) == (0, [])
+    # What the files say, because the files are what was applied.
+    assert out == run(capsys, str(TOURS), "--from", "2026-12-24", "--count", "1")[1]
+    assert sorted(_names(out)) == [
+        "day-watch",
+        "night-perimeter",
+        "nightly-wash",
+        "pontoon-sweep",
+        "wiper-sweep",
+        "workshop-flood",
+        "yard-lights",
+    ]
+    by_name = {line.split()[3]: line.split() for line in out}
+    assert by_name["wiper-sweep"][:2] == ["2026-12-24", "00:00"]
+    assert by_name["nightly-wash"][:2] == ["2026-12-24", "03:20"]
+    assert by_name["workshop-flood"][:2] == ["2026-12-24", "17:30"]  # a Thursday
+    assert by_name["night-perimeter"][-1] == "open"  # the night of the 23rd, still running
+
+
+def test_a_disabled_tour_is_not_listed(stored: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["tour", "disable", "night-perimeter", "--db", stored]) == 0
+    capsys.readouterr()
+    code, out, _ = run(capsys, "--db", stored, "--from", "2026-12-24", "--count", "1")
+    assert code == 0
+    assert "night-perimeter" not in _names(out)
+    assert "yard-lights" in _names(out)
+
+
+def test_database_json_lines(stored: str, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "--db", stored, "--from", "2026-12-24", "--count", "1", "--json")
+    assert code == 0
+    kinds = {row["name"]: row["kind"] for row in map(json.loads, out)}
+    assert (kinds["night-perimeter"], kinds["nightly-wash"], kinds["yard-lights"]) == (
+        "tour",
+        "job",
+        "relay",
+    )
+
+
+def test_an_empty_database_says_how_to_fill_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url = f"sqlite:///{tmp_path / 'empty.sqlite'}"
+    code, out, err = run(capsys, "--db", url)
+    assert (code, out) == (1, [])
+    assert err == [
+        f"bbv: error: {url} holds no site yet: apply one with `bbv tour apply tours/`, "
+        "or give PATHs to read files"
+    ]
+
+
+def test_a_site_with_nothing_enabled(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    url = f"sqlite:///{tmp_path / 'site.sqlite'}"
+    assert main(["tour", "apply", str(TOURS / "site.yaml"), "--db", url]) == 0
+    capsys.readouterr()
+    code, out, _ = run(capsys, "--db", url)
+    assert (code, out) == (
+        0,
+        [f"{url}: no enabled tours or jobs (bbv tour apply PATH..., bbv tour enable NAME)"],
+    )
+
+
+def test_path_and_db_together_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, err = run(capsys, write(tmp_path, PLAN), "--db", "sqlite:///unused.sqlite")
+    assert (code, out) == (1, [])
+    assert err == [
+        "bbv: error: --db reads the database; give it without PATH, or PATH without --db"
+    ]
+    assert not Path("unused.sqlite").exists()
