@@ -1,9 +1,324 @@
-"""Command group `engine` of ``bbv`` (being built)."""
+"""``bbv run``, ``bbv control`` and ``bbv status``: the engine from the command line.
+
+``run`` starts the engine in the foreground; ``control`` and ``status`` talk to a
+running engine through its control API (``--api HOST:PORT``, default
+127.0.0.1:7457, or ``$BBV_API``; a token from ``--api-token`` or ``$BBV_API_TOKEN``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+from typing import Any
+
+from scheduler.cli.output import emit, emit_json
+from scheduler.engine.control import (
+    API_ENV,
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    TOKEN_ENV,
+    ControlClient,
+    parse_hostport,
+    parse_seconds,
+)
+
+_API_HELP = f"engine API address HOST:PORT (default ${API_ENV} or {DEFAULT_HOST}:{DEFAULT_PORT})"
+
+_CONTROL_EPILOG = """\
+examples:
+  bbv control gate move left --speed 0x20 --for 3s   pan left for 3 s, then stop
+  bbv control gate move left up                      latched until `stop` (or the lapse)
+  bbv control gate goto 4
+  bbv control 7 aux wiper on --for 10s               camera by address works too
+  bbv control gate wash on --for 5s
+  bbv control gate stop
+  bbv control gate hold --for 10m                    keep tours off the camera for 10 min
+  bbv control gate hold                              ... until `release`
+  bbv control gate release                           hand the camera back to its tour
+
+A manual command takes the camera from its tour or maintenance job; the session
+lapses after the site's resume-after timeout with no commands, and the tour resumes
+at its next step. Every command is audited. Command words: see `bbv frame --help`.
+"""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add this group's commands to ``sub``."""
+    """Add ``run``, ``control`` and ``status`` to ``sub``."""
+    _register_run(sub)
+
+    p = sub.add_parser(
+        "control",
+        help="drive a camera by hand through the running engine",
+        description=(
+            "Send a manual command to CAMERA (a name or an address 1-96) through the running "
+            "engine's control API, or hold/release the camera."
+        ),
+        epilog=_CONTROL_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("camera", help="camera name or address 1-96")
+    p.add_argument(
+        "words", nargs="+", metavar="ACTION", help="move/goto/aux/stop/... words, hold or release"
+    )
+    p.add_argument("--speed", help="pan and tilt speed for move (0x00-0x40 / 0x3F)")
+    p.add_argument(
+        "--for",
+        dest="duration",
+        metavar="DURATION",
+        help="how long (10s, 1m30s, 500ms): a move then stops, an aux ON then goes OFF, "
+        "a hold ends",
+    )
+    _api_options(p)
+    p.add_argument("--json", action="store_true", help="print the engine's answer as JSON")
+    p.set_defaults(handler=_control)
+
+    p = sub.add_parser(
+        "status",
+        help="what the running engine is doing",
+        description=(
+            "Per camera: owner, tour and step, next step, relays, last frame. Per bus: "
+            "frames/s, utilisation, queue, lateness, drops, port state."
+        ),
+        epilog="examples:\n  bbv status\n  bbv status --json | jq '.cameras[] | .owner'",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _api_options(p)
+    p.add_argument("--json", action="store_true", help="print the status as one JSON object")
+    p.set_defaults(handler=_status)
+
+
+def _api_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--api", metavar="HOST:PORT", help=_API_HELP)
+    p.add_argument("--api-token", metavar="TOKEN", help=f"API token (default ${TOKEN_ENV})")
+
+
+def client_of(args: argparse.Namespace) -> ControlClient:
+    text = args.api or os.environ.get(API_ENV) or f"{DEFAULT_HOST}:{DEFAULT_PORT}"
+    host, port = parse_hostport(text)
+    token = args.api_token or os.environ.get(TOKEN_ENV) or None
+    return ControlClient(host, port, token=token, actor=_actor())
+
+
+def _actor() -> str:
+    import getpass
+    import socket
+
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "unknown"
+    return f"{user}@{socket.gethostname()}"
+
+
+def _control(args: argparse.Namespace) -> int:
+    client = client_of(args)
+    seconds = None if args.duration is None else parse_seconds(args.duration, "--for")
+    verb = args.words[0].lower()
+    reply: dict[str, Any]
+    if verb in ("hold", "release"):
+        if len(args.words) > 1:
+            from scheduler.errors import ControlError
+
+            raise ControlError(f"{verb} takes no words, got {' '.join(args.words[1:])!r}")
+        reply = client.hold(args.camera, seconds) if verb == "hold" else client.release(args.camera)
+    else:
+        words = list(args.words)
+        if args.speed is not None:
+            words.append(f"speed={args.speed}")
+        reply = client.control(args.camera, words, seconds)
+    if args.json:
+        emit_json(reply)
+    else:
+        emit(str(reply.get("message") or reply))
+    return 0
+
+
+def _status(args: argparse.Namespace) -> int:
+    status = client_of(args).status()
+    if args.json:
+        emit_json(status)
+        return 0
+    from rich.console import Console
+
+    # Piped output gets the full width, not a truncated 80-column table.
+    console = Console(file=sys.stdout, width=None if sys.stdout.isatty() else 160)
+    for renderable in status_tables(status):
+        console.print(renderable)
+    return 0
+
+
+# --- rendering (shared with the live view of `bbv run`) -------------------------------
+
+
+def _local_time(value: object, zone: Any) -> str:
+    """HH:MM:SS in the site's zone for an ISO instant from the engine ("-" if none)."""
+    if not isinstance(value, str) or not value:
+        return "-"
+    from datetime import datetime
+
+    try:
+        instant = datetime.fromisoformat(value)
+    except ValueError:
+        return value
+    return instant.astimezone(zone).strftime("%H:%M:%S") if zone else f"{instant:%H:%M:%S}"
+
+
+def _zone(status: dict[str, Any]) -> Any:
+    from zoneinfo import ZoneInfo
+
+    try:
+        return ZoneInfo(str(status.get("engine", {}).get("timezone")))
+    except (ValueError, KeyError):
+        return None
+
+
+def _fmt_ms(value: object) -> str:
+    return f"{value:.1f}" if isinstance(value, int | float) else "-"
+
+
+def status_tables(status: dict[str, Any]) -> list[Any]:
+    """Rich tables for a status dict: the cameras, then the buses, then any faults."""
+    from rich.table import Table
+
+    zone = _zone(status)
+    engine = status.get("engine", {})
+    cameras = status.get("cameras", [])
+    several = len({c.get("bus") for c in cameras}) > 1
+    title = (
+        f"{engine.get('site', '?')} · engine {engine.get('state', '?')} · "
+        f"{_local_time(engine.get('now'), zone)}"
+    )
+    cams = Table(title=title, title_justify="left")
+    for column in ("camera", "addr", "owner", "tour/job", "step", "next", "relays", "last frame"):
+        cams.add_column(column, no_wrap=True)
+    for cam in cameras:
+        last = cam.get("last_frame") or {}
+        step = cam.get("step_text") or "-"
+        if cam.get("step"):
+            step = f"{cam['step']}: {step}"
+        address = f"{cam.get('bus')}:{cam.get('address')}" if several else str(cam.get("address"))
+        cams.add_row(
+            str(cam.get("camera", "")),
+            address,
+            str(cam.get("owner") or "idle"),
+            str(cam.get("run") or "-"),
+            step,
+            _local_time(cam.get("next_step_at"), zone),
+            ", ".join(cam.get("relays") or []) or "-",
+            f"{_local_time(last.get('at'), zone)} {last.get('command', '')}" if last else "-",
+        )
+    buses = Table()
+    for column in ("bus", "port", "state", "frames/s", "util", "queue", "late p50/p99 ms", "drops"):
+        buses.add_column(column, no_wrap=True)
+    for bus in status.get("buses", []):
+        util = bus.get("utilisation")
+        buses.add_row(
+            str(bus.get("bus", "")),
+            str(bus.get("port", "")),
+            str(bus.get("port_state", "")),
+            f"{bus.get('frames_per_s', 0):.1f}",
+            f"{util * 100:.0f}%" if isinstance(util, int | float) else "-",
+            str(bus.get("queue", "-")),
+            f"{_fmt_ms(bus.get('lateness_p50_ms'))} / {_fmt_ms(bus.get('lateness_p99_ms'))}",
+            str(bus.get("drops", "-")),
+        )
+    out: list[Any] = [cams, buses]
+    faults: list[str] = status.get("faults") or []
+    out.extend(f"fault: {fault}" for fault in faults)
+    return out
+
+
+# --- bbv run ----------------------------------------------------------------------------
+
+EXIT_TAKEN_OVER = 3
+
+_RUN_EPILOG = f"""\
+examples:
+  bbv run                                   the site in the database; with none there, the
+                                            example site (tours/) on a simulated line
+  bbv run --tours tours/ --duration 60      run from files for a minute, then stop
+  bbv run --db postgresql+psycopg://bbv@db/site --standby
+                                            wait for the active engine to die, then take over
+  bbv run --api 0.0.0.0:7457 --api-token $TOKEN
+                                            control API reachable from the network
+
+Definitions come from the database (`bbv tour apply`), or from --tours DIR; a change
+is picked up within --poll seconds (default 5), or at once with `POST /reload`. At
+start the engine switches off every relay the journal shows on, stops every camera,
+and joins what the calendar says should be running now at the right step.
+
+SIGTERM or SIGINT stops it cleanly: every moving camera gets a stop, every relay an
+OFF, and cameras go to their home preset. Logs go to stdout; on a terminal a live
+table shows what each camera does (--no-live for plain log lines).
+
+exit codes: 0 stopped cleanly, 1 error (config, port, database, or another engine
+holds the bus), 2 usage, {EXIT_TAKEN_OVER} another engine took the bus over while this one ran.
+"""
+
+
+def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run the engine in the foreground",
+        description=(
+            "Run the automation engine: trigger tours and jobs from the calendar, pace their "
+            "frames onto each bus, take manual commands on the control API."
+        ),
+        epilog=_RUN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", metavar="SITE.yaml", help="site file (buses, cameras, defaults)")
+    p.add_argument("--db", metavar="URL", help="database URL (default $BBV_DB or a SQLite file)")
+    p.add_argument(
+        "--tours",
+        metavar="DIR",
+        action="append",
+        help="run the tours and jobs in these files or directories instead of the database's",
+    )
+    p.add_argument(
+        "--standby",
+        action="store_true",
+        help="if another engine drives the bus, wait and take over when it stops",
+    )
+    p.add_argument(
+        "--api",
+        metavar="HOST:PORT",
+        help=f"control API address (default {DEFAULT_HOST}:{DEFAULT_PORT}; port 0: any free)",
+    )
+    p.add_argument("--api-token", metavar="TOKEN", help=f"API token (default ${TOKEN_ENV})")
+    p.add_argument("--no-api", action="store_true", help="serve no control API")
+    p.add_argument("--no-live", action="store_true", help="plain log lines, no live table")
+    p.add_argument("--duration", metavar="S", help="stop by itself after S (e.g. 60, 90s, 10m)")
+    p.add_argument(
+        "--misfire-grace",
+        metavar="S",
+        default="5m",
+        help="a missed maintenance job runs once if missed by less than this (default 5m)",
+    )
+    p.add_argument(
+        "--poll", metavar="S", default="5s", help="how often to look for changed tours (5s)"
+    )
+    p.add_argument("--no-home", action="store_true", help="do not send cameras home on stop")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every frame sent")
+    p.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from scheduler.engine.daemon import RunOptions, run_engine
+
+    options = RunOptions(
+        config=args.config,
+        db=args.db,
+        tours=list(args.tours or []),
+        standby=args.standby,
+        api=None if args.no_api else (args.api or f"{DEFAULT_HOST}:{DEFAULT_PORT}"),
+        api_token=args.api_token or os.environ.get(TOKEN_ENV) or None,
+        live=not args.no_live and sys.stdout.isatty(),
+        duration_s=None if args.duration is None else parse_seconds(args.duration, "--duration"),
+        misfire_grace_s=parse_seconds(args.misfire_grace, "--misfire-grace"),
+        poll_s=parse_seconds(args.poll, "--poll"),
+        home_on_stop=not args.no_home,
+        verbose=args.verbose,
+    )
+    return run_engine(options, render=status_tables)

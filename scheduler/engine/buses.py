@@ -1,0 +1,172 @@
+"""One bus as the engine holds it: arbiter, guard, listener, and making it safe at start.
+
+:func:`open_bus` opens a line's arbiter (its own thread, or none for fake-clock tests),
+puts a :class:`~scheduler.engine.safety.BusGuard` in front of it and listens to what it
+reports: sent frames keep the guard's wire state and relay journal true, a lost or
+returning port is noted as the bus's fault (shown in status) so the engine can put
+relay holds back once the port returns. :func:`make_safe` is the first thing done on a
+bus: relays the journal shows ON switched OFF, then a stop to every camera.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import (
+    BusEvent,
+    DroppedFrame,
+    DropReason,
+    PortEvent,
+    PortState,
+    SentFrame,
+)
+from scheduler.bus.lanes import Lane
+from scheduler.bus.lease import Lease
+from scheduler.clock import Clock
+from scheduler.engine.safety import BusGuard, RelayJournal
+from scheduler.errors import BbvError
+from scheduler.protocol import AuxOff, Stop, describe
+from scheduler.tour.model import Bus, Camera, Site
+
+log = logging.getLogger(__name__)
+
+ArbiterFactory = Callable[[str, Bus, Clock], BusArbiter]
+
+
+def default_arbiter(name: str, bus: Bus, clock: Clock) -> BusArbiter:
+    return BusArbiter(
+        bus.port,
+        bus.line_format,
+        clock,
+        extra_gap=bus.gap.total_seconds(),
+        address_gap=bus.address_gap.total_seconds(),
+    )
+
+
+@dataclass
+class BusUnit:
+    """One line: its arbiter, its guard, its cameras, its health."""
+
+    name: str
+    port: str
+    arbiter: BusArbiter
+    guard: BusGuard
+    addresses: list[int]
+    fault: str | None = None
+    port_back: bool = False
+    lease: Lease | None = None
+    lease_state: str = "held"
+
+
+SiteFn = Callable[[], Site]
+
+
+def _camera_at(site: Site, bus: str, address: int) -> tuple[str, Camera] | None:
+    for name, cam in site.cameras.items():
+        if cam.bus == bus and cam.address == address:
+            return name, cam
+    return None
+
+
+def open_bus(
+    name: str,
+    bus: Bus,
+    site: SiteFn,
+    *,
+    factory: ArbiterFactory,
+    clock: Clock,
+    journal: RelayJournal,
+    home_on_stop: bool,
+    wake: Callable[[], None],
+    threads: bool,
+) -> BusUnit:
+    """Open one line; ``site`` gives the current site (limits and homes follow reloads)."""
+
+    def limit(address: int, aux: int) -> float:
+        found = _camera_at(site(), name, address)
+        output = found[1].aux_name(aux) if found else None
+        return site().relay_limit(output).total_seconds()
+
+    def home(address: int) -> int | None:
+        found = _camera_at(site(), name, address)
+        return found[1].home if found and home_on_stop else None
+
+    def camera_of(address: int) -> str:
+        found = _camera_at(site(), name, address)
+        return found[0] if found else f"{name}:{address}"
+
+    arbiter = factory(name, bus, clock)
+    addresses = sorted(c.address for c in site().cameras.values() if c.bus == name)
+    guard = BusGuard(
+        name,
+        arbiter,
+        journal,
+        clock,
+        max_on_s=limit,
+        home_preset=home,
+        camera_of=camera_of,
+        addresses=addresses,
+    )
+    unit = BusUnit(name, bus.port, arbiter, guard, addresses)
+    arbiter.add_listener(listener(unit, wake))
+    try:
+        if threads:
+            arbiter.start()
+        else:
+            arbiter.open()
+    except BaseException:
+        arbiter.close(drain=False)
+        raise
+    return unit
+
+
+def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], None]:
+    """What the engine does with its arbiter's events (runs on the arbiter's thread)."""
+
+    def listen(event: BusEvent) -> None:
+        if isinstance(event, SentFrame):
+            unit.guard.on_sent(event.address, event.command, event.tag or "")
+        elif isinstance(event, PortEvent):
+            if event.state is PortState.LOST:
+                unit.fault = f"port {event.url} lost: {event.error or 'gone'}; reopening"
+            elif event.state is PortState.OPEN:
+                if unit.fault is not None:
+                    unit.port_back = True
+                    log.info("bus %s: port back", unit.name)
+                unit.fault = None
+            wake()
+        elif (
+            isinstance(event, DroppedFrame)
+            and isinstance(event.command, AuxOff | Stop)
+            and event.reason in (DropReason.LATE, DropReason.CLOSED)
+        ):
+            log.warning(
+                "bus %s: %s to camera %d dropped (%s)",
+                unit.name,
+                describe(event.command),
+                event.address,
+                event.reason.value,
+            )
+
+    return listen
+
+
+def make_safe(unit: BusUnit, site: Site) -> None:
+    """Journaled relays OFF first, then a stop to every camera of the bus."""
+    try:
+        entries = unit.guard.startup_off()
+    except BbvError as err:
+        # Without the journal we cannot know what was left on: switch off every output
+        # the site knows of on this bus instead.
+        log.error("bus %s: cannot read the relay journal (%s): all outputs OFF", unit.name, err)
+        entries = []
+        for cam in site.cameras.values():
+            if cam.bus == unit.name:
+                for aux in sorted(set(cam.aux.values())):
+                    unit.arbiter.submit(cam.address, AuxOff(aux), lane=Lane.SAFETY, tag="startup")
+    if entries:
+        log.warning("bus %s: %d relay(s) were left ON: switched OFF", unit.name, len(entries))
+    unit.guard.startup_stop(unit.addresses)

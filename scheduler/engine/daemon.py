@@ -1,0 +1,254 @@
+"""``bbv run`` behind the CLI: wire the database, leases, engine, API and signals together.
+
+Order matters and is the fail-safe order: open the database (its schema upgraded on
+first use), load the definitions, take every bus's lease (or wait for it with
+``--standby``), bind the control API, start the engine (relays OFF, stops, then
+what should run now), and wait for SIGTERM / SIGINT / ``--duration``. Stopping runs
+the same list backwards: the engine's shutdown frames (stops, OFFs, home presets)
+leave before the buses close, then the API stops, the records are flushed and the
+leases released.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from scheduler.clock import SystemClock
+
+log = logging.getLogger("scheduler.engine")
+
+EXIT_OK, EXIT_TAKEN_OVER = 0, 3
+_REFRESH_S = 0.5
+
+
+@dataclass
+class RunOptions:
+    config: str | None = None
+    db: str | None = None
+    tours: list[str] = field(default_factory=list)
+    standby: bool = False
+    api: str | None = None
+    api_token: str | None = None
+    live: bool = False
+    duration_s: float | None = None
+    misfire_grace_s: float = 300.0
+    poll_s: float = 5.0
+    home_on_stop: bool = True
+    verbose: bool = False
+
+
+Render = Callable[[dict[str, Any]], list[Any]]
+
+
+def _setup_logging(console: Any, verbose: bool) -> logging.Handler:
+    if console is not None:
+        from rich.logging import RichHandler
+
+        handler: logging.Handler = RichHandler(
+            console=console, show_path=False, markup=False, rich_tracebacks=False
+        )
+        handler.setFormatter(logging.Formatter("%(message)s", datefmt="%H:%M:%S"))
+    else:
+        handler = logging.StreamHandler(sys.stdout)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger("scheduler")
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    logging.getLogger("apscheduler").setLevel(logging.WARNING)
+    return handler
+
+
+@contextmanager
+def _signals(stop: threading.Event) -> Iterator[list[str]]:
+    got: list[str] = []
+
+    def handle(signum: int, _frame: FrameType | None) -> None:
+        got.append(signal.Signals(signum).name)
+        stop.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+    previous = {s: signal.signal(s, handle) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield got
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def run_engine(options: RunOptions, render: Render | None = None) -> int:
+    """Run until a signal, ``duration_s`` or a take-over; the exit code."""
+    import platformdirs
+
+    from scheduler.bus.lease import open_lease, wait_for
+    from scheduler.engine.control import ControlServer, parse_hostport
+    from scheduler.engine.recorder import RecordedJournal, Recorder, Records
+    from scheduler.engine.runtime import Engine, EngineOptions
+    from scheduler.engine.sources import (
+        DefinitionSource,
+        FileSource,
+        SiteOverride,
+        StoreSource,
+        example_dir,
+    )
+    from scheduler.store import Journal, TourRepository, open_database
+    from scheduler.store.db import redact, resolve_url
+
+    console = None
+    if options.live:
+        from rich.console import Console
+
+        console = Console()
+    handler = _setup_logging(console, options.verbose)
+    clock = SystemClock()
+    stop = threading.Event()
+    cleanups: list[Callable[[], None]] = []
+    exit_code = EXIT_OK
+    try:
+        url = resolve_url(options.db)
+        db = open_database(url)
+        cleanups.append(db.close)
+        repo = TourRepository(db)
+        store = Journal(db)
+        source: DefinitionSource
+        if options.tours:
+            files = FileSource(options.tours)
+            source = SiteOverride(options.config, files) if options.config else files
+        elif options.config:
+            source = SiteOverride(options.config, StoreSource(repo, redact(url)))
+        else:
+            stored = StoreSource(repo, redact(url))
+            if stored.has_site():
+                source = stored
+            else:
+                example = example_dir()
+                log.info(
+                    "no site in %s yet: running the example site in %s on its simulated line "
+                    "(apply your own with `bbv tour apply DIR`)",
+                    redact(url),
+                    example,
+                )
+                source = FileSource([example])
+        loaded = source.load()
+        bundle = loaded.bundle
+        data_dir = Path(platformdirs.user_data_dir("bbv-scheduler"))
+        leases = {}
+        for name, bus in bundle.site.buses.items():
+            lease = open_lease(
+                url, site=bundle.site.name, bus=name, port=bus.port, data_dir=data_dir
+            )
+            if options.standby:
+                log.info("standby: waiting for the lease of bus %s (%s)", name, bus.port)
+                with _signals(stop):
+                    if not wait_for(lease, stop, clock):
+                        return EXIT_OK
+                log.info("standby: lease of bus %s taken: this engine drives it now", name)
+            else:
+                lease.acquire()
+            leases[name] = lease
+            cleanups.append(lease.release)
+        if options.standby:
+            loaded = source.load()  # what was read before the wait may be stale by now
+        recorder = Recorder(clock)
+        recorder.start()
+        cleanups.append(recorder.stop)
+        records = Records(store, recorder, engine=EngineOptions().engine_id)
+
+        def faults() -> list[str]:
+            if recorder.fault is None:
+                return []
+            since = (
+                recorder.fault_since.isoformat(timespec="seconds") if recorder.fault_since else "?"
+            )
+            return [
+                f"database: {recorder.fault} (since {since}; {recorder.backlog} record(s) waiting)"
+            ]
+
+        engine = Engine(
+            source,
+            clock=clock,
+            journal=RecordedJournal(store, recorder),
+            records=records,
+            options=EngineOptions(
+                misfire_grace_s=options.misfire_grace_s,
+                poll_s=options.poll_s,
+                home_on_stop=options.home_on_stop,
+            ),
+            leases=leases,
+            faults=faults,
+        )
+        taken: list[str] = []
+
+        def halt(why: str) -> None:
+            taken.append(why)
+            stop.set()
+
+        engine.on_halt = halt
+        server = None
+        if options.api is not None:
+            host, port = parse_hostport(options.api)
+            server = ControlServer(engine, host, port, token=options.api_token)
+            server.start()
+            cleanups.append(server.stop)
+        with _signals(stop) as got:
+            engine.start(loaded=loaded)
+            if server is not None:
+                log.info("control API on %s", server.url)
+            try:
+                _wait(engine, stop, options, console, render)
+            finally:
+                why = "taken over" if taken else (got[0] if got else "duration over")
+                log.info("stopping (%s)", why)
+                engine.stop(reason=why)
+        if taken:
+            exit_code = EXIT_TAKEN_OVER
+    finally:
+        for cleanup in reversed(cleanups):
+            try:
+                cleanup()
+            except Exception:
+                log.exception("cleanup failed")
+        logging.getLogger("scheduler").removeHandler(handler)
+    return exit_code
+
+
+def _wait(
+    engine: Any,
+    stop: threading.Event,
+    options: RunOptions,
+    console: Any,
+    render: Render | None,
+) -> None:
+    clock = engine.clock
+    deadline = None if options.duration_s is None else clock.monotonic() + options.duration_s
+
+    def remaining() -> float | None:
+        return None if deadline is None else deadline - clock.monotonic()
+
+    if console is None or render is None:
+        while not stop.is_set():
+            left = remaining()
+            if left is not None and left <= 0:
+                return
+            stop.wait(1.0 if left is None else min(1.0, left))
+        return
+    from rich.console import Group
+    from rich.live import Live
+
+    with Live(Group(*render(engine.status())), console=console, refresh_per_second=4) as live:
+        while not stop.is_set():
+            left = remaining()
+            if left is not None and left <= 0:
+                return
+            stop.wait(_REFRESH_S if left is None else min(_REFRESH_S, left))
+            live.update(Group(*render(engine.status())))

@@ -1,0 +1,248 @@
+"""Manual control of cameras: sessions, holds, timed stops and OFFs.
+
+A command from the control API takes the camera for manual control (a claim that
+lapses after the site's ``resume_after`` with no commands) and is sent in the MANUAL
+lane (a stop in the SAFETY lane). ``for`` turns into a timer: the Stop of a movement,
+the OFF of a relay. A hold is a manual claim with no lapse (until released, or until
+its end). When a session ends, whatever manual control left moving is stopped and
+whatever relay it switched on is switched off, before the camera goes back to its tour.
+
+:class:`ManualDesk` is part of the engine: it runs under the engine's lock and reaches
+ownership, the buses and the records through it.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from scheduler.bus.lanes import Lane
+from scheduler.engine.control import CameraBusyError
+from scheduler.engine.ownership import Rank
+from scheduler.errors import BbvError, ControlError
+from scheduler.protocol import AuxOff, AuxOn, Command, Stop, describe
+
+if TYPE_CHECKING:
+    from scheduler.engine.runtime import Engine
+
+log = logging.getLogger(__name__)
+
+MANUAL = "manual"
+
+
+@dataclass
+class ManualSession:
+    """What manual control has running on a camera, to stop it when the session ends."""
+
+    relays_on: set[int] = field(default_factory=set)
+    moving: bool = False
+
+
+class ManualDesk:
+    """Manual sessions and their timers, for one engine."""
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        self.sessions: dict[str, ManualSession] = {}
+        self._timers: list[tuple[float, int, str, Command]] = []
+        self._seq = 0
+
+    def next_timer(self) -> float | None:
+        return self._timers[0][0] if self._timers else None
+
+    def clear(self) -> None:
+        """Forget every session and timer (shutdown: the safety frames follow)."""
+        for name in list(self.sessions):
+            self._engine.unit_of(name).arbiter.cancel(f"{MANUAL}:{name}:")
+        self.sessions.clear()
+        self._timers.clear()
+
+    def _check_allowed(self, camera: str) -> None:
+        owner = self._engine.ownership.owner(camera)
+        if owner is not None and owner.rank is Rank.SAFETY:
+            raise CameraBusyError(f"camera {camera} is under safety control")
+
+    def manual(
+        self, camera: str, command: Command, duration_s: float | None, actor: str
+    ) -> dict[str, Any]:
+        """A manual command: take the camera, send it, stop or switch off after ``duration_s``."""
+        name = self._engine.resolve_camera(camera)
+        self._check_allowed(name)
+        on = isinstance(command, AuxOn)
+        if duration_s is not None and not (command.latches_motion or on):
+            raise ControlError(
+                f"--for applies to move, autopan, patrol and aux on, not {command.kind}"
+            )
+        now = self._engine.clock.monotonic()
+        cam = self._engine.site.cameras[name]
+        unit = self._engine.unit_of(name)
+        self._take(name, now, lapse=True)
+        busy_until = now + (duration_s or 0.0)
+        self._engine.ownership.touch(name, MANUAL, busy_until)
+        self._cancel_superseded_timers(name, command)
+        lane = Lane.SAFETY if isinstance(command, Stop) else Lane.MANUAL
+        try:
+            unit.guard.submit(cam.address, command, lane=lane, tag=f"{MANUAL}:{name}:")
+        except BbvError as err:
+            raise ControlError(f"{name}: {describe(command)} not sent: {err}") from err
+        session = self.sessions.setdefault(name, ManualSession())
+        if isinstance(command, AuxOn):
+            session.relays_on.add(int(command.aux))
+        elif isinstance(command, AuxOff):
+            session.relays_on.discard(int(command.aux))
+        elif isinstance(command, Stop):
+            session.moving = False
+        elif command.latches_motion:
+            session.moving = True
+        if duration_s is not None:
+            after: Command = AuxOff(command.aux) if isinstance(command, AuxOn) else Stop()
+            self._add_timer(now + duration_s, name, after)
+        text = describe(command)
+        self._engine.records.audit(
+            actor=actor,
+            action=text,
+            camera=name,
+            detail={"for_s": duration_s} if duration_s is not None else None,
+            at=self._engine.clock.now(),
+        )
+        claim = self._engine.ownership.claim_of(name, MANUAL)
+        ends = self._engine.wall_of(claim.expires_at, now) if claim and claim.expires_at else None
+        until = (
+            f"; manual control lapses at {self._engine.local(ends)} without commands"
+            if ends
+            else ""
+        )
+        timed = f" for {duration_s:g} s" if duration_s is not None else ""
+        self._engine.wake()
+        return {
+            "camera": name,
+            "bus": cam.bus,
+            "address": cam.address,
+            "command": text,
+            "for_s": duration_s,
+            "owner": "manual",
+            "lapses_at": ends.isoformat() if ends else None,
+            "message": f"{name}: {text}{timed} sent{until}",
+        }
+
+    def _take(self, name: str, now: float, *, lapse: bool, until: float | None = None) -> None:
+        existing = self._engine.ownership.claim_of(name, MANUAL)
+        if existing is not None and lapse:
+            return  # a hold or a session already: a command only renews it
+        resume_after = self._engine.site.defaults.resume_after.total_seconds()
+        change = self._engine.ownership.claim(
+            name,
+            Rank.MANUAL,
+            MANUAL,
+            now,
+            lapse_after=resume_after if lapse else None,
+            until=until,
+        )
+        if change is not None:
+            self._engine.apply(change, now)
+
+    def hold(self, camera: str, duration_s: float | None, actor: str) -> dict[str, Any]:
+        """Keep tours and jobs off a camera for ``duration_s`` (None: until release)."""
+        name = self._engine.resolve_camera(camera)
+        self._check_allowed(name)
+        now = self._engine.clock.monotonic()
+        until = None if duration_s is None else now + duration_s
+        self._take(name, now, lapse=False, until=until)
+        self._engine.records.audit(
+            actor=actor,
+            action="hold",
+            camera=name,
+            detail={"for_s": duration_s},
+            at=self._engine.clock.now(),
+        )
+        ends = None if until is None else self._engine.wall_of(until, now)
+        text = f"until {self._engine.local(ends)}" if ends else "until released"
+        self._engine.wake()
+        return {
+            "camera": name,
+            "owner": "manual",
+            "until": ends.isoformat() if ends else None,
+            "message": f"{name}: held {text}",
+        }
+
+    def release(self, camera: str, actor: str) -> dict[str, Any]:
+        """End manual control of a camera now; its tour resumes at the next step."""
+        name = self._engine.resolve_camera(camera)
+        now = self._engine.clock.monotonic()
+        change = self._engine.ownership.release(name, MANUAL)
+        had = change is not None or name in self.sessions
+        if change is not None:
+            self._engine.apply(change, now)
+        elif name in self.sessions:
+            self.end(name, "released")
+        self._engine.records.audit(
+            actor=actor, action="release", camera=name, detail=None, at=self._engine.clock.now()
+        )
+        owner = self._engine.ownership.owner(name)
+        back = self._engine.holder_text(owner) if owner else "nobody (idle)"
+        self._engine.wake()
+        message = (
+            f"{name}: released; {back} drives it" if had else f"{name} was not under manual control"
+        )
+        return {"camera": name, "owner": self._engine.rank_text(owner), "message": message}
+
+    def end(self, name: str, reason: str) -> None:
+        unit = self._engine.unit_of(name)
+        address = self._engine.site.cameras[name].address
+        unit.arbiter.cancel(f"{MANUAL}:{name}:")
+        self._timers = [t for t in self._timers if t[2] != name]
+        heapq.heapify(self._timers)
+        session = self.sessions.pop(name, ManualSession())
+        wire = unit.guard.wire(address)
+        cleanup: list[Command] = []
+        if session.moving or wire.moving:
+            cleanup.append(Stop())
+        cleanup.extend(AuxOff(aux) for aux in sorted(session.relays_on))
+        for command in cleanup:
+            unit.guard.submit(address, command, lane=Lane.SAFETY, tag=f"{MANUAL}-end:{name}")
+        if reason == "lapsed":
+            log.info(
+                "%s: manual control lapsed after %s without commands",
+                name,
+                self._engine.site.defaults.resume_after,
+            )
+            self._engine.records.audit(
+                actor="engine",
+                action="manual lapsed",
+                camera=name,
+                detail=None,
+                at=self._engine.clock.now(),
+            )
+
+    def _add_timer(self, at: float, camera: str, command: Command) -> None:
+        self._seq += 1
+        heapq.heappush(self._timers, (at, self._seq, camera, command))
+
+    def _cancel_superseded_timers(self, camera: str, command: Command) -> None:
+        def superseded(pending: Command) -> bool:
+            if isinstance(command, AuxOn | AuxOff):
+                return isinstance(pending, AuxOff) and pending.aux == command.aux
+            return isinstance(pending, Stop) and (
+                command.latches_motion or isinstance(command, Stop)
+            )
+
+        kept = [t for t in self._timers if not (t[2] == camera and superseded(t[3]))]
+        if len(kept) != len(self._timers):
+            self._timers = kept
+            heapq.heapify(self._timers)
+
+    def run_timers(self, now: float) -> None:
+        while self._timers and self._timers[0][0] <= now:
+            _, _, camera, command = heapq.heappop(self._timers)
+            session = self.sessions.get(camera)
+            if session is not None:
+                if isinstance(command, AuxOff):
+                    session.relays_on.discard(int(command.aux))
+                else:
+                    session.moving = False
+            address = self._engine.site.cameras[camera].address
+            self._engine.unit_of(camera).guard.submit(
+                address, command, lane=Lane.SAFETY, tag=f"{MANUAL}:{camera}:timer"
+            )

@@ -1,0 +1,384 @@
+"""The engine's writes to the database, off the wire's threads and in order.
+
+Runs, audit entries and relay OFFs are written by one background thread, in the
+order they happened, so a slow or absent database never holds up a frame. A write
+that fails because the database is unavailable is retried (with back-off) until it
+lands; the fault shows in ``bbv status`` meanwhile. Relay ONs are the exception:
+they must be on disk *before* the frame is sent, so :meth:`Recorder.call` waits for
+them (behind any earlier OFF of the same relay, which keeps the journal in order)
+and fails at once while the database is known to be down, which keeps the ON off
+the wire: with no journal, no relay is switched on.
+
+``Recorder(inline=True)`` does everything at once on the caller's thread (tests).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Protocol, TypeVar
+
+from scheduler.clock import Clock
+from scheduler.engine.safety import OpenRelay, RelayJournal
+from scheduler.errors import DatabaseUnavailableError, StoreError
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+RETRY_INITIAL_S = 1.0
+RETRY_MAX_S = 30.0
+#: how long a relay ON may wait for the journal before it is refused
+CALL_TIMEOUT_S = 5.0
+MAX_BACKLOG = 100_000
+
+
+@dataclass
+class _Item:
+    fn: Callable[[], Any]
+    what: str
+    done: threading.Event | None = None
+    result: Any = None
+    error: BaseException | None = None
+
+
+class Recorder:
+    """One writer thread for the engine's records."""
+
+    def __init__(self, clock: Clock, *, inline: bool = False) -> None:
+        self._clock = clock
+        self._inline = inline
+        self._queue: queue.Queue[_Item | None] = queue.Queue(MAX_BACKLOG)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.fault: str | None = None
+        self.fault_since: datetime | None = None
+        self.lost = 0
+        self._last_call_attempt = float("-inf")
+
+    # life cycle -------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._inline or self._thread is not None:
+            return
+        self._thread = threading.Thread(target=self._run, name="bbv-recorder", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Write what is queued (for at most ``timeout`` seconds), then stop."""
+        if self._thread is None:
+            return
+        self._queue.put(None)
+        self._thread.join(timeout)
+        self._stop.set()
+        if self._thread.is_alive():
+            log.warning("records still unwritten at shutdown: %d", self._queue.qsize())
+        self._thread = None
+
+    @property
+    def backlog(self) -> int:
+        return self._queue.qsize()
+
+    # writing ----------------------------------------------------------------------
+
+    def submit(self, fn: Callable[[], Any], what: str) -> None:
+        """Write later, in order, retrying while the database is unavailable."""
+        if self._inline or self._thread is None:
+            self._attempt_once(_Item(fn, what))
+            return
+        try:
+            self._queue.put_nowait(_Item(fn, what))
+        except queue.Full:
+            self.lost += 1
+            log.error("record dropped, backlog full: %s", what)
+
+    def call(self, fn: Callable[[], T], what: str, timeout: float = CALL_TIMEOUT_S) -> T:
+        """Write now (after everything queued before); raise if it cannot be done."""
+        if self._inline or self._thread is None:
+            return self._direct(fn, what)
+        now = self._clock.monotonic()
+        if self.fault is not None and now - self._last_call_attempt < RETRY_INITIAL_S:
+            # Known down and tried a moment ago: refuse at once instead of stalling.
+            raise DatabaseUnavailableError(f"{what}: the database is unavailable ({self.fault})")
+        self._last_call_attempt = now
+        item = _Item(fn, what, done=threading.Event())
+        self._queue.put(item)
+        assert item.done is not None
+        if not item.done.wait(timeout):
+            raise DatabaseUnavailableError(f"{what}: the database did not answer in {timeout:g} s")
+        if item.error is not None:
+            raise item.error
+        result: T = item.result
+        return result
+
+    def _direct(self, fn: Callable[[], T], what: str) -> T:
+        try:
+            result = fn()
+        except StoreError as err:
+            self._set_fault(str(err))
+            raise
+        self._clear_fault()
+        return result
+
+    def _attempt_once(self, item: _Item) -> None:
+        try:
+            item.fn()
+            self._clear_fault()
+        except Exception as err:
+            self._set_fault(str(err))
+            log.warning("could not record %s: %s", item.what, err)
+
+    # the thread -------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            delay = RETRY_INITIAL_S
+            while True:
+                try:
+                    item.result = item.fn()
+                    self._clear_fault()
+                    break
+                except (DatabaseUnavailableError, OSError) as err:
+                    if item.done is not None:
+                        item.error = err
+                        self._set_fault(str(err))
+                        break
+                    self._set_fault(str(err))
+                    log.warning(
+                        "database unavailable writing %s; retrying in %gs", item.what, delay
+                    )
+                    if self._clock.wait(self._stop, delay):
+                        return
+                    delay = min(delay * 2, RETRY_MAX_S)
+                except Exception as err:
+                    # A record the database refuses for good (a bug, a constraint): log it
+                    # and go on, rather than holding up every record behind it.
+                    item.error = err
+                    log.error("could not record %s: %s", item.what, err)
+                    break
+            if item.done is not None:
+                item.done.set()
+
+    def _set_fault(self, message: str) -> None:
+        with self._lock:
+            if self.fault is None:
+                self.fault_since = self._clock.now()
+                log.error("database fault: %s", message)
+            self.fault = message.splitlines()[0] if message else "unavailable"
+
+    def _clear_fault(self) -> None:
+        with self._lock:
+            if self.fault is not None:
+                log.info("database available again")
+            self.fault = None
+            self.fault_since = None
+
+
+class StoreJournalLike(RelayJournal, Protocol):
+    """The store's Journal: the relay journal plus runs and audit."""
+
+    def start_run(
+        self,
+        *,
+        kind: str,
+        name: str,
+        camera: str,
+        revision: int | None = None,
+        bus: str | None = None,
+        address: int | None = None,
+        engine: str | None = None,
+        at: datetime | None = None,
+    ) -> int: ...
+
+    def end_run(
+        self, run_id: int, *, outcome: str, detail: str | None = None, at: datetime | None = None
+    ) -> None: ...
+
+    def close_open_runs(
+        self,
+        *,
+        buses: Sequence[str] | None = None,
+        outcome: str = "interrupted",
+        detail: str = "the engine stopped while it ran",
+        at: datetime | None = None,
+    ) -> int: ...
+
+    def audit(
+        self,
+        *,
+        actor: str,
+        action: str,
+        source: str = "cli",
+        camera: str | None = None,
+        detail: dict[str, Any] | None = None,
+        at: datetime | None = None,
+    ) -> int: ...
+
+    def runs(
+        self,
+        *,
+        name: str | None = None,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
+
+class RecordedJournal:
+    """The relay journal through the recorder: ON written before sending, OFF later."""
+
+    def __init__(self, journal: RelayJournal, recorder: Recorder) -> None:
+        self._journal = journal
+        self._recorder = recorder
+
+    def record_on(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        self._recorder.call(
+            lambda: self._journal.record_on(
+                bus,
+                address,
+                aux,
+                since=since,
+                tag=tag,
+                camera=camera,
+                expected_off_by=expected_off_by,
+            ),
+            f"relay ON of aux {aux} on {bus}:{address}",
+        )
+
+    def record_off(
+        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+    ) -> None:
+        self._recorder.submit(
+            lambda: self._journal.record_off(bus, address, aux, at=at, reason=reason),
+            f"relay OFF of aux {aux} on {bus}:{address}",
+        )
+
+    def open_entries(self, bus: str | None = None) -> Sequence[OpenRelay]:
+        return self._recorder.call(
+            lambda: self._journal.open_entries(bus), "reading the relay journal"
+        )
+
+
+@dataclass
+class RunHandle:
+    """A run being recorded; ``id`` is filled in once the start is written."""
+
+    id: int | None = None
+
+
+class Records:
+    """Runs and audit entries of one engine, written through the recorder."""
+
+    def __init__(
+        self, journal: StoreJournalLike | None, recorder: Recorder, *, engine: str
+    ) -> None:
+        self._journal = journal
+        self._recorder = recorder
+        self.engine = engine
+        self.audited: list[dict[str, Any]] = []  # what went to the audit log (also in memory)
+
+    def run_started(
+        self,
+        *,
+        kind: str,
+        name: str,
+        camera: str,
+        bus: str,
+        address: int,
+        revision: int | None,
+        at: datetime,
+    ) -> RunHandle:
+        handle = RunHandle()
+        journal = self._journal
+        if journal is None:
+            return handle
+
+        def write() -> None:
+            handle.id = journal.start_run(
+                kind=kind,
+                name=name,
+                camera=camera,
+                revision=revision,
+                bus=bus,
+                address=address,
+                engine=self.engine,
+                at=at,
+            )
+
+        self._recorder.submit(write, f"start of {kind} {name} on {camera}")
+        return handle
+
+    def run_ended(
+        self, handle: RunHandle, *, outcome: str, at: datetime, detail: str | None = None
+    ) -> None:
+        journal = self._journal
+        if journal is None:
+            return
+
+        def write() -> None:
+            if handle.id is not None:
+                journal.end_run(handle.id, outcome=outcome, detail=detail, at=at)
+
+        self._recorder.submit(write, f"end of run {handle.id}")
+
+    def audit(
+        self,
+        *,
+        actor: str,
+        action: str,
+        camera: str | None,
+        detail: dict[str, Any] | None,
+        at: datetime,
+        source: str = "api",
+    ) -> None:
+        entry = {"actor": actor, "action": action, "camera": camera, "detail": detail, "at": at}
+        self.audited.append(entry)
+        del self.audited[:-1000]
+        journal = self._journal
+        if journal is None:
+            return
+        self._recorder.submit(
+            lambda: journal.audit(
+                actor=actor, action=action, source=source, camera=camera, detail=detail, at=at
+            ),
+            f"audit of {action} on {camera}",
+        )
+
+    def ran_since(self, name: str, since: datetime) -> bool:
+        """Whether a run of ``name`` started at or after ``since`` (False if unknown)."""
+        journal = self._journal
+        if journal is None:
+            return False
+        try:
+            return bool(journal.runs(name=name, since=since, limit=1))
+        except StoreError as err:
+            log.warning("cannot tell whether %s ran since %s: %s", name, since, err)
+            return False
+
+    def close_open_runs(self, buses: Sequence[str], at: datetime) -> None:
+        journal = self._journal
+        if journal is None:
+            return
+        self._recorder.submit(
+            lambda: journal.close_open_runs(buses=list(buses), at=at),
+            "closing runs left open by the last engine",
+        )

@@ -1,0 +1,801 @@
+"""The daemon: one arbiter per bus, triggers from the calendar, runners, owners, safety.
+
+:class:`Engine` ties the layers together::
+
+    DefinitionSource ─load─▶ Bundle ─upcoming()─▶ Triggers (APScheduler DateTriggers)
+                                                      │ fire(occurrence)
+                                                      ▼
+        control API ─manual/hold─▶ Ownership ◀─claim── Runner (per camera)
+                                      │ handovers         │ feed (look-ahead)
+                                      ▼                   ▼
+                                 pause / resume ──▶ BusGuard ──▶ BusArbiter ──▶ line
+
+Everything that changes state happens under one lock, on the engine's own thread
+(:meth:`Engine.tick`, woken when something is due) or on the thread of a control
+request or a trigger; nothing of it blocks on the wire. At start the engine switches
+off what the relay journal shows on, stops every camera, then works out from the
+calendar what should be running now and joins it at the right step (a tour at its
+next step, a relay hold for the rest of its window, a missed maintenance job once if
+it is within the misfire grace). The definitions are polled every ``poll_s`` seconds
+(and on ``reload``): a change stops the runners of changed or disabled routines,
+re-plans the triggers, and joins the new definitions where they stand.
+
+Manual control lives in :mod:`scheduler.engine.manual`, the bus plumbing in
+:mod:`scheduler.engine.buses`. Tests drive the same engine single-threaded on a fake
+clock (:mod:`scheduler.engine.testing`): ``start(threads=False)``, then
+:meth:`Engine.tick` and the arbiters' ``pump()`` in turn.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import os
+import socket
+import threading
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Any
+
+from scheduler.bus.lease import Lease, LeaseState
+from scheduler.clock import Clock
+from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
+from scheduler.engine.control import EngineStoppingError
+from scheduler.engine.manual import MANUAL, ManualDesk, ManualSession
+from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
+from scheduler.engine.recorder import Records
+from scheduler.engine.runner import Runner, RunnerState, split_by_camera
+from scheduler.engine.safety import RelayJournal
+from scheduler.engine.sources import DefinitionSource, Loaded
+from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
+from scheduler.errors import BbvError, EngineError, NotFoundError
+from scheduler.protocol import Command
+from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
+from scheduler.tour.calendar import Occurrence, active_at, previous_occurrence
+from scheduler.tour.compiler import compile_occurrence
+from scheduler.tour.fields import suggest
+from scheduler.tour.model import Bundle, Routine, Site
+
+log = logging.getLogger(__name__)
+
+SAFETY = "safety"
+_RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
+#: a runner given its camera this soon after its first command starts from the top
+_ON_TIME_S = 0.5
+#: the engine's thread wakes at least this often (it is woken early whenever needed)
+_MAX_SLEEP_S = 5.0
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """How the engine plays; the defaults suit a 9600-baud line."""
+
+    #: how early a frame is handed to the arbiter (it is paced from its due time)
+    lookahead_s: float = 0.5
+    #: runners due for feeding within this are fed on the same wake-up: fewer wake-ups
+    #: (engine CPU per frame 40 us instead of 250 us with a staggered 96-camera walk),
+    #: but the bursts of submissions cost lateness p99 (0.7-4 ms instead of 0.2-0.6 ms
+    #: in bench/soak.py on a 2-core VM), so it is off by default
+    batch_s: float = 0.0
+    #: a scheduled frame more than this late is dropped, never sent as a stale burst
+    stale_s: float = 2.0
+    #: a maintenance job missed by less than this runs once; later, it is skipped
+    misfire_grace_s: float = 300.0
+    #: how often the definitions are polled for changes
+    poll_s: float = 5.0
+    horizon: timedelta = DEFAULT_HORIZON
+    #: send cameras with a home preset there when the engine stops
+    home_on_stop: bool = True
+    #: how long a stop waits for the shutdown frames to leave
+    shutdown_timeout_s: float = 5.0
+    engine_id: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
+
+
+def _topology(site: Site) -> tuple[Any, ...]:
+    buses = tuple(sorted((n, b.port, b.baud, b.format) for n, b in site.buses.items()))
+    cams = tuple(sorted((n, c.bus, c.address) for n, c in site.cameras.items()))
+    return (buses, cams)
+
+
+class Engine:
+    """The automation engine of one site (see the module docstring)."""
+
+    def __init__(
+        self,
+        source: DefinitionSource,
+        *,
+        clock: Clock,
+        journal: RelayJournal,
+        records: Records,
+        options: EngineOptions | None = None,
+        triggers: Triggers | None = None,
+        arbiter_factory: ArbiterFactory = default_arbiter,
+        leases: Mapping[str, Lease] | None = None,
+        faults: Callable[[], list[str]] = list,
+    ) -> None:
+        self.source = source
+        self.clock = clock
+        self.options = options or EngineOptions()
+        self._journal = journal
+        self.records = records
+        self._triggers = triggers
+        self._arbiter_factory = arbiter_factory
+        self._leases = dict(leases or {})
+        self._extra_faults = faults
+        self._lock = threading.RLock()
+        self._wake = threading.Event()
+        self._halt = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.ownership = Ownership()
+        self.buses: dict[str, BusUnit] = {}
+        self._runners: dict[tuple[str, str], Runner] = {}
+        self._agenda: list[tuple[float, int, Runner]] = []
+        self._agenda_seq = 0
+        self._next_id = 1
+        self.desk = ManualDesk(self)
+        self._loaded: Loaded | None = None
+        self.state = "starting"
+        self.started_wall: datetime | None = None
+        self.fault: str | None = None
+        self.lost_lease: str | None = None
+        self.on_halt: Callable[[str], None] = lambda _why: None
+
+    # --- definitions -------------------------------------------------------------------
+
+    @property
+    def bundle(self) -> Bundle:
+        if self._loaded is None:
+            raise EngineError("the engine has not loaded its definitions yet")
+        return self._loaded.bundle
+
+    @property
+    def site(self) -> Site:
+        return self.bundle.site
+
+    # --- life cycle --------------------------------------------------------------------
+
+    def start(self, *, threads: bool = True, loaded: Loaded | None = None) -> None:
+        """Load, open the buses, make everything safe, join what runs now, and go.
+
+        ``loaded`` saves a second read when the caller has just loaded the source.
+        """
+        loaded = loaded or self.source.load()
+        with self._lock:
+            self._loaded = loaded
+            self.started_wall = self.clock.now()
+            self._open_buses(threads)
+            self._make_safe()
+            self.records.close_open_runs(list(self.buses), self.clock.now())
+            if self._triggers is None:
+                self._triggers = self._default_triggers() if threads else ClockTriggers()
+            self._replan()
+            self._join_running(self.clock.now())
+            self.state = "running"
+        log.info(
+            "engine %s running site %s from %s: %d tour(s), %d job(s), %d bus(es)",
+            self.options.engine_id,
+            self.site.name,
+            self.source.description,
+            len(self.bundle.tours),
+            len(self.bundle.jobs),
+            len(self.buses),
+        )
+        if threads:
+            self._thread = threading.Thread(target=self._loop, name="bbv-engine", daemon=True)
+            self._thread.start()
+            assert self._triggers is not None
+            self._triggers.start()
+
+    def _default_triggers(self) -> Triggers:
+        from scheduler.engine.triggers import APSchedulerTriggers
+
+        return APSchedulerTriggers(
+            self.fire,
+            misfire_grace_s=self.options.misfire_grace_s,
+            poll=self.poll,
+            poll_s=self.options.poll_s,
+            replan=self.replan,
+            check_leases=self.check_leases if self._leases else None,
+        )
+
+    def _open_buses(self, threads: bool) -> None:
+        try:
+            for name, bus in self.site.buses.items():
+                unit = open_bus(
+                    name,
+                    bus,
+                    lambda: self.site,
+                    factory=self._arbiter_factory,
+                    clock=self.clock,
+                    journal=self._journal,
+                    home_on_stop=self.options.home_on_stop,
+                    wake=self._wake.set,
+                    threads=threads,
+                )
+                unit.lease = self._leases.get(name)
+                self.buses[name] = unit
+        except BaseException:
+            for unit in self.buses.values():
+                unit.arbiter.close(drain=False)
+            self.buses.clear()
+            raise
+
+    def _make_safe(self) -> None:
+        """Journaled relays OFF first, then a stop to every camera."""
+        for unit in self.buses.values():
+            make_safe(unit, self.site)
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop cleanly: runs ended, every movement stopped, relays OFF, cameras home."""
+        self.begin_stop(reason)
+        self.finish_stop()
+
+    def begin_stop(self, reason: str = "stopped") -> None:
+        """Everything up to handing the shutdown frames to the arbiters."""
+        with self._lock:
+            if self.state in ("stopping", "stopped"):
+                return
+            self.state = "stopping"
+        if self._triggers is not None:
+            self._triggers.shutdown()
+        with self._lock:
+            now, wall = self.clock.monotonic(), self.clock.now()
+            for name in self.site.cameras:
+                self.ownership.claim(name, Rank.SAFETY, SAFETY, now)
+            for runner in list(self._runners.values()):
+                if runner.state is not RunnerState.DONE:
+                    self.unit_of(runner.camera).arbiter.cancel(runner.prefix)
+                    self._end_runner(runner, "stopped", reason, wall)
+            self.desk.clear()
+            for unit in self.buses.values():
+                if unit.name == self.lost_lease:
+                    # Another engine drives this line now: send it nothing more.
+                    unit.arbiter.cancel(lambda _item: True)
+                    continue
+                frames = unit.guard.shutdown(unit.addresses)
+                log.info("bus %s: shutdown: %d stop/OFF/home frame(s)", unit.name, len(frames))
+
+    def finish_stop(self) -> None:
+        """Stop the engine's thread and close the buses once their queues drained."""
+        self._halt.set()
+        self._wake.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        for unit in self.buses.values():
+            if unit.name == self.lost_lease:
+                unit.arbiter.close(drain=False)  # another engine drives it now: send nothing
+            else:
+                unit.arbiter.close(drain=True, timeout=self.options.shutdown_timeout_s)
+        with self._lock:
+            self.state = "stopped"
+        log.info("engine stopped")
+
+    # --- the engine's thread -------------------------------------------------------------
+
+    def _loop(self) -> None:
+        while not self._halt.is_set():
+            self._wake.clear()
+            try:
+                next_at = self.tick()
+            except Exception:
+                log.exception("engine step failed")
+                next_at = self.clock.monotonic() + 1.0
+            timeout = _MAX_SLEEP_S
+            if next_at is not None:
+                timeout = min(timeout, max(0.0, next_at - self.clock.monotonic()))
+            self.clock.wait(self._wake, timeout)
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def tick(self) -> float | None:
+        """Do everything due now; the monotonic time something is next due."""
+        with self._lock:
+            if self.state != "running":
+                return None
+            now, wall = self.clock.monotonic(), self.clock.now()
+            assert self._triggers is not None
+            for firing in self._triggers.take_due(wall):
+                self._fire_locked(firing)
+            expiry = self.ownership.next_expiry()
+            if expiry is not None and expiry <= now:
+                for change in self.ownership.expire(now):
+                    self.apply(change, now)
+            self.desk.run_timers(now)
+            self._port_checks(now)
+            self._drive_runners(now, wall)
+            for unit in self.buses.values():
+                unit.guard.check_watchdog()
+            return self._next_due(now, wall)
+
+    def _next_due(self, now: float, wall: datetime) -> float | None:
+        times: list[float | None] = [self.ownership.next_expiry()]
+        times += [u.guard.next_deadline() for u in self.buses.values()]
+        times.append(self.desk.next_timer())
+        while self._agenda and self._agenda[0][2].agenda_seq != self._agenda[0][1]:
+            heapq.heappop(self._agenda)  # superseded by a later entry of the same runner
+        if self._agenda:
+            times.append(self._agenda[0][0])
+        assert self._triggers is not None
+        due = self._triggers.next_due()
+        if due is not None:
+            times.append(now + (due - wall).total_seconds())
+        finite = [t for t in times if t is not None]
+        return min(finite) if finite else None
+
+    # --- triggers ------------------------------------------------------------------------
+
+    def fire(self, firing: Firing) -> None:
+        """A trigger came round (APScheduler's thread): start that occurrence."""
+        with self._lock:
+            if self.state == "running":
+                self._fire_locked(firing)
+        self._wake.set()
+
+    def _fire_locked(self, firing: Firing) -> None:
+        routine = self._routine(firing.routine)
+        if routine is None:
+            log.info("trigger of %s ignored: no longer defined or enabled", firing.routine)
+            return
+        wall = self.clock.now()
+        late = (wall - firing.occurrence.start).total_seconds()
+        if firing.is_window:
+            if firing.occurrence.end is not None and wall >= firing.occurrence.end:
+                log.warning("window of %s at %s fired after it closed", routine.name, firing.key)
+                return
+            self._launch(routine, firing.occurrence)
+            return
+        if late > self.options.misfire_grace_s:
+            log.warning(
+                "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
+                routine.name,
+                firing.occurrence.start.isoformat(timespec="seconds"),
+                late,
+                self.options.misfire_grace_s,
+            )
+            return
+        if late > _ON_TIME_S:
+            log.warning("%s fired %.1f s late: running it once now", routine.name, late)
+            self._launch(routine, firing.occurrence, base=self.clock.monotonic())
+        else:
+            self._launch(routine, firing.occurrence)
+
+    def replan(self) -> None:
+        """Extend the trigger plan over the horizon (hourly, and after every change)."""
+        with self._lock:
+            if self.state in ("running", "starting"):
+                self._replan()
+
+    def _replan(self) -> None:
+        assert self._triggers is not None
+        self._triggers.plan(upcoming(self.bundle, self.clock.now(), self.options.horizon))
+
+    def _join_running(self, wall: datetime) -> None:
+        """Join what the calendar says is running now (see the module docstring)."""
+        site = self.site
+        for routine in self.bundle.routines():
+            schedule = routine.schedule
+            if schedule.kind == "window":
+                occ = active_at(schedule, site.place, wall)
+                if occ is not None:
+                    self._launch(routine, occ)
+                continue
+            prev = previous_occurrence(schedule, site.place, wall)
+            if prev is None:
+                continue
+            plan = compile_occurrence(site, routine, prev)
+            missed_by = (wall - prev.start).total_seconds()
+            ran = self.records.ran_since(routine.name, prev.start)
+            if not ran and missed_by <= self.options.misfire_grace_s and plan.end <= wall:
+                log.warning(
+                    "%s was missed %.0f s ago: running it once now", routine.name, missed_by
+                )
+                self._launch(routine, prev, base=self.clock.monotonic())
+            elif plan.end > wall:
+                self._launch(routine, prev, plan=plan)
+            elif not ran and missed_by <= 86400:
+                log.info(
+                    "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
+                    routine.name,
+                    prev.start.isoformat(timespec="seconds"),
+                    missed_by,
+                    self.options.misfire_grace_s,
+                )
+
+    def _launch(
+        self,
+        routine: Routine,
+        occ: Occurrence,
+        *,
+        base: float | None = None,
+        plan: Any = None,
+    ) -> list[Runner]:
+        site = self.site
+        if plan is None:
+            plan = compile_occurrence(site, routine, occ)
+        now, wall = self.clock.monotonic(), self.clock.now()
+        if base is None:
+            base = now + (plan.start - wall).total_seconds()
+        revision = None if self._loaded is None else self._loaded.revisions.get(routine.name)
+        made = []
+        for camera, part in split_by_camera(plan).items():
+            if not part.commands:
+                continue  # staggered past the window's close: no turn this time
+            runner = Runner(
+                self._next_id,
+                routine,
+                occ,
+                plan,
+                part,
+                bus=site.cameras[camera].bus or "",
+                base=base,
+                revision=revision,
+            )
+            key = (camera, runner.holder)
+            if key in self._runners and self._runners[key].state is not RunnerState.DONE:
+                continue  # joined at start and fired by the trigger: one runner
+            self._next_id += 1
+            self._runners[key] = runner
+            self._reschedule(runner)
+            made.append(runner)
+        if made:
+            log.info(
+                "%s %s: occurrence %s on %s",
+                routine.kind,
+                routine.name,
+                occ.start.astimezone(site.zone).isoformat(timespec="seconds"),
+                ", ".join(r.camera for r in made),
+            )
+        self._wake.set()
+        return made
+
+    # --- runners --------------------------------------------------------------------------
+
+    def _reschedule(self, runner: Runner) -> None:
+        """Put ``runner`` on the agenda at its next action (ticks look at no other runner)."""
+        self._agenda_seq += 1
+        runner.agenda_seq = self._agenda_seq
+        at = runner.next_action(self.options.lookahead_s)
+        if at is not None:
+            heapq.heappush(self._agenda, (at, self._agenda_seq, runner))
+
+    def _drive_runners(self, now: float, wall: datetime) -> None:
+        opts = self.options
+        # Runners that will want feeding within the batch time are fed now as well, so
+        # one wake-up serves many cameras (a staggered 96-camera walk would otherwise
+        # wake the engine once per frame); claims and ends happen on time.
+        early: list[tuple[float, int, Runner]] = []
+        while self._agenda and self._agenda[0][0] <= now + opts.batch_s:
+            entry = heapq.heappop(self._agenda)
+            at, seq, runner = entry
+            if seq != runner.agenda_seq or runner.state is RunnerState.DONE:
+                continue
+            if at > now and runner.state is not RunnerState.PLAYING:
+                early.append(entry)
+                continue
+            if runner.state is RunnerState.WAITING:
+                self._claim(runner, now)
+            if runner.state is RunnerState.PLAYING:
+                unit = self.unit_of(runner.camera)
+                try:
+                    runner.feed(
+                        unit.guard,
+                        now,
+                        lookahead=opts.lookahead_s + opts.batch_s,
+                        stale=opts.stale_s,
+                    )
+                except BbvError as err:
+                    # An ON the journal cannot record is not sent; the runner goes on.
+                    log.error("%s on %s: %s", runner.routine.name, runner.camera, err)
+                    runner.skip_one()
+                if runner.finished(now):
+                    self._end_runner(runner, "completed", None, wall)
+            elif runner.state is RunnerState.PAUSED and now >= runner.end_at:
+                self._end_runner(runner, "preempted", "its time ran out under a higher owner", wall)
+            if not runner.done:
+                self._reschedule(runner)
+        for entry in early:
+            heapq.heappush(self._agenda, entry)
+
+    def _claim(self, runner: Runner, now: float) -> None:
+        if runner.kind == "relay":
+            # Relay holds drive an output, not the head: no camera ownership.
+            self._play(runner, now)
+            return
+        change = self.ownership.claim(
+            runner.camera, _RANKS[runner.kind], runner.holder, now, priority=runner.priority
+        )
+        if change is not None:
+            self.apply(change, now)
+        if runner.state is RunnerState.WAITING:
+            runner.state = RunnerState.PAUSED  # outranked: it waits underneath
+            log.info(
+                "%s on %s waits: %s drives it",
+                runner.routine.name,
+                runner.camera,
+                self._owner_text(runner.camera),
+            )
+
+    def _play(self, runner: Runner, now: float) -> None:
+        first = runner.first_due
+        fresh = runner.resumed == 0 and runner.run is None
+        if fresh and (first is None or now <= first + _ON_TIME_S):
+            runner.start()
+        else:
+            step = runner.resume(now)
+            log.info(
+                "%s on %s resumes at %s",
+                runner.routine.name,
+                runner.camera,
+                f"step {step.step + 1} ({step.label})" if step and step.step >= 0 else "its end",
+            )
+        self._reschedule(runner)
+        if runner.run is None:
+            runner.run = self.records.run_started(
+                kind=runner.routine.kind,
+                name=runner.routine.name,
+                camera=runner.camera,
+                bus=runner.bus,
+                address=runner.address,
+                revision=runner.revision,
+                at=self.clock.now(),
+            )
+
+    def _end_runner(self, runner: Runner, outcome: str, detail: str | None, wall: datetime) -> None:
+        was = runner.state
+        runner.finish()
+        self._runners.pop((runner.camera, runner.holder), None)
+        if runner.run is not None:
+            self.records.run_ended(runner.run, outcome=outcome, at=wall, detail=detail)
+        if runner.kind != "relay":
+            change = self.ownership.release(runner.camera, runner.holder)
+            if change is not None:
+                self.apply(change, self.clock.monotonic())
+        log.debug("%r ended (%s, was %s)", runner, outcome, was.value)
+
+    # --- ownership ------------------------------------------------------------------------
+
+    def apply(self, change: Handover, now: float) -> None:
+        camera = change.camera
+        before, after = change.before, change.after
+        if before is not None:
+            still = self.ownership.claim_of(camera, before.holder) is not None
+            runner = self._runners.get((camera, before.holder))
+            if runner is not None and runner.state is RunnerState.PLAYING and still:
+                unit = self.unit_of(camera)
+                runner.pause(unit.guard, unit.arbiter.cancel, now)
+                self._reschedule(runner)
+                log.info(
+                    "%s on %s paused: %s takes over",
+                    runner.routine.name,
+                    camera,
+                    self.holder_text(after),
+                )
+            if before.holder == MANUAL and not still:
+                self.desk.end(camera, change.reason)
+        if after is not None:
+            runner = self._runners.get((camera, after.holder))
+            if runner is not None and runner.state in (RunnerState.WAITING, RunnerState.PAUSED):
+                self._play(runner, now)
+
+    def holder_text(self, claim: Claim | None) -> str:
+        if claim is None:
+            return "nobody"
+        if claim.holder in (MANUAL, SAFETY):
+            return f"{claim.holder} control"
+        return claim.holder.split(":", 1)[1].split("@", 1)[0]
+
+    def _owner_text(self, camera: str) -> str:
+        return self.holder_text(self.ownership.owner(camera))
+
+    # --- manual control (the control API) --------------------------------------------------
+
+    def resolve_camera(self, ref: str) -> str:
+        """A camera name from a name or an address 1-96."""
+        cameras = self.site.cameras
+        if ref in cameras:
+            return ref
+        text = ref.strip()
+        if text.isdigit():
+            number = int(text)
+            if not ADDRESS_MIN <= number <= ADDRESS_MAX:
+                raise NotFoundError(f"camera address must be 1-96, got {number}")
+            named = [n for n, c in cameras.items() if c.address == number]
+            if len(named) == 1:
+                return named[0]
+            if len(named) > 1:
+                raise NotFoundError(
+                    f"address {number} is on several buses ({', '.join(named)}): use a name"
+                )
+            raise NotFoundError(f"no camera at address {number} on site {self.site.name}")
+        raise NotFoundError(
+            f"no camera {ref!r} on site {self.site.name}{suggest(ref, list(cameras))}"
+            f" (cameras: {', '.join(cameras)})"
+        )
+
+    def _check_running(self) -> None:
+        if self.state != "running":
+            raise EngineStoppingError(f"the engine is {self.state}; it takes no commands")
+
+    def manual(
+        self, camera: str, command: Command, duration_s: float | None, actor: str = "api"
+    ) -> dict[str, Any]:
+        """A manual command (see :mod:`scheduler.engine.manual`)."""
+        with self._lock:
+            self._check_running()
+            return self.desk.manual(camera, command, duration_s, actor)
+
+    def hold(self, camera: str, duration_s: float | None, actor: str = "api") -> dict[str, Any]:
+        """Keep tours and jobs off a camera for ``duration_s`` (None: until release)."""
+        with self._lock:
+            self._check_running()
+            return self.desk.hold(camera, duration_s, actor)
+
+    def release(self, camera: str, actor: str = "api") -> dict[str, Any]:
+        """End manual control of a camera now; its tour resumes at the next step."""
+        with self._lock:
+            self._check_running()
+            return self.desk.release(camera, actor)
+
+    # --- definitions changing ---------------------------------------------------------------
+
+    def poll(self) -> None:
+        """Reload if the definitions changed (every ``poll_s``)."""
+        try:
+            generation = self.source.generation()
+        except BbvError as err:
+            self._set_fault(f"cannot poll definitions: {err}")
+            return
+        if self._loaded is not None and generation == self._loaded.generation:
+            self._set_fault(None)
+            return
+        self.reload()
+
+    def reload(self) -> dict[str, Any]:
+        """Re-read the definitions now and apply the change."""
+        with self._lock:
+            self._check_running()
+        try:
+            loaded = self.source.load()
+        except BbvError as err:
+            self._set_fault(f"definitions not reloaded: {err}")
+            log.error("definitions not reloaded, the engine keeps what it runs: %s", err)
+            raise
+        with self._lock:
+            self._check_running()
+            self._set_fault(None)
+            return self._swap(loaded)
+
+    def _swap(self, loaded: Loaded) -> dict[str, Any]:
+        old = self.bundle
+        new = loaded.bundle
+        if _topology(old.site) != _topology(new.site):
+            message = "site buses or camera addresses changed: restart the engine to apply"
+            self._set_fault(message)
+            log.error("%s (the engine keeps the site it started with)", message)
+            raise EngineError(message)
+        wall = self.clock.now()
+        stopped = 0
+        for runner in list(self._runners.values()):
+            fresh = self._routine_in(new, runner.routine.name)
+            if runner.state is not RunnerState.DONE and fresh != runner.routine:
+                unit = self.unit_of(runner.camera)
+                if runner.state is RunnerState.PLAYING:
+                    runner.pause(unit.guard, unit.arbiter.cancel, self.clock.monotonic())
+                self._end_runner(runner, "stopped", "its definition changed or was disabled", wall)
+                stopped += 1
+        changed = sorted(
+            {r.name for r in new.routines() if self._routine_in(old, r.name) != r}
+            | {r.name for r in old.routines() if self._routine_in(new, r.name) is None}
+        )
+        self._loaded = loaded
+        self._replan()
+        self._join_running(wall)
+        log.info(
+            "definitions reloaded (%s): %d changed (%s), %d runner(s) restarted",
+            loaded.generation,
+            len(changed),
+            ", ".join(changed) or "none",
+            stopped,
+        )
+        self._wake.set()
+        return {
+            "generation": loaded.generation,
+            "changed": changed,
+            "message": f"reloaded: {len(changed)} changed",
+        }
+
+    @staticmethod
+    def _routine_in(bundle: Bundle, name: str) -> Routine | None:
+        return bundle.tours.get(name) or bundle.jobs.get(name)
+
+    def _routine(self, name: str) -> Routine | None:
+        return self._routine_in(self.bundle, name)
+
+    def _set_fault(self, message: str | None) -> None:
+        self.fault = message
+
+    # --- buses ------------------------------------------------------------------------------
+
+    def unit_of(self, camera: str) -> BusUnit:
+        bus = self.site.cameras[camera].bus
+        return self.buses[bus or next(iter(self.buses))]
+
+    def _port_checks(self, now: float) -> None:
+        for unit in self.buses.values():
+            if not unit.port_back:
+                continue
+            unit.port_back = False
+            # Relay holds whose ON was dropped while the port was away: put them back.
+            for runner in self._runners.values():
+                if (
+                    runner.kind == "relay"
+                    and runner.bus == unit.name
+                    and runner.state is RunnerState.PLAYING
+                ):
+                    runner.resume(now)
+                    self._reschedule(runner)
+
+    def check_leases(self) -> None:
+        """Every second: is each bus's lease still ours? Stop at once if one was lost."""
+        if self.state != "running":
+            return
+        for unit in self.buses.values():
+            if unit.lease is None:
+                continue
+            state = unit.lease.check()
+            unit.lease_state = state.value
+            if state is LeaseState.LOST:
+                self.lost_lease = unit.name
+                message = f"bus {unit.name} ({unit.port}) was taken over by another engine"
+                log.error("%s: stopping without sending anything more", message)
+                self.on_halt(message)
+                return
+
+    # --- reading ----------------------------------------------------------------------------
+
+    def wall_of(self, mono: float, now: float) -> datetime:
+        return self.clock.now() + timedelta(seconds=mono - now)
+
+    def local(self, wall: datetime | None) -> str:
+        if wall is None:
+            return "-"
+        return wall.astimezone(self.site.zone).strftime("%H:%M:%S")
+
+    @staticmethod
+    def rank_text(claim: Claim | None) -> str | None:
+        return None if claim is None else claim.rank.name.lower()
+
+    def runners(self) -> list[Runner]:
+        with self._lock:
+            return [r for r in self._runners.values() if r.state is not RunnerState.DONE]
+
+    def status(self) -> dict[str, Any]:
+        """What ``GET /status`` and ``bbv status`` show."""
+        from scheduler.engine.status import build_status
+
+        with self._lock:
+            return build_status(self)
+
+    def cameras_of_bus(self, bus: str) -> Iterable[tuple[str, int]]:
+        return ((n, c.address) for n, c in self.site.cameras.items() if c.bus == bus)
+
+    def owning_runner(self, camera: str) -> Runner | None:
+        owner = self.ownership.owner(camera)
+        if owner is None:
+            return None
+        return self._runners.get((camera, owner.holder))
+
+    def manual_session(self, camera: str) -> ManualSession | None:
+        return self.desk.sessions.get(camera)
+
+    @property
+    def loaded(self) -> Loaded | None:
+        return self._loaded
+
+    def extra_faults(self) -> list[str]:
+        try:
+            return list(self._extra_faults())
+        except Exception as err:
+            return [f"fault check failed: {err}"]

@@ -1,0 +1,428 @@
+"""Fail-safe relays and motion: the relay journal, the watchdog, OFF at start and stop.
+
+Every frame the engine sends to a bus goes through that bus's :class:`BusGuard`,
+which keeps four promises:
+
+* an aux ON is written to the :class:`RelayJournal` *before* it is handed to the
+  arbiter (if the journal cannot record it, the ON is not sent), so a process that
+  dies with a relay on leaves a trace the next start can act on;
+* every ON has a maximum on-time; the :class:`RelayWatchdog` sends the OFF in the
+  SAFETY lane when it runs out, whoever forgot it;
+* at start, relays the journal still shows ON are switched OFF before anything else
+  (:meth:`BusGuard.startup_off`), then every camera gets a stop;
+* at shutdown every camera that moved gets a stop, every relay an OFF, and cameras
+  with a home preset go there (:meth:`BusGuard.shutdown`).
+
+The guard learns what really reached the wire from the arbiter's sent-frame
+listener (:meth:`BusGuard.on_sent`): a relay counts as ON from the moment its frame
+left, and the journal entry is closed only when the OFF has left, never when it is
+merely queued.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Protocol
+
+from scheduler.bus.lanes import Lane
+from scheduler.clock import Clock
+from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Stop
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True, order=True)
+class RelayKey:
+    bus: str
+    address: int
+    aux: int
+
+
+class OpenRelay(Protocol):
+    """A relay the journal shows ON (the store's ``RelayRecord`` is one)."""
+
+    @property
+    def bus(self) -> str: ...
+
+    @property
+    def address(self) -> int: ...
+
+    @property
+    def aux(self) -> int: ...
+
+    @property
+    def since(self) -> datetime: ...
+
+    @property
+    def tag(self) -> str: ...
+
+    @property
+    def camera(self) -> str | None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class JournalEntry:
+    """A relay the in-memory journal shows ON."""
+
+    bus: str
+    address: int
+    aux: int
+    since: datetime
+    tag: str = ""
+    camera: str | None = None
+    expected_off_by: datetime | None = None
+
+
+class RelayJournal(Protocol):
+    """Durable record of relays that are (or may be) ON.
+
+    ``scheduler.store.journal.Journal`` implements it on the database.
+    """
+
+    def record_on(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        """Note that a relay is about to be switched ON (called before sending).
+
+        ``expected_off_by`` is when the watchdog will have switched it OFF at the latest.
+        """
+        ...
+
+    def record_off(
+        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+    ) -> None:
+        """Note that a relay's OFF has been sent."""
+        ...
+
+    def open_entries(self, bus: str | None = None) -> Sequence[OpenRelay]:
+        """Relays recorded ON and not yet OFF (on ``bus``, or on every bus)."""
+        ...
+
+
+class MemoryJournal:
+    """A :class:`RelayJournal` in memory (tests, and runs without a database)."""
+
+    def __init__(self) -> None:
+        self._open: dict[RelayKey, JournalEntry] = {}
+        self._lock = threading.Lock()
+        self.history: list[tuple[str, RelayKey, datetime, str]] = []
+
+    def record_on(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        key = RelayKey(bus, address, aux)
+        with self._lock:
+            entry = JournalEntry(bus, address, aux, since, tag, camera, expected_off_by)
+            self._open.setdefault(key, entry)
+            self.history.append(("on", key, since, tag))
+
+    def record_off(
+        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+    ) -> None:
+        key = RelayKey(bus, address, aux)
+        with self._lock:
+            self._open.pop(key, None)
+            self.history.append(("off", key, at, reason))
+
+    def open_entries(self, bus: str | None = None) -> list[JournalEntry]:
+        with self._lock:
+            return sorted(
+                (e for e in self._open.values() if bus is None or e.bus == bus),
+                key=lambda e: (e.bus, e.address, e.aux),
+            )
+
+
+class FrameSink(Protocol):
+    """What the guard needs from a bus arbiter."""
+
+    def submit(
+        self,
+        address: int,
+        command: Command,
+        *,
+        lane: Lane,
+        not_before: float | None = None,
+        latest: float | None = None,
+        tag: str = "",
+        block: bool = True,
+    ) -> object: ...
+
+
+class RelayWatchdog:
+    """Deadlines (monotonic seconds) by which each ON relay must be OFF."""
+
+    def __init__(self) -> None:
+        self._deadlines: dict[RelayKey, float] = {}
+
+    def arm(self, key: RelayKey, deadline: float) -> None:
+        """Arm (or re-arm: a repeated ON restarts the limit) the watchdog of ``key``."""
+        self._deadlines[key] = deadline
+
+    def disarm(self, key: RelayKey) -> None:
+        self._deadlines.pop(key, None)
+
+    def deadline(self, key: RelayKey) -> float | None:
+        return self._deadlines.get(key)
+
+    def next_deadline(self) -> float | None:
+        return min(self._deadlines.values(), default=None)
+
+    def due(self, now: float) -> list[RelayKey]:
+        """Keys whose limit has run out; they stay armed until their OFF is seen sent."""
+        return sorted(k for k, d in self._deadlines.items() if d <= now)
+
+    def armed(self) -> list[RelayKey]:
+        return sorted(self._deadlines)
+
+
+@dataclass
+class CameraWire:
+    """What the wire says a camera is doing (from frames actually sent)."""
+
+    address: int
+    moving: bool = False  # a latched movement, autopan or patrol is in progress
+    moved: bool = False  # anything that moves the head was sent since start
+    relays_on: set[int] = field(default_factory=set)
+    last_command: Command | None = None
+    last_tag: str = ""
+    last_sent_wall: datetime | None = None
+
+
+#: tags of the guard's own OFFs, kept as the journal's reason for closing an entry
+_OFF_REASONS = frozenset({"watchdog", "startup", "shutdown"})
+
+#: how long a watchdog OFF is re-sent if it does not show up as sent (arbiter dropped it)
+WATCHDOG_RETRY_S = 1.0
+
+
+class BusGuard:
+    """The one path from the engine to one bus: journal, watchdog, wire state."""
+
+    def __init__(
+        self,
+        bus: str,
+        sink: FrameSink,
+        journal: RelayJournal,
+        clock: Clock,
+        *,
+        max_on_s: Callable[[int, int], float],
+        home_preset: Callable[[int], int | None] = lambda _address: None,
+        camera_of: Callable[[int], str] = str,
+        addresses: list[int] | None = None,
+    ) -> None:
+        self.bus = bus
+        self._sink = sink
+        self._journal = journal
+        self._clock = clock
+        self._max_on_s = max_on_s
+        self._home_preset = home_preset
+        self._camera_of = camera_of
+        self._lock = threading.RLock()
+        self.watchdog = RelayWatchdog()
+        self._wire: dict[int, CameraWire] = {a: CameraWire(a) for a in addresses or []}
+        self._fired: dict[RelayKey, float] = {}  # watchdog OFFs in flight: when re-sent
+        self.on_change: Callable[[], None] = lambda: None
+
+    # sending -----------------------------------------------------------------
+
+    def submit(
+        self,
+        address: int,
+        command: Command,
+        *,
+        lane: Lane,
+        not_before: float | None = None,
+        latest: float | None = None,
+        tag: str = "",
+        block: bool = True,
+    ) -> object:
+        """Hand ``command`` to the arbiter; an ON is journaled first (or not sent)."""
+        if isinstance(command, AuxOn):
+            key = RelayKey(self.bus, address, int(command.aux))
+            now = self._clock.monotonic()
+            lead = max(0.0, (not_before if not_before is not None else now) - now)
+            limit = self._limit(key)
+            wall = self._clock.now()
+            # The journal write may raise (database down): then the ON is not sent,
+            # which is the safe side of the failure.
+            self._journal.record_on(
+                self.bus,
+                address,
+                int(command.aux),
+                camera=self._camera_of(address),
+                since=wall + timedelta(seconds=lead),
+                expected_off_by=wall + timedelta(seconds=lead + limit),
+                tag=tag,
+            )
+            with self._lock:
+                # Armed from the planned send time, tightened when the frame is seen sent.
+                self.watchdog.arm(key, now + lead + limit)
+        return self._sink.submit(
+            address, command, lane=lane, not_before=not_before, latest=latest, tag=tag, block=block
+        )
+
+    def _limit(self, key: RelayKey) -> float:
+        return float(self._max_on_s(key.address, key.aux))
+
+    # what reached the wire -----------------------------------------------------
+
+    def on_sent(self, address: int, command: Command, tag: str = "") -> None:
+        """Listener for frames that left: keeps wire state, watchdog and journal true."""
+        now = self._clock.monotonic()
+        with self._lock:
+            wire = self._wire.setdefault(address, CameraWire(address))
+            wire.last_command = command
+            wire.last_tag = tag
+            wire.last_sent_wall = self._clock.now()
+            if isinstance(command, AuxOn):
+                key = RelayKey(self.bus, address, int(command.aux))
+                wire.relays_on.add(int(command.aux))
+                self.watchdog.arm(key, now + self._limit(key))
+            elif isinstance(command, AuxOff):
+                key = RelayKey(self.bus, address, int(command.aux))
+                wire.relays_on.discard(int(command.aux))
+                self.watchdog.disarm(key)
+                self._fired.pop(key, None)
+            elif isinstance(command, Stop):
+                wire.moving = False
+            elif command.latches_motion:
+                wire.moving = wire.moved = True
+            elif isinstance(command, GotoPreset):
+                wire.moving = False
+                wire.moved = True
+        if isinstance(command, AuxOff):
+            try:
+                reason = tag if tag in _OFF_REASONS else "off"
+                self._journal.record_off(
+                    self.bus, address, int(command.aux), at=self._clock.now(), reason=reason
+                )
+            except Exception:
+                # The entry stays open: the next start switches it OFF again, harmlessly.
+                log.warning(
+                    "bus %s: could not journal aux %d OFF of camera %d",
+                    self.bus,
+                    command.aux,
+                    address,
+                    exc_info=True,
+                )
+        self.on_change()
+
+    def wire(self, address: int) -> CameraWire:
+        with self._lock:
+            wire = self._wire.setdefault(address, CameraWire(address))
+            return CameraWire(
+                address,
+                wire.moving,
+                wire.moved,
+                set(wire.relays_on),
+                wire.last_command,
+                wire.last_tag,
+                wire.last_sent_wall,
+            )
+
+    # watchdog ------------------------------------------------------------------
+
+    def next_deadline(self) -> float | None:
+        with self._lock:
+            deadlines = [d for k, d in self.watchdog._deadlines.items() if k not in self._fired]
+            deadlines += list(self._fired.values())
+            return min(deadlines, default=None)
+
+    def check_watchdog(self) -> list[RelayKey]:
+        """Send the OFF (SAFETY lane) of every relay past its limit; the keys fired."""
+        now = self._clock.monotonic()
+        fired = []
+        with self._lock:
+            for key in self.watchdog.due(now):
+                retry = self._fired.get(key)
+                if retry is not None and retry > now:
+                    continue
+                self._fired[key] = now + WATCHDOG_RETRY_S
+                fired.append(key)
+        for key in fired:
+            log.warning(
+                "bus %s: watchdog: aux %d of camera %d on past its limit, switching OFF",
+                self.bus,
+                key.aux,
+                key.address,
+            )
+            self._sink.submit(key.address, AuxOff(key.aux), lane=Lane.SAFETY, tag="watchdog")
+        return fired
+
+    # start and stop ------------------------------------------------------------
+
+    def startup_off(self) -> list[OpenRelay]:
+        """Switch OFF every relay the journal shows ON on this bus; the entries acted on.
+
+        Called before anything else is submitted to the bus, so these OFFs are the
+        first frames on the line.
+        """
+        entries = list(self._journal.open_entries(self.bus))
+        for entry in entries:
+            log.warning(
+                "bus %s: journal shows aux %d of camera %d ON since %s (%s): switching OFF",
+                self.bus,
+                entry.aux,
+                entry.address,
+                entry.since.isoformat(timespec="seconds"),
+                entry.tag or "unknown",
+            )
+            self._arm_off(RelayKey(self.bus, entry.address, entry.aux))
+            self._sink.submit(entry.address, AuxOff(entry.aux), lane=Lane.SAFETY, tag="startup")
+        return entries
+
+    def startup_stop(self, addresses: list[int]) -> None:
+        """Stop every camera: a process that died may have left one moving (motion is latched)."""
+        for address in sorted(addresses):
+            self._sink.submit(address, Stop(), lane=Lane.SAFETY, tag="startup")
+
+    def _arm_off(self, key: RelayKey) -> None:
+        # An OFF we send must be seen sent; arming makes the watchdog re-send it if not.
+        with self._lock:
+            self.watchdog.arm(key, self._clock.monotonic() + WATCHDOG_RETRY_S)
+
+    def shutdown(self, addresses: list[int] | None = None) -> list[tuple[int, Command]]:
+        """Stop, OFF and home everything; the frames submitted (all SAFETY lane).
+
+        ``addresses`` are the bus's configured cameras: each gets a stop if it moved
+        since start (the others were stopped at start) and its home preset if it has
+        one; every relay known or journaled ON gets an OFF.
+        """
+        with self._lock:
+            known = set(addresses or []) | set(self._wire)
+            wires = {a: self.wire(a) for a in known}
+            relays = {(k.address, k.aux) for k in self.watchdog.armed()}
+        relays |= {(e.address, e.aux) for e in self._journal.open_entries(self.bus)}
+        for address, wire in wires.items():
+            relays |= {(address, aux) for aux in wire.relays_on}
+        frames: list[tuple[int, Command]] = []
+        for address in sorted(a for a, w in wires.items() if w.moving or w.moved):
+            frames.append((address, Stop()))
+        frames.extend((address, AuxOff(aux)) for address, aux in sorted(relays))
+        for address in sorted(wires):
+            home = self._home_preset(address)
+            if home is not None:
+                frames.append((address, GotoPreset(home)))
+        for address, command in frames:
+            self._sink.submit(address, command, lane=Lane.SAFETY, tag="shutdown")
+        return frames

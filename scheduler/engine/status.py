@@ -1,0 +1,152 @@
+"""The engine's status as one JSON-able dict (``GET /status``, ``bbv status``, live view).
+
+::
+
+    {"engine":  {"id", "site", "timezone", "state", "started_at", "now", "source",
+                 "generation", "runners"},
+     "cameras": [{"camera", "bus", "address", "owner", "holder", "run", "step",
+                  "step_text", "next_step_at", "next_step_text", "relays", "moving",
+                  "last_frame": {"at", "command", "tag"}, "manual_until", "waiting"}],
+     "buses":   [{"bus", "port", "port_state", "frames_per_s", "line_limit",
+                  "utilisation", "queue", "lateness_p50_ms", "lateness_p99_ms",
+                  "lateness_max_ms", "drops", "drops_by_reason", "late_sent",
+                  "port_losses", "lease"}],
+     "faults":  ["..."]}
+
+Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``manual``,
+``safety`` or null (idle).
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timedelta
+from typing import TYPE_CHECKING, Any
+
+from scheduler.engine.runner import RunnerState
+from scheduler.protocol import describe
+
+if TYPE_CHECKING:
+    from scheduler.engine.runtime import Engine
+
+
+def _iso(value: datetime | None) -> str | None:
+    return None if value is None else value.isoformat(timespec="milliseconds")
+
+
+def _ms(seconds: float) -> float | None:
+    return None if math.isnan(seconds) else round(seconds * 1000, 3)
+
+
+def build_status(engine: Engine) -> dict[str, Any]:
+    """Status of ``engine``; call with the engine's lock held."""
+    clock = engine.clock
+    now, wall = clock.monotonic(), clock.now()
+
+    def wall_of(mono: float) -> datetime:
+        return wall + timedelta(seconds=mono - now)
+
+    site = engine.site
+    cameras: list[dict[str, Any]] = []
+    for name, cam in site.cameras.items():
+        unit = engine.buses.get(cam.bus or "")
+        owner = engine.ownership.owner(name)
+        runner = engine.owning_runner(name)
+        span = runner.span_at(now) if runner is not None else None
+        upcoming = None
+        if runner is not None and runner.state is RunnerState.PLAYING:
+            upcoming = runner.next_span(now)
+        wire = unit.guard.wire(cam.address) if unit is not None else None
+        last = None
+        if wire is not None and wire.last_command is not None:
+            last = {
+                "at": _iso(wire.last_sent_wall),
+                "command": describe(wire.last_command),
+                "tag": wire.last_tag,
+            }
+        run = None
+        if runner is not None:
+            run = runner.routine.name
+        elif owner is not None:
+            run = owner.holder
+        manual_until = None
+        if owner is not None and owner.holder == "manual" and owner.expires_at is not None:
+            manual_until = _iso(wall_of(owner.expires_at))
+        cameras.append(
+            {
+                "camera": name,
+                "bus": cam.bus,
+                "address": cam.address,
+                "owner": None if owner is None else owner.rank.name.lower(),
+                "holder": None if owner is None else owner.holder,
+                "run": run,
+                "step": None if span is None or span.step < 0 else span.step + 1,
+                "step_text": (
+                    span.label
+                    if span is not None
+                    else ("waiting for its next step" if runner is not None else None)
+                ),
+                "next_step_at": (
+                    None
+                    if upcoming is None or runner is None
+                    else _iso(wall_of(runner.base + upcoming.start_s))
+                ),
+                "next_step_text": None if upcoming is None else upcoming.label,
+                "relays": (
+                    [cam.aux_name(a) or f"aux {a}" for a in sorted(wire.relays_on)] if wire else []
+                ),
+                "moving": bool(wire and wire.moving),
+                "last_frame": last,
+                "manual_until": manual_until,
+                "waiting": [c.holder for c in engine.ownership.claims(name)[1:]],
+            }
+        )
+    buses: list[dict[str, Any]] = []
+    faults: list[str] = []
+    for unit in engine.buses.values():
+        stats = unit.arbiter.stats()
+        buses.append(
+            {
+                "bus": unit.name,
+                "port": unit.port,
+                "port_state": stats.state.value,
+                "frames_sent": stats.frames_sent,
+                "frames_per_s": round(stats.frames_per_second, 3),
+                "line_limit": round(stats.line_limit, 3),
+                "utilisation": round(stats.utilisation, 4),
+                "queue": stats.queued,
+                "lateness_p50_ms": _ms(stats.lateness_p50),
+                "lateness_p99_ms": _ms(stats.lateness_p99),
+                "lateness_max_ms": _ms(stats.lateness_max),
+                "drops": sum(stats.drops.values()),
+                "drops_by_reason": {r.value: n for r, n in stats.drops.items() if n},
+                "late_sent": stats.late_sent,
+                "port_losses": stats.port_losses,
+                "lease": unit.lease_state,
+                "fault": unit.fault,
+            }
+        )
+        if unit.fault:
+            faults.append(f"bus {unit.name}: {unit.fault}")
+        if unit.lease_state != "held":
+            faults.append(f"bus {unit.name}: lease {unit.lease_state}")
+    if engine.fault:
+        faults.append(engine.fault)
+    faults.extend(engine.extra_faults())
+    loaded = engine.loaded
+    return {
+        "engine": {
+            "id": engine.options.engine_id,
+            "site": site.name,
+            "timezone": site.timezone,
+            "state": engine.state,
+            "started_at": _iso(engine.started_wall),
+            "now": _iso(wall),
+            "source": engine.source.description,
+            "generation": None if loaded is None else loaded.generation,
+            "runners": len(engine.runners()),
+        },
+        "cameras": cameras,
+        "buses": buses,
+        "faults": faults,
+    }

@@ -1,0 +1,203 @@
+"""``bbv control``, ``bbv status`` and ``bbv run``, in-process.
+
+``control`` and ``status`` talk HTTP to a real control API in front of an engine that
+runs on a fake clock (the test moves time), so what reached the simulated line is exact.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import textwrap
+from collections.abc import Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+
+import pytest
+
+from scheduler.cli import main
+from scheduler.engine.control import ControlServer
+from scheduler.engine.testing import SITE, Rig
+from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop
+
+T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)
+WALK = """\
+tours:
+  walk:
+    cameras: [gate]
+    schedule: {window: {from: "10:00", to: "11:00"}}
+    steps: [{goto: 2}, {goto: 3}]
+"""
+
+
+@pytest.fixture
+def served() -> Iterator[tuple[Rig, str]]:
+    rig = Rig({"site.yaml": SITE, "walk.yaml": WALK}, T0, presets={1: [1, 2, 3]})
+    server = ControlServer(rig.engine, "127.0.0.1", 0)
+    server.start()
+    host, port = server.address
+    try:
+        yield rig, f"{host}:{port}"
+    finally:
+        server.stop()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_control_sends_a_timed_move(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig, api = served
+    rig.run(11)  # the tour is running
+    code = main(["control", "gate", "move", "left", "--speed", "0x10", "--for", "2s", "--api", api])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert out.startswith("gate: move left pan-speed=0x10 tilt-speed=0x10 for 2 s sent;")
+    assert "manual control lapses at 10:00:33" in out  # 10:00:01 + 2 s + resume_after 30 s
+    t0 = rig.clock.monotonic() - rig.mono0
+    rig.run(3)
+    after = [(round(t - t0, 3), c) for t, c in rig.commands(1) if t >= t0]
+    assert after[0] == (0.0, Move(pan=Pan.LEFT, pan_speed=0x10, tilt_speed=0x10))
+    assert (2.0, Stop()) in after
+
+
+def test_control_aux_for_a_duration(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig, api = served
+    assert main(["control", "1", "aux", "wiper", "on", "--for", "10s", "--api", api]) == 0
+    rig.run(11)
+    cmds = [c for _, c in rig.commands(1)]
+    assert AuxOn(2) in cmds and AuxOff(2) in cmds
+
+
+def test_hold_and_release(served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]) -> None:
+    rig, api = served
+    rig.run(11)
+    assert main(["control", "gate", "hold", "--for", "10m", "--api", api]) == 0
+    assert capsys.readouterr().out.strip() == "gate: held until 10:10:01"
+    rig.run(60)
+    assert main(["control", "gate", "release", "--api", api]) == 0
+    assert capsys.readouterr().out.strip() == "gate: released; walk drives it"
+
+
+def test_audit_names_who_asked(served: tuple[Rig, str]) -> None:
+    rig, api = served
+    main(["control", "gate", "goto", "3", "--api", api])
+    (entry,) = rig.records.audited
+    assert entry["action"] == "goto 3" and entry["camera"] == "gate"
+    assert entry["actor"].endswith("via 127.0.0.1") and "@" in entry["actor"]
+
+
+def test_status_json_and_table(served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]) -> None:
+    rig, api = served
+    rig.run(11)
+    assert main(["status", "--json", "--api", api]) == 0
+    status = json.loads(capsys.readouterr().out)
+    gate = status["cameras"][0]
+    assert (gate["camera"], gate["owner"], gate["run"], gate["step"]) == ("gate", "tour", "walk", 1)
+    assert status["buses"][0]["port_state"] == "open"
+    assert main(["status", "--api", api]) == 0
+    table = capsys.readouterr().out
+    assert "gate" in table and "walk" in table and "goto 2" in table
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["control", "ghost", "stop"], "no camera 'ghost' on site test-site"),
+        (["control", "gate", "fly"], "unknown command 'fly'"),
+        (["control", "gate", "goto", "2", "--for", "5s"], "--for applies to move"),
+        (["control", "gate", "hold", "now"], "hold takes no words"),
+        (["control", "gate", "stop", "--for", "soon"], "--for must be a duration"),
+    ],
+)
+def test_control_errors_are_one_line(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    _, api = served
+    assert main([*argv, "--api", api]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("bbv: error: ") and message in err
+    assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize("argv", [["status"], ["control", "gate", "stop"]])
+def test_no_engine_running_is_one_clear_line(
+    capsys: pytest.CaptureFixture[str], argv: list[str]
+) -> None:
+    port = free_port()
+    assert main([*argv, "--api", f"127.0.0.1:{port}"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"bbv: error: no engine answers at http://127.0.0.1:{port}")
+    assert "start one with `bbv run`" in err
+
+
+def test_run_help_teaches(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "bbv run --tours tours/ --duration 60" in out
+    assert "exit codes:" in out
+
+
+def _tour_files(tmp_path: Path) -> Path:
+    now = datetime.now(UTC)
+    start = now.replace(second=0, microsecond=0)
+    site = SITE.replace("PORT", f"sim://cli-run-{tmp_path.name}")
+    tours = textwrap.dedent(
+        f"""\
+        tours:
+          quick:
+            cameras: [gate]
+            schedule: {{window: {{from: "{start:%H:%M}", to: "23:59"}}}}
+            dwell: 1s
+            steps: [{{goto: 2, transit: 0s}}, {{goto: 3, transit: 0s}}]
+        """
+    )
+    folder = tmp_path / "site"
+    folder.mkdir()
+    (folder / "site.yaml").write_text(site)
+    (folder / "tours.yaml").write_text(tours)
+    return folder
+
+
+@pytest.mark.slow
+def test_run_for_a_duration_stops_cleanly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = _tour_files(tmp_path)
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    argv = ["run", "--tours", str(folder), "--db", db, "--no-api", "--no-live", "--duration", "2s"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "running site test-site" in out
+    assert "stopping (duration over)" in out and "engine stopped" in out
+
+
+def test_run_refuses_a_bad_tours_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    assert main(["run", "--tours", str(tmp_path / "nowhere"), "--db", db, "--no-api"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("bbv: error: ") and "nowhere" in err
+
+
+def test_run_refuses_an_api_beyond_loopback_without_a_token(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("BBV_API_TOKEN", raising=False)
+    folder = _tour_files(tmp_path)
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    argv = ["run", "--tours", str(folder), "--db", db, "--api", "0.0.0.0:0", "--no-live"]
+    assert main(argv) == 1
+    assert "give a token" in capsys.readouterr().err
+
+
+def test_control_sends_a_goto(served: tuple[Rig, str]) -> None:
+    rig, api = served
+    assert main(["control", "gate", "goto", "3", "--api", api]) == 0
+    rig.run(1)
+    assert GotoPreset(3) in [c for _, c in rig.commands(1)]

@@ -1,0 +1,448 @@
+"""The engine on a fake clock against simulated receivers: what reached the wire, when."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+import pytest
+
+from scheduler.bus.events import SentFrame
+from scheduler.bus.lanes import Lane
+from scheduler.bus.lease import LeaseState
+from scheduler.engine.control import CameraBusyError, EngineStoppingError
+from scheduler.engine.ownership import Rank
+from scheduler.engine.runtime import EngineOptions
+from scheduler.engine.safety import MemoryJournal
+from scheduler.engine.testing import SITE, Rig, example_texts
+from scheduler.errors import ControlError, DatabaseUnavailableError, NotFoundError
+from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop
+
+# Monday 2 March 2026; the site's zone is UTC, so wall times read as written.
+T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)
+FRAME = 1 / 120  # one frame at 9600 8N1
+
+WALK = """\
+tours:
+  walk:
+    cameras: [gate]
+    schedule: {window: {from: "10:00", to: "11:00"}}
+    dwell: 10s
+    steps:
+      - goto: 2
+      - goto: 3
+      - wash: 5s
+      - goto: 4
+"""
+# Steps of walk on gate (transit 2 s): goto 2 at 0, goto 3 at 12, wash 24-29,
+# goto 4 at 29, round two from 41: goto 2 at 41, goto 3 at 53, ...
+
+WASH_JOB = """\
+jobs:
+  rinse:
+    cameras: [gate]
+    schedule: {cron: "5 10 * * *"}
+    end: stay
+    steps:
+      - goto: wash
+        dwell: 1s
+      - wash: 4s
+"""
+
+
+def rig(*texts: str, start: datetime = T0, **kw: object) -> Rig:
+    files = {"site.yaml": SITE, **{f"t{i}.yaml": t for i, t in enumerate(texts)}}
+    return Rig(files, start, presets={1: [1, 2, 3, 4, 20], 2: [1, 2, 3, 20]}, **kw)  # type: ignore[arg-type]
+
+
+def at(r: Rig, hh: int, mm: int, ss: float = 0.0) -> float:
+    """Seconds since the rig started of a wall time on T0's date."""
+    wall = T0.replace(hour=hh, minute=mm, second=0) + timedelta(seconds=ss)
+    return (wall - T0).total_seconds()
+
+
+def sent(r: Rig, address: int, kind: type) -> list[float]:
+    return [t for t, c in r.commands(address) if isinstance(c, kind)]
+
+
+def test_startup_stops_every_camera_first() -> None:
+    r = rig(WALK)
+    r.run(0.5)
+    assert [c for _, c in r.commands(1)][:1] == [Stop()]
+    assert [c for _, c in r.commands(2)][:1] == [Stop()]
+
+
+def test_a_tour_reaches_its_presets_on_time() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=1, second=30))
+    start = at(r, 10, 0)
+    gotos = [(t, c) for t, c in r.commands(1) if isinstance(c, GotoPreset)]
+    expected = [(0, 2), (12, 3), (29, 4), (41, 2), (53, 3), (70, 4), (82, 2)]
+    got = [(round(t - start, 1), c.preset) for t, c in gotos][: len(expected) - 1]
+    # Each go-to leaves within a frame time of its due time (the line is otherwise idle).
+    for (due, preset), (t, c) in zip(expected, gotos, strict=False):
+        assert c.preset == preset
+        assert due <= t - start < due + 2 * FRAME, (due, t - start)
+    assert [p for _, p in got] == [2, 3, 4, 2, 3, 4]
+
+
+def test_batched_feeding_still_sends_every_frame_on_time() -> None:
+    options = EngineOptions(engine_id="rig", batch_s=1.0)
+    r = rig(WALK, options=options)
+    r.run_until(T0.replace(hour=10, minute=1, second=30))
+    start = at(r, 10, 0)
+    gotos = [round(t - start, 2) for t, c in r.commands(1) if isinstance(c, GotoPreset)]
+    assert gotos == [0.0, 12.0, 29.01, 41.0, 53.0, 70.01, 82.0]
+
+
+def test_the_receiver_rests_at_each_preset_during_its_dwell() -> None:
+    r = rig(WALK)
+    for second, preset in ((13, 3), (35, 4), (45, 2)):
+        r.run_until(T0.replace(hour=10, minute=0, second=second))
+        state = r.line.state(1)
+        assert (state.preset, state.moving) == (preset, False), second
+
+
+def test_relays_are_on_for_exactly_their_duration() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=1, second=0))
+    start = at(r, 10, 0)
+    ons, offs = sent(r, 1, AuxOn), sent(r, 1, AuxOff)
+    assert [round(t - start, 2) for t in ons] == [24.0], "one wash step in the first minute"
+    assert offs[0] - ons[0] == pytest.approx(5.0, abs=2 * FRAME)
+    assert not r.line.state(1).relay_on(3)
+    assert r.journal.open_entries() == [], "the OFF closed the journal entry"
+
+
+def test_manual_preempts_and_the_tour_resumes_at_its_next_step() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))  # dwelling at preset 2
+    reply = r.engine.manual("gate", Move(pan=Pan.LEFT), 3.0, actor="ops")
+    assert reply["owner"] == "manual"
+    t_cmd = r.clock.monotonic() - r.mono0
+    r.run(1.0)
+    assert r.status()["cameras"][0]["owner"] == "manual"
+    # resume_after is 30 s: manual lapses 30 s after the move ended (t_cmd + 3 + 30).
+    r.run_until(T0.replace(hour=10, minute=1, second=30))
+    start = at(r, 10, 0)
+    after = [(round(t - t_cmd, 2), c) for t, c in r.commands(1) if t >= t_cmd]
+    move_at = next(t for t, c in after if isinstance(c, Move))
+    stop_at = next(t for t, c in after if isinstance(c, Stop) and t > move_at)
+    assert move_at < 3 * FRAME, "the manual move reaches the wire within a few frame times"
+    assert stop_at - move_at == pytest.approx(3.0, abs=2 * FRAME)
+    lapse = t_cmd + 3.0 + 30.0
+    resumed = next(t for t, c in after if isinstance(c, GotoPreset))
+    # The tour's steps due while manual had the camera (goto 3 at 12 s, the wash at
+    # 24-29 s, goto 4 at 29 s) are not replayed: nothing but the manual move and its
+    # stops goes out until the next step due after the lapse, goto 2 at 41 s.
+    between = {type(c) for t, c in after if t < resumed}
+    assert between == {Move, Stop}
+    assert resumed + t_cmd - start == pytest.approx(41.0, abs=2 * FRAME)
+    assert resumed + t_cmd > lapse
+    assert r.status()["cameras"][0]["owner"] == "tour"
+
+
+def test_a_manual_command_stops_what_the_tour_had_running() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=26))  # the wash step runs 24-29 s
+    assert r.line.state(1).relay_on(3), "the tour's wash is on"
+    r.engine.manual("gate", GotoPreset(1), None)
+    r.run(0.2)
+    assert not r.line.state(1).relay_on(3), "preemption switched the tour's wash off"
+    offs = [c for _, c in r.commands(1) if isinstance(c, AuxOff)]
+    assert offs, "an OFF went out"
+
+
+def test_hold_keeps_the_tour_off_until_release() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.hold("1", None)  # by address
+    r.run(120)
+    assert sent(r, 1, GotoPreset)[-1] - at(r, 10, 0) < 5, "no tour go-to during the hold"
+    assert r.status()["cameras"][0]["owner"] == "manual"
+    reply = r.engine.release("gate")
+    assert reply["message"] == "gate: released; walk drives it"
+    t_release = r.clock.monotonic() - r.mono0
+    r.run(30)
+    later = [t for t in sent(r, 1, GotoPreset) if t > t_release]
+    assert later, "the tour resumed after the release"
+    offset = (later[0] - at(r, 10, 0)) % 41
+    assert offset in (
+        pytest.approx(0, abs=0.05),
+        pytest.approx(12, abs=0.05),
+        pytest.approx(29, abs=0.05),
+    )
+
+
+def test_hold_for_a_duration_ends_by_itself() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.hold("gate", 20.0)
+    r.run(19)
+    assert r.status()["cameras"][0]["owner"] == "manual"
+    r.run(2)
+    assert r.status()["cameras"][0]["owner"] == "tour"
+
+
+def test_the_watchdog_switches_off_a_forgotten_relay() -> None:
+    r = rig()
+    r.run(1)
+    r.engine.manual("gate", AuxOn(2), None)  # wiper on, no --for: the 1 min limit applies
+    t_on = r.clock.monotonic() - r.mono0
+    r.engine.hold("gate", None)  # keep the session from lapsing first
+    r.run(65)
+    (off,) = sent(r, 1, AuxOff)
+    assert off - t_on == pytest.approx(60.0, abs=3 * FRAME)
+    assert not r.line.state(1).relay_on(2)
+
+
+def test_a_manual_aux_for_a_duration_goes_off_then() -> None:
+    r = rig()
+    r.run(1)
+    r.engine.manual("gate", AuxOn(2), 10.0)
+    r.run(12)
+    (on,) = sent(r, 1, AuxOn)
+    (off,) = sent(r, 1, AuxOff)
+    assert off - on == pytest.approx(10.0, abs=2 * FRAME)
+
+
+def test_startup_switches_journaled_relays_off_before_anything_else() -> None:
+    journal = MemoryJournal()
+    since = T0 - timedelta(seconds=30)
+    journal.record_on("main", 1, 3, since=since, tag="r9:rinse#2", camera="gate")
+    r = rig(WALK, journal=journal)
+    r.run(0.1)
+    first = r.received()[0]
+    assert (first.address, first.command) == (1, AuxOff(3)), "the OFF is the first frame"
+    assert first.at - r.mono0 < 2 * FRAME
+    assert journal.open_entries() == []
+
+
+def test_a_restart_inside_a_window_joins_at_the_next_step() -> None:
+    start = T0.replace(hour=10, minute=0, second=30)
+    r = rig(WALK, start=start)
+    r.run(60)
+    gotos = [t for t, c in r.commands(1) if isinstance(c, GotoPreset)]
+    # 30 s into the window the step running is goto 4 (29-41): the next step, goto 2,
+    # starts at 41 s, 11 s after the start; nothing is sent for the step in progress.
+    assert gotos[0] == pytest.approx(11.0, abs=2 * FRAME)
+
+
+def test_maintenance_preempts_the_tour_which_resumes_after_it() -> None:
+    r = rig(WALK, WASH_JOB)
+    r.run_until(T0.replace(hour=10, minute=6))
+    start = at(r, 10, 0)
+    job = at(r, 10, 5)
+    cmds = [(round(t - start, 2), c) for t, c in r.commands(1)]
+    at_job = [c for t, c in cmds if job - start <= t < job - start + 0.1]
+    assert GotoPreset(20) in at_job, "the job went to the wash preset at 10:05:00"
+    ons = [t for t, c in cmds if c == AuxOn(3)]
+    job_on = [t for t in ons if t >= job - start]
+    assert job_on[0] == pytest.approx(job - start + 3.0, abs=2 * FRAME), "2 s transit + 1 s dwell"
+    # The job lasts 2 + 1 + 4 = 7 s; the tour then waits for its next step (no replay).
+    after = [t for t, c in cmds if isinstance(c, GotoPreset) and t > job - start + 7]
+    assert ((after[0]) % 41) in (
+        pytest.approx(0, abs=0.05),
+        pytest.approx(12, abs=0.05),
+        pytest.approx(29, abs=0.05),
+    )
+
+
+def test_a_missed_job_within_the_grace_runs_once_at_start() -> None:
+    r = rig(WASH_JOB, start=T0.replace(hour=10, minute=7))  # 2 min after 10:05
+    r.run(20)
+    assert GotoPreset(20) in [c for _, c in r.commands(1)]
+
+
+def test_a_job_missed_beyond_the_grace_is_skipped() -> None:
+    options = EngineOptions(engine_id="rig", misfire_grace_s=60)
+    r = rig(WASH_JOB, start=T0.replace(hour=10, minute=7), options=options)
+    r.run(20)
+    assert GotoPreset(20) not in [c for _, c in r.commands(1)]
+
+
+def test_shutdown_stops_switches_off_and_homes() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=26))  # wash on
+    r.stop()
+    tail = [c for _, c in r.commands(1)][-4:]
+    assert Stop() in tail and AuxOff(3) in tail
+    assert tail[-1] == GotoPreset(1), "home last"
+    assert not r.line.state(1).relay_on(3)
+    assert r.journal.open_entries() == []
+    with pytest.raises(EngineStoppingError):
+        r.engine.manual("gate", Stop(), None)
+
+
+def test_a_changed_tour_is_picked_up_and_joined_where_it_stands() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.source.change("t0.yaml", WALK.replace("goto: 3", "goto: 4"))
+    r.engine.poll()
+    r.run(40)
+    gotos = [c.preset for t, c in r.commands(1) if isinstance(c, GotoPreset)]
+    assert 3 not in gotos, "the new definition runs"
+    assert 4 in gotos
+
+
+def test_a_disabled_tour_stops_and_leaves_nothing_on() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=26))  # wash on
+    r.source.change("t0.yaml", None)
+    r.engine.poll()
+    r.run(1)
+    assert not r.line.state(1).relay_on(3)
+    assert r.status()["cameras"][0]["owner"] is None
+
+
+def test_bad_manual_requests_are_refused_clearly() -> None:
+    r = rig(WALK)
+    with pytest.raises(NotFoundError, match=r"no camera 'gat'.*did you mean 'gate'"):
+        r.engine.manual("gat", Stop(), None)
+    with pytest.raises(NotFoundError, match="no camera at address 9"):
+        r.engine.manual("9", Stop(), None)
+    with pytest.raises(ControlError, match="--for applies to move"):
+        r.engine.manual("gate", GotoPreset(2), 5.0)
+
+
+def test_status_says_who_drives_what() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=26))
+    status = r.status()
+    gate = status["cameras"][0]
+    assert (gate["owner"], gate["run"], gate["step"], gate["relays"]) == (
+        "tour",
+        "walk",
+        3,
+        ["wash"],
+    )
+    assert gate["next_step_text"] == "goto 4"
+    assert gate["next_step_at"].startswith("2026-03-02T10:00:29")
+    (bus,) = status["buses"]
+    assert bus["port_state"] == "open" and bus["frames_sent"] > 0
+
+
+def test_the_example_site_runs_a_night_stretch() -> None:
+    """The example tours from tours/, an evening in June: the perimeter walk and lights."""
+    start = datetime(2026, 6, 15, 22, 30, tzinfo=UTC)
+    r = Rig(example_texts(), start)
+    r.run(300)
+    status = {c["camera"]: c for c in r.status()["cameras"]}
+    assert status["gate"]["run"] == "night-perimeter"
+    assert "lights" in status["gate"]["relays"], "yard lights joined for the rest of the night"
+    assert r.line.state(1).relay_on(1) and r.line.state(4).relay_on(1)
+    perimeter = [c for _, c in r.commands(2) if isinstance(c, GotoPreset)]
+    assert {c.preset for c in perimeter} <= {2, 3, 4, 5, 6}
+    assert len(perimeter) >= 10
+    moves = [t for t, c in r.commands(2) if isinstance(c, Move)]
+    stops = [t for t, c in r.commands(2) if isinstance(c, Stop)]
+    for t in moves:
+        assert any(s - t == pytest.approx(4.0, abs=0.05) for s in stops), "every move stops 4 s on"
+
+
+def test_manual_is_refused_while_safety_has_the_camera() -> None:
+    r = rig(WALK)
+    r.engine.ownership.claim("gate", Rank.SAFETY, "safety", r.clock.monotonic())
+    with pytest.raises(CameraBusyError):
+        r.engine.manual("gate", Stop(), None)
+
+
+def test_stops_from_manual_control_ride_the_safety_lane() -> None:
+    r = rig()
+    lanes: list[Lane] = []
+
+    def listen(event: object) -> None:
+        if isinstance(event, SentFrame) and event.command == Stop():
+            lanes.append(event.lane)
+
+    r.run(1)
+    r.engine.buses["main"].arbiter.add_listener(listen)
+    r.engine.manual("gate", Stop(), None)
+    r.run(1)
+    assert lanes and all(lane is Lane.SAFETY for lane in lanes)
+
+
+def test_a_database_outage_is_reported_and_the_tours_play_on() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    working = r.source.generation
+
+    def down() -> str:
+        raise DatabaseUnavailableError("database at db:5432 is unavailable: connection refused")
+
+    r.source.generation = down  # type: ignore[method-assign]
+    r.engine.poll()
+    assert any("connection refused" in f for f in r.status()["faults"])
+    r.run(30)
+    assert GotoPreset(3) in [c for _, c in r.commands(1)], "the walk went on meanwhile"
+    r.source.generation = working  # type: ignore[method-assign]
+    r.engine.poll()
+    assert r.status()["faults"] == []
+
+
+class LostLease:
+    bus, port = "main", "sim://x"
+
+    def __init__(self) -> None:
+        self.state = LeaseState.HELD
+
+    def acquire(self) -> None:
+        pass
+
+    def check(self) -> LeaseState:
+        return self.state
+
+    def release(self) -> None:
+        pass
+
+
+def test_a_lost_lease_halts_the_engine_without_sending_anything_more() -> None:
+    lease = LostLease()
+    r = rig(WALK, start_engine=False)
+    r.engine._leases = {"main": lease}
+    r.engine.start(threads=False)
+    halted: list[str] = []
+    r.engine.on_halt = halted.append
+    r.run_until(T0.replace(hour=10, minute=0, second=26))  # the wash is on
+    r.engine.check_leases()
+    assert halted == []
+    lease.state = LeaseState.LOST
+    r.engine.check_leases()
+    assert halted == [
+        "bus main (PORT) was taken over by another engine".replace(
+            "PORT", r.engine.buses["main"].port
+        )
+    ]
+    seen = len(r.received())
+    r.stop()
+    assert len(r.received()) == seen, "not one frame more: the other engine drives the line"
+
+
+def test_the_example_nightly_wash_preempts_the_perimeter_walk() -> None:
+    """tours/ at 03:20 in June: the staggered wash takes each camera from its walk."""
+    start = datetime(2026, 6, 16, 2, 19, 30, tzinfo=UTC)  # 03:19:30 in London (BST)
+    r = Rig(example_texts(), start)
+    r.run(29)
+    assert r.status()["cameras"][0]["run"] == "night-perimeter"
+    r.run(2)
+    assert r.status()["cameras"][0]["run"] == "nightly-wash"
+    r.run_until(start + timedelta(minutes=6))
+    wash_at = 30.0  # 03:20:00, seconds after the rig started
+    for address, lead in ((1, 0.0), (2, 90.0), (3, 180.0)):  # gate, quay, pontoon: 90 s apart
+        cmds = r.commands(address)
+        begin = wash_at + lead
+        job = [(t, c) for t, c in cmds if begin <= t < begin + 30]
+        assert job[0][1] == GotoPreset(20), f"camera {address} went to its wash preset first"
+        ons = {c.aux: t for t, c in job if isinstance(c, AuxOn)}
+        offs = {c.aux: t for t, c in job if isinstance(c, AuxOff)}
+        assert offs[3] - ons[3] == pytest.approx(8.0, abs=2 * FRAME), "wash on for 8 s"
+        # The wiper's ON follows the wash's OFF to the same receiver, so it waits out the
+        # site's 80 ms address gap; its OFF is on time: on for 6 s less that gap.
+        assert offs[2] - ons[2] == pytest.approx(6.0 - 0.08, abs=2 * FRAME), "wiper on 6 s"
+        before = [c for t, c in cmds if begin - 5 < t < begin]
+        assert not any(isinstance(c, AuxOn) for c in before)
+        # After the job (transit + 2 s dwell + 8 + 6 + 2 s), the walk resumes at a step
+        # boundary of its own plan: the next command is one of its go-tos or its move.
+        after = [c for t, c in cmds if t > offs[2] + 2.1]
+        assert isinstance(after[0], GotoPreset | Move) and after[0] != GotoPreset(20)
+    still_on = {(e.camera, e.aux) for e in r.journal.open_entries()}
+    assert still_on == {("gate", 1), ("car-park", 1)}, "only the yard lights, dusk to dawn"

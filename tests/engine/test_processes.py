@@ -1,0 +1,363 @@
+"""Real processes: ``bbv run`` driving ``bbv simulate`` over a pty.
+
+Each test starts the simulator and one or two engines as child processes and reads
+what the simulated receivers saw from the simulator's JSON trace. Bounded: every wait
+has a deadline of a few seconds, and every child is killed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+BBV = [str(Path(sys.executable).parent / "bbv")]
+
+
+@dataclass
+class Child:
+    """A child process whose output lines are collected with their arrival times."""
+
+    proc: subprocess.Popen[str]
+    lines: list[tuple[float, str]] = field(default_factory=list)
+
+    def start_reader(self) -> None:
+        def read() -> None:
+            assert self.proc.stdout is not None
+            for line in self.proc.stdout:
+                self.lines.append((time.monotonic(), line.rstrip("\n")))
+
+        threading.Thread(target=read, daemon=True).start()
+
+    def wait_line(self, pred: Callable[[str], bool], timeout: float) -> tuple[float, str]:
+        end = time.monotonic() + timeout
+        seen = 0
+        while time.monotonic() < end:
+            for at, line in self.lines[seen:]:
+                if pred(line):
+                    return at, line
+            seen = len(self.lines)
+            time.sleep(0.02)
+        text = "\n".join(line for _, line in self.lines[-30:])
+        raise AssertionError(f"no matching line within {timeout} s; last lines:\n{text}")
+
+    def text(self) -> str:
+        return "\n".join(line for _, line in self.lines)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=5)
+
+
+def spawn(args: list[str], env: dict[str, str] | None = None) -> Child:
+    proc = subprocess.Popen(
+        [*BBV, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+    child = Child(proc)
+    child.start_reader()
+    return child
+
+
+class Sim:
+    """``bbv simulate --trace --json`` on a pty or TCP port: the receivers' side."""
+
+    def __init__(self, port: str = "pty") -> None:
+        self.child = spawn(["simulate", "--port", port, "--addresses", "1-4", "--trace", "--json"])
+        _, first = self.child.wait_line(lambda line: '"listening"' in line, 10)
+        self.url = json.loads(first)["url"]
+
+    def events(self) -> list[tuple[float, dict[str, Any]]]:
+        out = []
+        for at, line in self.child.lines:
+            if line.startswith("{"):
+                event = json.loads(line)
+                if "command" in event:
+                    out.append((at, event))
+        return out
+
+    def wait_command(self, address: int, command: str, timeout: float, after: float = 0.0) -> float:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for at, event in self.events():
+                if at >= after and event.get("address") == address and event["command"] == command:
+                    return at
+            time.sleep(0.02)
+        seen = [(round(a, 2), e.get("address"), e["command"]) for a, e in self.events()[-20:]]
+        raise AssertionError(f"{command!r} never reached camera {address}; last: {seen}")
+
+
+SITE = """\
+site:
+  name: proc-site
+  timezone: UTC
+  location: {{latitude: 51.5, longitude: 0.0}}
+  defaults: {{resume_after: 20s, transit: 0s, relay_limits: {{wash: 10s}}}}
+  buses:
+    main: {{port: "{port}"}}
+  cameras:
+    gate: {{address: 1, home: 1, wash_preset: 20}}
+    quay: {{address: 2, home: 1}}
+"""
+
+
+def write_site(folder: Path, port: str, routines: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "site.yaml").write_text(SITE.format(port=port))
+    (folder / "routines.yaml").write_text(textwrap.dedent(routines))
+    return folder
+
+
+def walk_routines() -> str:
+    start = (datetime.now(UTC) - timedelta(minutes=1)).strftime("%H:%M")
+    # A window that ends before midnight would close during a test run late in the
+    # day; a window of "00:00" to "23:59" would too at 23:59. This opened a minute ago
+    # and runs until the same time tomorrow, minus a minute.
+    end = (datetime.now(UTC) - timedelta(minutes=2)).strftime("%H:%M")
+    return f"""\
+    tours:
+      walk:
+        cameras: [gate]
+        schedule: {{window: {{from: "{start}", to: "{end}"}}}}
+        dwell: 1s
+        steps: [{{goto: 2}}, {{goto: 3}}]
+    """
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def sim() -> Iterator[Sim]:
+    sim = Sim()
+    yield sim
+    sim.child.stop()
+
+
+@pytest.fixture
+def children() -> Iterator[list[Child]]:
+    made: list[Child] = []
+    yield made
+    for child in made:
+        child.stop()
+
+
+def run_engine(
+    tmp_path: Path, folder: Path, children: list[Child], api: int | None = None
+) -> Child:
+    args = ["run", "--tours", str(folder), "--db", f"sqlite:///{tmp_path / 'bbv.sqlite'}"]
+    args += ["--no-live", "--poll", "1s"]
+    args += ["--api", f"127.0.0.1:{api}"] if api else ["--no-api"]
+    child = spawn(args, env={"XDG_DATA_HOME": str(tmp_path / "data")})
+    children.append(child)
+    return child
+
+
+def test_run_drives_the_simulator_and_stops_cleanly_on_sigterm(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    engine = run_engine(tmp_path, folder, children)
+    engine.wait_line(lambda line: "running site proc-site" in line, 15)
+    # Joined at its next step: the walk alternates goto 2 / goto 3 every second.
+    t2 = sim.wait_command(1, "goto 2", 5)
+    t3 = sim.wait_command(1, "goto 3", 5, after=t2)
+    assert 0.9 < t3 - t2 < 1.2, f"dwell of 1 s came out as {t3 - t2:.3f} s"
+    engine.proc.send_signal(signal.SIGTERM)
+    assert engine.proc.wait(timeout=10) == 0
+    assert "stopping (SIGTERM)" in engine.text()
+    home = sim.wait_command(1, "goto 1", 2, after=t3)
+    assert home > t3, "the camera went home on the way out"
+
+
+def test_control_reaches_the_wire_while_it_runs(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    sent = time.monotonic()
+    control = subprocess.run(
+        [*BBV, "control", "quay", "move", "left", "--for", "1s", "--api", f"127.0.0.1:{api}"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=15,
+    )
+    assert control.returncode == 0, control.stderr
+    assert control.stdout.startswith("quay: move left")
+    moved = sim.wait_command(2, "move left pan-speed=0x20 tilt-speed=0x20", 3, after=sent)
+    stopped = sim.wait_command(2, "stop", 3, after=moved)
+    assert 0.95 < stopped - moved < 1.2
+    status = subprocess.run(
+        [*BBV, "status", "--json", "--api", f"127.0.0.1:{api}"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=15,
+    )
+    cams = {c["camera"]: c for c in json.loads(status.stdout)["cameras"]}
+    assert cams["quay"]["owner"] == "manual" and cams["gate"]["owner"] == "tour"
+
+
+def test_a_second_engine_on_the_bus_is_refused(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    first = run_engine(tmp_path, folder, children)
+    first.wait_line(lambda line: "running site proc-site" in line, 15)
+    second = run_engine(tmp_path, folder, children)
+    assert second.proc.wait(timeout=15) == 1
+    time.sleep(0.1)
+    assert f"is driven by another engine (pid {first.proc.pid} on host" in second.text()
+    assert first.proc.poll() is None, "the first engine runs on"
+
+
+WASH_NOW = """\
+jobs:
+  rinse:
+    cameras: [gate]
+    schedule: {{at: "{at}"}}
+    end: stay
+    steps: [{{wash: 8s}}]
+"""
+
+
+def test_kill_9_mid_wash_then_restart_switches_the_wash_off(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    # A job due a minute ago, inside the misfire grace: it runs at once when the engine
+    # starts, so the wash relay goes on right away.
+    at = (datetime.now(UTC) - timedelta(minutes=1)).strftime("%H:%M")
+    folder = write_site(tmp_path / "site", sim.url, WASH_NOW.format(at=at))
+    first = run_engine(tmp_path, folder, children)
+    on = sim.wait_command(1, "aux wash on", 15)
+    time.sleep(0.5)
+    os.kill(first.proc.pid, signal.SIGKILL)
+    first.proc.wait(timeout=5)
+    assert not any(e["command"] == "aux wash off" for _, e in sim.events()), "still on"
+    spawned = time.monotonic()
+    second = run_engine(tmp_path, folder, children)
+    running, _ = second.wait_line(lambda line: "running site proc-site" in line, 15)
+    off = sim.wait_command(1, "aux wash off", 5, after=on)
+    assert off - running < 1.0, "OFF within a second of the engine's start"
+    assert off - spawned < 5.0
+    print(f"wash OFF {off - spawned:.2f} s after the restart was spawned")
+    assert "1 relay(s) were left ON: switched OFF" in second.text()
+    time.sleep(0.5)
+    ons = [e for _, e in sim.events() if e["command"] == "aux wash on"]
+    assert len(ons) == 1, "the interrupted job is not run again"
+
+
+# --- PostgreSQL: a standby takes the bus over -------------------------------------------
+
+
+@pytest.fixture
+def pg_engine_url() -> Iterator[str]:
+    """A database of its own on the test server, so no other test's tables interfere."""
+    base = os.environ.get("BBV_TEST_PG_URL")
+    if not base:
+        pytest.skip("BBV_TEST_PG_URL is not set: the PostgreSQL standby test is skipped")
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    from scheduler.bus.lease import libpq_conninfo
+
+    name = f"bbv_engine_{os.getpid()}"
+    try:
+        admin = psycopg.connect(libpq_conninfo(base), autocommit=True, connect_timeout=3)
+    except psycopg.Error as err:
+        pytest.skip(f"no PostgreSQL server answers at BBV_TEST_PG_URL: {err}")
+    with admin:
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.execute(f'CREATE DATABASE "{name}"')
+    yield make_url(base).set(database=name).render_as_string(hide_password=False)
+    with psycopg.connect(libpq_conninfo(base), autocommit=True, connect_timeout=3) as admin:
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.mark.pg
+def test_a_standby_takes_over_when_the_active_engine_dies(
+    tmp_path: Path, children: list[Child], pg_engine_url: str
+) -> None:
+    sim = Sim("tcp://127.0.0.1:0")  # a serial device server both hosts could reach
+    children.append(sim.child)
+    at = (datetime.now(UTC) - timedelta(minutes=1)).strftime("%H:%M")
+    folder = write_site(tmp_path / "site", sim.url, WASH_NOW.format(at=at))
+    base = ["run", "--tours", str(folder), "--db", pg_engine_url, "--no-api", "--no-live"]
+    env = {"XDG_DATA_HOME": str(tmp_path / "data")}
+    active = spawn(base, env=env)
+    children.append(active)
+    on = sim.wait_command(1, "aux wash on", 20)
+    standby = spawn([*base, "--standby"], env=env)
+    children.append(standby)
+    standby.wait_line(lambda line: "standby: waiting for the lease of bus main" in line, 15)
+    time.sleep(0.5)
+    assert "running site" not in standby.text(), "the standby does not drive the bus"
+    killed = time.monotonic()
+    os.kill(active.proc.pid, signal.SIGKILL)
+    took, _ = standby.wait_line(lambda line: "lease of bus main taken" in line, 10)
+    off = sim.wait_command(1, "aux wash off", 10, after=on)
+    assert took - killed < 3.0, f"took over {took - killed:.2f} s after the kill"
+    assert off - killed < 6.0
+    print(f"standby: lease {took - killed:.2f} s, wash OFF {off - killed:.2f} s after kill -9")
+
+
+def test_the_port_vanishing_and_coming_back_needs_no_restart(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    from scheduler.engine.control import ControlClient
+
+    first = Sim("tcp://127.0.0.1:0")  # a serial device server that will go away
+    children.append(first.child)
+    port = int(first.url.rsplit(":", 1)[1])
+    folder = write_site(tmp_path / "site", first.url, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    first.wait_command(1, "goto 2", 5)
+    client = ControlClient("127.0.0.1", api)
+    first.child.proc.kill()
+    first.child.proc.wait(timeout=5)
+    end = time.monotonic() + 8
+    while not client.status()["faults"] and time.monotonic() < end:
+        time.sleep(0.1)
+    (fault,) = client.status()["faults"]
+    assert fault.startswith("bus main: port socket://") and "lost" in fault
+    second = Sim(f"tcp://127.0.0.1:{port}")  # the same address comes back
+    children.append(second.child)
+    arrived = min(
+        second.wait_command(1, "goto 2", 15),
+        second.wait_command(1, "goto 3", 15),
+    )
+    time.sleep(1.0)
+    early = [at for at, _ in second.events() if at < arrived + 1.0]
+    assert len(early) <= 3, f"no burst of stale frames after the reconnect: {len(early)}"
+    assert engine.proc.poll() is None, "the engine ran on throughout"
+    end = time.monotonic() + 5
+    while client.status()["faults"] and time.monotonic() < end:
+        time.sleep(0.1)
+    assert client.status()["faults"] == []

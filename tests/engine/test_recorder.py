@@ -1,0 +1,137 @@
+"""The recorder: records in order off the wire's threads, retried while the database is down;
+relay ONs written before sending and refused at once while it is known to be down."""
+
+from __future__ import annotations
+
+import threading
+from datetime import UTC, datetime
+
+import pytest
+
+from scheduler.engine.recorder import RecordedJournal, Recorder, Records
+from scheduler.engine.safety import MemoryJournal
+from scheduler.errors import DatabaseUnavailableError
+from scheduler.testing import FakeClock
+
+AT = datetime(2026, 3, 2, 10, tzinfo=UTC)
+
+
+class FlakyStore(MemoryJournal):
+    """A journal whose database is down while ``down`` is set."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.down = threading.Event()
+        self.failures = 0
+        self.changed = threading.Condition()
+        self.runs: list[tuple[str, int]] = []
+        self.ended: list[tuple[int, str]] = []
+        self.audits: list[str] = []
+
+    def _check(self) -> None:
+        if self.down.is_set():
+            with self.changed:
+                self.failures += 1
+                self.changed.notify_all()
+            raise DatabaseUnavailableError("database at db:5432 is unavailable: refused")
+
+    def record_on(self, *args: object, **kw: object) -> None:  # type: ignore[override]
+        self._check()
+        super().record_on(*args, **kw)  # type: ignore[arg-type]
+
+    def record_off(self, *args: object, **kw: object) -> None:  # type: ignore[override]
+        self._check()
+        super().record_off(*args, **kw)  # type: ignore[arg-type]
+
+    def start_run(self, *, name: str, **kw: object) -> int:
+        self._check()
+        self.runs.append((name, len(self.runs) + 1))
+        return len(self.runs)
+
+    def end_run(self, run_id: int, *, outcome: str, **kw: object) -> None:
+        self._check()
+        self.ended.append((run_id, outcome))
+
+    def audit(self, *, action: str, **kw: object) -> int:
+        self._check()
+        self.audits.append(action)
+        return len(self.audits)
+
+    def close_open_runs(self, **kw: object) -> int:
+        return 0
+
+    def runs_of(self) -> list[str]:
+        return [n for n, _ in self.runs]
+
+
+def test_inline_recorder_writes_at_once() -> None:
+    store = FlakyStore()
+    records = Records(store, Recorder(FakeClock(), inline=True), engine="e")  # type: ignore[arg-type]
+    handle = records.run_started(
+        kind="tour", name="walk", camera="gate", bus="main", address=1, revision=3, at=AT
+    )
+    records.run_ended(handle, outcome="completed", at=AT)
+    assert store.runs == [("walk", 1)] and store.ended == [(1, "completed")]
+
+
+def test_records_queue_while_the_database_is_down_and_land_in_order() -> None:
+    store = FlakyStore()
+    recorder = Recorder(FakeClock(autojump=True))
+    records = Records(store, recorder, engine="e")  # type: ignore[arg-type]
+    recorder.start()
+    try:
+        store.down.set()
+        handle = records.run_started(
+            kind="tour", name="walk", camera="gate", bus="main", address=1, revision=None, at=AT
+        )
+        records.audit(actor="ops", action="goto 3", camera="gate", detail=None, at=AT)
+        records.run_ended(handle, outcome="preempted", at=AT)
+        with store.changed:
+            # A second attempt means the first failure was handled (and the fault set).
+            assert store.changed.wait_for(lambda: store.failures >= 2, timeout=5)
+        assert recorder.fault is not None and "unavailable" in recorder.fault
+        assert store.runs == []
+        store.down.clear()
+        recorder.stop(timeout=5)
+    finally:
+        store.down.clear()
+        recorder.stop(timeout=1)
+    assert store.runs == [("walk", 1)]
+    assert store.audits == ["goto 3"]
+    assert store.ended == [(1, "preempted")], "the end landed after its start, with its id"
+    assert recorder.fault is None
+
+
+def test_a_relay_on_is_refused_at_once_while_the_database_is_known_down() -> None:
+    store = FlakyStore()
+    clock = FakeClock()
+    recorder = Recorder(clock)
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    try:
+        store.down.set()
+        with pytest.raises(DatabaseUnavailableError):
+            journal.record_on("main", 1, 3, since=AT, tag="wash")
+        with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
+            journal.record_on("main", 1, 3, since=AT, tag="wash")  # no wait: known down
+        store.down.clear()
+        clock.advance(2.0)  # a while later it is tried again, and works
+        journal.record_on("main", 1, 3, since=AT, tag="wash")
+        assert [e.aux for e in store.open_entries()] == [3]
+    finally:
+        recorder.stop(timeout=2)
+
+
+def test_an_off_queued_before_an_on_lands_before_it() -> None:
+    store = FlakyStore()
+    recorder = Recorder(FakeClock())
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    try:
+        journal.record_on("main", 1, 2, since=AT, tag="wipe")
+        journal.record_off("main", 1, 2, at=AT)
+        journal.record_on("main", 1, 2, since=AT, tag="wipe again")
+        (entry,) = store.open_entries()
+        assert entry.tag == "wipe again", "the OFF closed the first entry before the second ON"
+    finally:
+        recorder.stop(timeout=2)

@@ -1,0 +1,214 @@
+"""The relay journal, the watchdog, and OFF/stop/home at start and shutdown."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import pytest
+
+from scheduler.bus.lanes import Lane
+from scheduler.engine.safety import BusGuard, MemoryJournal, RelayKey
+from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
+from scheduler.testing import FakeClock
+
+
+@dataclass
+class Sent:
+    address: int
+    command: Command
+    lane: Lane
+    not_before: float | None
+    tag: str
+    journal_open: bool
+
+
+@dataclass
+class Sink:
+    """Records submissions, and what the journal said at the moment of each."""
+
+    journal: MemoryJournal
+    frames: list[Sent] = field(default_factory=list)
+
+    def submit(
+        self,
+        address: int,
+        command: Command,
+        *,
+        lane: Lane,
+        not_before: float | None = None,
+        latest: float | None = None,
+        tag: str = "",
+        block: bool = True,
+    ) -> object:
+        is_open = any(e.address == address for e in self.journal.open_entries())
+        self.frames.append(Sent(address, command, lane, not_before, tag, is_open))
+        return None
+
+
+class BrokenJournal(MemoryJournal):
+    def record_on(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        raise OSError("database is down")
+
+
+def make(
+    clock: FakeClock, journal: MemoryJournal | None = None, limit: float = 30.0
+) -> tuple[BusGuard, Sink, MemoryJournal]:
+    journal = journal or MemoryJournal()
+    sink = Sink(journal)
+    guard = BusGuard(
+        "main",
+        sink,
+        journal,
+        clock,
+        max_on_s=lambda address, aux: limit,
+        home_preset=lambda address: 1 if address == 2 else None,
+        addresses=[1, 2],
+    )
+    return guard, sink, journal
+
+
+def test_an_on_is_journaled_before_it_is_submitted(clock: FakeClock) -> None:
+    guard, sink, journal = make(clock)
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, tag="wash")
+    assert sink.frames[0].journal_open, "the journal held the ON when the arbiter got it"
+    (entry,) = journal.open_entries("main")
+    assert (entry.address, entry.aux, entry.tag, entry.camera) == (1, 3, "wash", "1")
+    assert entry.since == clock.now()
+    assert entry.expected_off_by is not None
+    assert (entry.expected_off_by - entry.since).total_seconds() == 30.0
+
+
+def test_an_on_the_journal_cannot_record_is_not_sent(clock: FakeClock) -> None:
+    guard, sink, _ = make(clock, BrokenJournal())
+    with pytest.raises(OSError):
+        guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)
+    assert sink.frames == []
+
+
+def test_the_journal_closes_when_the_off_is_sent_not_when_queued(clock: FakeClock) -> None:
+    guard, _, journal = make(clock)
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)
+    guard.on_sent(1, AuxOn(3))
+    guard.submit(1, AuxOff(3), lane=Lane.SCHEDULED)
+    assert journal.open_entries() != [], "queued is not sent"
+    guard.on_sent(1, AuxOff(3), tag="r1:t#3")
+    assert journal.open_entries() == []
+    assert guard.watchdog.armed() == []
+    assert journal.history[-1][3] == "off"
+
+
+def test_the_watchdog_switches_off_at_the_limit_in_the_safety_lane(clock: FakeClock) -> None:
+    guard, sink, _ = make(clock, limit=30.0)
+    guard.submit(1, AuxOn(2), lane=Lane.MANUAL)
+    clock.advance(0.5)
+    guard.on_sent(1, AuxOn(2))
+    clock.advance(29.9)
+    assert guard.check_watchdog() == [], "limit counts from the frame leaving"
+    assert guard.next_deadline() == pytest.approx(clock.monotonic() + 0.1)
+    clock.advance(0.1)
+    assert guard.check_watchdog() == [RelayKey("main", 1, 2)]
+    last = sink.frames[-1]
+    assert (last.address, last.command, last.lane, last.tag) == (
+        1,
+        AuxOff(2),
+        Lane.SAFETY,
+        "watchdog",
+    )
+
+
+def test_the_watchdog_resends_an_off_that_never_left(clock: FakeClock) -> None:
+    guard, sink, journal = make(clock, limit=10.0)
+    guard.submit(1, AuxOn(2), lane=Lane.MANUAL)
+    guard.on_sent(1, AuxOn(2))
+    clock.advance(10.0)
+    assert guard.check_watchdog() == [RelayKey("main", 1, 2)]
+    clock.advance(0.5)
+    assert guard.check_watchdog() == [], "not yet: the first OFF may still be queued"
+    clock.advance(0.5)
+    assert guard.check_watchdog() == [RelayKey("main", 1, 2)]
+    guard.on_sent(1, AuxOff(2), tag="watchdog")
+    clock.advance(5.0)
+    assert guard.check_watchdog() == []
+    assert journal.history[-1][3] == "watchdog", "the journal says why it was closed"
+    assert [f.command for f in sink.frames].count(AuxOff(2)) == 2
+
+
+def test_a_repeated_on_restarts_the_limit(clock: FakeClock) -> None:
+    guard, _, _ = make(clock, limit=10.0)
+    guard.on_sent(1, AuxOn(1))
+    clock.advance(8.0)
+    guard.on_sent(1, AuxOn(1))
+    clock.advance(8.0)
+    assert guard.check_watchdog() == []
+
+
+def test_an_on_that_was_planned_but_never_sent_is_still_guarded(clock: FakeClock) -> None:
+    """A queued ON that was cancelled leaves a journal entry; the watchdog closes it."""
+    guard, sink, _ = make(clock, limit=10.0)
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, not_before=clock.monotonic() + 2)
+    clock.advance(12.0)
+    assert guard.check_watchdog() == [RelayKey("main", 1, 3)]
+    assert sink.frames[-1].command == AuxOff(3)
+
+
+def test_startup_switches_off_what_the_journal_shows_on_this_bus_only(clock: FakeClock) -> None:
+    journal = MemoryJournal()
+    since = datetime(2026, 1, 1, tzinfo=UTC)
+    journal.record_on("main", 4, 3, camera="gate", since=since, expected_off_by=since, tag="wash")
+    journal.record_on("other", 5, 2, camera="yard", since=since, expected_off_by=since, tag="wiper")
+    guard, sink, _ = make(clock, journal)
+    entries = guard.startup_off()
+    assert [(e.address, e.aux) for e in entries] == [(4, 3)]
+    assert [(f.address, f.command, f.lane) for f in sink.frames] == [(4, AuxOff(3), Lane.SAFETY)]
+    guard.on_sent(4, AuxOff(3))
+    assert [e.bus for e in journal.open_entries()] == ["other"]
+
+
+def test_startup_stop_reaches_every_camera(clock: FakeClock) -> None:
+    guard, sink, _ = make(clock)
+    guard.startup_stop([2, 1])
+    assert [(f.address, f.command, f.lane) for f in sink.frames] == [
+        (1, Stop(), Lane.SAFETY),
+        (2, Stop(), Lane.SAFETY),
+    ]
+
+
+def test_shutdown_stops_movers_switches_relays_off_and_homes(clock: FakeClock) -> None:
+    guard, sink, journal = make(clock)
+    guard.on_sent(1, Move(pan=Pan.LEFT))
+    guard.submit(2, AuxOn(1), lane=Lane.SCHEDULED)
+    guard.on_sent(2, AuxOn(1))
+    guard.on_sent(2, RunPatrol(1))
+    now = clock.now()
+    journal.record_on("main", 3, 3, camera="c3", since=now, expected_off_by=now, tag="crash")
+    sink.frames.clear()
+    frames = guard.shutdown([1, 2])
+    assert frames == [
+        (1, Stop()),
+        (2, Stop()),
+        (2, AuxOff(1)),
+        (3, AuxOff(3)),
+        (2, GotoPreset(1)),
+    ], "stops first, then OFFs, then home presets"
+    assert all(f.lane is Lane.SAFETY for f in sink.frames)
+
+
+def test_wire_state_follows_sent_frames(clock: FakeClock) -> None:
+    guard, _, _ = make(clock)
+    guard.on_sent(1, Move(pan=Pan.RIGHT), tag="tour:a#1")
+    assert guard.wire(1).moving
+    guard.on_sent(1, Stop())
+    wire = guard.wire(1)
+    assert not wire.moving and wire.moved
+    assert wire.last_command == Stop() and wire.last_sent_wall == clock.now()
