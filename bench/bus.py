@@ -6,6 +6,15 @@ device side; a separate reader process (so that it competes for no interpreter l
 reads the other side and stamps every chunk with ``time.monotonic_ns`` (the same
 system-wide clock the arbiter uses). Every byte is decoded with ``FrameReader``.
 
+Spacing is measured three ways. The arbiter's own stamps are the starts it booked.
+The write calls are stamped again around the transport's ``write`` (a pty has no wire:
+the bytes are handed over inside that call), independently of the arbiter's booking.
+The reader's stamps add the pty's delivery and the reader's wake-up: when frame n
+reaches the reader late and frame n+1 on time, the gap between them looks short
+although the writes were a frame time apart. Every reader gap below the target is
+therefore checked against the write calls of the same two frames and reported as
+either late delivery or writes that really were too close.
+
 Phases: saturation (a producer keeps the scheduled lane full with frames for every
 address, while stops are injected in the safety lane at random instants), drain, then
 an idle stretch with the arbiter running and nothing queued.
@@ -34,6 +43,7 @@ from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.bus.stats import percentile
+from scheduler.bus.transport import Transport, open_transport
 from scheduler.errors import QueueFullError
 from scheduler.protocol import Command, Frame, FrameReader, Garbage, GotoPreset, Stop, ZoomLensSpeed
 
@@ -44,7 +54,8 @@ TARGET_IDLE_CPU = 0.01  # share of one core
 
 
 def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) -> None:
-    """Child process: read the pty until the device side closes; send back the chunks."""
+    """Child process: read the pty until the device side closes; send back the chunks,
+    each stamped as the read returned."""
     os.close(slave)
     chunks: list[tuple[int, bytes]] = []
     while True:
@@ -59,9 +70,36 @@ def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) ->
     conn.close()
 
 
+class _StampedTransport:
+    """The arbiter's real transport, with each write call stamped as it began and ended."""
+
+    def __init__(self, inner: Transport, stamps: list[tuple[float, float]]) -> None:
+        self._inner, self._stamps = inner, stamps
+
+    @property
+    def url(self) -> str:
+        return self._inner.url
+
+    @property
+    def is_open(self) -> bool:
+        return self._inner.is_open
+
+    def write(self, data: bytes) -> None:
+        began = time.monotonic()
+        self._inner.write(data)
+        self._stamps.append((began, time.monotonic()))
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        return self._inner.read(size, timeout)
+
+    def close(self) -> None:
+        self._inner.close()
+
+
 @dataclass
 class Run:
     sent: list[SentFrame] = field(default_factory=list)
+    writes: list[tuple[float, float]] = field(default_factory=list)  # (call began, returned)
     stops: list[tuple[float, int]] = field(default_factory=list)  # (submitted, address)
     saturation: tuple[float, float] = (0.0, 0.0)
     cpu_saturated: float = 0.0
@@ -111,7 +149,9 @@ def _inject_stops(
 
 def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
     run = Run()
-    bus = BusArbiter(path, fmt)
+    bus = BusArbiter(
+        lambda: _StampedTransport(open_transport(path, fmt), run.writes), fmt, name=path
+    )
 
     def listen(event: BusEvent) -> None:
         if isinstance(event, SentFrame):
@@ -157,22 +197,28 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
     ft = fmt.frame_time()
     reader = FrameReader()
     seen: list[tuple[float, Frame]] = []
-    garbage = 0
+    garbage = shared_reads = 0
     for stamp, data in chunks:
+        found = 0
         for item in reader.feed(data):
             if isinstance(item, Garbage):
                 garbage += len(item.data)
             else:
                 seen.append((stamp / 1e9, item))
+                found += 1
+        shared_reads += max(0, found - 1)
     garbage += sum(len(g.data) for g in reader.flush() if isinstance(g, Garbage))
     sent_frames = [e.frame for e in run.sent]
     mismatched = sum(1 for a, (_, b) in zip(sent_frames, seen, strict=False) if a != b)
     mismatched += abs(len(sent_frames) - len(seen))
+    # One write call per frame sent (a failed write is retried as a new call).
+    writes = run.writes if len(run.writes) == len(run.sent) else []
 
     begin, end = run.saturation
     # Saturated stretch: from the first frame until the producer stopped.
     window = [i for i, e in enumerate(run.sent) if begin <= e.at_monotonic <= end]
     own = [run.sent[i].at_monotonic for i in window]
+    calls = [writes[i][0] for i in window if writes]
     wire = [seen[i][0] for i in window if i < len(seen)]
 
     def rate(times: list[float]) -> float:
@@ -189,8 +235,10 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
                 if i < len(seen):
                     latencies_wire.append((seen[i][0] - submitted) / ft)
                 break
-    # How long after the arbiter's write-start stamp the reader saw each frame.
-    transit = [(seen[i][0] - run.sent[i].at_monotonic) * 1e3 for i in window if i < len(seen)]
+    # How long after its write call returned the reader had each frame (negative: the
+    # bytes were across before the call returned to the arbiter's thread).
+    delivery = {i: (seen[i][0] - writes[i][1]) * 1e3 for i in window if writes and i < len(seen)}
+    short = _short_reader_gaps(window, seen, writes, delivery, ft)
     idle_wall, idle_cpu = run.idle
     return {
         "line": str(fmt),
@@ -200,12 +248,19 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
         "frames_read": len(seen),
         "saturated_s": end - begin,
         "throughput_ratio": {"arbiter": rate(own) / limit, "reader": rate(wire) / limit},
-        "spacing_frame_times": {"arbiter": _spacing(own, ft), "reader": _spacing(wire, ft)},
-        "reader_after_arbiter_ms": {
-            "min": min(transit, default=math.nan),
-            "median": percentile(transit, 50),
-            "p99": percentile(transit, 99),
+        "spacing_frame_times": {
+            "arbiter": _spacing(own, ft),
+            "write": _spacing(calls, ft) if len(calls) > 1 else {},
+            "reader": _spacing(wire, ft),
         },
+        "delivery_ms": {
+            "min": min(delivery.values(), default=math.nan),
+            "median": percentile(list(delivery.values()), 50),
+            "p99": percentile(list(delivery.values()), 99),
+            "max": max(delivery.values(), default=math.nan),
+        },
+        "frames_sharing_a_read": shared_reads,
+        "short_reader_gaps": short,
         "garbage_bytes": garbage,
         "frames_not_as_sent": mismatched,
         "stop_latency_frame_times": {
@@ -227,15 +282,55 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
     }
 
 
+def _short_reader_gaps(
+    window: list[int],
+    seen: list[tuple[float, Frame]],
+    writes: list[tuple[float, float]],
+    delivery: dict[int, float],
+    ft: float,
+) -> dict[str, Any]:
+    """Every reader gap below the target, put down to late delivery of its first frame
+    (the write calls were a frame time apart) or to writes that were too close."""
+    late: list[float] = []  # how much longer the first frame took to reach the reader, ms
+    close: list[float] = []  # the write calls' spacing, frame times
+    for i, j in itertools.pairwise(window):
+        if j >= len(seen) or (seen[j][0] - seen[i][0]) / ft >= TARGET_MIN_SPACING:
+            continue
+        if not writes:
+            close.append(math.nan)
+            continue
+        apart = (writes[j][0] - writes[i][0]) / ft
+        if apart >= TARGET_MIN_SPACING:
+            late.append(delivery[i] - delivery[j])
+        else:
+            close.append(apart)
+    return {
+        "count": len(late) + len(close),
+        "late_delivery": len(late),
+        "late_delivery_ms": {
+            "min": min(late, default=math.nan),
+            "median": percentile(late, 50),
+            "max": max(late, default=math.nan),
+        },
+        "writes_too_close": len(close),
+        "write_spacing_of_those": sorted(close)[:10],
+    }
+
+
 def _verdicts(r: dict[str, Any]) -> list[tuple[str, bool]]:
+    spacing = r["spacing_frame_times"]
     return [
         (
             f"throughput >= {TARGET_THROUGHPUT} of line limit",
             min(r["throughput_ratio"].values()) >= TARGET_THROUGHPUT,
         ),
         (
-            f"arbiter spacing >= {TARGET_MIN_SPACING} frame time",
-            r["spacing_frame_times"]["arbiter"]["min"] >= TARGET_MIN_SPACING,
+            f"spacing >= {TARGET_MIN_SPACING} frame time (arbiter starts and write calls; "
+            "no reader gap below it from writes too close)",
+            spacing["arbiter"]["min"] >= TARGET_MIN_SPACING
+            and bool(spacing["write"])
+            and spacing["write"]["min"] >= TARGET_MIN_SPACING
+            and r["short_reader_gaps"]["writes_too_close"] == 0,
         ),
         ("zero corrupt or interleaved frames", r["garbage_bytes"] == 0 == r["frames_not_as_sent"]),
         (
@@ -260,15 +355,30 @@ def _report(r: dict[str, Any]) -> None:
     )
     print("achieved frames/s over the line limit:")
     print("  " + "  ".join(f"{k} {v:.4f}" for k, v in r["throughput_ratio"].items()))
-    print("start-to-start spacing over the frame time (arbiter: its own write-start stamps;")
-    print("reader: arrival stamps in the reader process, which add its wake-up jitter):")
+    print("start-to-start spacing over the frame time:")
+    print("  (arbiter: the starts it booked; write: each write call's start, stamped around")
+    print("  the transport; reader: arrival in a separate process, after the pty's delivery")
+    print("  and the reader's wake-up)")
     for side, values in r["spacing_frame_times"].items():
-        print(row(side, values))
-    transit = r["reader_after_arbiter_ms"]
+        print(row(side, values) if values else f"  {side:<8} (write calls not aligned)")
+    d = r["delivery_ms"]
     print(
-        "reader stamp minus arbiter stamp, ms: "
-        + "  ".join(f"{k} {v:.3f}" for k, v in transit.items())
+        "delivery, reader stamp minus write-call return, ms: "
+        + "  ".join(f"{k} {v:.3f}" for k, v in d.items())
     )
+    print("  (negative: the bytes were across before the call returned to the arbiter's thread)")
+    g = r["short_reader_gaps"]
+    lateness = g["late_delivery_ms"]
+    print(
+        f"reader gaps below {TARGET_MIN_SPACING} frame time: {g['count']} of "
+        f"{r['frames_sent'] - 1}; in {g['late_delivery']} the two write calls were "
+        f">= {TARGET_MIN_SPACING} apart and the earlier frame took longer to reach the "
+        f"reader than the later one (by {lateness['median']:.3f} ms median, "
+        f"{lateness['max']:.3f} ms max: delivery jitter, not the arbiter); "
+        f"{g['writes_too_close']} from writes too close"
+        + (f" {g['write_spacing_of_those']}" if g["writes_too_close"] else "")
+    )
+    print(f"frames that shared one read with the frame before: {r['frames_sharing_a_read']}")
     print(
         f"corrupt: {r['garbage_bytes']} garbage byte(s), "
         f"{r['frames_not_as_sent']} frame(s) not as sent"

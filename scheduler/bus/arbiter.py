@@ -350,6 +350,19 @@ class BusArbiter:
         self._wake.set()
         return count
 
+    def receive(self, size: int, timeout: float) -> bytes:
+        """Up to ``size`` bytes the port has received (a REPORT POSITION answer on the
+        return pair), fewer or none once ``timeout`` seconds pass.
+
+        This is the line's read side: it never writes, so it does not compete with the
+        writer thread (serial ports, sockets and ``sim://`` read and write
+        independently). A port that fails raises PortLostError; a closed or lost
+        arbiter raises BusError."""
+        transport = self._transport
+        if self.closed or transport is None or self._state is not PortState.OPEN:
+            raise BusError(f"the port {self.url} is not open ({self._state.value})")
+        return transport.read(size, timeout)
+
     def stats(self) -> BusStats:
         with self._lock:
             return self._core.snapshot(self._clock.monotonic(), self.url, self._state)

@@ -4,9 +4,11 @@ Pure: strings and values, no I/O. A record is one time-stamped observation of a 
 
     2026-01-01T00:00:00.123456+00:00  B0 00 00 07 00 03 BF 0B  address 1: goto 3
     2026-01-01T00:00:00.131790+00:00  skipped 3 byte(s): 12 34 56
+    2026-01-01T00:00:00.140123+00:00  skipped 8 byte(s): B0 00 00 07 00 03 BF 0C (checksum ...)
 
 or the same as a JSON object per line (``at``, ``address``, ``hex``, ``kind``,
-``command``; ``skipped`` for garbage; ``error`` for an unlawful frame). Replay also
+``command``; ``skipped`` for garbage, with ``why`` when it started like a frame;
+``error`` for an unlawful frame). Replay also
 takes plain hex lines (one or more whole frames each). Blank lines and lines starting
 with ``#`` are ignored, and so are ``skipped`` records: they were never frames.
 """
@@ -21,7 +23,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from scheduler.errors import FrameError, RecordError
-from scheduler.protocol import FRAME_LEN, Command, Frame, decode, describe
+from scheduler.protocol import FRAME_LEN, Command, Frame, decode, describe, explain
 
 _SEPARATORS = re.compile(r"[\s,]+")
 
@@ -50,7 +52,9 @@ def frame_text(at: datetime, frame: Frame) -> str:
 
 
 def garbage_text(at: datetime, data: bytes) -> str:
-    return f"{at.isoformat()}  skipped {len(data)} byte(s): {spaced_hex(data)}"
+    why = explain(data)
+    tail = f" ({why})" if why else ""
+    return f"{at.isoformat()}  skipped {len(data)} byte(s): {spaced_hex(data)}{tail}"
 
 
 def frame_json(at: datetime, frame: Frame) -> dict[str, Any]:
@@ -66,7 +70,11 @@ def frame_json(at: datetime, frame: Frame) -> dict[str, Any]:
 
 
 def garbage_json(at: datetime, data: bytes) -> dict[str, Any]:
-    return {"at": at.isoformat(), "skipped": spaced_hex(data), "bytes": len(data)}
+    out: dict[str, Any] = {"at": at.isoformat(), "skipped": spaced_hex(data), "bytes": len(data)}
+    why = explain(data)
+    if why:
+        out["why"] = why
+    return out
 
 
 def parse_records(lines: Iterable[str], source: str) -> list[Record]:

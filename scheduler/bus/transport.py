@@ -17,6 +17,7 @@ import contextlib
 import errno
 import os
 import re
+import urllib.parse
 from collections.abc import Callable
 from typing import Protocol
 
@@ -70,12 +71,29 @@ def is_device_path(url: str) -> bool:
 
 def normalise_url(url: str) -> str:
     """One spelling per line: a device path resolved through symlinks
-    (``/dev/serial/by-id/...`` and ``/dev/ttyUSB0`` are one port), a URL's scheme lower-cased."""
+    (``/dev/serial/by-id/...`` and ``/dev/ttyUSB0`` are one port), a URL's scheme
+    lower-cased, a ``sim://`` URL reduced to its line's name."""
     text = url.strip()
     if is_device_path(text):
         return os.path.realpath(text)
     scheme, _, rest = text.partition("://")
-    return f"{scheme.lower()}://{rest}"
+    scheme = scheme.lower()
+    if scheme == "sim":
+        # The line is its name: "sim://yard?addresses=1-8" and "sim://yard" are one line.
+        name = urllib.parse.urlsplit(text).netloc or "default"
+        return f"sim://{name}"
+    return f"{scheme}://{rest}"
+
+
+# pyserial folds some failures into the text of a SerialException, without an errno.
+_TEXT_REASONS = (
+    ("Inappropriate ioctl for device", "not a serial device"),
+    (
+        "Connection refused",
+        "connection refused (nothing listens there, or a device server that takes one "
+        "client at a time already has one)",
+    ),
+)
 
 
 def _reason(err: BaseException) -> str:
@@ -83,7 +101,26 @@ def _reason(err: BaseException) -> str:
     if isinstance(code, int) and code in _REASONS:
         return _REASONS[code]
     text = str(err).strip() or type(err).__name__
+    for needle, reason in _TEXT_REASONS:
+        if needle in text:
+            return reason
     return _PYSERIAL_PREFIX.sub("", text)
+
+
+def _check_network_url(text: str) -> None:
+    """socket:// and rfc2217:// need HOST:PORT; pyserial's own complaint is cryptic."""
+    parts = urllib.parse.urlsplit(text)
+    if parts.scheme.lower() not in ("socket", "rfc2217"):
+        return
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if not parts.hostname or port is None:
+        raise TransportError(
+            f"cannot open port {text}: a {parts.scheme.lower()}:// URL needs HOST:PORT, "
+            "e.g. socket://10.0.0.5:4001"
+        )
 
 
 class SerialTransport:
@@ -140,6 +177,7 @@ def open_transport(
     text = url.strip()
     if not text:
         raise TransportError("no port given (a device path such as /dev/ttyUSB0, or a URL)")
+    _check_network_url(text)
     stop_bits = int(fmt.stop_bits) if fmt.stop_bits.is_integer() else fmt.stop_bits
     try:
         port = serial.serial_for_url(

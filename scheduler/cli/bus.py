@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 from scheduler.bus.arbiter import BusArbiter
@@ -22,6 +24,7 @@ from scheduler.bus.record import (
     garbage_json,
     garbage_text,
     parse_records,
+    spaced_hex,
 )
 from scheduler.bus.ticket import TicketState
 from scheduler.bus.transport import open_transport
@@ -29,7 +32,9 @@ from scheduler.cli.output import emit, emit_json, warn
 from scheduler.cli.wire import command_from_words, parse_address
 from scheduler.clock import SystemClock
 from scheduler.errors import BusError, RecordError
-from scheduler.protocol import Command, Stop
+from scheduler.protocol import Command, Garbage, ReportPosition, Stop
+from scheduler.protocol.position import REPORT_LEN, PositionReport
+from scheduler.protocol.stream import PositionReader
 from scheduler.protocol.text import __doc__ as GRAMMAR
 
 _PORTS = """
@@ -43,12 +48,16 @@ _SEND_EPILOG = (
     + """
 A stop goes in the safety lane and is sent twice (100 ms apart); anything else goes in
 the manual lane. Movement is latched: a head keeps moving until it gets a stop.
+report-position then reads the 12-byte answer from the port's receive pair and prints
+pan, tilt, zoom and focus (0-1023); no answer within --answer-timeout is an error (the
+spec marks the answer as proposed: receivers without it stay silent).
 
 examples:
   bbv send --port /dev/ttyUSB0 1 goto 3
   bbv send --port /dev/ttyUSB0 12 move left speed=0x10
   bbv send --port /dev/ttyUSB0 12 stop
   bbv send --port socket://10.0.0.5:4001 --baud 4800 96 wash on
+  bbv send --port /dev/ttyUSB0 12 report-position
 
 command words:
 """
@@ -87,6 +96,9 @@ examples:
 )
 
 _LANES = {lane.name.lower(): lane for lane in Lane}
+# The answer is read in waits of this fixed length: a port's read timeout is set only
+# when it changes (a reconfiguration on some ports), and the deadline stays this close.
+_ANSWER_POLL = 0.05
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -112,6 +124,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--lane", choices=list(_LANES), help="priority lane (default: see below)")
     p.add_argument(
         "--timeout", type=float, default=5.0, help="seconds to wait for the wire (default 5)"
+    )
+    p.add_argument(
+        "--answer-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="report-position: seconds to wait for the answer (default 1)",
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
     p.set_defaults(handler=_send)
@@ -171,12 +190,17 @@ def _send(args: argparse.Namespace) -> int:
     command = command_from_words(args.words)
     lane = _LANES[args.lane] if args.lane else _default_lane(command)
     _positive(args.timeout, "--timeout")
+    _positive(args.answer_timeout, "--answer-timeout")
+    asks = isinstance(command, ReportPosition)
     journal = _Journal()
     bus = BusArbiter(args.port, _line_format(args))
     bus.add_listener(journal)
+    answer: _Answer | None = None
     with bus:
         ticket = bus.submit(address, command, lane=lane)
         state = ticket.wait(args.timeout)
+        if asks and state is TicketState.SENT:
+            answer = _await_report(bus, address, args.answer_timeout)
         bus.close(drain=False)
     for event in journal.sent:
         if args.json:
@@ -190,7 +214,70 @@ def _send(args: argparse.Namespace) -> int:
     if command.latches_motion and not args.json:
         hint = f"bbv send --port {args.port} {address} stop"
         warn(f"bbv: note: movement is latched; end it with: {hint}")
+    if answer is not None:
+        _print_answer(answer, address, args)
     return 0
+
+
+@dataclass
+class _Answer:
+    """What the receive side carried after a REPORT POSITION went out."""
+
+    report: PositionReport | None = None
+    at: datetime | None = None
+    others: int = 0  # reports from other addresses
+    skipped: int = 0  # bytes that were no report
+
+
+def _await_report(bus: BusArbiter, address: int, timeout: float) -> _Answer:
+    """Read the port until ``address``'s 12-byte answer arrives or ``timeout`` passes."""
+    clock = SystemClock()
+    reader = PositionReader()
+    answer = _Answer()
+    end = clock.monotonic() + timeout
+    while (left := end - clock.monotonic()) > 0:
+        data = bus.receive(REPORT_LEN, min(left, _ANSWER_POLL))
+        for item in reader.feed(data):
+            if isinstance(item, Garbage):
+                answer.skipped += len(item.data)
+            elif item.address != address:
+                answer.others += 1
+            else:
+                answer.report, answer.at = item, clock.now()
+                return answer
+    answer.skipped += reader.pending
+    return answer
+
+
+def _print_answer(answer: _Answer, address: int, args: argparse.Namespace) -> None:
+    report = answer.report
+    if report is None:
+        heard = []
+        if answer.others:
+            heard.append(f"{answer.others} report(s) from other addresses")
+        if answer.skipped:
+            heard.append(f"{answer.skipped} byte(s) that were no report")
+        got = f" (received {', '.join(heard)})" if heard else ""
+        raise BusError(
+            f"no position report from address {address} within {args.answer_timeout:g} s"
+            f"{got}; the spec marks REPORT POSITION as proposed, so receivers may not answer"
+        )
+    at = answer.at or SystemClock().now()
+    values = {name: getattr(report, name) for name in ("pan", "tilt", "zoom", "focus")}
+    if args.json:
+        emit_json(
+            {
+                "at": at.isoformat(),
+                "address": address,
+                "answer": spaced_hex(report.to_bytes()),
+                "kind": "position",
+                **values,
+            }
+        )
+    else:
+        words = " ".join(f"{name} {value}" for name, value in values.items())
+        answer_hex = spaced_hex(report.to_bytes())
+        emit(f"{at.isoformat()}  {answer_hex}  address {address}: position {words}")
 
 
 def _default_lane(command: Command) -> Lane:
@@ -278,8 +365,9 @@ def _replay(args: argparse.Namespace) -> int:
         deadline = last + (len(records) + 1) * bus.slot + 10.0
         for ticket in tickets:
             ticket.wait(max(0.0, deadline - clock.monotonic()))
-        bus.close(drain=False)
+        # Before closing: pyserial's socket:// close alone sleeps 0.3 s.
         elapsed = clock.monotonic() - start
+        bus.close(drain=False)
     sent = sum(1 for t in tickets if t.state is TicketState.SENT)
     starts = [event.at_monotonic for event in journal.sent]
     # Start-to-start over the frames after the first: what the line carried, not setup.
@@ -296,9 +384,11 @@ def _replay(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(summary)
     else:
+        # A rate needs two frames on the wire.
+        pace = "" if rate is None else f"{summary['frames_per_second']} frames/s; "
         emit(
             f"replayed {sent} of {len(records)} frame(s) from {source} in {elapsed:.2f} s "
-            f"({summary['frames_per_second']} frames/s; line limit {summary['line_limit']})"
+            f"({pace}line limit {summary['line_limit']} frames/s)"
         )
     if sent != len(records):
         why = f": {journal.port_error}" if journal.port_error else ""

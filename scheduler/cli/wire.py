@@ -9,7 +9,16 @@ from typing import Any
 
 from scheduler.cli.output import emit, emit_json, warn
 from scheduler.errors import FrameError, ProtocolError
-from scheduler.protocol import Frame, FrameReader, Garbage, decode, describe, encode, parse_command
+from scheduler.protocol import (
+    Frame,
+    FrameReader,
+    Garbage,
+    decode,
+    describe,
+    encode,
+    explain,
+    parse_command,
+)
 from scheduler.protocol.commands import Command
 from scheduler.protocol.frame import check_address
 from scheduler.protocol.text import __doc__ as GRAMMAR
@@ -126,10 +135,15 @@ def _decode(args: argparse.Namespace) -> int:
     unlawful = 0
     for item in [*reader.feed(data), *reader.flush()]:
         if isinstance(item, Garbage):
+            why = explain(item.data)
             if args.json:
-                emit_json({"skipped": item.hex(), "bytes": len(item.data)})
+                emit_json(
+                    {"skipped": item.hex(), "bytes": len(item.data)} | ({"why": why} if why else {})
+                )
             else:
-                emit(f"skipped {len(item.data)} byte(s): {item.hex()}")
+                emit(
+                    f"skipped {len(item.data)} byte(s): {item.hex()}" + (f" ({why})" if why else "")
+                )
             continue
         try:
             command: Command | None = decode(item)

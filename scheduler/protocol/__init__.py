@@ -32,7 +32,7 @@ from scheduler.protocol.commands import (
 )
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN, ETX, FRAME_LEN, STX, Frame
 from scheduler.protocol.position import PositionReport
-from scheduler.protocol.stream import FrameReader, Garbage, PositionReader
+from scheduler.protocol.stream import FrameReader, Garbage, PositionReader, explain
 from scheduler.protocol.text import describe, parse_command
 
 __all__ = [
@@ -70,5 +70,6 @@ __all__ = [
     "decode",
     "describe",
     "encode",
+    "explain",
     "parse_command",
 ]

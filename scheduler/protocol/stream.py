@@ -101,3 +101,28 @@ class PositionReader(_Hunter[PositionReport]):
 
     def __init__(self) -> None:
         super().__init__(REPORT_LEN, PositionReport.from_bytes)
+
+
+def explain(data: bytes) -> str | None:
+    """Why skipped bytes that start like a frame (with STX) are none, for people: the
+    first check the candidate fails, a frame cut short, or a REPORT POSITION answer
+    (which travels on the return pair). None for bytes that do not start with STX."""
+    if not data or data[0] != STX:
+        return None
+    if len(data) == REPORT_LEN:
+        try:
+            report = PositionReport.from_bytes(data)
+        except FrameError:
+            pass
+        else:
+            return (
+                f"a REPORT POSITION answer from address {report.address}: pan {report.pan} "
+                f"tilt {report.tilt} zoom {report.zoom} focus {report.focus}"
+            )
+    if len(data) < FRAME_LEN:
+        return f"a frame cut short: {len(data)} of {FRAME_LEN} bytes"
+    try:
+        Frame.from_bytes(data[:FRAME_LEN])
+    except FrameError as err:
+        return str(err)
+    return None

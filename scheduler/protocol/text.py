@@ -1,7 +1,7 @@
 """The words people type for commands, and the words printed for them.
 
 ``describe`` prints the canonical text of a command and ``parse_command`` reads it
-back (``parse_command(describe(c).split()) == c`` for every command)::
+back (``parse_command(describe(c).split()) == c`` for every command but one, below)::
 
     stop                                   goto 3 | save 3 | erase 3
     move left up pan-speed=0x20 tilt-speed=0x10
@@ -9,7 +9,12 @@ back (``parse_command(describe(c).split()) == c`` for every command)::
                                             speed=N sets both; numbers decimal or 0x hex)
     aux 5 on | aux wash off | wash on      (lights = 1, wiper = 2, wash = 3)
     zoom-speed 0-3    autopan    patrol 1|2    menu    tx1500 2|3|4 (or 2#)    report-position
-    unknown B3 B4 B5 B6                    (a lawful additional command the spec does not name)
+    unknown B3 B4 B5 B6                    (a lawful additional command the spec does not name;
+                                            not go to / save / erase of a special preset)
+
+Frames that go to, save or erase a special preset (33, 94, 95, 97, 98, 99) other than
+as their named command decode as unknown and print so, but those words are refused
+as input: the special presets are reached only through their names.
 """
 
 from __future__ import annotations
@@ -21,6 +26,10 @@ from collections.abc import Callable, Sequence
 from scheduler.errors import ProtocolError
 from scheduler.protocol.commands import (
     DEFAULT_SPEED,
+    OP_ERASE,
+    OP_GOTO,
+    OP_SAVE,
+    SPECIAL_PRESETS,
     Autopan,
     Aux,
     AuxOff,
@@ -190,7 +199,23 @@ def _no_args(verb: str, build: Callable[[], Command]) -> Callable[[list[str]], C
 def _parse_unknown(args: list[str]) -> Command:
     _expect("unknown", args, 4, "four hex bytes B3 B4 B5 B6")
     b3, b4, b5, b6 = (number(a if a.startswith("0x") else "0x" + a, "byte") for a in args)
-    return UnknownAdditional(b3, b4, b5, b6)
+    command = UnknownAdditional(b3, b4, b5, b6)
+    verb = reserved_preset_verb(command)
+    if verb is not None:
+        # Raw bytes must not reach the special presets by the back door (save 33, say).
+        raise ProtocolError(
+            f"unknown {b3:02X} {b4:02X} {b5:02X} {b6:02X} would {verb} preset {b6}, "
+            f"which is reserved by the spec for {SPECIAL_PRESETS[b6]}"
+        )
+    return command
+
+
+def reserved_preset_verb(command: UnknownAdditional) -> str | None:
+    """'go to', 'save' or 'erase' when the bytes act on a special preset, else None."""
+    b3, b4, b5, b6 = command.payload()
+    if b3 or b5 or b6 not in SPECIAL_PRESETS:
+        return None
+    return {OP_GOTO: "go to", OP_SAVE: "save", OP_ERASE: "erase"}.get(b4)
 
 
 _PARSERS: dict[str, Callable[[list[str]], Command]] = {

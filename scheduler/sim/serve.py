@@ -3,8 +3,9 @@
 ``open_endpoint("pty")`` makes a pty pair in raw mode; a controller opens the slave
 device (printed as ``Endpoint.url``) like any serial port. ``open_endpoint(
 "tcp://127.0.0.1:N")`` listens like a serial device server (port 0 picks a free
-one); a controller opens ``socket://HOST:N``. One TCP client at a time: a second
-is accepted and closed at once, so it fails fast instead of hanging.
+one); a controller opens ``socket://HOST:N``. One TCP client at a time: while one
+is connected the port does not listen, so a second client's connect is refused at
+once rather than its frames going nowhere.
 
 :func:`serve` moves bytes between the endpoint and a :class:`SimLine` and sends the
 receivers' REPORT POSITION answers back. It blocks in ``select`` until bytes come,
@@ -100,31 +101,39 @@ class PtyEndpoint:
 
 
 class TcpEndpoint:
-    """A listening TCP socket serving one client at a time. Sockets are non-blocking:
-    the loop only reads what ``select`` says is there."""
+    """A TCP port serving one client at a time, as a serial device server set to one
+    connection does: while a client is connected the port does not listen, so a second
+    client's connect is refused at once (it cannot believe it reached the line), and
+    listening resumes when the client leaves. Sockets are non-blocking: the loop only
+    reads what ``select`` says is there."""
 
     def __init__(self, host: str, port: int, note: NoteFn) -> None:
         self._note = note
         self._client: socket.socket | None = None
-        try:
-            family = socket.AF_INET6 if ":" in host else socket.AF_INET
-            self._listener = socket.create_server((host, port), family=family, backlog=1)
-        except OSError as err:
-            raise TransportError(f"cannot listen on tcp://{host}:{port}: {err}") from err
-        self._listener.setblocking(False)
+        self._family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._listener: socket.socket | None = self._listen(host, port)
         bound_host, bound_port = self._listener.getsockname()[:2]
+        self._address = (bound_host, bound_port)
         shown = f"[{bound_host}]" if ":" in bound_host else bound_host
         self.where = f"tcp://{shown}:{bound_port}"
         self.url = f"socket://{shown}:{bound_port}"
 
+    def _listen(self, host: str, port: int) -> socket.socket:
+        try:
+            listener = socket.create_server((host, port), family=self._family, backlog=1)
+        except OSError as err:
+            raise TransportError(f"cannot listen on tcp://{host}:{port}: {err}") from err
+        listener.setblocking(False)
+        return listener
+
     def fds(self) -> list[int]:
-        fds = [self._listener.fileno()]
+        fds = [] if self._listener is None else [self._listener.fileno()]
         if self._client is not None:
             fds.append(self._client.fileno())
         return fds
 
     def receive(self, fd: int) -> bytes:
-        if fd == self._listener.fileno():
+        if self._listener is not None and fd == self._listener.fileno():
             self._accept()
             return b""
         if self._client is None:
@@ -141,6 +150,8 @@ class TcpEndpoint:
         return data
 
     def _accept(self) -> None:
+        if self._listener is None:
+            return
         try:
             conn, peer = self._listener.accept()
         except BlockingIOError:
@@ -148,18 +159,24 @@ class TcpEndpoint:
         if self._client is not None and not _alive(self._client):
             self._drop("client disconnected")
         if self._client is not None:
+            # Only a connect that raced the first one's accept can get here.
             conn.close()
             self._note(f"refused a second client from {peer[0]}:{peer[1]} (one at a time)")
             return
         conn.setblocking(False)
         self._client = conn
-        self._note(f"client connected from {peer[0]}:{peer[1]}")
+        # Closing the listener also resets any connect still waiting in its backlog.
+        listener, self._listener = self._listener, None
+        listener.close()
+        self._note(f"client connected from {peer[0]}:{peer[1]}; not listening until it leaves")
 
     def _drop(self, why: str) -> None:
         if self._client is not None:
             self._client.close()
             self._client = None
             self._note(why)
+        if self._listener is None:
+            self._listener = self._listen(*self._address)
 
     def send(self, data: bytes) -> None:
         if self._client is None:
@@ -180,7 +197,9 @@ class TcpEndpoint:
         if self._client is not None:
             self._client.close()
             self._client = None
-        self._listener.close()
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
 
 
 def _alive(client: socket.socket) -> bool:

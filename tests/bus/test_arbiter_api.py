@@ -34,6 +34,19 @@ def test_second_arbiter_for_a_line_is_refused_until_the_first_closes(
     BusArbiter(line, clock=clock, name="sim://yard").close()
 
 
+def test_a_sim_line_has_one_writer_whatever_receivers_its_url_asks_for(
+    line: FakeLine, clock: FakeClock
+) -> None:
+    first = BusArbiter(line, clock=clock, name="sim://yard?addresses=1-8")
+    try:
+        with pytest.raises(SecondWriterError, match="sim://yard already has a bus arbiter"):
+            BusArbiter(line, clock=clock, name="sim://yard?addresses=1-4")
+        with pytest.raises(SecondWriterError):
+            BusArbiter(line, clock=clock, name="sim://yard")
+    finally:
+        first.close()
+
+
 def test_one_device_under_two_names_is_one_line(tmp_path: Path, clock: FakeClock) -> None:
     device = tmp_path / "ttyUSB0"
     device.touch()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
+import socket
 from collections.abc import Iterator
 
 import pytest
@@ -62,7 +63,26 @@ OPEN_ERRORS = [
         "unknown scheme",
     ),
     ("   ", "no port given", "blank"),
+    ("/dev/null", "cannot open port /dev/null: not a serial device", "not a tty"),
+    (
+        "socket://127.0.0.1",
+        "cannot open port socket://127.0.0.1: a socket:// URL needs HOST:PORT",
+        "no port number",
+    ),
+    ("rfc2217://:4001", "cannot open port rfc2217://:4001: a rfc2217:// URL needs", "no host"),
 ]
+
+
+def test_refused_connection_says_why_it_may_be() -> None:
+    with socket.create_server(("127.0.0.1", 0)) as probe:
+        number = probe.getsockname()[1]
+    # Nothing listens on ``number`` now.
+    with pytest.raises(TransportError) as caught:
+        open_transport(f"socket://127.0.0.1:{number}")
+    assert str(caught.value) == (
+        f"cannot open port socket://127.0.0.1:{number}: connection refused (nothing listens "
+        "there, or a device server that takes one client at a time already has one)"
+    )
 
 
 @pytest.mark.parametrize(("url", "message", "why"), OPEN_ERRORS)
@@ -92,6 +112,10 @@ def test_normalise_url() -> None:
     assert normalise_url("SIM://Yard") == "sim://Yard"
     assert normalise_url(" loop:// ") == "loop://"
     assert normalise_url("/dev/../dev/ttyUSB0") == "/dev/ttyUSB0"
+    # A sim line is its name, whatever receivers the URL asks for.
+    assert normalise_url("sim://yard?addresses=1-8") == "sim://yard"
+    assert normalise_url("sim://yard/") == "sim://yard"
+    assert normalise_url("sim://") == normalise_url("sim://?addresses=1-4") == "sim://default"
 
 
 class _Broken:

@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 
 from scheduler.cli import main
+from scheduler.protocol.position import PositionReport
+from scheduler.sim.line import SimLine
 
 GOTO_3 = "B0 00 00 07 00 03 BF 0B"  # bbv frame 1 goto 3
 STOP_1 = "B0 00 00 00 00 00 BF 0F"  # address 1, stop: 0x0F ^ 0x00
@@ -261,3 +263,107 @@ def test_monitor_output_replays(bbv: Cli, tmp_path: Path, pty: tuple[int, str]) 
     code, out, _ = bbv("replay", "--port", "loop://", "--timed", str(recording))
     assert code == 0
     assert out.startswith("replayed 2 of 2 frame(s)")
+
+
+# -- REPORT POSITION: the answer on the receive pair -------------------------------------
+
+REPORT_3 = "B0 02 00 03 00 63 BF 6D"  # address 3, save preset 99: 0x0F ^ 0x02 ^ 0x03 ^ 0x63
+# Address 3 at pan 728 (0x2D8: high 0x05, low 0x58), tilt 767 (0x2FF: 0x05 0x7F), zoom 0,
+# focus 512 (0x200: 0x04 0x00); checksum = XOR of the first 11 bytes.
+ANSWER_3 = "B0 02 05 58 05 7F 00 00 04 00 BF 2E"
+ANSWER_4 = "B0 03 00 00 00 00 00 00 00 00 BF 0C"  # address 4, all zero
+
+
+class Receiver:
+    """The far end of a pty: once the REPORT POSITION frame arrives, answers ``answer``."""
+
+    def __init__(self, fd: int, answer: bytes) -> None:
+        self._fd, self._answer = fd, answer
+        self.heard = b""
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        self.heard = read_all(self._fd, 8)
+        if self.heard == bytes.fromhex(REPORT_3):
+            os.write(self._fd, self._answer)
+
+    def __enter__(self) -> Receiver:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._thread.join()
+
+
+@pytest.mark.slow
+def test_send_report_position_reads_and_decodes_the_answer(bbv: Cli, pty: tuple[int, str]) -> None:
+    master, path = pty
+    # Garbage and another address's report come first: only address 3's answer counts.
+    noise = bytes.fromhex("55 BF " + ANSWER_4)
+    with Receiver(master, noise + bytes.fromhex(ANSWER_3)):
+        code, out, err = bbv("send", "--port", path, "3", "report-position")
+    assert (code, err) == (0, "")
+    sent, answer = (line.split("  ", 1)[1] for line in out.splitlines())
+    assert sent == f"{REPORT_3}  address 3: report-position"
+    assert answer == f"{ANSWER_3}  address 3: position pan 728 tilt 767 zoom 0 focus 512"
+
+
+@pytest.mark.slow
+def test_send_report_position_json(bbv: Cli, pty: tuple[int, str]) -> None:
+    master, path = pty
+    with Receiver(master, bytes.fromhex(ANSWER_3)):
+        code, out, _ = bbv("send", "--port", path, "--json", "3", "report-position")
+    assert code == 0
+    sent, answer = (json.loads(line) for line in out.splitlines())
+    assert sent["hex"] == REPORT_3
+    assert answer == {
+        "at": answer["at"],
+        "address": 3,
+        "answer": ANSWER_3,
+        "kind": "position",
+        "pan": 728,
+        "tilt": 767,
+        "zoom": 0,
+        "focus": 512,
+    }
+
+
+@pytest.mark.slow
+def test_send_report_position_without_an_answer_says_so(bbv: Cli, pty: tuple[int, str]) -> None:
+    master, path = pty
+    with Receiver(master, bytes.fromhex(ANSWER_4)):  # somebody else's answer only
+        code, out, err = bbv(
+            "send", "--port", path, "--answer-timeout", "0.3", "3", "report-position"
+        )
+    assert code == 1
+    assert out.splitlines()[0].endswith(f"{REPORT_3}  address 3: report-position")
+    assert err == (
+        "bbv: error: no position report from address 3 within 0.3 s (received 1 report(s) "
+        "from other addresses); the spec marks REPORT POSITION as proposed, so receivers "
+        "may not answer\n"
+    )
+
+
+@pytest.mark.slow
+def test_send_report_position_answered_by_the_simulator(bbv: Cli) -> None:
+    code, out, err = bbv("send", "--port", "sim://cli-report?addresses=1-4", "4", "report-position")
+    assert (code, err) == (0, "")
+    _, answer_hex, words = out.splitlines()[1].split("  ")
+    line = SimLine.named("cli-report")
+    assert line.stats().reports == 1
+    # What the receiver said is what its state was (it has not moved since).
+    report = PositionReport.from_bytes(bytes.fromhex(answer_hex))
+    assert report == line.receivers[4].report_at(line.clock.monotonic())
+    assert words == (
+        f"address 4: position pan {report.pan} tilt {report.tilt} zoom {report.zoom} "
+        f"focus {report.focus}"
+    )
+
+
+@pytest.mark.slow
+def test_replay_of_one_frame_prints_no_rate(bbv: Cli) -> None:
+    code, out, _ = bbv("replay", "--port", "loop://", "-", stdin=f"{GOTO_3}\n")
+    assert code == 0
+    assert out.startswith("replayed 1 of 1 frame(s) from <stdin> in ")
+    assert out.endswith(" s (line limit 120.0 frames/s)\n")
+    assert "None" not in out

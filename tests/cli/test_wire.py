@@ -132,7 +132,7 @@ def test_decode_says_what_it_skipped_and_fails(bbv: Cli) -> None:
     assert out.splitlines() == [
         "skipped 2 byte(s): FF 01",
         f"{GOTO_3}  address 1: goto 3",
-        "skipped 2 byte(s): B0 00",
+        "skipped 2 byte(s): B0 00 (a frame cut short: 2 of 8 bytes)",
         f"{WASH_ON_96}  address 96: aux wash on",
         "skipped 1 byte(s): 42",
     ]
@@ -187,3 +187,16 @@ def test_help_teaches_with_examples(bbv: Cli, group: str) -> None:
     code, out, _ = bbv(group, "--help")
     assert code == 0
     assert "example" in out and GOTO_3.replace(" ", "") in out.replace(" ", "")
+
+
+def test_decode_says_why_a_frame_like_run_was_skipped(bbv: Cli) -> None:
+    bad_sum = "B0 00 00 07 00 03 BF 0C"  # goto 3 with 0x0C for its checksum 0x0B
+    code, out, _ = bbv("decode", bad_sum)
+    assert code == 1
+    assert out == f"skipped 8 byte(s): {bad_sum} (checksum is 0x0C, expected 0x0B)\n"
+    code, out, _ = bbv("decode", "--json", bad_sum)
+    assert json.loads(out) == {
+        "skipped": bad_sum,
+        "bytes": 8,
+        "why": "checksum is 0x0C, expected 0x0B",
+    }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -35,6 +36,7 @@ from scheduler.protocol import (
     encode,
     parse_command,
 )
+from scheduler.protocol.text import reserved_preset_verb
 
 ADDRESSES = range(1, 97)
 Directions = tuple[Pan | None, Tilt | None, Zoom | None, Focus | None, Iris | None]
@@ -133,6 +135,10 @@ def test_named_commands_keep_every_byte_below_0x80(address: int, command: Comman
 @settings(max_examples=300)
 def test_describe_parse_round_trip(command: Command) -> None:
     text = describe(command)
+    if isinstance(command, UnknownAdditional) and reserved_preset_verb(command):
+        with pytest.raises(ProtocolError, match="reserved by the spec"):
+            parse_command(text.split())
+        return
     assert parse_command(text.split()) == command
     # People type in either case.
     assert parse_command(text.upper().split()) == command

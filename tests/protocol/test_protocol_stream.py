@@ -16,7 +16,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from scheduler.protocol import Frame, FrameReader, Garbage
+from scheduler.protocol import Frame, FrameReader, Garbage, explain
 
 GOTO_3 = bytes.fromhex("B0 00 00 07 00 03 BF 0B")
 STOP_96 = bytes.fromhex("B0 5F 00 00 00 00 BF 50")
@@ -208,3 +208,35 @@ def test_fuzz_reader_never_raises_and_accounts_for_every_byte(data: bytes, cuts:
 def test_resync_after_runs_of_stx_and_etx_bytes(lead: bytes) -> None:
     _, items = read_all([lead + SUM_IS_STX + SUM_IS_ETX])
     assert [i for i in normalise(items) if isinstance(i, bytes)] == [SUM_IS_STX, SUM_IS_ETX]
+
+
+# (skipped bytes, explanation, why)
+EXPLAINED = [
+    ("12 34 56", None, "no STX: plain noise"),
+    ("B0 00 00 07", "a frame cut short: 4 of 8 bytes", "too short"),
+    ("B0 00 00 07 00 03 BF 0C", "checksum is 0x0C, expected 0x0B", "bad checksum"),
+    ("B0 00 00 07 00 03 BE 0B", "byte 7 must be ETX 0xBF, got 0xBE", "no ETX"),
+    ("B0 60 00 07 00 03 BF 6B", "address byte 0x60 is above 0x5F (address 96)", "address 97"),
+    (
+        # Address 3: pan 728 (0x05 0x58), tilt 767 (0x05 0x7F), zoom 0, focus 512 (0x04 0x00).
+        "B0 02 05 58 05 7F 00 00 04 00 BF 2E",
+        "a REPORT POSITION answer from address 3: pan 728 tilt 767 zoom 0 focus 512",
+        "an answer on the return pair",
+    ),
+]
+
+
+@pytest.mark.parametrize(("data", "expected", "why"), EXPLAINED)
+def test_explain_says_why_bytes_that_look_like_a_frame_are_none(
+    data: str, expected: str | None, why: str
+) -> None:
+    assert explain(bytes.fromhex(data)) == expected, why
+
+
+def test_a_position_answer_is_garbage_to_the_frame_reader_and_explained() -> None:
+    answer = bytes.fromhex("B0 02 05 58 05 7F 00 00 04 00 BF 2E")
+    reader = FrameReader()
+    (item,) = reader.feed(answer) + reader.flush()
+    assert isinstance(item, Garbage) and item.data == answer
+    why = explain(item.data)
+    assert why is not None and why.startswith("a REPORT POSITION answer from address 3")

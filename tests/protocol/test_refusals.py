@@ -203,3 +203,35 @@ def test_unlawful_manual_frames_are_refused_by_decode(data: str, message: str, r
     with pytest.raises(FrameError) as info:
         decode(frame)
     assert message in str(info.value), reason
+
+
+# (words, message, why): raw bytes that would act on a special preset.
+BACK_DOORS = [
+    (
+        "unknown 00 03 00 21",
+        "would save preset 33, which is reserved by the spec for tx1500 2",
+        "save 33",
+    ),
+    (
+        "unknown 00 07 00 5F",
+        "would go to preset 95, which is reserved by the spec for menu",
+        "goto 95",
+    ),
+    (
+        "unknown 00 05 00 63",
+        "would erase preset 99, which is reserved by the spec for autopan",
+        "erase 99",
+    ),
+    ("unknown 0x00 0x03 0x00 0x5E", "would save preset 94", "0x spelling"),
+]
+
+
+@pytest.mark.parametrize(("words", "message", "why"), BACK_DOORS)
+def test_unknown_bytes_do_not_reach_special_presets(words: str, message: str, why: str) -> None:
+    with pytest.raises(ProtocolError, match=message):
+        parse_command(words.split())
+
+
+def test_unknown_bytes_may_reach_presets_the_spec_does_not_reserve() -> None:
+    # Preset 34 has no meaning in the spec: a lawful unnamed additional command.
+    assert parse_command(["unknown", "00", "07", "00", "22"]) == UnknownAdditional(0, 0x07, 0, 0x22)

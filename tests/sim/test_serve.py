@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -77,6 +78,13 @@ def test_pty_carries_frames_and_answers() -> None:
     assert 1 in line.state(2).presets
 
 
+def _wait_for(notes: list[str], text: str, limit: float = 3.0) -> None:
+    deadline = time.monotonic() + limit
+    while not any(text in n for n in notes):
+        assert time.monotonic() < deadline, f"no note {text!r} in {notes}"
+        time.sleep(0.005)
+
+
 @pytest.mark.slow
 def test_tcp_serves_one_client_at_a_time() -> None:
     notes: list[str] = []
@@ -88,17 +96,21 @@ def test_tcp_serves_one_client_at_a_time() -> None:
         first = serial.serial_for_url(endpoint.url, timeout=3)
         first.write(encode(1, ReportPosition()).to_bytes())
         answer = first.read(12)
-        with socket.create_connection((host, int(port_text)), timeout=3) as second:
-            assert second.recv(1) == b"", "a second client is closed at once"
+        # Refused at connect, not accepted and closed: a writer that got in would
+        # believe its first frames reached the line.
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection((host, int(port_text)), timeout=3)
+        with pytest.raises(serial.SerialException, match="Connection refused"):
+            serial.serial_for_url(endpoint.url, timeout=3)
         first.close()
+        _wait_for(notes, "client disconnected")
         third = serial.serial_for_url(endpoint.url, timeout=3)
         third.write(encode(4, ReportPosition()).to_bytes())
         later = third.read(12)
         third.close()
     assert PositionReport.from_bytes(answer).address == 1
     assert PositionReport.from_bytes(later).address == 4
-    assert any("refused a second client" in n for n in notes)
-    assert any("client disconnected" in n for n in notes)
+    assert line.stats().frames == 2, "nothing from the refused clients reached the line"
 
 
 def test_tcp_port_in_use_is_a_transport_error() -> None:
