@@ -9,9 +9,11 @@ database at once create the schema once.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from alembic import context
+from alembic.autogenerate.api import AutogenContext
+from alembic.runtime.environment import NameFilterParentNames, NameFilterType
 from sqlalchemy import Connection, text
 
 from scheduler.store.columns import UTCDateTime
@@ -21,12 +23,12 @@ from scheduler.store.models import Base
 MIGRATION_LOCK = 0x6262_765F_6D69_6772
 
 
-def include_name(name: str | None, type_: str, _parents: dict[str, str | None]) -> bool:
+def include_name(name: str | None, type_: NameFilterType, _parents: NameFilterParentNames) -> bool:
     # A job store kept in the same database (APScheduler's) is not ours to migrate.
     return not (type_ == "table" and name is not None and name.startswith("apscheduler"))
 
 
-def render_item(type_: str, obj: Any, autogen_context: Any) -> str | bool:
+def render_item(type_: str, obj: Any, autogen_context: AutogenContext) -> str | Literal[False]:
     # Migrations are frozen history: spell column types in plain SQLAlchemy, so a later
     # change to scheduler.store.columns cannot change what an old migration creates.
     if type_ == "type" and isinstance(obj, UTCDateTime):

@@ -31,7 +31,7 @@ from scheduler.errors import NotFoundError, TourError, UsageError, ValidationErr
 from scheduler.tour.calendar import Occurrence, horizon, local_instant, next_occurrences
 from scheduler.tour.loader import bundle_from_documents, load_paths
 from scheduler.tour.model import Bundle, section_of
-from scheduler.tour.schedule import Place, Schedule
+from scheduler.tour.schedule import FIRST_YEAR, LAST_YEAR, Place, Schedule
 
 _EPILOG = """\
 examples:
@@ -238,7 +238,9 @@ def stored_entries(url: str | None) -> tuple[Place, list[Entry], str]:
 # --- arguments --------------------------------------------------------------------------
 
 
-def parse_when(text: str, place: Place, now: datetime | None = None) -> datetime:
+def parse_when(
+    text: str, place: Place, now: datetime | None = None, *, option: str = "--from"
+) -> datetime:
     """``--from`` text -> an aware instant; naive dates and times are in the site's zone."""
     cleaned = text.strip()
     if cleaned.lower() == "now":
@@ -249,14 +251,16 @@ def parse_when(text: str, place: Place, now: datetime | None = None) -> datetime
         return now.astimezone(UTC)
     try:
         if len(cleaned) == 10:
-            day = date.fromisoformat(cleaned)
-            return local_instant(datetime.combine(day, time(0)), place.zone)
-        value = datetime.fromisoformat(cleaned)
+            value = datetime.combine(date.fromisoformat(cleaned), time(0))
+        else:
+            value = datetime.fromisoformat(cleaned)
     except ValueError:
         raise UsageError(
-            f"--from {text!r}: give now, a date (2026-12-24), a local time "
+            f"{option} {text!r}: give now, a date (2026-12-24), a local time "
             "(2026-12-24T22:00) or an instant (2026-12-24T22:00Z)"
         ) from None
+    if not FIRST_YEAR <= value.year <= LAST_YEAR:
+        raise UsageError(f"{option} {text!r}: give a time in {FIRST_YEAR}-{LAST_YEAR}")
     if value.tzinfo is None:
         return local_instant(value, place.zone)
     return value.astimezone(UTC)

@@ -140,7 +140,10 @@ def _db_downgrade(args: argparse.Namespace) -> int:
     with Database(resolve_url(args.db)) as db:
         before, after = schema.downgrade(db, args.revision)
         where = db.display_url
-    emit(f"{where}: downgraded from revision {before} to {after or 'none (empty)'}")
+    if before == after:
+        emit(f"{where}: already at revision {after}")
+    else:
+        emit(f"{where}: downgraded from revision {before} to {after or 'none (empty)'}")
     return 0
 
 
@@ -154,12 +157,13 @@ def register_tour_commands(tsub: _SubParsers) -> None:
         "apply",
         "validate tour files, then store all of them in one transaction (or none)",
         "Every file is checked first, together with what the database already holds; any\n"
-        "problem means nothing is written. The site file must be among PATHs. Definitions\n"
-        "keep their enabled/disabled switch across applies.\n\n"
+        "problem means nothing is written. Without a site file among PATHs, the site in the\n"
+        "database is used. Definitions keep their enabled/disabled switch across applies.\n\n"
         "examples:\n"
         "  bbv tour apply tours/                 apply every .yaml below tours/\n"
         "  bbv tour apply tours/ --dry-run       show what would change, write nothing\n"
-        "  bbv tour apply tours/ --prune         also delete what the files no longer hold",
+        "  bbv tour apply tours/ --prune         also delete what the files no longer hold\n"
+        "  bbv tour apply new-tour.yaml          add a tour to the site already stored",
         _apply,
     )
     apply.add_argument("paths", nargs="+", metavar="PATH", help="files or directories")
@@ -275,7 +279,9 @@ def _apply(args: argparse.Namespace) -> int:
     from scheduler.tour.loader import load_paths
 
     try:
-        bundle = load_paths(args.paths, now=SystemClock().now())
+        bundle = load_paths(
+            args.paths, now=SystemClock().now(), site_fallback=lambda: _stored_site(args)
+        )
     except ValidationError as err:
         return _problems(err.problems, "nothing applied")
     with _repository(args) as repo:
@@ -315,6 +321,15 @@ def _apply(args: argparse.Namespace) -> int:
         tail = "dry run: nothing written" if report.dry_run else "applied"
         emit(f"{tail}: {counts}")
     return 0
+
+
+def _stored_site(args: argparse.Namespace) -> tuple[str, str] | None:
+    """The database's site as YAML, for files that hold only tours and jobs."""
+    with _repository(args) as repo:
+        sites = repo.definitions(kind="site")
+        if not sites:
+            return None
+        return f"(site {sites[0].name} in the database)", repo.export(sites[0].name, kind="site")
 
 
 def _site_zone(infos: Sequence[Any]) -> ZoneInfo:
@@ -374,6 +389,7 @@ def _show(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         info = repo.show(args.name, kind=args.kind)
         zone = _site_zone(repo.definitions())
+        written = None if args.json else _as_written(repo, info)
     if args.json:
         emit_json(info.model_dump(mode="json"))
         return 0
@@ -386,9 +402,50 @@ def _show(args: argparse.Namespace) -> int:
         emit(f"  next run: {_when(info.next_run, zone, now) if info.enabled else '-'}")
     emit(f"  changed:  {info.changed_at:%Y-%m-%d %H:%M:%S %Z} by {info.changed_by}")
     emit("  document:")
-    for line in _yaml(info.document).splitlines():
+    for line in (written or _yaml(_set_fields(info.document))).splitlines():
         emit(f"    {line}")
     return 0
+
+
+def _as_written(repo: TourRepository, info: Any) -> str | None:
+    """The definition as ``export`` writes it (as in a file: short, in the files' order
+    and notation), or None when the stored set no longer exports."""
+    import io
+
+    from ruamel.yaml import YAML
+
+    from scheduler.errors import BbvError
+
+    try:
+        text = repo.export(info.name, kind=info.kind)
+    except BbvError:
+        return None
+    yaml = YAML(typ="rt")
+    yaml.preserve_quotes = True
+    yaml.width = 100
+    yaml.indent(mapping=2, sequence=4, offset=2)
+    data = yaml.load(text)
+    if info.kind == "site":
+        part = {"site": data["site"]}
+    else:
+        sections = [s for s in ("tours", "jobs", "relays") if info.name in data.get(s, {})]
+        if not sections:
+            return None
+        part = {sections[0]: {info.name: data[sections[0]][info.name]}}
+    out = io.StringIO()
+    yaml.dump(part, out)
+    return out.getvalue()
+
+
+def _set_fields(value: Any) -> Any:
+    """``value`` without its unset fields (null, empty lists and maps), to be read;
+    ``--json`` and ``export`` keep the document whole."""
+    if isinstance(value, dict):
+        kept = {key: _set_fields(item) for key, item in value.items()}
+        return {key: item for key, item in kept.items() if item not in (None, [], {})}
+    if isinstance(value, list):
+        return [_set_fields(item) for item in value]
+    return value
 
 
 def _yaml(document: dict[str, Any]) -> str:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from datetime import UTC, date, datetime, time, timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,6 @@ from scheduler.cli import store
 from scheduler.cli.output import emit, emit_json
 from scheduler.errors import UsageError, ValidationError
 from scheduler.protocol import describe
-from scheduler.tour.calendar import local_instant
 from scheduler.tour.checks import DEFAULT_HORIZON, check_calendar
 from scheduler.tour.compiler import END_STEP
 from scheduler.tour.fields import format_duration, parse_duration
@@ -133,22 +132,10 @@ def _now() -> datetime:
 
 def parse_when(text: str, option: str, bundle: Bundle) -> datetime:
     """``--from`` / ``--at`` text -> an aware UTC instant (naive: the site's zone)."""
-    cleaned = text.strip()
-    if cleaned.lower() == "now":
-        return _now().astimezone(UTC)
-    zone = bundle.site.zone
-    try:
-        if len(cleaned) == 10:
-            return local_instant(datetime.combine(date.fromisoformat(cleaned), time(0)), zone)
-        value = datetime.fromisoformat(cleaned.replace(" ", "T", 1))
-    except ValueError:
-        raise UsageError(
-            f"{option} {text!r}: give now, a date (2026-12-24), a local time "
-            "(2026-12-24T22:00) or an instant (2026-12-24T22:00Z)"
-        ) from None
-    if value.tzinfo is None:
-        return local_instant(value, zone)
-    return value.astimezone(UTC)
+    from scheduler.cli.schedule import parse_when as parse_in_place
+
+    now = _now() if text.strip().lower() == "now" else None
+    return parse_in_place(text, bundle.site.place, now, option=option)
 
 
 def _duration(text: str, option: str, most: timedelta) -> timedelta:
@@ -272,6 +259,7 @@ def _preview(args: argparse.Namespace) -> int:
             emit_json(_row_json(bundle, row))
         for load in loads:
             emit_json(_load_json(load))
+        emit_json({"type": "held", "commands": held})
         return 0
     zone = bundle.site.zone
     width = max((len(n) for n in (cameras or bundle.site.cameras)), default=4)

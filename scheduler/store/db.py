@@ -150,7 +150,25 @@ class Database:
                 f"database {self.display_url} is locked by another writer "
                 f"(waited {self.busy_timeout:g} s): {reason}"
             )
-        return DatabaseUnavailableError(f"database {self.display_url} is unavailable: {reason}")
+        hint = self._sqlite_hint(lowered)
+        return DatabaseUnavailableError(
+            f"database {self.display_url} is unavailable: {reason}{hint}"
+        )
+
+    def _sqlite_hint(self, lowered: str) -> str:
+        """Why SQLite could not open or write its file, where the directory says."""
+        path = self.url.database if self.backend == "sqlite" else None
+        if not path or path == ":memory:" or path.startswith("file:"):
+            return ""
+        if "unable to open" not in lowered and "readonly" not in lowered:
+            return ""
+        directory = Path(path).expanduser().resolve().parent
+        if not os.access(directory, os.W_OK):
+            # WAL mode creates -wal and -shm files beside the database, even to read it.
+            return (
+                f" (directory {directory} is not writable; SQLite needs to write beside the file)"
+            )
+        return ""
 
 
 def _sqlite_engine(url: URL, busy_timeout: float) -> Engine:

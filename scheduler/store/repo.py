@@ -230,6 +230,17 @@ class TourRepository:
         pruned = [now for key, now in current.items() if prune and key not in wanted]
         for now in pruned:
             del final[(now.spec.kind, now.spec.name)]
+        sites = sorted(name for kind, name in final if kind == "site")
+        new_sites = [d.name for d in created if d.kind == "site"]
+        if len(sites) > 1 and new_sites:
+            stored = [name for name in sites if name not in new_sites]
+            raise ValidationError(
+                [
+                    f"site {', '.join(new_sites)}: the database holds site {', '.join(stored)}, "
+                    "and one database serves one site; apply with --prune to replace it, "
+                    "or use the stored site's name"
+                ]
+            )
         if created or changed or pruned:
             whole = calendar_checked and final.keys() == wanted.keys()
             final = self._validated(final, calendar=not whole)
@@ -287,8 +298,20 @@ class TourRepository:
             current = _read_current(session)
         remaining = _specs(current)
         del remaining[key]
-        # Taking a definition away cannot add an overlap or load: references only.
-        self._validated(remaining, calendar=False)
+        if key[0] == "site":
+            users = sorted(other for kind, other in remaining if kind != "site")
+            if users:
+                shown = ", ".join(users[:5]) + (", ..." if len(users) > 5 else "")
+                raise ValidationError(
+                    [
+                        f"site {name} cannot be deleted while {len(users)} tours and jobs "
+                        f"use it ({shown}); delete them first"
+                    ]
+                )
+            # Nothing left that needs a site, so nothing to validate.
+        else:
+            # Taking a definition away cannot add an overlap or load: references only.
+            self._validated(remaining, calendar=False)
         with self._writing(current, changed_by) as writer:
             writer.delete(current[key])
         return _change(current[key].spec, current[key].revision + 1)
@@ -553,6 +576,18 @@ def _resolve(
     if len(matches) > 1:
         kinds = " and a ".join(sorted(m[0] for m in matches))
         raise NotFoundError(f"{name!r} names a {kinds}; say which with --kind")
+    if not include_history:
+        gone = session.execute(
+            select(RevisionRow.kind, RevisionRow.revision, RevisionRow.action)
+            .where(RevisionRow.name == name)
+            .order_by(RevisionRow.revision.desc())
+        ).first()
+        if gone is not None and (kind is None or gone.kind == kind) and gone.action == "delete":
+            raise NotFoundError(
+                f"{gone.kind} {name} was deleted (revision {gone.revision}); "
+                f"`bbv tour history {name}` lists what it was, "
+                f"`bbv tour rollback {name} --to {gone.revision - 1}` restores it"
+            )
     names = sorted({n for _, n in session.execute(query)})
     close = difflib.get_close_matches(name, names, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""

@@ -68,6 +68,7 @@ def state(db: Database) -> SchemaState:
 def upgrade(db: Database, target: str = "head") -> tuple[str | None, str | None]:
     """Migrate up to ``target``; returns (before, after)."""
     before = _refuse_unknown(db)
+    _check_target(target, "head", "+1 (one up) or head (the newest)")
     _run(db, command.upgrade, target)
     return before, current_revision(db)
 
@@ -77,6 +78,7 @@ def downgrade(db: Database, target: str) -> tuple[str | None, str | None]:
     before = _refuse_unknown(db)
     if before is None:
         raise StoreError(f"database {db.display_url} is empty; nothing to downgrade")
+    _check_target(target, "base", "-1 (one down) or base (empty)")
     _run(db, command.downgrade, target)
     return before, current_revision(db)
 
@@ -117,6 +119,16 @@ def _is_known(revision: str) -> bool:
         return False
 
 
+def _check_target(target: str, word: str, others: str) -> None:
+    """A StoreError for a target that is neither ``word``, relative, nor a revision."""
+    if target == word or target.startswith(("+", "-")) or _is_known(target):
+        return
+    known = ", ".join(r.revision for r in reversed(list(scripts().walk_revisions())))
+    raise StoreError(
+        f"no schema revision {target!r}: this bbv knows {known}; give one of them, {others}"
+    )
+
+
 def _refuse_unknown(db: Database) -> str | None:
     current = current_revision(db)
     if current is not None and not _is_known(current):
@@ -141,6 +153,11 @@ def _run(db: Database, operation: Any, target: str) -> None:
         try:
             operation(alembic_config(connection), target)
         except CommandError as err:
+            if str(err).startswith("Relative revision"):
+                raise StoreError(
+                    f"database {db.display_url}: cannot move {target} revisions from where "
+                    "it stands (`bbv db current` shows it)"
+                ) from err
             raise StoreError(f"database {db.display_url}: {err}") from err
         finally:
             if sqlite:

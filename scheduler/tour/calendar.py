@@ -16,6 +16,9 @@ How local times become instants (the rules the tests pin down):
 - A wall-clock time that happens twice (the autumn repeat hour) happens once, at its
   first happening (before the clocks go back): 01:30 on 2026-10-25 in Europe/London
   is 01:30 BST (00:30 UTC).
+- A window of clock times crosses midnight when its end is not after its start on the
+  wall clock (``22:00``-``06:00``, ``09:00``-``09:00``). One wholly inside the gap
+  (``01:15``-``01:45`` in London) does not happen on the spring day.
 - So cron, ``at`` and window edges are wall-clock: ``0 * * * *`` fires once for the
   doubled 01:00 hour and once for the skipped hour (at the transition). ``every``
   counts real elapsed time from its anchor, so ``every: 1h`` fires in both passes of
@@ -292,11 +295,20 @@ def _windows(schedule: Schedule, place: Place, start: datetime, end: datetime) -
         if opens is None or not _selected(schedule, _local_date(opens, zone)):
             continue
         closes = None
-        for end_day in (day, day + timedelta(days=1)):
+        if window.start.clock is not None and window.end.clock is not None:
+            # Clock times cross midnight by the wall clock, not by instants: a window
+            # inside the spring-forward gap opens and closes at the same instant, and
+            # does not happen that day (it must not become one of nearly 24 hours).
+            end_day = day + timedelta(days=1) if window.end.clock <= window.start.clock else day
             candidate = _day_time_instant(window.end, end_day, place)
             if candidate is not None and candidate > opens:
                 closes = candidate
-                break
+        else:
+            for end_day in (day, day + timedelta(days=1)):
+                candidate = _day_time_instant(window.end, end_day, place)
+                if candidate is not None and candidate > opens:
+                    closes = candidate
+                    break
         if closes is None:
             continue
         if found and opens < found[-1][1]:

@@ -5,6 +5,7 @@ cannot see alone. Each problem names a path in the files' tree, so the loader ca
 point at the line.
 
 Static (no calendar):
+  - a site's buses are on ports of their own;
   - a site's cameras sit on buses it has, one camera per address and bus;
   - a routine's cameras exist (the nearest name is suggested); ``home`` / ``wash``
     presets, relay outputs and the end position exist on every camera it drives;
@@ -89,6 +90,19 @@ def check_bundle(
 def check_site(site: Site) -> list[Problem]:
     problems: list[Problem] = []
     buses = list(site.buses)
+    ports: dict[str, str] = {}
+    for name, bus in site.buses.items():
+        first = ports.setdefault(bus.port, name)
+        if first != name:
+            # Two buses on one port would be two writers on one line, each pacing and
+            # ordering frames unaware of the other's.
+            problems.append(
+                Problem(
+                    ("site", "buses", name, "port"),
+                    f"port {bus.port} is already bus {first}'s; a line has one bus "
+                    "(put the cameras of both on one)",
+                )
+            )
     taken: dict[tuple[str, int], str] = {}
     for name, camera in site.cameras.items():
         here: Path = ("site", "cameras", name)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import difflib
 import re
-from datetime import timedelta
+from datetime import date, timedelta
 from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, PlainSerializer, WithJsonSchema
@@ -57,6 +57,7 @@ __all__ = [
     "format_duration",
     "ms",
     "parse_duration",
+    "shown",
     "suggest",
 ]
 
@@ -80,6 +81,22 @@ def suggest(word: str, choices: list[str] | tuple[str, ...]) -> str:
     """``"; did you mean 'x'?"`` for the nearest of ``choices``, or an empty string."""
     close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
     return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def shown(value: object) -> str:
+    """``value`` as it is written in YAML where Python would differ: true, null,
+    2026-12-25, [a, b], {k: v}; text and numbers as Python quotes them."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, date):
+        return value.isoformat()
+    if isinstance(value, list | tuple):
+        return f"[{', '.join(map(shown, value))}]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key}: {shown(item)}" for key, item in value.items()) + "}"
+    return repr(value)
 
 
 def _is_int(value: object) -> bool:
@@ -176,14 +193,14 @@ def _number(value: object, what: str) -> int:
             return int(value.strip(), 0)
         except ValueError:
             pass
-    raise bbv_error(f"{what} must be a whole number, got {value!r}")
+    raise bbv_error(f"{what} must be a whole number, got {shown(value)}")
 
 
 def _ranged(what: str, lo: int, hi: int, *, hex_: bool = False) -> Any:
     def check(value: object) -> int:
         number = _number(value, what) if hex_ else value
         if not _is_int(number):
-            raise bbv_error(f"{what} must be a whole number {lo}-{hi}, got {value!r}")
+            raise bbv_error(f"{what} must be a whole number {lo}-{hi}, got {shown(value)}")
         assert isinstance(number, int)
         if not lo <= number <= hi:
             if hex_:
@@ -199,7 +216,7 @@ def _ranged(what: str, lo: int, hi: int, *, hex_: bool = False) -> Any:
 
 def _preset(value: object) -> int:
     if not isinstance(value, int) or isinstance(value, bool):
-        raise bbv_error(f"preset must be a number {PRESET_MIN}-{PRESET_MAX}, got {value!r}")
+        raise bbv_error(f"preset must be a number {PRESET_MIN}-{PRESET_MAX}, got {shown(value)}")
     if value in SPECIAL_PRESETS:
         raise bbv_error(f"preset {value} is special: use {SPECIAL_PRESETS[value]}")
     if not PRESET_MIN <= value <= PRESET_MAX:
@@ -270,7 +287,7 @@ def _aux_ref(value: object) -> int | str:
     if isinstance(value, str):
         return _name(value.strip().lower())
     if not _is_int(value) or not AUX_MIN <= value <= AUX_MAX:  # type: ignore[operator]
-        raise bbv_error(f"aux must be {AUX_MIN}-{AUX_MAX} or an output name, got {value!r}")
+        raise bbv_error(f"aux must be {AUX_MIN}-{AUX_MAX} or an output name, got {shown(value)}")
     return value  # type: ignore[return-value]
 
 
@@ -282,7 +299,9 @@ def _camera_set(value: object) -> Any:
         return "all"
     items = [value] if isinstance(value, str) else value
     if not isinstance(items, list | tuple) or not items:
-        raise bbv_error(f"cameras must be a camera name, a list of names or all, got {value!r}")
+        raise bbv_error(
+            f"cameras must be a camera name, a list of names or all, got {shown(value)}"
+        )
     names = tuple(_name(item) for item in items)
     seen: set[str] = set()
     for name in names:

@@ -19,7 +19,7 @@ load). All problems of all files come back at once in one
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -91,21 +91,35 @@ def load_paths(
     *,
     now: datetime | None = None,
     horizon: timedelta = DEFAULT_HORIZON,
+    site_fallback: Callable[[], tuple[str, str] | None] | None = None,
 ) -> Bundle:
     """Load and validate files and directories; ValidationError lists every problem.
 
     Without ``now`` only the checks that need no calendar run (schema, references,
     relay step limits); with it, the overlap, relay on-time and bus load checks over
-    ``[now, now + horizon)`` run too.
+    ``[now, now + horizon)`` run too. When no file holds a site, ``site_fallback`` may
+    give one as ``(name to show, YAML text)`` (the database's, for ``bbv tour apply``).
     """
     texts: dict[str, str] = {}
     unreadable: list[tuple[str, Mark | None, str]] = []
     for shown, path in _files(paths, unreadable):
         try:
-            texts[shown] = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
+            raw = path.read_bytes()
+        except OSError as err:
             unreadable.append((shown, None, f"cannot read: {_reason(err)}"))
-    return _load(texts, unreadable, now=now, horizon=horizon, where=_joined(paths))
+            continue
+        try:
+            texts[shown] = raw.decode("utf-8")
+        except UnicodeDecodeError as err:
+            unreadable.append((shown, _byte_mark(raw, err.start), _not_utf8(raw, err)))
+    return _load(
+        texts,
+        unreadable,
+        now=now,
+        horizon=horizon,
+        where=_joined(paths),
+        site_fallback=site_fallback,
+    )
 
 
 def load_texts(
@@ -181,6 +195,17 @@ def _joined(paths: Sequence[str | Path]) -> str:
     return " ".join(str(p) for p in paths) or "(no paths)"
 
 
+def _byte_mark(raw: bytes, offset: int) -> Mark:
+    """Line and column (in characters of the text before it) of byte ``offset``."""
+    line_start = raw.rfind(b"\n", 0, offset) + 1
+    column = len(raw[line_start:offset].decode("utf-8", errors="replace")) + 1
+    return Mark(raw.count(b"\n", 0, offset) + 1, column)
+
+
+def _not_utf8(raw: bytes, err: UnicodeDecodeError) -> str:
+    return f"not UTF-8 text (byte 0x{raw[err.start]:02x}); save the file as UTF-8"
+
+
 def _reason(err: BaseException) -> str:
     if isinstance(err, OSError) and err.strerror:
         return err.strerror.lower()
@@ -226,11 +251,17 @@ def _load(
     now: datetime | None,
     horizon: timedelta,
     where: str,
+    site_fallback: Callable[[], tuple[str, str] | None] | None = None,
 ) -> Bundle:
     collected = _Collected([], {}, list(file_problems), [])
     for file, text in texts.items():
         _collect_file(file, text, collected)
     site_entries = [e for e in collected.entries if e.section == "site"]
+    if not site_entries and site_fallback is not None:
+        fallback = site_fallback()
+        if fallback is not None:
+            _collect_file(*fallback, collected)
+            site_entries = [e for e in collected.entries if e.section == "site"]
     if not site_entries and not collected.file_problems:
         collected.file_problems.append(
             (where, None, "no site found; one file needs a top-level site: (see tours/site.yaml)")

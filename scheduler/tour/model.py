@@ -207,6 +207,8 @@ def _aux_map(value: object) -> object:
                     f"mapping such as {{floodlight: 4}}), got {item!r}"
                     f"{suggest(str(item), list(DEFAULT_AUX))}"
                 )
+            if item in out:
+                raise bbv_error(f"aux {item!r} is listed twice")
             out[item] = DEFAULT_AUX[item]
         return out
     return value

@@ -19,7 +19,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic import ValidationError as PydanticValidationError
 
-from scheduler.tour.fields import suggest
+from scheduler.tour.fields import shown, suggest
 from scheduler.tour.model import STEP_VERBS, Mark, Origin
 
 __all__ = ["Path", "Problem", "format_path", "format_problems", "from_pydantic"]
@@ -189,21 +189,21 @@ def _message(error: Any) -> str:
     if kind == "value_error":
         return re.sub(r"^Value error, ", "", msg)
     if kind in _PLAIN:
-        return f"{_PLAIN[kind]}, got {value!r}"
+        return f"{_PLAIN[kind]}, got {shown(value)}"
     if kind == "too_short":
         return "must not be empty"
     if kind in ("greater_than_equal", "greater_than"):
         word = "at least" if kind == "greater_than_equal" else "more than"
-        return f"must be {word} {_number(ctx.get('ge', ctx.get('gt')))}, got {value!r}"
+        return f"must be {word} {_number(ctx.get('ge', ctx.get('gt')))}, got {shown(value)}"
     if kind in ("less_than_equal", "less_than"):
         word = "at most" if kind == "less_than_equal" else "less than"
-        return f"must be {word} {_number(ctx.get('le', ctx.get('lt')))}, got {value!r}"
+        return f"must be {word} {_number(ctx.get('le', ctx.get('lt')))}, got {shown(value)}"
     if kind == "string_too_short":
         return "must not be empty"
     if kind == "literal_error":
         choices = re.findall(r"'([^']*)'", str(ctx.get("expected", "")))
         tip = suggest(str(value), choices) if isinstance(value, str) else ""
-        return f"must be one of {', '.join(choices)}, got {value!r}{tip}"
+        return f"must be one of {', '.join(choices)}, got {shown(value)}{tip}"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         return f"type must be {ctx.get('expected_tags', 'maintenance or relay')!s}"
     return msg[0].lower() + msg[1:] if msg else kind

@@ -39,6 +39,7 @@ from typing import Annotated, Any, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError, available_timezones
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -307,13 +308,32 @@ class Window(BaseModel):
     end: _TimeOfDay = Field(alias="to", description="when the window closes")
 
 
+# Dates a schedule may name. The calendar looks days either side of each one and up to
+# two years ahead; Python's dates end at 9999-12-31.
+FIRST_YEAR, LAST_YEAR = 1900, 9990
+
+
+def _in_reach(value: date, hint: str = "") -> date:
+    if not FIRST_YEAR <= value.year <= LAST_YEAR:
+        raise ValueError(f"date {value} is outside the years {FIRST_YEAR}-{LAST_YEAR}{hint}")
+    return value
+
+
+def _range_end(value: date) -> date:
+    return _in_reach(value, "; leave it out for a range open at that end")
+
+
+_Date = Annotated[date, AfterValidator(_in_reach)]
+_RangeEnd = Annotated[date, AfterValidator(_range_end)]
+
+
 class DateRange(BaseModel):
     """Local dates, both ends included; either end may be left open."""
 
     model_config = _FROZEN
 
-    first: date | None = Field(default=None, alias="from")
-    last: date | None = Field(default=None, alias="to")
+    first: _RangeEnd | None = Field(default=None, alias="from")
+    last: _RangeEnd | None = Field(default=None, alias="to")
 
     @model_validator(mode="after")
     def _ordered(self) -> DateRange:
@@ -346,7 +366,7 @@ class Schedule(BaseModel):
     at: Annotated[tuple[_TimeOfDay, ...], BeforeValidator(_one_or_many)] | None = None
     days: _Weekdays | None = None
     dates: DateRange | None = None
-    exclude: Annotated[tuple[date, ...], BeforeValidator(_one_or_many)] = Field(
+    exclude: Annotated[tuple[_Date, ...], BeforeValidator(_one_or_many)] = Field(
         default=(), alias="except"
     )
 

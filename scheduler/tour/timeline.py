@@ -9,12 +9,12 @@ leaves a head moving).
 
 from __future__ import annotations
 
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from itertools import islice, repeat
+from itertools import accumulate, islice, repeat
 from operator import add, floordiv, sub
 
 from scheduler.protocol import Stop
@@ -194,7 +194,7 @@ def arbitrate(selected: Sequence[Row], schedules: Sequence[FrameSchedule]) -> tu
     lower run resumes at its next step). A job's ``end: return`` goto is dropped when
     a lower run takes the camera back at that moment.
     """
-    holds = _holds(schedules)
+    holds = {camera: _Holds(found) for camera, found in _holds(schedules).items()}
     span_start: dict[tuple[int, str, int, int], datetime] = {}
     for plan in schedules:
         for start, _, camera, step, rnd in plan.span_rows:
@@ -204,26 +204,50 @@ def arbitrate(selected: Sequence[Row], schedules: Sequence[FrameSchedule]) -> tu
     held = 0
     for row in selected:
         command = row.command
-        mine = (1 if row.plan.kind == "job" else 0, row.plan.priority, row.plan.start)
-        began = span_start.get((id(row.plan), command.camera, command.tag.round, command.tag.step))
+        camera_holds = holds.get(command.camera)
+        if camera_holds is None:
+            kept.append(row)
+            continue
+        plan = row.plan
+        mine = (1 if plan.kind == "job" else 0, plan.priority, plan.start)
+        began = span_start.get((id(plan), command.camera, command.tag.round, command.tag.step))
+        returning = command.tag.label.startswith("end: return")
         blocked = False
-        for hold in holds.get(command.camera, ()):
-            if hold.plan is row.plan:
-                continue
-            if hold.rank > mine:
-                inside = hold.start <= row.due < hold.end
-                started_inside = began is not None and hold.start <= began < hold.end
-                if inside or started_inside:
-                    blocked = True
-                    break
-            elif command.tag.label.startswith("end: return") and hold.start <= row.due < hold.end:
+        for hold in camera_holds.covering(row.due):
+            if hold.plan is not plan and (hold.rank > mine or returning):
                 blocked = True
                 break
+        if not blocked and began is not None and began != row.due:
+            for hold in camera_holds.covering(began):
+                if hold.plan is not plan and hold.rank > mine:
+                    blocked = True
+                    break
         if blocked:
             held += 1
         else:
             kept.append(row)
     return kept, held
+
+
+class _Holds:
+    """One camera's holds, to find those open at an instant without scanning them all
+    (a month's preview has a hold per hourly job and a row per command)."""
+
+    def __init__(self, holds: list[_Hold]) -> None:
+        self.holds = sorted(holds, key=lambda hold: hold.start)
+        self.starts = [hold.start for hold in self.holds]
+        # The latest end among the holds up to each index: looking back from an
+        # instant, nothing earlier can hold it once this is at or before it.
+        self.reach = list(accumulate((hold.end for hold in self.holds), max))
+
+    def covering(self, instant: datetime) -> Iterator[_Hold]:
+        """The holds with ``start <= instant < end``, latest start first."""
+        index = bisect_right(self.starts, instant) - 1
+        while index >= 0 and self.reach[index] > instant:
+            hold = self.holds[index]
+            if instant < hold.end:
+                yield hold
+            index -= 1
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,41 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     )
 
 
+def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> None:
+    bbv("db", "upgrade")
+    url = f"sqlite:///{db_file}"
+    cases = [
+        (
+            ("db", "downgrade", "0005", "--yes"),
+            "bbv: error: no schema revision '0005': this bbv knows 0001; give one of them, "
+            "-1 (one down) or base (empty)\n",
+        ),
+        (
+            ("db", "upgrade", "0007"),
+            "bbv: error: no schema revision '0007': this bbv knows 0001; give one of them, "
+            "+1 (one up) or head (the newest)\n",
+        ),
+        (
+            ("db", "downgrade", "-2", "--yes"),
+            f"bbv: error: database {url}: cannot move -2 revisions from where it stands "
+            "(`bbv db current` shows it)\n",
+        ),
+        (
+            ("db", "upgrade", "+1"),
+            f"bbv: error: database {url}: cannot move +1 revisions from where it stands "
+            "(`bbv db current` shows it)\n",
+        ),
+    ]
+    for args, message in cases:
+        assert bbv(*args) == (1, "", message), args
+    assert bbv("db", "downgrade", "0001", "--yes") == (
+        0,
+        f"{url}: already at revision 0001\n",
+        "",
+    )
+    assert bbv("db", "current")[1] == f"{url}: revision 0001 (up to date; head 0001)\n"
+
+
 def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:
     bbv("db", "upgrade")
     with sqlite3.connect(db_file) as connection:
@@ -109,6 +144,43 @@ def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path) -> No
     assert out.splitlines()[0].split() == ["created", "site", "harbour-yard", "revision", "1"]
     code, out, _ = bbv("tour", "apply", str(tours))
     assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+
+
+def test_tour_files_without_a_site_use_the_stored_site(
+    bbv: Run, tours: Path, tmp_path: Path
+) -> None:
+    night = str(tours / "night.yaml")
+    code, _, err = bbv("tour", "apply", night)
+    assert (code, err.splitlines()[0]) == (
+        1,
+        f"{night}: no site found; one file needs a top-level site: (see tours/site.yaml)",
+    )
+    bbv("tour", "apply", str(tours / "site.yaml"))
+    code, out, _ = bbv("tour", "apply", night)
+    assert (code, out.splitlines()) == (
+        0,
+        [
+            "created    tour  night-perimeter  revision 1",
+            "unchanged  site  harbour-yard     revision 1",
+            "applied: 1 created, 0 changed, 1 unchanged, 0 pruned",
+        ],
+    )
+    # Checked against the stored site, with the typo's nearest camera from it.
+    extra = tmp_path / "extra.yaml"
+    extra.write_text(
+        "tours:\n  extra:\n    cameras: [quay, gaet]\n"
+        '    schedule: {window: {from: "12:00", to: "13:00"}}\n    steps: [{goto: 4}]\n'
+    )
+    code, _, err = bbv("tour", "apply", str(extra))
+    assert (code, err.splitlines()) == (
+        1,
+        [
+            f"{extra}:3:21: tours.extra.cameras[1]: no camera 'gaet' on site harbour-yard; "
+            "did you mean 'gate'?",
+            "bbv: error: 1 problem; nothing applied",
+        ],
+    )
+    assert _revisions(bbv) == {"harbour-yard": 1, "night-perimeter": 1}
 
 
 def test_a_change_is_shown_with_its_diff(bbv: Run, tours: Path) -> None:
@@ -179,11 +251,58 @@ def test_list_shows_a_table_and_json_lines(bbv: Run, tours: Path) -> None:
     assert "document" not in rows[0]
 
 
+def test_show_of_a_set_that_no_longer_validates_prints_the_stored_fields(
+    bbv: Run, db_file: Path
+) -> None:
+    # Stored by a repository without the tour loader: a tour on a site that never was.
+    from scheduler.store import Spec, TourRepository, open_database
+
+    document = {
+        "name": "orphan",
+        "cameras": ["gate"],
+        "schedule": {"window": {"from": "22:00", "to": "06:00"}, "at": None, "except": []},
+        "steps": [{"goto": 1}],
+    }
+    with open_database(f"sqlite:///{db_file}") as db:
+        repo = TourRepository(db, validator=None, next_runs=None)
+        repo.apply([Spec("tour", "orphan", document, ["gate"], "")], changed_by="test")
+    code, out, _ = bbv("tour", "show", "orphan")
+    assert code == 0
+    lines = out.splitlines()
+    at = lines.index("  document:")
+    assert lines[at + 1 :] == [
+        "    cameras:",
+        "    - gate",
+        "    name: orphan",
+        "    schedule:",
+        "      window:",
+        "        from: 22:00",
+        "        to: 06:00",
+        "    steps:",
+        "    - goto: 1",
+    ]
+
+
 def test_show_enable_disable_history_rollback_delete(bbv: Run, tours: Path) -> None:
     bbv("tour", "apply", str(tours))
     code, out, _ = bbv("tour", "show", "night-perimeter")
     assert out.splitlines()[0] == "tour night-perimeter: revision 1, enabled"
     assert "  document:" in out and "    steps:" in out
+    # The document as it is written in a file (and as export writes it), not the
+    # stored form with every default spelled out.
+    lines = out.splitlines()
+    at = lines.index("  document:")
+    assert lines[at + 1 : at + 9] == [
+        "    tours:",
+        "      night-perimeter:",
+        "        description: perimeter walk from dusk to dawn",
+        "        cameras: [gate, quay, pontoon]",
+        "        schedule: {window: {from: dusk, to: dawn}}",
+        "        priority: 10",
+        "        jitter: 2s",
+        "        stagger: 5s",
+    ]
+    assert "null" not in out and "random: false" not in out
     assert (
         bbv("tour", "disable", "night-perimeter")[1]
         == "disabled tour night-perimeter (revision 2)\n"

@@ -203,6 +203,46 @@ def test_preview_json_lines(capsys: pytest.CaptureFixture[str]) -> None:
     assert bus["over"] is False
 
 
+def test_preview_json_says_how_many_commands_were_held_back(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    (tmp_path / "site.yaml").write_text(
+        SITE.replace("gate: {address: 1, home: 1}", "gate: {address: 1, home: 1, wash_preset: 9}")
+    )
+    (tmp_path / "walk.yaml").write_text(
+        "tours:\n  walk:\n    cameras: [gate]\n"
+        '    schedule: {window: {from: "22:00", to: "06:00"}}\n    steps: [{goto: 3}]\n'
+        "jobs:\n  wash:\n    cameras: [gate]\n"
+        '    schedule: {cron: "0 23 * * *"}\n    steps: [{goto: wash}, {wash: 5s}]\n'
+    )
+    code, out, _ = run(
+        capsys,
+        "tour",
+        "preview",
+        str(tmp_path),
+        "--from",
+        "2026-01-05T22:59:50Z",
+        "--for",
+        "40s",
+        "--json",
+    )
+    assert code == 0
+    records = [json.loads(line) for line in out.splitlines()]
+    # The walk's gotos come every 13 s from 22:00 (3 s transit, 10 s dwell): 22:59:48 is
+    # before the range; 23:00:01 and 23:00:14 fall in the wash (23:00:00-23:00:18), and
+    # so does the wash's way back as the walk takes the camera again.
+    assert records[-1] == {"type": "held", "commands": 3}
+    sent = [
+        (r["time"][11:19], r["source"], r["command"]) for r in records if r["type"] == "command"
+    ]
+    assert sent == [
+        ("23:00:00", "wash", "goto 9"),
+        ("23:00:13", "wash", "aux wash on"),
+        ("23:00:18", "wash", "aux wash off"),
+        ("23:00:27", "walk", "goto 3"),
+    ]
+
+
 def test_preview_across_the_autumn_repeat_hour(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run(
         capsys,

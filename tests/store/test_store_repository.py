@@ -221,6 +221,28 @@ def test_rollback_restores_a_deleted_definition(repo: TourRepository) -> None:
     assert repo.show("night").revision == 3
 
 
+def test_a_deleted_definition_is_named_as_deleted_with_the_way_back(
+    repo: TourRepository,
+) -> None:
+    repo.apply([tour("night", "gate"), tour("day", "gate")], changed_by=ME)
+    repo.set_enabled("night", False, changed_by=ME)
+    repo.delete("night", changed_by=ME)
+    message = (
+        "tour night was deleted (revision 3); `bbv tour history night` lists what it was, "
+        "`bbv tour rollback night --to 2` restores it"
+    )
+    for attempt in (
+        lambda: repo.show("night"),
+        lambda: repo.set_enabled("night", True, changed_by=ME),
+        lambda: repo.delete("night", changed_by=ME),
+    ):
+        with pytest.raises(NotFoundError) as caught:
+            attempt()
+        assert str(caught.value) == message
+    with pytest.raises(NotFoundError, match=r"^no job named 'night'$"):
+        repo.show("night", kind="job")
+
+
 @pytest.mark.parametrize(
     ("name", "revision", "message"),
     [
@@ -254,21 +276,51 @@ def test_a_recreated_definition_continues_its_numbering(repo: TourRepository) ->
     assert [h.revision for h in repo.history("night")] == [1, 2, 3]
 
 
-def test_deleting_what_others_need_is_refused_by_the_validator(
+def test_deleting_a_site_that_tours_use_is_refused_naming_them(
     db: Database, store_clock: FakeClock
 ) -> None:
-    def validator(
-        documents: Sequence[tuple[str, dict[str, Any]]], now: object = None
-    ) -> list[Spec]:
+    repo = _plain(db, store_clock)
+    repo.apply([site(), tour("night", "gate"), tour("day", "gate")], changed_by=ME)
+    with pytest.raises(ValidationError) as caught:
+        repo.delete("harbour", changed_by=ME)
+    assert str(caught.value) == (
+        "site harbour cannot be deleted while 2 tours and jobs use it (day, night); "
+        "delete them first"
+    )
+    assert repo.show("harbour").revision == 1
+
+
+def test_a_second_site_is_refused_unless_it_replaces_the_first(
+    db: Database, store_clock: FakeClock
+) -> None:
+    repo = _plain(db, store_clock)
+    repo.apply([site(), tour("night", "gate")], changed_by=ME)
+    with pytest.raises(ValidationError) as caught:
+        repo.apply([site("marina"), tour("night", "gate")], changed_by=ME)
+    assert str(caught.value) == (
+        "site marina: the database holds site harbour, and one database serves one site; "
+        "apply with --prune to replace it, or use the stored site's name"
+    )
+    assert _counts(db) == (2, 2, 2)
+    report = repo.apply([site("marina"), tour("night", "gate")], changed_by=ME, prune=True)
+    assert (_names(report.created), _names(report.pruned)) == (["marina"], ["harbour"])
+
+
+def test_the_last_definition_left_may_be_the_site_and_goes_too(
+    db: Database, store_clock: FakeClock
+) -> None:
+    def validator(documents: Docs, now: object = None) -> list[Spec]:
+        # The tour loader refuses a set without its one site, as a set of nothing is.
         if not any(kind == "site" for kind, _ in documents):
-            raise ValidationError(["tours need a site"])
+            raise ValidationError(["expected one site document, got 0"])
         return [Spec(kind, doc["name"], doc) for kind, doc in documents]
 
     repo = TourRepository(db, clock=store_clock, validator=validator, next_runs=None)
     repo.apply([site(), tour("night", "gate")], changed_by=ME)
-    with pytest.raises(ValidationError, match="tours need a site"):
-        repo.delete("harbour", changed_by=ME)
-    assert repo.show("harbour").revision == 1
+    repo.delete("night", changed_by=ME)
+    assert repo.delete("harbour", changed_by=ME).revision == 2
+    assert repo.definitions() == []
+    assert _counts(db) == (0, 4, 0)
 
 
 # --- the site tree, change detection -------------------------------------------------

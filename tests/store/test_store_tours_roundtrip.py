@@ -119,7 +119,7 @@ def test_deleting_the_site_that_tours_need_is_refused(
 ) -> None:
     repo.apply(example, changed_by=ME)
     site = next(d for d in example if d.kind == "site")
-    with pytest.raises(ValidationError):
+    with pytest.raises(ValidationError, match=f"site {site.name} cannot be deleted while 7 tours"):
         repo.delete(site.name, changed_by=ME)
     assert repo.show(site.name).revision == 1
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import time
 from pathlib import Path
@@ -87,3 +88,35 @@ def test_a_locked_database_fails_in_bounded_time_and_writes_nothing(
         impatient.close()
     listed = TourRepository(db, validator=None, next_runs=None).definitions()
     assert [(d.name, d.revision) for d in listed] == [("night", 1)]
+
+
+@pytest.mark.parametrize(
+    ("writable", "reason", "hint"),
+    [
+        (False, "unable to open database file", True),
+        (False, "attempt to write a readonly database", True),
+        (True, "unable to open database file", False),
+        (False, "disk I/O error", False),
+    ],
+    ids=["cannot open, directory read-only", "read-only", "directory writable", "other"],
+)
+def test_a_sqlite_file_that_cannot_be_opened_says_whether_its_directory_is_writable(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, writable: bool, reason: str, hint: bool
+) -> None:
+    # Root writes through file modes, so the directory's verdict is stood in for.
+    asked: list[tuple[str, int]] = []
+
+    def access(path: str, mode: int) -> bool:
+        asked.append((str(path), mode))
+        return writable
+
+    monkeypatch.setattr("scheduler.store.db.os.access", access)
+    with Database(f"sqlite:///{tmp_path / 'bbv.sqlite'}") as db:
+        message = str(db.unavailable(sqlite3.OperationalError(reason)))
+    expected = f"database sqlite:///{tmp_path / 'bbv.sqlite'} is unavailable: {reason}"
+    if hint:
+        expected += (
+            f" (directory {tmp_path} is not writable; SQLite needs to write beside the file)"
+        )
+    assert message == expected
+    assert asked == ([(str(tmp_path), os.W_OK)] if "open" in reason or "readonly" in reason else [])

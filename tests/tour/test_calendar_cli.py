@@ -130,6 +130,14 @@ def test_parse_when_refuses(text: str) -> None:
         parse_when(text, LONDON)
 
 
+@pytest.mark.parametrize("text", ["9999-12-31", "0001-01-01T00:00Z", "1899-12-31 23:00"])
+def test_parse_when_refuses_times_the_calendar_cannot_reach(text: str) -> None:
+    # Searches look two years on and local times need a day's slack: both ends overflow.
+    with pytest.raises(UsageError) as caught:
+        parse_when(text, LONDON, option="--at")
+    assert str(caught.value) == f"--at {text!r}: give a time in 1900-9990"
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -352,6 +352,33 @@ WINDOWS: list[tuple[dict[str, Any], Place, str, str, list[tuple[str, str]], str]
         "an end inside the gap closes at the transition",
     ),
     (
+        {"window": {"from": "01:15", "to": "01:45"}},
+        LONDON,
+        "2026-03-28T12:00Z",
+        "2026-03-30T12:00Z",
+        [("2026-03-30T01:15+01:00", "2026-03-30T01:45+01:00")],
+        "a window wholly inside the gap does not happen on the spring day (not 23 h 45 m)",
+    ),
+    (
+        {"window": {"from": "02:10", "to": "02:50"}, "days": ["sun"]},
+        NEW_YORK,
+        "2026-03-07T12:00Z",
+        "2026-03-16T12:00Z",
+        [("2026-03-15T02:10-04:00", "2026-03-15T02:50-04:00")],
+        "New York's gap is 02:00-03:00: a Sunday window inside it waits a week",
+    ),
+    (
+        {"window": {"from": "01:30", "to": "01:30"}},
+        LONDON,
+        "2026-03-29T00:30Z",
+        "2026-03-29T02:00Z",
+        [
+            ("2026-03-28T01:30+00:00", "2026-03-29T02:00+01:00"),
+            ("2026-03-29T02:00+01:00", "2026-03-30T01:30+01:00"),
+        ],
+        "from == to inside the gap: the day's window opens at the transition, whole days abut",
+    ),
+    (
         {"window": {"from": "01:30", "to": "03:00"}},
         LONDON,
         "2026-10-25T00:00Z",

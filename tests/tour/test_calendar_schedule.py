@@ -183,6 +183,18 @@ INVALID: list[tuple[dict[str, Any], str, str, str]] = [
         "is after to",
         "range order",
     ),
+    (
+        {"at": "12:00", "dates": {"to": "9999-12-31"}},
+        "dates.to",
+        "date 9999-12-31 is outside the years 1900-9990; leave it out for a range open",
+        "the calendar looks past an end; Python's dates stop at 9999",
+    ),
+    (
+        {"at": "12:00", "except": ["2026-12-25", "1066-10-14"]},
+        "except.1",
+        "date 1066-10-14 is outside the years 1900-9990",
+        "an excluded date out of reach, item named",
+    ),
     ({"at": "12:00", "whenever": 1}, "whenever", "Extra inputs are not permitted", "unknown key"),
     ({"window": {"from": "22:00", "until": "06:00"}}, "window.to", "Field required", "missing to"),
 ]

@@ -77,8 +77,106 @@ def test_a_file_that_is_not_text(tmp_path: Path) -> None:
     (tmp_path / "bin.yaml").write_bytes(b"tours: \xff\xfe\n")
     with pytest.raises(ValidationError) as caught:
         load_paths([tmp_path])
-    assert len(caught.value.problems) == 1
-    assert caught.value.problems[0].startswith(f"{tmp_path / 'bin.yaml'}: cannot read: ")
+    assert caught.value.problems == [
+        f"{tmp_path / 'bin.yaml'}:1:8: not UTF-8 text (byte 0xff); save the file as UTF-8"
+    ]
+
+
+def test_a_byte_that_is_not_utf8_is_placed_by_line_and_character(tmp_path: Path) -> None:
+    (tmp_path / "site.yaml").write_text(SITE)
+    # Line 3; "café" before it is four characters, five bytes.
+    (tmp_path / "t.yaml").write_bytes("tours:\n  x:\n    description: café".encode() + b"\x80\n")
+    with pytest.raises(ValidationError) as caught:
+        load_paths([tmp_path])
+    assert caught.value.problems == [
+        f"{tmp_path / 't.yaml'}:3:22: not UTF-8 text (byte 0x80); save the file as UTF-8"
+    ]
+
+
+def _alias_bomb(levels: int, width: int = 9) -> str:
+    lines = [f"a0: &a0 [{', '.join(['x'] * width)}]"]
+    for level in range(1, levels + 1):
+        lines.append(f"a{level}: &a{level} [{', '.join([f'*a{level - 1}'] * width)}]")
+    return "\n".join(lines) + "\n"
+
+
+def test_aliases_that_expand_to_millions_of_values_are_refused_at_once() -> None:
+    # 9 ** 9 leaves: minutes and gigabytes if expanded.
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"site.yaml": SITE, "bomb.yaml": _alias_bomb(8)})
+    assert caught.value.problems == [
+        # a0 is 1 + 9 values, each level 1 + 9 of the one below: 435,848,050 for a8; with
+        # the top mapping (1, 9 keys) and every level, 490,329,064. The mark is the value
+        # aliased most (a7's, 9 times over).
+        "bomb.yaml:8:5: not valid YAML: aliases expand to 490,329,064 values, more than "
+        "1,000,000 beyond those written out; write the repeated parts out or use fewer aliases"
+    ]
+
+
+WALK = (
+    "tours:\n"
+    "  one: &walk\n"
+    "    cameras: [gate]\n"
+    '    schedule: {window: {from: "22:00", to: "23:00"}}\n'
+    "    steps: [{goto: 1}, {goto: 2}]\n"
+    "  two:\n"
+    "    <<: *walk\n"
+    "    cameras: [yard]\n"
+)
+
+
+def test_a_merge_key_brings_in_the_anchored_definition() -> None:
+    bundle = load_texts({"site.yaml": SITE, "t.yaml": WALK})
+    assert bundle.tours["two"].steps == bundle.tours["one"].steps
+    assert bundle.tours["two"].cameras == ("yard",)
+
+
+def test_a_problem_in_a_merged_value_points_where_it_is_written() -> None:
+    text = WALK.replace("{goto: 2}", "{goto: 99}") + "    dwell: 3\n"
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"site.yaml": SITE, "t.yaml": text})
+    assert caught.value.problems == [
+        "t.yaml:5:31: tours.one.steps[1].goto: preset 99 is special: use autopan (go to "
+        "preset 99) / report-position (save preset 99)",
+        "t.yaml:5:31: tours.two.steps[1].goto: preset 99 is special: use autopan (go to "
+        "preset 99) / report-position (save preset 99)",
+        "t.yaml:9:12: tours.two.dwell: duration 3 has no unit; write 3s, or write a duration "
+        "with units, such as 500ms, 10s, 2m or 1h30m",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("value", "why"),
+    [
+        ("2026-02-30", "day is out of range for month"),
+        ("2026-13-01", "month must be in 1..12"),
+        ("2026-01-01T25:00:00", "hour must be in 0..23"),
+    ],
+    ids=["30 February", "month 13", "hour 25"],
+)
+def test_a_date_that_is_not_in_the_calendar_is_placed(value: str, why: str) -> None:
+    # YAML reads these as dates while parsing; the parser itself gives no place.
+    text = (
+        "tours:\n"
+        "  night:\n"
+        "    cameras: [gate]\n"
+        f'    schedule: {{window: {{from: "22:00", to: "06:00"}}, except: [2026-01-01, {value}]}}\n'
+        "    steps: [{goto: 1}]\n"
+    )
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"site.yaml": SITE, "t.yaml": text})
+    assert caught.value.problems == [
+        # Column 75: after '    schedule: {window: {from: "22:00", to: "06:00"}, except:
+        # [2026-01-01, '.
+        f"t.yaml:4:75: not valid YAML: {value!r} is not a date or time: {why}"
+    ]
+
+
+def test_nesting_deeper_than_the_stack_is_one_line() -> None:
+    text = "tours: " + "[" * 5000 + "]" * 5000 + "\n"
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"site.yaml": SITE, "deep.yaml": text})
+    assert caught.value.problems == ["deep.yaml: not valid YAML: nested too deeply to read"]
 
 
 @pytest.mark.parametrize(
@@ -113,8 +211,7 @@ def test_a_file_that_is_not_text(tmp_path: Path) -> None:
         ),
         (
             "tours:\n  a: {x: 1}\n  a: {x: 2}\n",
-            't.yaml:3:3: not valid YAML: while constructing a mapping found duplicate key "a" '
-            "with value \"{'x': 2}\" (original value: \"{'x': 1}\")",
+            "t.yaml:3:3: not valid YAML: duplicate key 'a': each key may appear once in a mapping",
             "duplicate keys",
         ),
     ],
@@ -281,3 +378,18 @@ def test_a_tour_for_all_cameras_stays_all() -> None:
     assert tour.cameras == "all"
     assert bundle.cameras_of(tour) == ["gate", "yard", "dock"]
     assert "cameras: all" in to_yaml(bundle)
+
+
+def test_values_in_messages_are_written_as_in_yaml() -> None:
+    text = (
+        "tours:\n"
+        "  night:\n"
+        "    cameras: [gate]\n"
+        '    schedule: {window: {from: "22:00", to: "06:00"}, dates: [2026-01-01, 2026-01-02]}\n'
+        "    random: null\n"
+        "    steps: [{goto: 1}]\n"
+    )
+    assert [without_place(p) for p in problems({"t.yaml": text})] == [
+        "tours.night.schedule.dates: must be a mapping (key: value), got [2026-01-01, 2026-01-02]",
+        "tours.night.random: must be true or false, got null",
+    ]

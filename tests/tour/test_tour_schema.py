@@ -31,6 +31,11 @@ TOUR_ROWS = [
         "above the user range",
     ),
     (
+        _tour(priority=None),
+        "tours.t.priority: priority must be a whole number 0-99, got null",
+        "an empty value is null",
+    ),
+    (
         _tour(steps=[{"goto": 33}]),
         "tours.t.steps[0].goto: preset 33 is special: use tx1500 2 (go to preset 33)",
         "33 is the TX1500 2# key",
@@ -54,7 +59,7 @@ TOUR_ROWS = [
     ),
     (
         _tour(steps=[{"goto": True}]),
-        "tours.t.steps[0].goto: preset must be a number 1-32, got True",
+        "tours.t.steps[0].goto: preset must be a number 1-32, got true",
         "a YAML true is not preset 1",
     ),
     (
@@ -319,6 +324,18 @@ SITE_ROWS = [
         _site(gate={"address": 0}),
         "site.cameras.gate.address: address must be 1-96, got 0",
         "address 0 is wire byte",
+    ),
+    (
+        _site(gate={"address": 1, "bus": "main"}, yard={"address": 1, "bus": "spare"})
+        | {"buses": {"main": {"port": "loop://"}, "spare": {"port": "loop://"}}},
+        "site.buses.spare.port: port loop:// is already bus main's; a line has one bus "
+        "(put the cameras of both on one)",
+        "one writer per line",
+    ),
+    (
+        _site(gate={"address": 1, "aux": ["lights", "wiper", "lights"]}),
+        "site.cameras.gate.aux: aux 'lights' is listed twice",
+        "a doubled output is a slip, not two relays",
     ),
     (
         _site(gate={"address": 1}, yard={"address": 1}),

@@ -6,12 +6,14 @@ import xml.etree.ElementTree as ET
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from tourkit import NIGHT, load, tours_text
 
 from scheduler.protocol import describe
 from scheduler.tour.loader import load_paths
 from scheduler.tour.svg import render_svg
-from scheduler.tour.timeline import arbitrate, plans, rows
+from scheduler.tour.timeline import _Hold, _Holds, arbitrate, plans, rows
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 SVG = "{http://www.w3.org/2000/svg}"
@@ -107,3 +109,27 @@ def test_the_picture_of_one_camera_on_the_autumn_day() -> None:
     assert ticks[:3] == ["Sun 25", "02:00", "04:00"]
     assert ticks[-1] == "Mon 26"
     assert [t.text for t in root.iter(f"{SVG}text") if t.get("class") == "cam"] == ["gate"]
+
+
+_T0 = datetime(2026, 1, 5, tzinfo=UTC)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    spans=st.lists(st.tuples(st.integers(0, 200), st.integers(1, 120)), min_size=0, max_size=30),
+    probes=st.lists(st.integers(-5, 330), min_size=1, max_size=20),
+)
+def test_the_holds_open_at_an_instant_are_exactly_those_that_contain_it(
+    spans: list[tuple[int, int]], probes: list[int]
+) -> None:
+    # Long holds around short ones, in any order: the look-back may stop only once
+    # nothing earlier can reach the instant.
+    made = [
+        _Hold(_T0 + timedelta(seconds=a), _T0 + timedelta(seconds=a + n), (0, i, _T0), None)  # type: ignore[arg-type]
+        for i, (a, n) in enumerate(spans)
+    ]
+    index = _Holds(made)
+    for probe in probes:
+        instant = _T0 + timedelta(seconds=probe)
+        found = sorted(h.rank[1] for h in index.covering(instant))
+        assert found == sorted(h.rank[1] for h in made if h.start <= instant < h.end)
