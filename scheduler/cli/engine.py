@@ -174,7 +174,8 @@ def _zone(status: dict[str, Any]) -> Any:
 
 
 def _fmt_ms(value: object) -> str:
-    return f"{value:.1f}" if isinstance(value, int | float) else "-"
+    # Two decimals: the scheduled lane's lateness is a fraction of a millisecond.
+    return f"{value:.2f}" if isinstance(value, int | float) else "-"
 
 
 def status_tables(status: dict[str, Any]) -> list[Any]:
@@ -209,7 +210,10 @@ def status_tables(status: dict[str, Any]) -> list[Any]:
             f"{_local_time(last.get('at'), zone)} {last.get('command', '')}" if last else "-",
         )
     buses = Table()
-    for column in ("bus", "port", "state", "frames/s", "util", "queue", "late p50/p99 ms", "drops"):
+    # Lateness of the tours' and jobs' frames: what their timing depends on (the
+    # all-lanes figure counts the start-up burst of stops; it is in --json).
+    late = "sched late p50/p99 ms"
+    for column in ("bus", "port", "state", "frames/s", "util", "queue", late, "drops"):
         buses.add_column(column, no_wrap=True)
     for bus in status.get("buses", []):
         util = bus.get("utilisation")
@@ -220,7 +224,8 @@ def status_tables(status: dict[str, Any]) -> list[Any]:
             f"{bus.get('frames_per_s', 0):.1f}",
             f"{util * 100:.0f}%" if isinstance(util, int | float) else "-",
             str(bus.get("queue", "-")),
-            f"{_fmt_ms(bus.get('lateness_p50_ms'))} / {_fmt_ms(bus.get('lateness_p99_ms'))}",
+            f"{_fmt_ms(bus.get('scheduled_lateness_p50_ms'))} / "
+            f"{_fmt_ms(bus.get('scheduled_lateness_p99_ms'))}",
             str(bus.get("drops", "-")),
         )
     out: list[Any] = [cams, buses]
@@ -252,8 +257,9 @@ SIGTERM or SIGINT stops it cleanly: every moving camera gets a stop, every relay
 OFF, and cameras go to their home preset. Logs go to stdout; on a terminal a live
 table shows what each camera does (--no-live for plain log lines).
 
-exit codes: 0 stopped cleanly, 1 error (config, port, database, or another engine
-holds the bus), 2 usage, {EXIT_TAKEN_OVER} another engine took the bus over while this one ran.
+exit codes: 0 stopped cleanly; 1 error (a bad option value, config, port, database, or
+another engine holds the bus); 2 usage (an unknown option, a missing value);
+{EXIT_TAKEN_OVER} another engine took the bus over while this one ran.
 """
 
 

@@ -6,13 +6,23 @@ reports: sent frames keep the guard's wire state and relay journal true, a lost 
 returning port is noted as the bus's fault (shown in status) so the engine can put
 relay holds back once the port returns. :func:`make_safe` is the first thing done on a
 bus: relays the journal shows ON switched OFF, then a stop to every camera.
+
+:class:`ScheduledLateness` is the bus's timing figure for ``bbv status``: how late the
+tours' and jobs' frames left against their due times. The arbiter's own lateness
+covers every lane, so the burst of stops and OFFs at start (all due at once, sent one
+frame time apart) and a stop or manual frame queued behind another would dominate it;
+the scheduled lane's figure is the one a tour's timing depends on (``bench/soak.py``
+reports the same).
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import threading
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from scheduler.bus.arbiter import BusArbiter
 from scheduler.bus.events import (
@@ -25,6 +35,7 @@ from scheduler.bus.events import (
 )
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
+from scheduler.bus.stats import LATENESS_SAMPLES, percentile
 from scheduler.clock import Clock
 from scheduler.engine.safety import BusGuard, RelayJournal
 from scheduler.errors import BbvError
@@ -32,6 +43,9 @@ from scheduler.protocol import AuxOff, Stop, describe
 from scheduler.tour.model import Bus, Camera, Site
 
 log = logging.getLogger(__name__)
+
+#: the tag of the frames :func:`make_safe` sends (the guard's start-up frames use it too)
+STARTUP_TAG = "startup"
 
 ArbiterFactory = Callable[[str, Bus, Clock], BusArbiter]
 
@@ -44,6 +58,46 @@ def default_arbiter(name: str, bus: Bus, clock: Clock) -> BusArbiter:
         extra_gap=bus.gap.total_seconds(),
         address_gap=bus.address_gap.total_seconds(),
     )
+
+
+class ScheduledLateness:
+    """Lateness of the scheduled lane's frames (first copies), over the recent ones.
+
+    Frames due while the start-up burst was still going out are left out: they wait
+    behind it by design, and would show as a lateness of the whole burst for the
+    first thousand frames of every run.
+    """
+
+    def __init__(self, samples: int = LATENESS_SAMPLES) -> None:
+        self._lock = threading.Lock()
+        self._values: deque[float] = deque(maxlen=samples)
+        self.startup_pending = 0
+        self._settled_at = -math.inf
+
+    def startup_submitted(self, count: int) -> None:
+        """``count`` start-up frames were queued (told after the arbiter may have sent some)."""
+        with self._lock:
+            self.startup_pending += count
+
+    def startup_done(self, at: float) -> None:
+        """One start-up frame left (or was dropped) at monotonic ``at``."""
+        with self._lock:
+            self.startup_pending -= 1  # below 0 until startup_submitted catches up
+            self._settled_at = max(self._settled_at, at)
+
+    def sent(self, at: float, lateness: float) -> None:
+        with self._lock:
+            if self.startup_pending or at - lateness < self._settled_at:
+                return
+            self._values.append(lateness)
+
+    def snapshot(self) -> tuple[int, float, float, float]:
+        """Samples, p50, p99 and max in seconds (NaN with no samples)."""
+        with self._lock:
+            values = list(self._values)
+        if not values:
+            return 0, math.nan, math.nan, math.nan
+        return len(values), percentile(values, 50), percentile(values, 99), max(values)
 
 
 @dataclass
@@ -59,6 +113,7 @@ class BusUnit:
     port_back: bool = False
     lease: Lease | None = None
     lease_state: str = "held"
+    lateness: ScheduledLateness = field(default_factory=ScheduledLateness)
 
 
 SiteFn = Callable[[], Site]
@@ -129,6 +184,14 @@ def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], No
     def listen(event: BusEvent) -> None:
         if isinstance(event, SentFrame):
             unit.guard.on_sent(event.address, event.command, event.tag or "")
+            if event.copy != 1:
+                pass  # a stop's redundant repeat: its original was counted
+            elif event.tag == STARTUP_TAG:
+                unit.lateness.startup_done(event.at_monotonic)
+            elif event.lane is Lane.SCHEDULED:
+                unit.lateness.sent(event.at_monotonic, event.lateness)
+        elif isinstance(event, DroppedFrame) and event.tag == STARTUP_TAG and event.copy == 1:
+            unit.lateness.startup_done(event.at_monotonic)
         elif isinstance(event, PortEvent):
             if event.state is PortState.LOST:
                 unit.fault = f"port {event.url} lost: {event.error or 'gone'}; reopening"
@@ -158,15 +221,18 @@ def make_safe(unit: BusUnit, site: Site) -> None:
     """Journaled relays OFF first, then a stop to every camera of the bus."""
     try:
         entries = unit.guard.startup_off()
+        count = len(entries)
     except BbvError as err:
         # Without the journal we cannot know what was left on: switch off every output
         # the site knows of on this bus instead.
         log.error("bus %s: cannot read the relay journal (%s): all outputs OFF", unit.name, err)
-        entries = []
+        entries, count = [], 0
         for cam in site.cameras.values():
             if cam.bus == unit.name:
                 for aux in sorted(set(cam.aux.values())):
-                    unit.arbiter.submit(cam.address, AuxOff(aux), lane=Lane.SAFETY, tag="startup")
+                    unit.arbiter.submit(cam.address, AuxOff(aux), lane=Lane.SAFETY, tag=STARTUP_TAG)
+                    count += 1
     if entries:
         log.warning("bus %s: %d relay(s) were left ON: switched OFF", unit.name, len(entries))
     unit.guard.startup_stop(unit.addresses)
+    unit.lateness.startup_submitted(count + len(unit.addresses))

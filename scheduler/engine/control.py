@@ -265,6 +265,15 @@ class _Server(ThreadingHTTPServer):
         super().__init__(address, _Handler)
 
 
+def require_token(host: str, token: str | None) -> None:
+    """Refuse an API bound beyond loopback without a token."""
+    if not is_loopback(host) and not token:
+        raise ControlError(
+            f"the control API on {host} would be reachable from the network: give a token "
+            f"(--api-token or {TOKEN_ENV}) or bind 127.0.0.1"
+        )
+
+
 class ControlServer:
     """The API server on its own thread; ``start`` binds, ``stop`` shuts it down."""
 
@@ -276,11 +285,7 @@ class ControlServer:
         *,
         token: str | None = None,
     ) -> None:
-        if not is_loopback(host) and not token:
-            raise ControlError(
-                f"the control API on {host} would be reachable from the network: give a token "
-                f"(--api-token or {TOKEN_ENV}) or bind 127.0.0.1"
-            )
+        require_token(host, token)
         self._target, self._host, self._port, self._token = target, host, port, token or None
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None

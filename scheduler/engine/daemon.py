@@ -49,6 +49,20 @@ class RunOptions:
 Render = Callable[[dict[str, Any]], list[Any]]
 
 
+class _LogStream(logging.StreamHandler):  # type: ignore[type-arg]
+    """Log lines to stdout that never trouble the engine when stdout goes away.
+
+    A closed pipe (``bbv run | head``, a restarted journald) makes every write fail;
+    the default handler then prints a traceback per log line to stderr. The engine
+    must go on driving the line whatever happens to its logs, so it drops them.
+    """
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        if isinstance(sys.exc_info()[1], OSError):
+            return
+        super().handleError(record)
+
+
 def _setup_logging(console: Any, verbose: bool) -> logging.Handler:
     if console is not None:
         from rich.logging import RichHandler
@@ -58,7 +72,7 @@ def _setup_logging(console: Any, verbose: bool) -> logging.Handler:
         )
         handler.setFormatter(logging.Formatter("%(message)s", datefmt="%H:%M:%S"))
     else:
-        handler = logging.StreamHandler(sys.stdout)
+        handler = _LogStream(sys.stdout)
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root = logging.getLogger("scheduler")
     root.addHandler(handler)
@@ -91,7 +105,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
     import platformdirs
 
     from scheduler.bus.lease import open_lease, wait_for
-    from scheduler.engine.control import ControlServer, parse_hostport
+    from scheduler.engine.control import ControlServer, parse_hostport, require_token
     from scheduler.engine.recorder import RecordedJournal, Recorder, Records
     from scheduler.engine.runtime import Engine, EngineOptions
     from scheduler.engine.sources import (
@@ -104,6 +118,11 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
     from scheduler.store import Journal, TourRepository, open_database
     from scheduler.store.db import redact, resolve_url
 
+    # A bad API address is a usage error: say so before touching the database or a bus.
+    api_at = None
+    if options.api is not None:
+        api_at = parse_hostport(options.api)
+        require_token(api_at[0], options.api_token)
     console = None
     if options.live:
         from rich.console import Console
@@ -159,7 +178,8 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             cleanups.append(lease.release)
         if options.standby:
             loaded = source.load()  # what was read before the wait may be stale by now
-        recorder = Recorder(clock)
+        # The probe is a cheap read that tells the recorder when the database is back.
+        recorder = Recorder(clock, probe=store.open_entries)
         recorder.start()
         cleanups.append(recorder.stop)
         records = Records(store, recorder, engine=EngineOptions().engine_id)
@@ -195,9 +215,8 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
 
         engine.on_halt = halt
         server = None
-        if options.api is not None:
-            host, port = parse_hostport(options.api)
-            server = ControlServer(engine, host, port, token=options.api_token)
+        if api_at is not None:
+            server = ControlServer(engine, *api_at, token=options.api_token)
             server.start()
             cleanups.append(server.stop)
         with _signals(stop) as got:

@@ -78,15 +78,23 @@ class ManualDesk:
         now = self._engine.clock.monotonic()
         cam = self._engine.site.cameras[name]
         unit = self._engine.unit_of(name)
+        was_manual = self._engine.ownership.claim_of(name, MANUAL) is not None
         self._take(name, now, lapse=True)
         busy_until = now + (duration_s or 0.0)
         self._engine.ownership.touch(name, MANUAL, busy_until)
-        self._cancel_superseded_timers(name, command)
         lane = Lane.SAFETY if isinstance(command, Stop) else Lane.MANUAL
         try:
             unit.guard.submit(cam.address, command, lane=lane, tag=f"{MANUAL}:{name}:")
         except BbvError as err:
+            if not was_manual:
+                # Nothing was sent: hand the camera straight back to its tour rather
+                # than leave it idle under manual control until the session lapses.
+                change = self._engine.ownership.release(name, MANUAL)
+                if change is not None:
+                    self._engine.apply(change, now)
+                self.sessions.pop(name, None)
             raise ControlError(f"{name}: {describe(command)} not sent: {err}") from err
+        self._cancel_superseded_timers(name, command)
         session = self.sessions.setdefault(name, ManualSession())
         if isinstance(command, AuxOn):
             session.relays_on.add(int(command.aux))
@@ -115,6 +123,14 @@ class ManualDesk:
             else ""
         )
         timed = f" for {duration_s:g} s" if duration_s is not None else ""
+        if isinstance(command, AuxOn):
+            output = cam.aux_name(int(command.aux))
+            limit = self._engine.site.relay_limit(output).total_seconds()
+            if duration_s is None or duration_s > limit:
+                timed += (
+                    f" (the {output or f'aux {int(command.aux)}'} limit is {limit:g} s: "
+                    "the watchdog switches it off then)"
+                )
         self._engine.wake()
         return {
             "camera": name,

@@ -7,7 +7,11 @@ lands; the fault shows in ``bbv status`` meanwhile. Relay ONs are the exception:
 they must be on disk *before* the frame is sent, so :meth:`Recorder.call` waits for
 them (behind any earlier OFF of the same relay, which keeps the journal in order)
 and fails at once while the database is known to be down, which keeps the ON off
-the wire: with no journal, no relay is switched on.
+the wire: with no journal, no relay is switched on. Failing at once matters: the
+caller is the engine's thread, and a wait there holds up every camera's frames.
+While the database is known down and nothing is queued, the writer asks it with
+``probe`` (a cheap read) every few seconds, so relay ONs work again within
+:data:`RETRY_MAX_S` of its return.
 
 ``Recorder(inline=True)`` does everything at once on the caller's thread (tests).
 """
@@ -31,7 +35,8 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 RETRY_INITIAL_S = 1.0
-RETRY_MAX_S = 30.0
+#: the longest back-off: also how long relay ONs stay refused after the database returns
+RETRY_MAX_S = 5.0
 #: how long a relay ON may wait for the journal before it is refused
 CALL_TIMEOUT_S = 5.0
 MAX_BACKLOG = 100_000
@@ -49,12 +54,21 @@ class _Item:
 class Recorder:
     """One writer thread for the engine's records."""
 
-    def __init__(self, clock: Clock, *, inline: bool = False) -> None:
+    def __init__(
+        self,
+        clock: Clock,
+        *,
+        inline: bool = False,
+        probe: Callable[[], object] | None = None,
+    ) -> None:
         self._clock = clock
         self._inline = inline
+        self._probe = probe
         self._queue: queue.Queue[_Item | None] = queue.Queue(MAX_BACKLOG)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._poke = threading.Event()  # set on every put: ends the writer's idle probing
+        self._retrying = 0
         self._lock = threading.Lock()
         self.fault: str | None = None
         self.fault_since: datetime | None = None
@@ -73,7 +87,7 @@ class Recorder:
         """Write what is queued (for at most ``timeout`` seconds), then stop."""
         if self._thread is None:
             return
-        self._queue.put(None)
+        self._put(None)
         self._thread.join(timeout)
         self._stop.set()
         if self._thread.is_alive():
@@ -82,7 +96,11 @@ class Recorder:
 
     @property
     def backlog(self) -> int:
-        return self._queue.qsize()
+        return self._queue.qsize() + self._retrying
+
+    def _put(self, item: _Item | None, *, block: bool = True) -> None:
+        self._queue.put(item, block=block)
+        self._poke.set()
 
     # writing ----------------------------------------------------------------------
 
@@ -92,7 +110,7 @@ class Recorder:
             self._attempt_once(_Item(fn, what))
             return
         try:
-            self._queue.put_nowait(_Item(fn, what))
+            self._put(_Item(fn, what), block=False)
         except queue.Full:
             self.lost += 1
             log.error("record dropped, backlog full: %s", what)
@@ -102,12 +120,15 @@ class Recorder:
         if self._inline or self._thread is None:
             return self._direct(fn, what)
         now = self._clock.monotonic()
-        if self.fault is not None and now - self._last_call_attempt < RETRY_INITIAL_S:
-            # Known down and tried a moment ago: refuse at once instead of stalling.
+        if self.fault is not None and (
+            self._probe is not None or now - self._last_call_attempt < RETRY_INITIAL_S
+        ):
+            # Known down: refuse at once instead of stalling the caller (the writer
+            # notices the database's return); without a probe, try once a second.
             raise DatabaseUnavailableError(f"{what}: the database is unavailable ({self.fault})")
         self._last_call_attempt = now
         item = _Item(fn, what, done=threading.Event())
-        self._queue.put(item)
+        self._put(item)
         assert item.done is not None
         if not item.done.wait(timeout):
             raise DatabaseUnavailableError(f"{what}: the database did not answer in {timeout:g} s")
@@ -135,9 +156,30 @@ class Recorder:
 
     # the thread -------------------------------------------------------------------
 
+    def _next(self) -> _Item | None:
+        """The next item; while the database is known down and none comes, probe it."""
+        delay = RETRY_INITIAL_S
+        while True:
+            if self.fault is None or self._probe is None:
+                return self._queue.get()
+            self._poke.clear()
+            try:
+                return self._queue.get_nowait()
+            except queue.Empty:
+                pass
+            if self._clock.wait(self._poke, delay):
+                continue  # something was queued (or the stop)
+            try:
+                self._probe()
+            except Exception as err:
+                self._set_fault(str(err))
+                delay = min(delay * 2, RETRY_MAX_S)
+                continue
+            self._clear_fault()
+
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
+            item = self._next()
             if item is None:
                 return
             delay = RETRY_INITIAL_S
@@ -155,7 +197,10 @@ class Recorder:
                     log.warning(
                         "database unavailable writing %s; retrying in %gs", item.what, delay
                     )
-                    if self._clock.wait(self._stop, delay):
+                    self._retrying = 1
+                    stopped = self._clock.wait(self._stop, delay)
+                    self._retrying = 0
+                    if stopped:
                         return
                     delay = min(delay * 2, RETRY_MAX_S)
                 except Exception as err:

@@ -745,7 +745,15 @@ class Engine:
             if unit.lease is None:
                 continue
             state = unit.lease.check()
-            unit.lease_state = state.value
+            was, unit.lease_state = unit.lease_state, state.value
+            if state is LeaseState.UNCERTAIN and was != state.value:
+                log.warning(
+                    "bus %s: cannot check its lease (the database is unreachable): "
+                    "driving on while it is away",
+                    unit.name,
+                )
+            elif state is LeaseState.HELD and was != state.value:
+                log.info("bus %s: lease checked again: still this engine's", unit.name)
             if state is LeaseState.LOST:
                 self.lost_lease = unit.name
                 message = f"bus {unit.name} ({unit.port}) was taken over by another engine"

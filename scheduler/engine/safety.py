@@ -30,6 +30,7 @@ from typing import Protocol
 
 from scheduler.bus.lanes import Lane
 from scheduler.clock import Clock
+from scheduler.errors import BbvError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Stop
 
 log = logging.getLogger(__name__)
@@ -412,7 +413,12 @@ class BusGuard:
             known = set(addresses or []) | set(self._wire)
             wires = {a: self.wire(a) for a in known}
             relays = {(k.address, k.aux) for k in self.watchdog.armed()}
-        relays |= {(e.address, e.aux) for e in self._journal.open_entries(self.bus)}
+        try:
+            relays |= {(e.address, e.aux) for e in self._journal.open_entries(self.bus)}
+        except BbvError as err:
+            # The stops and OFFs matter more than the journal: go on with what this
+            # engine switched on itself (what the last one left on went OFF at start).
+            log.error("bus %s: shutdown without the relay journal: %s", self.bus, err)
         for address, wire in wires.items():
             relays |= {(address, aux) for aux in wire.relays_on}
         frames: list[tuple[int, Command]] = []

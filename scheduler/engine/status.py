@@ -8,13 +8,18 @@
                   "step_text", "next_step_at", "next_step_text", "relays", "moving",
                   "last_frame": {"at", "command", "tag"}, "manual_until", "waiting"}],
      "buses":   [{"bus", "port", "port_state", "frames_per_s", "line_limit",
-                  "utilisation", "queue", "lateness_p50_ms", "lateness_p99_ms",
+                  "utilisation", "queue", "scheduled_lateness_p50_ms",
+                  "scheduled_lateness_p99_ms", "scheduled_lateness_max_ms",
+                  "scheduled_lateness_n", "lateness_p50_ms", "lateness_p99_ms",
                   "lateness_max_ms", "drops", "drops_by_reason", "late_sent",
                   "port_losses", "lease"}],
      "faults":  ["..."]}
 
 Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``manual``,
-``safety`` or null (idle).
+``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
+frames left against their due times (recent frames, not those held behind the
+start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
+manual frames queued behind one another included.
 """
 
 from __future__ import annotations
@@ -105,6 +110,7 @@ def build_status(engine: Engine) -> dict[str, Any]:
     faults: list[str] = []
     for unit in engine.buses.values():
         stats = unit.arbiter.stats()
+        measured, sched50, sched99, sched_max = unit.lateness.snapshot()
         buses.append(
             {
                 "bus": unit.name,
@@ -115,6 +121,10 @@ def build_status(engine: Engine) -> dict[str, Any]:
                 "line_limit": round(stats.line_limit, 3),
                 "utilisation": round(stats.utilisation, 4),
                 "queue": stats.queued,
+                "scheduled_lateness_p50_ms": _ms(sched50),
+                "scheduled_lateness_p99_ms": _ms(sched99),
+                "scheduled_lateness_max_ms": _ms(sched_max),
+                "scheduled_lateness_n": measured,
                 "lateness_p50_ms": _ms(stats.lateness_p50),
                 "lateness_p99_ms": _ms(stats.lateness_p99),
                 "lateness_max_ms": _ms(stats.lateness_max),

@@ -6,8 +6,11 @@ runs on a fake clock (the test moves time), so what reached the simulated line i
 
 from __future__ import annotations
 
+import io
 import json
+import logging
 import socket
+import sys
 import textwrap
 from collections.abc import Iterator
 from datetime import UTC, datetime
@@ -104,6 +107,7 @@ def test_status_json_and_table(served: tuple[Rig, str], capsys: pytest.CaptureFi
     assert main(["status", "--api", api]) == 0
     table = capsys.readouterr().out
     assert "gate" in table and "walk" in table and "goto 2" in table
+    assert "sched late p50/p99 ms" in table, "the lateness shown is the scheduled lane's"
 
 
 @pytest.mark.parametrize(
@@ -201,3 +205,50 @@ def test_control_sends_a_goto(served: tuple[Rig, str]) -> None:
     assert main(["control", "gate", "goto", "3", "--api", api]) == 0
     rig.run(1)
     assert GotoPreset(3) in [c for _, c in rig.commands(1)]
+
+
+@pytest.mark.parametrize(
+    ("api", "message"),
+    [
+        ("nohost", "API address must be HOST:PORT, got 'nohost'"),
+        ("127.0.0.1:99999", "API port must be 0-65535"),
+        ("0.0.0.0:0", "give a token"),
+    ],
+)
+def test_run_refuses_a_bad_api_before_it_opens_the_database(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    api: str,
+    message: str,
+) -> None:
+    monkeypatch.delenv("BBV_API_TOKEN", raising=False)
+    folder = _tour_files(tmp_path)
+    path = tmp_path / "bbv.sqlite"
+    argv = ["run", "--tours", str(folder), "--db", f"sqlite:///{path}", "--api", api, "--no-live"]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    assert captured.err.startswith("bbv: error: ") and message in captured.err
+    assert captured.err.count("\n") == 1
+    assert not path.exists(), "nothing was opened or created for a run that cannot start"
+    assert "running site" not in captured.out
+
+
+class _ClosedPipe(io.StringIO):
+    def write(self, text: str) -> int:
+        raise BrokenPipeError(32, "Broken pipe")
+
+
+def test_run_logs_to_a_closed_stdout_without_tracebacks(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # `bbv run | head`, or journald restarted under a service: the engine goes on.
+    from scheduler.engine import daemon
+
+    monkeypatch.setattr(sys, "stdout", _ClosedPipe())
+    handler = daemon._setup_logging(None, verbose=False)
+    try:
+        logging.getLogger("scheduler.engine").info("engine running")
+    finally:
+        logging.getLogger("scheduler").removeHandler(handler)
+    assert capsys.readouterr().err == ""

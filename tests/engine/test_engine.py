@@ -446,3 +446,82 @@ def test_the_example_nightly_wash_preempts_the_perimeter_walk() -> None:
         assert isinstance(after[0], GotoPreset | Move) and after[0] != GotoPreset(20)
     still_on = {(e.camera, e.aux) for e in r.journal.open_entries()}
     assert still_on == {("gate", 1), ("car-park", 1)}, "only the yard lights, dusk to dawn"
+
+
+LAMPS = """\
+relays:
+  lamps:
+    cameras: [gate, quay]
+    aux: lights
+    schedule: {window: {from: "09:00", to: "12:00"}}
+"""
+
+
+def test_status_lateness_is_of_the_scheduled_lane_without_the_startup_burst() -> None:
+    # The lamps' ONs are due at start, with the start-up stops: they wait behind them
+    # (and the receivers' address gap), which the all-lanes figure shows as lateness.
+    gotos_only = WALK.replace("dwell: 10s", "dwell: 2s").replace("      - wash: 5s\n", "")
+    r = rig(gotos_only, LAMPS)
+    r.run(60)
+    (bus,) = r.status()["buses"]
+    assert r.line.state(1).relay_on(1) and r.line.state(2).relay_on(1)
+    assert bus["lateness_max_ms"] > 1000 * FRAME, "the lamps' ONs left after the stops"
+    gotos = [t for t, c in r.commands(1) if isinstance(c, GotoPreset)]
+    assert bus["scheduled_lateness_n"] >= len(gotos) >= 5
+    assert bus["scheduled_lateness_max_ms"] == 0.0  # the fake clock's line is exact
+    assert bus["scheduled_lateness_p50_ms"] == bus["scheduled_lateness_p99_ms"] == 0.0
+
+
+def test_an_unreachable_lease_is_logged_and_shown_then_its_return(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    lease = LostLease()
+    r = rig(WALK, start_engine=False)
+    r.engine._leases = {"main": lease}
+    r.engine.start(threads=False)
+    lease.state = LeaseState.UNCERTAIN
+    with caplog.at_level("INFO", logger="scheduler.engine"):
+        r.engine.check_leases()
+        r.engine.check_leases()
+        assert "bus main: lease uncertain" in r.status()["faults"]
+        lease.state = LeaseState.HELD
+        r.engine.check_leases()
+    lines = [rec.getMessage() for rec in caplog.records if "lease" in rec.getMessage()]
+    assert lines == [
+        "bus main: cannot check its lease (the database is unreachable): "
+        "driving on while it is away",
+        "bus main: lease checked again: still this engine's",
+    ], "once each way, not every second"
+    assert r.status()["faults"] == []
+
+
+class DownJournal(MemoryJournal):
+    """A journal that cannot record ONs while ``down``."""
+
+    down = False
+
+    def record_on(self, *args: object, **kw: object) -> None:  # type: ignore[override]
+        if self.down:
+            raise DatabaseUnavailableError("database at db:5432 is unavailable: refused")
+        super().record_on(*args, **kw)  # type: ignore[arg-type]
+
+
+def test_a_refused_manual_on_hands_the_camera_back_to_its_tour() -> None:
+    journal = DownJournal()
+    r = rig(WALK, journal=journal)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    journal.down = True
+    with pytest.raises(ControlError, match=r"gate: aux wash on not sent: .*unavailable"):
+        r.engine.manual("gate", AuxOn(3), 5.0, actor="ops")
+    gate = r.status()["cameras"][0]
+    assert (gate["owner"], gate["run"]) == ("tour", "walk"), "not left idle under manual"
+    r.run(10)
+    assert GotoPreset(3) in [c for _, c in r.commands(1)], "the walk went on at its next step"
+
+
+def test_a_manual_on_longer_than_its_limit_says_when_the_watchdog_ends_it() -> None:
+    r = rig(WALK)
+    r.run(1)
+    reply = r.engine.manual("gate", AuxOn(3), 20.0, actor="ops")
+    assert "the wash limit is 10 s: the watchdog switches it off then" in reply["message"]
+    assert "limit" not in r.engine.manual("gate", AuxOn(2), 20.0, actor="ops")["message"]

@@ -8,7 +8,7 @@ from datetime import UTC, datetime
 
 import pytest
 
-from scheduler.engine.recorder import RecordedJournal, Recorder, Records
+from scheduler.engine.recorder import RETRY_MAX_S, RecordedJournal, Recorder, Records
 from scheduler.engine.safety import MemoryJournal
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.testing import FakeClock
@@ -133,5 +133,73 @@ def test_an_off_queued_before_an_on_lands_before_it() -> None:
         journal.record_on("main", 1, 2, since=AT, tag="wipe again")
         (entry,) = store.open_entries()
         assert entry.tag == "wipe again", "the OFF closed the first entry before the second ON"
+    finally:
+        recorder.stop(timeout=2)
+
+
+def test_with_a_probe_a_relay_on_is_refused_at_once_while_records_wait_to_be_retried() -> None:
+    # The ON is asked for on the engine's thread: waiting there behind a record in its
+    # back-off would hold up every camera's frames for the call's whole timeout.
+    store = FlakyStore()
+    clock = FakeClock()
+    recorder = Recorder(clock, probe=store.open_entries)
+    records = Records(store, recorder, engine="e")  # type: ignore[arg-type]
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    try:
+        store.down.set()
+        records.audit(actor="ops", action="goto 3", camera="gate", detail=None, at=AT)
+        with store.changed:
+            assert store.changed.wait_for(lambda: store.failures >= 1, timeout=5)
+        assert recorder.backlog == 1, "the record in its back-off still counts as waiting"
+        clock.advance(0.5)  # not yet time to retry the audit entry
+        clock.advance(1.0)  # and the last relay ON was asked for long ago
+        with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
+            recorder.call(lambda: journal.record_on("main", 1, 3, since=AT, tag="wash"), "ON", 0.5)
+        assert store.open_entries() == []
+    finally:
+        store.down.clear()
+        recorder.stop(timeout=2)
+
+
+def test_the_probe_notices_the_database_is_back_with_nothing_queued() -> None:
+    store = FlakyStore()
+    probes: list[bool] = []
+    probed = threading.Condition()
+
+    def probe() -> None:
+        with probed:
+            probes.append(store.down.is_set())
+            probed.notify_all()
+        if store.down.is_set():
+            raise DatabaseUnavailableError("database at db:5432 is unavailable: refused")
+
+    clock = FakeClock()
+    recorder = Recorder(clock, probe=probe)
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    try:
+        store.down.set()
+        with pytest.raises(DatabaseUnavailableError):
+            journal.record_on("main", 1, 3, since=AT, tag="wash")
+        assert recorder.fault is not None
+        store.down.clear()
+        with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
+            journal.record_on("main", 1, 3, since=AT, tag="wash")  # not known to be back yet
+        waited = 0.0
+        while not probes or probes[-1]:
+            assert waited <= RETRY_MAX_S, f"no probe within {RETRY_MAX_S} s: {probes}"
+            seen = len(probes)
+            clock.advance(0.5)
+            waited += 0.5
+            with probed:  # the writer may or may not probe at this instant
+                probed.wait_for(lambda seen=seen: len(probes) > seen, timeout=0.05)
+        for _ in range(1000):  # the fault is cleared right after the probe returns
+            if recorder.fault is None:
+                break
+            threading.Event().wait(0.001)
+        assert recorder.fault is None
+        journal.record_on("main", 1, 3, since=AT, tag="wash")
+        assert [e.aux for e in store.open_entries()] == [3]
     finally:
         recorder.stop(timeout=2)

@@ -8,7 +8,9 @@ from datetime import UTC, datetime
 import pytest
 
 from scheduler.bus.lanes import Lane
-from scheduler.engine.safety import BusGuard, MemoryJournal, RelayKey
+from scheduler.engine.buses import ScheduledLateness
+from scheduler.engine.safety import BusGuard, MemoryJournal, OpenRelay, RelayKey
+from scheduler.errors import DatabaseUnavailableError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
 from scheduler.testing import FakeClock
 
@@ -212,3 +214,44 @@ def test_wire_state_follows_sent_frames(clock: FakeClock) -> None:
     wire = guard.wire(1)
     assert not wire.moving and wire.moved
     assert wire.last_command == Stop() and wire.last_sent_wall == clock.now()
+
+
+class UnreadableJournal(MemoryJournal):
+    """A journal whose reads fail: the database went away before the stop."""
+
+    def open_entries(self, bus: str | None = None) -> list[OpenRelay]:
+        raise DatabaseUnavailableError("database at db:5432 is unavailable: refused")
+
+
+def test_shutdown_without_the_journal_still_stops_switches_off_and_homes(
+    clock: FakeClock,
+) -> None:
+    sink = Sink(MemoryJournal())
+    guard = BusGuard(
+        "main",
+        sink,
+        UnreadableJournal(),
+        clock,
+        max_on_s=lambda address, aux: 30.0,
+        home_preset=lambda address: 1 if address == 2 else None,
+        addresses=[1, 2],
+    )
+    guard.on_sent(1, Move(pan=Pan.LEFT))
+    guard.on_sent(2, AuxOn(1))
+    frames = guard.shutdown([1, 2])
+    assert frames == [(1, Stop()), (2, AuxOff(1)), (2, GotoPreset(1))]
+    assert [(f.address, f.command) for f in sink.frames] == frames
+
+
+def test_scheduled_lateness_leaves_out_frames_due_during_the_startup_burst() -> None:
+    lateness = ScheduledLateness()
+    lateness.startup_done(100.00)  # the arbiter sent one before the count was told
+    lateness.sent(100.01, 0.0)
+    lateness.startup_submitted(2)
+    lateness.sent(100.02, 0.02)  # one start-up frame still queued
+    lateness.startup_done(100.03)
+    lateness.sent(100.08, 0.08)  # due at 100.00, held behind the burst
+    lateness.sent(101.0, 0.0005)
+    lateness.sent(102.0, 0.0015)
+    n, p50, p99, top = lateness.snapshot()
+    assert (n, p50, p99, top) == (2, 0.0005, 0.0015, 0.0015)
