@@ -16,21 +16,24 @@ from collections.abc import Sequence
 from scheduler import __version__
 from scheduler.errors import BbvError
 
-# Command groups, in the order ``bbv --help`` lists them.
-_GROUPS = (
-    "scheduler.cli.wire",
-    "scheduler.cli.bus",
-    "scheduler.cli.sim",
-    "scheduler.cli.tours",
-    "scheduler.cli.schedule",
-    "scheduler.cli.store",
-    "scheduler.cli.engine",
-)
+# Command groups, in the order ``bbv --help`` lists them, with the commands each adds.
+# A command imports only its own group: ``bbv run`` need not load the tour previewer
+# before it switches journaled relays off, and ``bbv frame`` answers at once.
+_GROUPS: dict[str, tuple[str, ...]] = {
+    "scheduler.cli.wire": ("frame", "decode"),
+    "scheduler.cli.bus": ("send", "monitor", "replay"),
+    "scheduler.cli.sim": ("simulate",),
+    "scheduler.cli.tours": ("tour",),
+    "scheduler.cli.schedule": ("schedule",),
+    "scheduler.cli.store": ("db",),
+    "scheduler.cli.engine": ("run", "control", "status"),
+}
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``bbv`` parser: every group, or only the one that adds ``command``."""
     parser = argparse.ArgumentParser(
         prog="bbv",
         description=(
@@ -42,13 +45,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"bbv {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in _GROUPS:
+    wanted = [name for name, commands in _GROUPS.items() if command in commands]
+    for name in wanted or _GROUPS:
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exit_:
