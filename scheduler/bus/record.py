@@ -16,16 +16,21 @@ with ``#`` are ignored, and so are ``skipped`` records: they were never frames.
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from scheduler.errors import FrameError, RecordError
-from scheduler.protocol import FRAME_LEN, Command, Frame, decode, describe, explain
-
-_SEPARATORS = re.compile(r"[\s,]+")
+from scheduler.errors import FrameError, ProtocolError, RecordError
+from scheduler.protocol import (
+    FRAME_LEN,
+    Command,
+    Frame,
+    decode,
+    describe,
+    explain,
+    parse_hex,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,20 +135,13 @@ def _timestamp(text: str) -> datetime:
 
 
 def _hex(text: str) -> bytes:
-    out = bytearray()
-    for token in _SEPARATORS.split(text.strip()):
-        if not token:
-            continue
-        digits = token[2:] if token[:2] in ("0x", "0X") else token
-        if len(digits) % 2:
-            raise RecordError(f"hex token {token!r} has an odd number of digits")
-        try:
-            out.extend(bytes.fromhex(digits))
-        except ValueError:
-            raise RecordError(f"not hex: {token[:40]!r}") from None
-    if not out:
+    try:
+        data = parse_hex(text)
+    except ProtocolError as err:
+        raise RecordError(str(err)) from None
+    if not data:
         raise RecordError("no frame bytes on the line")
-    return bytes(out)
+    return data
 
 
 def _frames(data: bytes, at: datetime | None, number: int) -> list[Record]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from typing import Any
 
@@ -22,7 +21,7 @@ from scheduler.protocol import (
 from scheduler.protocol.commands import Command
 from scheduler.protocol.frame import check_address
 from scheduler.protocol.text import __doc__ as GRAMMAR
-from scheduler.protocol.text import number
+from scheduler.protocol.text import number, parse_hex
 
 _EPILOG = "command words:\n" + "\n".join((GRAMMAR or "").splitlines()[4:])
 
@@ -107,26 +106,6 @@ def _frame(args: argparse.Namespace) -> int:
         if command.spec_note:
             warn(f"bbv: note: {command.spec_note}")
     return 0
-
-
-_SEPARATORS = re.compile(r"[\s,]+")
-
-
-def parse_hex(text: str) -> bytes:
-    """Bytes from hex tokens; each token (optionally 0x-prefixed) holds whole bytes."""
-    out = bytearray()
-    for token in _SEPARATORS.split(text.strip()):
-        if not token:
-            continue
-        digits = token[2:] if token[:2] in ("0x", "0X") else token
-        # Pairing digits across spaces would turn "B0 0 0 07" into other bytes, silently.
-        if len(digits) % 2:
-            raise ProtocolError(f"hex token {token!r} has an odd number of digits")
-        try:
-            out.extend(bytes.fromhex(digits))
-        except ValueError:
-            raise ProtocolError(f"not hex: {token[:40]!r}") from None
-    return bytes(out)
 
 
 def _decode(args: argparse.Namespace) -> int:

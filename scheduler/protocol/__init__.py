@@ -33,7 +33,7 @@ from scheduler.protocol.commands import (
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN, ETX, FRAME_LEN, STX, Frame
 from scheduler.protocol.position import PositionReport
 from scheduler.protocol.stream import FrameReader, Garbage, PositionReader, explain
-from scheduler.protocol.text import describe, parse_command
+from scheduler.protocol.text import describe, parse_command, parse_hex
 
 __all__ = [
     "ADDRESS_MAX",
@@ -72,4 +72,5 @@ __all__ = [
     "encode",
     "explain",
     "parse_command",
+    "parse_hex",
 ]

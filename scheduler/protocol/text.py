@@ -233,3 +233,26 @@ _PARSERS: dict[str, Callable[[list[str]], Command]] = {
     "report-position": _no_args("report-position", ReportPosition),
     "unknown": _parse_unknown,
 }
+
+
+_HEX_SEPARATORS = re.compile(r"[\s,]+")
+
+
+def parse_hex(text: str) -> bytes:
+    """Bytes from hex tokens (``B0 00 00 07``, ``0xB0,0x00``, ``B0000007``).
+
+    Each token, optionally 0x-prefixed, holds whole bytes.
+    """
+    out = bytearray()
+    for token in _HEX_SEPARATORS.split(text.strip()):
+        if not token:
+            continue
+        digits = token[2:] if token[:2] in ("0x", "0X") else token
+        # Pairing digits across spaces would turn "B0 0 0 07" into other bytes, silently.
+        if len(digits) % 2:
+            raise ProtocolError(f"hex token {token!r} has an odd number of digits")
+        try:
+            out.extend(bytes.fromhex(digits))
+        except ValueError:
+            raise ProtocolError(f"not hex: {token[:40]!r}") from None
+    return bytes(out)
