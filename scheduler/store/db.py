@@ -22,15 +22,17 @@ import sysconfig
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import platformdirs
-from alembic.config import Config
 from sqlalchemy import Connection, Engine, create_engine, event, exc
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session
 
 from scheduler.errors import DatabaseUnavailableError, StoreError
+
+if TYPE_CHECKING:
+    from alembic.config import Config
 
 ENV_VAR = "BBV_DB"
 APP_NAME = "bbv-scheduler"
@@ -237,6 +239,8 @@ def migrations_dir() -> Path:
 
 def alembic_config(connection: Connection | None = None) -> Config:
     """Alembic configured in code; ``connection`` is the one the migrations run on."""
+    from alembic.config import Config
+
     config = Config()
     # ConfigParser interpolates '%', which a path may contain.
     config.set_main_option("script_location", str(migrations_dir()).replace("%", "%%"))

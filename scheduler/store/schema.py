@@ -10,16 +10,21 @@ database *ahead* of the code (:class:`SchemaTooNewError`) would be misread.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from alembic import command
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
-from alembic.util import CommandError
+from sqlalchemy import inspect, text
 
 from scheduler import __version__
 from scheduler.errors import SchemaTooNewError, SchemaTooOldError, StoreError
 from scheduler.store.db import Database, alembic_config, resolve_url
+
+if TYPE_CHECKING:
+    from alembic.script import ScriptDirectory
+
+# The newest migration in migrations/versions (a test holds it to Alembic's own head).
+# A database already at it is opened without importing Alembic, which costs a fifth of
+# a second: the engine's start, and its first relay OFF after a crash, wait for it.
+HEAD_REVISION = "0001"
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,8 @@ class SchemaState:
 
 
 def scripts() -> ScriptDirectory:
+    from alembic.script import ScriptDirectory
+
     return ScriptDirectory.from_config(alembic_config())
 
 
@@ -53,10 +60,22 @@ def head_revision() -> str:
 
 def current_revision(db: Database) -> str | None:
     """The revision stamped in the database, or None for an empty one."""
+    from alembic.runtime.migration import MigrationContext
+
     with db.connect() as connection:
         current = MigrationContext.configure(connection).get_current_revision()
         connection.rollback()
     return current
+
+
+def _stamped_revisions(db: Database) -> list[str]:
+    """The revisions in Alembic's version table, read with plain SQL (none if empty)."""
+    with db.connect() as connection:
+        rows: list[str] = []
+        if inspect(connection).has_table("alembic_version"):
+            rows = list(connection.scalars(text("SELECT version_num FROM alembic_version")))
+        connection.rollback()
+    return rows
 
 
 def state(db: Database) -> SchemaState:
@@ -67,6 +86,8 @@ def state(db: Database) -> SchemaState:
 
 def upgrade(db: Database, target: str = "head") -> tuple[str | None, str | None]:
     """Migrate up to ``target``; returns (before, after)."""
+    from alembic import command
+
     before = _refuse_unknown(db)
     _check_target(target, "head", "+1 (one up) or head (the newest)")
     _run(db, command.upgrade, target)
@@ -75,6 +96,8 @@ def upgrade(db: Database, target: str = "head") -> tuple[str | None, str | None]
 
 def downgrade(db: Database, target: str) -> tuple[str | None, str | None]:
     """Migrate down to ``target`` (a revision, ``-1`` or ``base``); returns (before, after)."""
+    from alembic import command
+
     before = _refuse_unknown(db)
     if before is None:
         raise StoreError(f"database {db.display_url} is empty; nothing to downgrade")
@@ -85,6 +108,8 @@ def downgrade(db: Database, target: str) -> tuple[str | None, str | None]:
 
 def ensure_schema(db: Database) -> SchemaState:
     """Create the schema in an empty database; refuse one that is behind or ahead."""
+    if _stamped_revisions(db) == [HEAD_REVISION]:
+        return SchemaState(db.display_url, HEAD_REVISION, HEAD_REVISION, known=True)
     found = state(db)
     if found.status == "empty":
         upgrade(db)
@@ -113,6 +138,8 @@ def open_database(
 
 
 def _is_known(revision: str) -> bool:
+    from alembic.util import CommandError
+
     try:
         return scripts().get_revision(revision) is not None
     except CommandError:
@@ -144,6 +171,8 @@ def _too_new(db: Database, current: str, head: str) -> SchemaTooNewError:
 
 
 def _run(db: Database, operation: Any, target: str) -> None:
+    from alembic.util import CommandError
+
     with db.connect(write=True) as connection:
         sqlite = db.backend == "sqlite"
         if sqlite:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -50,6 +52,24 @@ def test_migrations_directory_is_found_with_a_single_head() -> None:
     assert chain[-1].down_revision is None, "the chain starts at one initial migration"
 
 
+def test_the_fast_path_knows_the_newest_migration() -> None:
+    assert schema.head_revision() == schema.HEAD_REVISION
+
+
+def test_a_database_at_the_head_opens_without_loading_alembic(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    open_database(url).close()
+    probe = (
+        "import sys; from scheduler.store import open_database; "
+        f"open_database({url!r}).close(); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'alembic'))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], check=False, capture_output=True, text=True
+    )
+    assert (done.returncode, done.stdout) == (0, "[]\n"), done.stderr
+
+
 def test_an_empty_database_is_created_on_first_use(db_url: str) -> None:
     with open_database(db_url) as db:
         assert schema.current_revision(db) == schema.head_revision()
@@ -94,6 +114,7 @@ def test_a_database_behind_the_code_is_not_upgraded_silently(
     # Only one migration exists yet: pretend the code has a newer one.
     current = schema.head_revision()
     monkeypatch.setattr(schema, "head_revision", lambda: "0002")
+    monkeypatch.setattr(schema, "HEAD_REVISION", "0002")
     with pytest.raises(SchemaTooOldError, match=rf"{current}.*needs 0002.*bbv db upgrade"):
         schema.ensure_schema(db)
 
