@@ -17,7 +17,7 @@ lock) reads the other side of the pty and stamps every frame with
 
 Run:  .venv/bin/python bench/soak.py [--seconds 60] [--cameras 96] [--dwell 1.5] [--json]
 
-Aim (issue 5): lateness p99 under 2 ms and within 2x of the bare loop below 80 % bus
+Aim: lateness p99 under 2 ms and within 2x of the bare loop below 80 % bus
 load, RSS under 100 MB, idle CPU near zero.
 """
 
