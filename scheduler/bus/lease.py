@@ -13,10 +13,25 @@ bus's lease before it opens the port and keeps it until it has stopped:
 A second engine gets :class:`~scheduler.errors.LeaseHeldError` naming the holder.
 ``wait`` is the standby mode: it polls until the lease is free and takes it.
 
-With PostgreSQL the holder also checks its lease (:meth:`PgLease.check`): while the
-database is unreachable nobody else can take the lease either, so the engine keeps
-running (``UNCERTAIN``); when the database answers again the engine re-takes its
-lease, and if a standby got there first the engine learns it has ``LOST`` the bus.
+With PostgreSQL the holder also checks its lease (:meth:`PgLease.check`), and a
+waiting standby shows itself: its session is named ``bbv-standby <key> ...`` in
+``pg_stat_activity``, which the holder reads on every check. When the holder cannot
+reach the database, what that means depends on who else is there:
+
+* no standby was waiting (``UNCERTAIN``): the database itself is most likely away,
+  nobody can take the lease meanwhile, and the engine keeps running;
+* a standby was waiting (``CONTESTED``): the holder may have lost only its own link,
+  the server then ends its session and the standby takes the lease, so the engine
+  must stop driving the line at once (it fences, see the engine);
+
+when the database answers again the engine re-takes its lease, and if a standby got
+there first the engine learns it has ``LOST`` the bus. A standby that takes the lease
+waits :data:`TAKEOVER_GRACE_S` before it opens the port, time for the engine it
+replaces to notice and fence.
+
+Neither side hangs on a dead link: the lease sessions have server-side keepalives and
+a client-side ``tcp_user_timeout``, so a check on a link that went silent fails within
+seconds instead of waiting for TCP's retransmissions to give up.
 """
 
 from __future__ import annotations
@@ -30,6 +45,8 @@ import os
 import re
 import socket
 import threading
+import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -42,11 +59,23 @@ log = logging.getLogger(__name__)
 
 #: how often a standby asks for the lease
 STANDBY_POLL_S = 1.0
+#: how long a standby that took the lease waits before it opens the port. The server
+#: frees the lease when the holder's session ends: at once on a reset link, and then
+#: the holder's next check (within its 1 s period) fails at once too and it fences,
+#: sending its safety frames and closing the port within about a second more; on a
+#: silent link, the server's keepalives end the session after about 11 s, long after
+#: the holder's check failed (1 s period + the 2 s ``tcp_user_timeout``).
+TAKEOVER_GRACE_S = 3.0
+#: a standby seen this long before the last good check still counts as waiting
+STANDBY_MEMORY_S = 30.0
 
 
 class LeaseState(enum.Enum):
     HELD = "held"
-    UNCERTAIN = "uncertain"  # the lease store cannot be reached; nobody else can take it
+    #: the lease store cannot be reached, and no standby was waiting to take the lease
+    UNCERTAIN = "uncertain"
+    #: the lease store cannot be reached, and a standby was waiting: it may hold it now
+    CONTESTED = "contested"
     LOST = "lost"  # another engine holds it now
 
 
@@ -199,6 +228,12 @@ _KEEPALIVE = (
     "SET tcp_keepalives_interval = 2",
     "SET tcp_keepalives_count = 3",
 )
+# Client side: a query on a link that went silent fails once its bytes stay unacked
+# this long (Linux), instead of after TCP's ~15 minutes of retransmissions; a check
+# that hung would leave the engine driving while a standby took the lease.
+_TCP_USER_TIMEOUT_MS = 2000
+_CONNECT_TIMEOUT_S = 3
+_STANDBY_PREFIX = "bbv-standby"
 
 
 def libpq_conninfo(url: str) -> str:
@@ -210,9 +245,13 @@ def libpq_conninfo(url: str) -> str:
 
 
 class PgLease:
-    """``pg_try_advisory_lock`` held on a dedicated connection to the site database."""
+    """``pg_try_advisory_lock`` held on a dedicated connection to the site database.
 
-    def __init__(self, url: str, *, site: str, bus: str, port: str) -> None:
+    A ``standby`` lease names its session ``bbv-standby <key> ...`` until it takes the
+    lock, so that the holder sees it waiting (:meth:`check`).
+    """
+
+    def __init__(self, url: str, *, site: str, bus: str, port: str, standby: bool = False) -> None:
         self.bus, self.port = bus, port
         self.key = advisory_key(site, bus)
         self._conninfo = libpq_conninfo(url)
@@ -220,6 +259,18 @@ class PgLease:
         self._held = False
         me = _me()
         self._app_name = f"bbv-engine pid={me.pid} host={me.host}"[:63]
+        #: how a waiting standby of this bus names its session (unsigned hex key)
+        self.standby_name = f"{_STANDBY_PREFIX} {self.key & 0xFFFFFFFFFFFFFFFF:016x}"
+        self._waiting = standby  # named as a standby until it first takes the lock
+        self._standby_app_name = f"{self.standby_name} pid={me.pid} host={me.host}"[:63]
+        self._last_ok: float | None = None
+        self._standby_seen: float | None = None
+
+    @property
+    def standby_seen(self) -> bool:
+        """A standby was waiting at (or shortly before) the last good check."""
+        seen, ok = self._standby_seen, self._last_ok
+        return seen is not None and ok is not None and ok - seen <= STANDBY_MEMORY_S
 
     def _connect(self) -> Any:
         import psycopg
@@ -228,8 +279,9 @@ class PgLease:
             conn = psycopg.connect(
                 self._conninfo,
                 autocommit=True,
-                connect_timeout=5,
-                application_name=self._app_name,
+                connect_timeout=_CONNECT_TIMEOUT_S,
+                tcp_user_timeout=_TCP_USER_TIMEOUT_MS,
+                application_name=self._standby_app_name if self._waiting else self._app_name,
             )
             for statement in _KEEPALIVE:
                 conn.execute(statement)
@@ -254,10 +306,24 @@ class PgLease:
         return bool(row and row[0])
 
     def acquire(self) -> None:
+        import psycopg
+
         if self._held:
             return
         if not self._try_lock():
             raise _held_error(self.bus, self.port, self.holder())
+        if self._waiting:
+            # The holder now: no longer counted as a standby, and named as the holder.
+            try:
+                self._conn.execute(
+                    "SELECT set_config('application_name', %s, false)", (self._app_name,)
+                )
+            except psycopg.Error as err:
+                self._drop()  # the lock went with the session
+                raise DatabaseUnavailableError(
+                    f"bus {self.bus}: bus lease query failed: {err}"
+                ) from err
+            self._waiting = False
         self._held = True
 
     def holder(self) -> Holder | None:
@@ -285,21 +351,38 @@ class PgLease:
         return Holder(None, row[2] or f"database session {row[0]}")
 
     def check(self) -> LeaseState:
-        """HELD, UNCERTAIN while the database cannot be reached, LOST if another took it."""
+        """HELD; UNCERTAIN or CONTESTED while the database cannot be reached (CONTESTED
+        if a standby was waiting, see the module docstring); LOST if another took it."""
         import psycopg
 
         if self._held and self._conn is not None and not self._conn.closed:
             try:
-                self._conn.execute("SELECT 1")
-                return LeaseState.HELD
+                row = self._conn.execute(
+                    "SELECT count(*) FROM pg_stat_activity"
+                    " WHERE pid <> pg_backend_pid() AND application_name LIKE %s",
+                    (self.standby_name + " %",),
+                ).fetchone()
             except psycopg.Error:
                 self._drop()
+                if self.standby_seen:
+                    # Our session is gone, and with it the lock, which the standby may
+                    # take now: say so at once rather than after a reconnect that may
+                    # hang for the connect timeout on a dead link.
+                    self._held = False
+                    return LeaseState.CONTESTED
+            else:
+                self._last_ok = time.monotonic()
+                if row and row[0]:
+                    self._standby_seen = self._last_ok
+                return LeaseState.HELD
         # Our session ended, and with it the lock: take it again if it is still free.
         self._held = False
         try:
             self._held = self._try_lock()
         except DatabaseUnavailableError:
-            return LeaseState.UNCERTAIN
+            return LeaseState.CONTESTED if self.standby_seen else LeaseState.UNCERTAIN
+        if self._held:
+            self._last_ok = time.monotonic()
         return LeaseState.HELD if self._held else LeaseState.LOST
 
     def _drop(self) -> None:
@@ -321,14 +404,21 @@ class PgLease:
 
 
 def open_lease(
-    db_url: str | None, *, site: str, bus: str, port: str, data_dir: Path
+    db_url: str | None,
+    *,
+    site: str,
+    bus: str,
+    port: str,
+    data_dir: Path,
+    standby: bool = False,
 ) -> FileLease | PgLease:
     """The lease kind that fits the database: advisory lock on PostgreSQL, else a file lock.
 
     The lock file lives next to a SQLite database file, otherwise in ``data_dir``.
+    ``standby`` marks a PostgreSQL session as a waiting standby until it takes the lock.
     """
     if db_url and db_url.startswith("postgresql"):
-        return PgLease(db_url, site=site, bus=bus, port=port)
+        return PgLease(db_url, site=site, bus=bus, port=port, standby=standby)
     directory = data_dir
     if db_url and db_url.startswith("sqlite"):
         from sqlalchemy.engine import make_url
@@ -337,3 +427,12 @@ def open_lease(
         if database and database != ":memory:" and not database.startswith("file::memory"):
             directory = Path(database).expanduser().resolve().parent
     return FileLease(directory, bus=bus, port=port)
+
+
+def takeover_grace(leases: Iterable[Lease]) -> float:
+    """How long a standby that took ``leases`` waits before it opens the ports.
+
+    Only an advisory lease can be taken while its holder still runs (it lost only its
+    link to the database); a file lock is freed when its holder has died.
+    """
+    return TAKEOVER_GRACE_S if any(isinstance(lease, PgLease) for lease in leases) else 0.0

@@ -248,6 +248,10 @@ examples:
   bbv run --api 0.0.0.0:7457 --api-token $TOKEN
                                             control API reachable from the network
 
+With --standby (PostgreSQL), the engine waits for the bus lease, then drives 3 s after
+taking it; an active engine cut off from the database while a standby waits fences its
+bus (stops, OFFs, port closed) until it can check its lease again.
+
 Definitions come from the database (`bbv tour apply`), or from --tours DIR; a change
 is picked up within --poll seconds (default 5), or at once with `POST /reload`. At
 start the engine switches off every relay the journal shows on, stops every camera,
@@ -285,7 +289,7 @@ def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--standby",
         action="store_true",
-        help="if another engine drives the bus, wait and take over when it stops",
+        help="if another engine drives the bus, wait and take over when it stops or is cut off",
     )
     p.add_argument(
         "--api",

@@ -2,8 +2,9 @@
 
 Order matters and is the fail-safe order: open the database (its schema upgraded on
 first use), load the definitions, take every bus's lease (or wait for it with
-``--standby``), bind the control API, start the engine (relays OFF, stops, then
-what should run now), and wait for SIGTERM / SIGINT / ``--duration``. Stopping runs
+``--standby``, then give the engine it replaces the takeover grace to fence), bind
+the control API, start the engine (relays OFF, stops, then what should run now), and
+wait for SIGTERM / SIGINT / ``--duration``. Stopping runs
 the same list backwards: the engine's shutdown frames (stops, OFFs, home presets)
 leave before the buses close, then the API stops, the records are flushed and the
 leases released.
@@ -104,7 +105,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
     """Run until a signal, ``duration_s`` or a take-over; the exit code."""
     import platformdirs
 
-    from scheduler.bus.lease import open_lease, wait_for
+    from scheduler.bus.lease import open_lease, takeover_grace, wait_for
     from scheduler.engine.control import ControlServer, parse_hostport, require_token
     from scheduler.engine.recorder import RecordedJournal, Recorder, Records
     from scheduler.engine.runtime import Engine, EngineOptions
@@ -164,7 +165,12 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         leases = {}
         for name, bus in bundle.site.buses.items():
             lease = open_lease(
-                url, site=bundle.site.name, bus=name, port=bus.port, data_dir=data_dir
+                url,
+                site=bundle.site.name,
+                bus=name,
+                port=bus.port,
+                data_dir=data_dir,
+                standby=options.standby,
             )
             if options.standby:
                 log.info("standby: waiting for the lease of bus %s (%s)", name, bus.port)
@@ -176,6 +182,17 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 lease.acquire()
             leases[name] = lease
             cleanups.append(lease.release)
+        grace = takeover_grace(leases.values()) if options.standby else 0.0
+        if grace:
+            # The engine that held the bus may still be running, cut off from the
+            # database only: give it the time to notice and fence before we drive.
+            log.info(
+                "standby: driving in %g s, once an engine cut off from the database has fenced",
+                grace,
+            )
+            with _signals(stop):
+                if clock.wait(stop, grace):
+                    return EXIT_OK
         if options.standby:
             loaded = source.load()  # what was read before the wait may be stale by now
         # The probe is a cheap read that tells the recorder when the database is back.

@@ -18,7 +18,9 @@ calendar what should be running now and joins it at the right step (a tour at it
 next step, a relay hold for the rest of its window, a missed maintenance job once if
 it is within the misfire grace). The definitions are polled every ``poll_s`` seconds
 (and on ``reload``): a change stops the runners of changed or disabled routines,
-re-plans the triggers, and joins the new definitions where they stand.
+re-plans the triggers, and joins the new definitions where they stand. A bus whose
+lease is contested (the database out of reach while a standby waits) is fenced until
+the lease is known to be this engine's again (:meth:`Engine.check_leases`).
 
 Manual control lives in :mod:`scheduler.engine.manual`, the bus plumbing in
 :mod:`scheduler.engine.buses`. Tests drive the same engine single-threaded on a fake
@@ -38,6 +40,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
+from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease, LeaseState
 from scheduler.clock import Clock
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
@@ -50,7 +53,7 @@ from scheduler.engine.safety import RelayJournal
 from scheduler.engine.sources import DefinitionSource, Loaded
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
-from scheduler.protocol import Command
+from scheduler.protocol import AuxOff, Command, Stop
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence, active_at, previous_occurrence
 from scheduler.tour.compiler import compile_occurrence
@@ -65,6 +68,9 @@ _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 _ON_TIME_S = 0.5
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
+#: a fenced bus's port closes once its safety frames left, or after this at the latest
+_FENCE_DRAIN_S = 1.0
+_FENCE_TAG = "fence"
 
 
 @dataclass(frozen=True)
@@ -139,6 +145,9 @@ class Engine:
         self.started_wall: datetime | None = None
         self.fault: str | None = None
         self.lost_lease: str | None = None
+        #: fenced buses (see :meth:`check_leases`): when their port closes at the latest
+        self._fenced: dict[str, float] = {}
+        self._threads = True
         self.on_halt: Callable[[str], None] = lambda _why: None
 
     # --- definitions -------------------------------------------------------------------
@@ -162,6 +171,7 @@ class Engine:
         """
         loaded = loaded or self.source.load()
         with self._lock:
+            self._threads = threads
             self._loaded = loaded
             self.started_wall = self.clock.now()
             self._open_buses(threads)
@@ -249,8 +259,9 @@ class Engine:
                     self._end_runner(runner, "stopped", reason, wall)
             self.desk.clear()
             for unit in self.buses.values():
-                if unit.name == self.lost_lease:
-                    # Another engine drives this line now: send it nothing more.
+                if unit.name == self.lost_lease or unit.name in self._fenced:
+                    # Another engine drives this line now, or may: send it nothing more
+                    # (a fenced bus has had its stops and OFFs).
                     unit.arbiter.cancel(lambda _item: True)
                     continue
                 frames = unit.guard.shutdown(unit.addresses)
@@ -263,7 +274,7 @@ class Engine:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
         for unit in self.buses.values():
-            if unit.name == self.lost_lease:
+            if unit.name == self.lost_lease or unit.name in self._fenced:
                 unit.arbiter.close(drain=False)  # another engine drives it now: send nothing
             else:
                 unit.arbiter.close(drain=True, timeout=self.options.shutdown_timeout_s)
@@ -305,13 +316,18 @@ class Engine:
             self.desk.run_timers(now)
             self._port_checks(now)
             self._drive_runners(now, wall)
+            closing = self._close_fenced(now) if self._fenced else None
             for unit in self.buses.values():
-                unit.guard.check_watchdog()
-            return self._next_due(now, wall)
+                if unit.name not in self._fenced:
+                    unit.guard.check_watchdog()
+            due = self._next_due(now, wall)
+            return closing if due is None or (closing is not None and closing < due) else due
 
     def _next_due(self, now: float, wall: datetime) -> float | None:
         times: list[float | None] = [self.ownership.next_expiry()]
-        times += [u.guard.next_deadline() for u in self.buses.values()]
+        times += [
+            u.guard.next_deadline() for u in self.buses.values() if u.name not in self._fenced
+        ]
         times.append(self.desk.next_timer())
         while self._agenda and self._agenda[0][2].agenda_seq != self._agenda[0][1]:
             heapq.heappop(self._agenda)  # superseded by a later entry of the same runner
@@ -471,6 +487,8 @@ class Engine:
             at, seq, runner = entry
             if seq != runner.agenda_seq or runner.state is RunnerState.DONE:
                 continue
+            if runner.bus in self._fenced:
+                continue  # back on the agenda when the fence lifts
             if at > now and runner.state is not RunnerState.PLAYING:
                 early.append(entry)
                 continue
@@ -738,28 +756,148 @@ class Engine:
                     self._reschedule(runner)
 
     def check_leases(self) -> None:
-        """Every second: is each bus's lease still ours? Stop at once if one was lost."""
+        """Every second: is each bus's lease still ours? Stop at once if one was lost.
+
+        CONTESTED (the database is out of reach and a standby was waiting for the bus)
+        fences the bus: this engine may have lost only its own link, and the standby
+        will drive the line once it has the lease. UNCERTAIN (no standby) drives on.
+        """
         if self.state != "running":
             return
-        for unit in self.buses.values():
-            if unit.lease is None:
+        for name, lease in [(n, u.lease) for n, u in self.buses.items()]:
+            if lease is None:
                 continue
-            state = unit.lease.check()
-            was, unit.lease_state = unit.lease_state, state.value
-            if state is LeaseState.UNCERTAIN and was != state.value:
-                log.warning(
-                    "bus %s: cannot check its lease (the database is unreachable): "
-                    "driving on while it is away",
-                    unit.name,
-                )
-            elif state is LeaseState.HELD and was != state.value:
-                log.info("bus %s: lease checked again: still this engine's", unit.name)
-            if state is LeaseState.LOST:
-                self.lost_lease = unit.name
-                message = f"bus {unit.name} ({unit.port}) was taken over by another engine"
-                log.error("%s: stopping without sending anything more", message)
-                self.on_halt(message)
-                return
+            state = lease.check()  # not under the lock: it may wait on the network
+            with self._lock:
+                if self.state != "running":
+                    return
+                # The unit, not one read before the check: lifting a fence replaces it.
+                if self._lease_checked(self.buses[name], state):
+                    return
+
+    def _lease_checked(self, unit: BusUnit, state: LeaseState) -> bool:
+        """Act on one bus's lease state (lock held); True if the engine must halt."""
+        fenced = unit.name in self._fenced
+        was = unit.lease_state
+        if state is LeaseState.LOST:
+            unit.lease_state = state.value
+            self.lost_lease = unit.name
+            message = f"bus {unit.name} ({unit.port}) was taken over by another engine"
+            log.error("%s: stopping without sending anything more", message)
+            self.on_halt(message)
+            return True
+        if state is LeaseState.HELD:
+            if fenced:
+                self._lift_fence(unit)
+            else:
+                unit.lease_state = state.value
+                if was != state.value:
+                    log.info("bus %s: lease checked again: still this engine's", unit.name)
+            return False
+        if fenced:
+            return False  # fenced until the lease is checked again
+        if state is LeaseState.CONTESTED:
+            self._fence(unit)
+            return False
+        unit.lease_state = state.value
+        if was != state.value:
+            log.warning(
+                "bus %s: cannot check its lease (the database is unreachable): "
+                "driving on while it is away",
+                unit.name,
+            )
+        return False
+
+    def _fence(self, unit: BusUnit) -> None:
+        """Stop driving ``unit``'s line until its lease is ours again (lock held).
+
+        Every camera of the bus goes under safety control (its runners pause, manual
+        commands are refused), moving cameras get a stop and relays this engine has on
+        an OFF; then the port is closed (:meth:`_close_fenced`), so a serial device
+        server that takes one client at a time lets the standby in.
+        """
+        now = self.clock.monotonic()
+        unit.lease_state = "fenced"
+        self._fenced[unit.name] = now + _FENCE_DRAIN_S
+        for camera, _address in self.cameras_of_bus(unit.name):
+            if camera in self.desk.sessions:
+                self.desk.end(camera, "fenced")
+            change = self.ownership.claim(camera, Rank.SAFETY, SAFETY, now)
+            if change is not None:
+                self.apply(change, now)
+        for runner in self._runners.values():
+            if runner.bus == unit.name and runner.state is RunnerState.PLAYING:
+                runner.pause(unit.guard, unit.arbiter.cancel, now)  # relay holds
+        for address in unit.addresses:
+            wire = unit.guard.wire(address)
+            commands: list[Command] = [Stop()] if wire.moving else []
+            commands += [AuxOff(aux) for aux in sorted(wire.relays_on)]
+            for command in commands:
+                unit.guard.submit(address, command, lane=Lane.SAFETY, tag=_FENCE_TAG)
+        log.warning(
+            "bus %s: cannot check its lease and a standby was waiting for the bus: it may "
+            "drive the line now; fenced: moving cameras stopped, relays OFF, runners paused, "
+            "and the port closes until the lease is this engine's again",
+            unit.name,
+        )
+        self._wake.set()
+
+    def _close_fenced(self, now: float) -> float | None:
+        """Close a fenced bus's port once its safety frames left; when to look again."""
+        again: float | None = None
+        for name, deadline in self._fenced.items():
+            unit = self.buses[name]
+            if unit.arbiter.closed:
+                continue
+            if unit.arbiter.stats().queued and now < deadline:
+                again = now + unit.arbiter.slot if again is None else again
+                continue
+            unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
+            log.info("bus %s: fenced: port %s closed", name, unit.port)
+        return again
+
+    def _lift_fence(self, unit: BusUnit) -> None:
+        """The lease is ours again: reopen the port, make it safe, resume (lock held)."""
+        name = unit.name
+        if not unit.arbiter.closed:
+            unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
+        try:
+            fresh = open_bus(
+                name,
+                self.site.buses[name],
+                lambda: self.site,
+                factory=self._arbiter_factory,
+                clock=self.clock,
+                journal=self._journal,
+                home_on_stop=self.options.home_on_stop,
+                wake=self._wake.set,
+                threads=self._threads,
+            )
+        except (BbvError, OSError) as err:
+            fault = f"port {unit.port} not reopened after the fence: {err}; retrying"
+            if fault != unit.fault:
+                log.error("bus %s: %s", name, fault)
+            unit.fault = fault
+            return
+        fresh.lease, fresh.lease_state = unit.lease, LeaseState.HELD.value
+        self.buses[name] = fresh
+        del self._fenced[name]
+        # A standby may have driven the line meanwhile: what it left on goes OFF first.
+        make_safe(fresh, self.site)
+        now = self.clock.monotonic()
+        log.info("bus %s: lease checked again: still this engine's; port reopened, resuming", name)
+        for camera, _address in self.cameras_of_bus(name):
+            change = self.ownership.release(camera, SAFETY)
+            if change is not None:
+                self.apply(change, now)
+        for runner in list(self._runners.values()):
+            if runner.bus != name or runner.done:
+                continue
+            if runner.kind == "relay" and runner.state is RunnerState.PAUSED:
+                self._play(runner, now)
+            else:
+                self._reschedule(runner)
+        self._wake.set()
 
     # --- reading ----------------------------------------------------------------------------
 

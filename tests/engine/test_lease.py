@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -20,7 +23,10 @@ from scheduler.bus.lease import (
     open_lease,
     wait_for,
 )
+from scheduler.engine.control import CameraBusyError
+from scheduler.engine.testing import SITE, Rig
 from scheduler.errors import LeaseHeldError
+from scheduler.protocol import AuxOff, GotoPreset, Move, Pan, Stop
 from scheduler.testing import FakeClock
 
 PG_URL = os.environ.get("BBV_TEST_PG_URL") or ""
@@ -237,8 +243,232 @@ def test_a_holder_whose_session_dropped_takes_its_lease_back(
         lease.release()
 
 
+class Link:
+    """A TCP relay to the database server that a test can cut, as a network link lost.
+
+    Cutting closes every relayed socket (the server sees its sessions end, as on a
+    reset link) and refuses new connections; ``restore`` listens again on the same port.
+    """
+
+    def __init__(self, url: str) -> None:
+        from sqlalchemy.engine import make_url
+
+        parsed = make_url(url)
+        self._to = (parsed.host or "127.0.0.1", parsed.port or 5432)
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self._port = self._server.getsockname()[1]
+        self.url = parsed.set(host="127.0.0.1", port=self._port).render_as_string(
+            hide_password=False
+        )
+        self._sockets: list[socket.socket] = []
+        threading.Thread(target=self._accept, args=(self._server,), daemon=True).start()
+
+    def restore(self) -> None:
+        self._server = socket.create_server(("127.0.0.1", self._port))
+        threading.Thread(target=self._accept, args=(self._server,), daemon=True).start()
+
+    def _accept(self, server: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = server.accept()
+            except OSError:
+                return
+            upstream = socket.create_connection(self._to)
+            self._sockets += [client, upstream]
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pipe, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pipe(src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+
+    def cut(self) -> None:
+        with contextlib.suppress(OSError):
+            self._server.shutdown(socket.SHUT_RDWR)  # wakes the accepting thread
+        self._server.close()
+        for sock in self._sockets:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+
+
+@pytest.mark.pg
+def test_a_holder_cut_off_while_a_standby_waits_is_contested_at_once(
+    pg_url: str, request: pytest.FixtureRequest
+) -> None:
+    site = _site(request)
+    link = Link(pg_url)
+    active = PgLease(link.url, site=site, bus="main", port="socket://dev:4001")
+    standby = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001", standby=True)
+    active.acquire()
+    try:
+        assert active.check() is LeaseState.HELD and not active.standby_seen
+        with pytest.raises(LeaseHeldError):
+            standby.acquire()  # waiting now, and named so in pg_stat_activity
+        assert active.check() is LeaseState.HELD and active.standby_seen
+        link.cut()
+        assert wait_for(standby, threading.Event(), FakeClock(autojump=True), poll_s=0.1)
+        t0 = time.monotonic()
+        assert active.check() is LeaseState.CONTESTED, "it may have lost the bus: fence"
+        assert time.monotonic() - t0 < 1.0, "said at once, without waiting on a reconnect"
+        assert active.check() is LeaseState.CONTESTED, "and so while the link is down"
+        # The standby holds the bus now, and is named as its holder, not as a standby.
+        other = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
+        with pytest.raises(LeaseHeldError, match=f"pid {os.getpid()} on host"):
+            other.acquire()
+        assert standby.check() is LeaseState.HELD and not standby.standby_seen
+        other.release()
+    finally:
+        standby.release()
+        active.release()
+
+
+@pytest.mark.pg
+def test_a_holder_cut_off_with_no_standby_is_only_uncertain(
+    pg_url: str, request: pytest.FixtureRequest
+) -> None:
+    link = Link(pg_url)
+    active = PgLease(link.url, site=_site(request), bus="main", port="socket://dev:4001")
+    active.acquire()
+    try:
+        assert active.check() is LeaseState.HELD and not active.standby_seen
+        link.cut()
+        assert active.check() is LeaseState.UNCERTAIN, "nobody can take it: drive on"
+    finally:
+        active.release()
+
+
 def test_an_unreachable_database_leaves_the_lease_uncertain() -> None:
     lease = PgLease(
         "postgresql+psycopg://nobody@127.0.0.1:1/none", site="s", bus="b", port="sim://b"
     )
     assert lease.check() is LeaseState.UNCERTAIN
+
+
+# --- fencing: a holder cut off from the database while a standby waits ---------------------
+
+
+class ScriptedLease:
+    """A bus lease whose check answers what the test says."""
+
+    bus, port = "main", "sim://x"
+
+    def __init__(self) -> None:
+        self.state = LeaseState.HELD
+
+    def acquire(self) -> None:
+        pass
+
+    def check(self) -> LeaseState:
+        return self.state
+
+    def release(self) -> None:
+        pass
+
+
+# Monday 2 March 2026, UTC: the walk's steps from 10:00 on gate (transit 2 s, dwell 10 s):
+# goto 2 at 0, goto 3 at 12, wash 24-29, goto 4 at 29, goto 2 again at 41, ...
+T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)
+WALK = """\
+tours:
+  walk:
+    cameras: [gate]
+    schedule: {window: {from: "10:00", to: "11:00"}}
+    dwell: 10s
+    steps: [{goto: 2}, {goto: 3}, {wash: 5s}, {goto: 4}]
+"""
+LAMPS = """\
+relays:
+  lamps:
+    cameras: [quay]
+    aux: lights
+    schedule: {window: {from: "09:00", to: "12:00"}}
+"""
+WASH, LIGHTS = 3, 1  # the aux numbers of those outputs in the rig's site
+
+
+def fenced_rig(lease: ScriptedLease) -> Rig:
+    files = {"site.yaml": SITE, "walk.yaml": WALK, "lamps.yaml": LAMPS}
+    r = Rig(files, T0, presets={1: [1, 2, 3, 4, 20], 2: [1, 2, 3, 20]}, start_engine=False)
+    r.engine._leases = {"main": lease}
+    r.engine.start(threads=False)
+    r.run_until(T0.replace(hour=10, minute=0, second=26))  # mid-wash, lamps on
+    assert r.line.state(1).relay_on(WASH) and r.line.state(2).relay_on(LIGHTS)
+    return r
+
+
+def test_a_contested_lease_fences_the_bus_at_once(caplog: pytest.LogCaptureFixture) -> None:
+    lease = ScriptedLease()
+    r = fenced_rig(lease)
+    r.engine.manual("quay", Move(pan=Pan.LEFT), None)  # moving until told to stop
+    r.run(0.5)
+    before = len(r.received())
+    lease.state = LeaseState.CONTESTED
+    with caplog.at_level("INFO", logger="scheduler.engine"):
+        r.engine.check_leases()
+        fenced_at = r.clock.monotonic()
+        r.run(20)
+        r.engine.check_leases()
+        lease.state = LeaseState.UNCERTAIN  # still cut off: it stays fenced
+        r.engine.check_leases()
+        r.run(20)
+    after = r.received()[before:]
+    sent = [(x.at - fenced_at, x.address, x.command) for x in after]
+    assert {(a, c) for _, a, c in sent} == {(1, AuxOff(WASH)), (2, Stop()), (2, AuxOff(LIGHTS))}
+    assert all(t < 0.5 for t, _, _ in sent), f"only its safety frames, at once: {sent}"
+    assert not r.line.state(1).relay_on(WASH) and not r.line.state(2).relay_on(LIGHTS)
+    assert not r.line.state(2).moving
+    (bus,) = r.status()["buses"]
+    assert (bus["lease"], bus["port_state"]) == ("fenced", "closed"), "the port is let go"
+    assert "bus main: lease fenced" in r.status()["faults"]
+    assert [c["owner"] for c in r.status()["cameras"]] == ["safety", "safety"]
+    with pytest.raises(CameraBusyError, match="camera gate is under safety control"):
+        r.engine.manual("gate", GotoPreset(3), None)
+    fence_lines = [rec.getMessage() for rec in caplog.records if "fenced" in rec.getMessage()]
+    assert len(fence_lines) == 2, f"fenced once, port closed once: {fence_lines}"
+    assert fence_lines[0].startswith("bus main: cannot check its lease and a standby was waiting")
+
+
+def test_a_fenced_bus_resumes_where_the_calendar_stands_once_the_lease_is_held() -> None:
+    lease = ScriptedLease()
+    r = fenced_rig(lease)
+    lease.state = LeaseState.CONTESTED
+    r.engine.check_leases()
+    r.run_until(T0.replace(hour=10, minute=0, second=50))
+    lease.state = LeaseState.HELD
+    r.engine.check_leases()
+    back = r.clock.monotonic() - r.mono0
+    r.run_until(T0.replace(hour=10, minute=1, second=10))
+    (bus,) = r.status()["buses"]
+    assert (bus["lease"], bus["port_state"]) == ("held", "open")
+    assert r.status()["faults"] == []
+    assert [c["owner"] for c in r.status()["cameras"]] == ["tour", None]
+    gate = [(t, c) for t, c in r.commands(1) if t >= back]
+    # Made safe as at a start, then the walk at its next step: round two's goto 3, at
+    # 10:00:53 (round two starts at 10:00:41).
+    assert gate[0][1] == Stop()
+    gotos = [(round(t - back, 1), c) for t, c in gate if isinstance(c, GotoPreset)]
+    assert gotos[0] == (round(at_s(10, 0, 53) - back, 1), GotoPreset(3))
+    assert r.line.state(2).relay_on(LIGHTS), "the lamps' hold is put back"
+
+
+def test_an_uncertain_lease_without_a_standby_drives_on() -> None:
+    lease = ScriptedLease()
+    r = fenced_rig(lease)
+    lease.state = LeaseState.UNCERTAIN
+    r.engine.check_leases()
+    r.run_until(T0.replace(hour=10, minute=0, second=45))
+    later = [(t, c) for t, c in r.commands(1) if t > 36]  # the check came at 36 s
+    assert later == [(39.0, AuxOff(WASH)), (39.009, GotoPreset(4)), (51.0, GotoPreset(2))]
+    assert r.line.state(2).relay_on(LIGHTS)
+    (bus,) = r.status()["buses"]
+    assert (bus["lease"], bus["port_state"]) == ("uncertain", "open")
+
+
+def at_s(hh: int, mm: int, ss: float) -> float:
+    """Seconds since the rig started of a wall time on T0's date."""
+    return (T0.replace(hour=hh, minute=mm, second=0) - T0).total_seconds() + ss

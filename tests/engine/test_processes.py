@@ -24,6 +24,8 @@ from typing import Any
 
 import pytest
 
+from scheduler.bus.lease import TAKEOVER_GRACE_S
+
 pytestmark = pytest.mark.slow
 
 BBV = [str(Path(sys.executable).parent / "bbv")]
@@ -320,9 +322,13 @@ def test_a_standby_takes_over_when_the_active_engine_dies(
     killed = time.monotonic()
     os.kill(active.proc.pid, signal.SIGKILL)
     took, _ = standby.wait_line(lambda line: "lease of bus main taken" in line, 10)
-    off = sim.wait_command(1, "aux wash off", 10, after=on)
+    off = sim.wait_command(1, "aux wash off", 15, after=on)
     assert took - killed < 3.0, f"took over {took - killed:.2f} s after the kill"
-    assert off - killed < 6.0
+    # Nothing from the standby before the grace an engine cut off from the database
+    # has to fence in; then the wash goes OFF at once.
+    first = min(at for at, _ in sim.events() if at > took)
+    assert first - took >= TAKEOVER_GRACE_S, f"first frame {first - took:.2f} s after the lease"
+    assert off - killed < TAKEOVER_GRACE_S + 4.0
     print(f"standby: lease {took - killed:.2f} s, wash OFF {off - killed:.2f} s after kill -9")
 
 
@@ -361,3 +367,44 @@ def test_the_port_vanishing_and_coming_back_needs_no_restart(
     while client.status()["faults"] and time.monotonic() < end:
         time.sleep(0.1)
     assert client.status()["faults"] == []
+
+
+@pytest.mark.pg
+def test_an_engine_cut_off_from_the_database_fences_before_the_standby_drives(
+    tmp_path: Path, children: list[Child], pg_engine_url: str
+) -> None:
+    from .test_lease import Link
+
+    # A serial device server taking one client at a time: the standby gets the line
+    # only once the active engine has let go of it.
+    sim = Sim("tcp://127.0.0.1:0")
+    children.append(sim.child)
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    link = Link(pg_engine_url)  # the active engine's own link to the database
+    base = ["run", "--tours", str(folder), "--no-api", "--no-live"]
+    env = {"XDG_DATA_HOME": str(tmp_path / "data")}
+    active = spawn([*base, "--db", link.url], env=env)
+    children.append(active)
+    sim.wait_command(1, "goto 2", 20)
+    standby = spawn([*base, "--db", pg_engine_url, "--standby"], env=env)
+    children.append(standby)
+    standby.wait_line(lambda line: "standby: waiting for the lease of bus main" in line, 15)
+    time.sleep(1.5)  # the active engine's lease checks see the standby waiting
+    cut = time.monotonic()
+    link.cut()
+    fenced, _ = active.wait_line(lambda line: "a standby was waiting for the bus" in line, 5)
+    closed, _ = active.wait_line(lambda line: "fenced: port" in line and "closed" in line, 5)
+    took, _ = standby.wait_line(lambda line: "lease of bus main taken" in line, 10)
+    drives, _ = standby.wait_line(lambda line: "running site proc-site" in line, 15)
+    assert fenced - cut < 1.5, f"fenced {fenced - cut:.2f} s after the link was cut"
+    assert closed < took + TAKEOVER_GRACE_S, "the port was let go within the standby's grace"
+    after = [(round(at - cut, 2), e["command"]) for at, e in sim.events() if at > closed]
+    assert after and after[0][0] >= round(took + TAKEOVER_GRACE_S - cut, 2), (
+        f"nothing on the line from the fence to the standby's start: {after[:3]}"
+    )
+    sim.wait_command(1, "goto 2", 5, after=drives)
+    assert active.proc.poll() is None, "the fenced engine waits for its lease"
+    link.restore()  # it learns the standby took the bus, and stops sending nothing more
+    assert active.proc.wait(timeout=10) == 3
+    assert "was taken over by another engine" in active.text()
+    assert standby.proc.poll() is None
