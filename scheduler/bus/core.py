@@ -46,8 +46,8 @@ from scheduler.protocol import Command, describe, encode
 # Float instants (a fake clock's advance_to, sums of slots) can land a hair short of a
 # deadline; anything within this counts as reached, so a step never waits for nothing.
 EPSILON = 1e-9
-DEFAULT_REDUNDANCY: Mapping[str, int] = {"stop": 2}
-DEFAULT_REPEAT_GAP = 0.1  # NOTES.md: controllers repeat a stop about 100 ms later
+DEFAULT_REDUNDANCY = pacing.DEFAULT_REDUNDANCY
+DEFAULT_REPEAT_GAP = pacing.DEFAULT_REPEAT_GAP
 DEFAULT_CAPACITY = 256
 
 

@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from scheduler.errors import LineFormatError
 from scheduler.protocol.frame import FRAME_LEN
@@ -34,6 +36,10 @@ DATA_BITS = (5, 6, 7, 8)
 PARITIES = ("N", "E", "O", "M", "S")
 STOP_BITS = (1.0, 1.5, 2.0)
 DEFAULT_SLACK = 0.01
+# How many times the arbiter sends a command of each kind (the rest once), and how long
+# after one copy it sends the next: the compiler spaces a plan by the same figures.
+DEFAULT_REDUNDANCY: Mapping[str, int] = MappingProxyType({"stop": 2})
+DEFAULT_REPEAT_GAP = 0.1  # NOTES.md: controllers repeat a stop about 100 ms later
 
 _FORMAT = re.compile(r"^\s*([5-8])\s*([NEOMS])\s*(1|1\.5|2)\s*$", re.IGNORECASE)
 

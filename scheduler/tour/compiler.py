@@ -14,11 +14,34 @@ Times inside one camera's plan::
 
     lead (i x stagger) | step | step | ... | step (cut at the window end) | end position
     0 ................................................................ duration
+
+A plan is one an idle bus plays exactly on time. The bus arbiter keeps frames to one
+address apart (the bus's ``address_gap``, and at least a slot of the line) and sends
+a stop more than once, each copy a repeat gap after the last; so two commands of one
+camera are at least :func:`address_spacing` apart, counted from the earlier one
+(with its copies). Where the steps put them closer (a Stop and the next step's
+command at one instant, a zoom speed and its move), the later command is moved later
+by just what is missing. A step so moved starts (its span) when its first command
+goes and still ends when planned: its dwell is counted from its planned start, so
+nothing after it drifts. Three rules bound the moves:
+
+* a step whose first command would so be pushed past the step's planned end is left
+  out (it would get none of its time: only a step shorter than the spacing can);
+* nothing is moved past the window's close: commands the spacing would push past it
+  are pulled back instead, each to the spacing before the one after it, which sends
+  the cut step's Stop / OFF a little early and keeps the end position at the close;
+* a step whose first command that would pull before the step's planned start is
+  left out too.
+
+An occurrence without a window (a job) has no close to keep: its end position may
+come up to :data:`TAIL_SPACINGS` spacings after its last step's planned end, which
+:func:`longest_run` allows for.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import random
 from bisect import bisect_left
 from collections.abc import Callable, Iterator, Sequence
@@ -27,10 +50,11 @@ from datetime import UTC, datetime, timedelta
 from functools import cached_property
 from itertools import accumulate, compress, repeat, starmap
 from math import floor
-from operator import add, itemgetter, mul
+from operator import add, itemgetter, le, mul, sub
 from typing import Literal, NamedTuple
 
 from scheduler.bus.lanes import Lane
+from scheduler.bus.pacing import DEFAULT_REDUNDANCY, DEFAULT_REPEAT_GAP, LineFormat, slot_time
 from scheduler.errors import TourError
 from scheduler.protocol import (
     Autopan,
@@ -49,6 +73,7 @@ from scheduler.tour.fields import DIRECTIONS, ms
 from scheduler.tour.model import (
     AutopanStep,
     AuxStep,
+    Bus,
     Camera,
     GotoStep,
     LightsStep,
@@ -66,6 +91,7 @@ from scheduler.tour.model import (
 
 __all__ = [
     "END_STEP",
+    "TAIL_SPACINGS",
     "Event",
     "FrameSchedule",
     "FrameTimes",
@@ -73,6 +99,7 @@ __all__ = [
     "StepSpan",
     "Tag",
     "TimedCommand",
+    "address_spacing",
     "camera_extents",
     "compile_occurrence",
     "derive_seed",
@@ -83,6 +110,7 @@ __all__ = [
 
 #: ``Tag.step`` of the commands that close a plan (the end position).
 END_STEP = -1
+ZERO = timedelta(0)
 
 
 class Tag(NamedTuple):
@@ -264,6 +292,46 @@ def resolve_cameras(site: Site, routine: Routine) -> list[str]:
     return list(routine.cameras)
 
 
+#: The most spacings a job's end position can come after its last step's planned end
+#: (the step's first command no later than that end, its zoom speed, move and Stop
+#: each a spacing after the one before, then the end position).
+TAIL_SPACINGS = 3
+
+
+def address_spacing(bus: Bus | None, command: Command) -> float:
+    """Seconds from ``command``'s first frame to the soonest the bus arbiter lets the next
+    frame to the same address start, on an otherwise idle line (``bus`` None: a 9600
+    8N1 line with no gaps).
+
+    Frames to one address are the bus's ``address_gap`` apart and at least a slot (the
+    line's frame time and extra gap); a command the arbiter repeats (a stop) sends its
+    copies first, each the repeat gap after the last, and no sooner than that spacing.
+    The copies and the repeat gap are the arbiter's own defaults, which the engine runs.
+    """
+    return _spacing_s(bus, DEFAULT_REDUNDANCY.get(command.kind, 1))
+
+
+def _spacing_s(bus: Bus | None, copies: int) -> float:
+    fmt = bus.line_format if bus is not None else LineFormat()
+    extra = bus.gap.total_seconds() if bus is not None else 0.0
+    after = max(bus.address_gap.total_seconds() if bus is not None else 0.0, slot_time(fmt, extra))
+    return (copies - 1) * max(DEFAULT_REPEAT_GAP, after) + after
+
+
+def _widest_spacing(site: Site, camera: str) -> timedelta:
+    """The largest :func:`address_spacing` of any command on ``camera``'s bus."""
+    name = site.cameras[camera].bus
+    bus = site.buses.get(name) if name is not None else None
+    copies = max(1, *DEFAULT_REDUNDANCY.values())
+    return timedelta(milliseconds=_ms_up(_spacing_s(bus, copies)))
+
+
+def _ms_up(seconds: float) -> int:
+    # Whole ms on the plan's grid, rounded up (to the microsecond first: 0.08 s is
+    # 80.00000000000001 ms as a float, and must not become 81).
+    return math.ceil(round(seconds * 1_000_000) / 1000)
+
+
 def compile_occurrence(
     site: Site, routine: Routine, occurrence: Occurrence, *, seed: int | None = None
 ) -> FrameSchedule:
@@ -286,9 +354,9 @@ def compile_occurrence(
                 plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
             finish = max(finish, plan.t)
         end_labels.append(plan.end_label)
-    # Rows come camera by camera, each camera's closes before its starts; a stable sort
-    # on the offset alone keeps ties in camera order, then a Stop / OFF before the next
-    # step's command.
+    # Rows come camera by camera, each camera's in time order and spaced (no two of one
+    # camera at one instant); a stable sort on the offset alone keeps ties in camera
+    # order.
     events.sort(key=_first)
     spans.sort(key=_first)
     labels: tuple[str, ...]
@@ -317,6 +385,7 @@ def compile_occurrence(
 
 
 _first = itemgetter(0)
+_third = itemgetter(2)
 
 
 def _setup(
@@ -334,21 +403,23 @@ def _setup(
 
 def longest_run(site: Site, routine: Routine) -> timedelta | None:
     """An upper bound on how long one run lasts, or None if only its window ends it."""
-    count = len(resolve_cameras(site, routine))
-    lead = routine.stagger * max(0, count - 1)
+    names = resolve_cameras(site, routine)
+    lead = routine.stagger * max(0, len(names) - 1)
+    # The spacing of one address may send the end position a little after the last step.
+    tail = TAIL_SPACINGS * max((_widest_spacing(site, name) for name in names), default=ZERO)
     if isinstance(routine, RelayJob):
-        return None if routine.for_ is None else lead + routine.for_
+        return None if routine.for_ is None else lead + routine.for_ + tail
     if isinstance(routine.repeat, timedelta):
-        return lead + routine.repeat
+        return lead + routine.repeat + tail
     if routine.repeat == "forever":
         return None
-    widest = timedelta(0)
-    for name in resolve_cameras(site, routine):
-        total = timedelta(0)
+    widest = ZERO
+    for name in names:
+        total = ZERO
         for step in routine.steps:
             total += _step_bound(site, routine, step, name)
         widest = max(widest, total)
-    return lead + widest * routine.repeat
+    return lead + widest * routine.repeat + tail
 
 
 def _step_bound(site: Site, routine: StepRoutine, step: Step, camera: str) -> timedelta:
@@ -449,8 +520,23 @@ class _Rows:
     # Prepared steps by what they read of a camera: cameras alike share one.
     prepared: dict[tuple[object, ...], list[_Prepared]] = field(default_factory=dict)
 
+    # Per bus (by name), the spacing in ms after each command of ``table``, by index.
+    gaps: dict[str | None, list[int]] = field(default_factory=dict)
+
     def command(self, command: Command) -> int:
         return self.table.setdefault(command, len(self.table))
+
+    def gaps_on(self, site: Site, bus: str | None) -> list[int]:
+        """The spacing after each command of the table, on ``bus`` (kept up to date)."""
+        gaps = self.gaps.setdefault(bus, [])
+        if len(gaps) < len(self.table):
+            line = site.buses.get(bus) if bus is not None else None
+            gaps.extend(_ms_up(address_spacing(line, c)) for c in list(self.table)[len(gaps) :])
+        return gaps
+
+    def stop_indexes(self) -> set[int]:
+        """The table indexes of Stops (what a load count counts more than once)."""
+        return {i for i, c in enumerate(self.table) if isinstance(c, Stop)}
 
 
 class _CameraPlan:
@@ -490,12 +576,10 @@ class _CameraPlan:
             assert job.for_ is not None  # the model requires for: on a trigger schedule
             end = lead + ms(job.for_)
         self.t = end
-        if self.times is not None:
-            self.times.extend((lead, end))
-            return
-        self.events.append((lead, self.index, self.rows.command(AuxOn(number)), 0, 0))
-        self.events.append((end, self.index, self.rows.command(AuxOff(number)), 0, 0))
-        self.spans.append((lead, end, self.index, 0, 0))
+        on, off = self.rows.command(AuxOn(number)), self.rows.command(AuxOff(number))
+        rows: list[Event] = [(lead, self.index, on, 0, 0), (end, self.index, off, 0, 0)]
+        spans: list[SpanRow] = [(lead, end, self.index, 0, 0)]
+        self._emit(*self._spaced(rows, spans, _NEVER if window is None else window))
 
     # -- step routines ---------------------------------------------------------------
 
@@ -528,12 +612,52 @@ class _CameraPlan:
             last_round=_NEVER if rounds is None else rounds,
             rng=rng,
         )
-        if self.times is None:
-            self._rows(prepared, order, rounds_of, starts, ends)
-        else:
-            self._times(prepared, order, starts, ends)
         self.t = ends[-1] if ends else lead
-        self._end(routine)
+        end = self._end(routine)
+        camera_index = repeat(self.index)
+        if self._plain_and_spaced(prepared, starts, end):
+            # The usual tour: one go-to a step, nothing closer than the spacing. The rows
+            # are already in order, and nothing moves.
+            if self.times is not None:
+                self.times.extend(starts)
+                if end is not None:
+                    self.times.append(self.t)
+                return
+            firsts = [p[0] for p in prepared]
+            self.events.extend(
+                zip(
+                    starts,
+                    camera_index,
+                    map(firsts.__getitem__, order),
+                    order,
+                    rounds_of,
+                    strict=False,
+                )
+            )
+            self.spans.extend(zip(starts, ends, camera_index, order, rounds_of, strict=False))
+            if end is not None:
+                self.events.append((self.t, self.index, end, END_STEP, 0))
+                self.spans.append((self.t, self.t, self.index, END_STEP, 0))
+            return
+        rows = self._rows(prepared, order, rounds_of, starts, ends)
+        if end is not None:
+            rows.append((self.t, self.index, end, END_STEP, 0))
+        spans = list(zip(starts, ends, camera_index, order, rounds_of, strict=False))
+        if end is not None:
+            spans.append((self.t, self.t, self.index, END_STEP, 0))
+        self._emit(*self._spaced(rows, spans, _NEVER if window is None else window))
+
+    def _plain_and_spaced(
+        self, prepared: list[_Prepared], starts: list[int], end: int | None
+    ) -> bool:
+        """Whether every step is one command and no two are closer than the spacing."""
+        if not all(p[0] >= 0 and not p[1] and p[2] < 0 for p in prepared):
+            return False
+        gaps = self.rows.gaps_on(self.site, self.camera.bus)
+        gap = max(gaps[p[0]] for p in prepared)
+        if min(map(sub, starts[1:], starts), default=gap) < gap:
+            return False
+        return end is None or not starts or self.t - starts[-1] >= gap
 
     def _rows(
         self,
@@ -542,48 +666,70 @@ class _CameraPlan:
         rounds_of: list[int],
         starts: list[int],
         ends: list[int],
-    ) -> None:
-        """Append the camera's rows: closes first, then starts, so that at one instant
-        a Stop / OFF ends a step before the next step's command (the sort that merges
-        the cameras is stable)."""
+    ) -> list[Event]:
+        """The camera's rows in time order: at one instant a Stop / OFF ends a step
+        before the next step's command (closes first, then starts, then a step's more
+        commands, by a stable sort)."""
+        rows: list[Event] = []
         camera = repeat(self.index)
         present = (-1).__lt__  # a command-table index, not -1 (none)
         closes_of = [p[2] for p in prepared]
         if any(map(present, closes_of)):
             closes = list(map(closes_of.__getitem__, order))
-            rows = zip(ends, camera, closes, order, rounds_of, strict=False)
-            self.events.extend(compress(rows, map(present, closes)))
+            closing = zip(ends, camera, closes, order, rounds_of, strict=False)
+            rows.extend(compress(closing, map(present, closes)))
         firsts_of = [p[0] for p in prepared]
         firsts = list(map(firsts_of.__getitem__, order))
-        rows = zip(starts, camera, firsts, order, rounds_of, strict=False)
+        starting = zip(starts, camera, firsts, order, rounds_of, strict=False)
         if all(map(present, firsts_of)):
-            self.events.extend(rows)
+            rows.extend(starting)
         else:
-            self.events.extend(compress(rows, map(present, firsts)))
+            rows.extend(compress(starting, map(present, firsts)))
         for step, (_, more, *_) in enumerate(prepared):
             for extra in more:
-                self.events.extend(
+                rows.extend(
                     (start, self.index, extra, step, rnd)
                     for start, index, rnd in zip(starts, order, rounds_of, strict=True)
                     if index == step
                 )
-        self.spans.extend(zip(starts, ends, camera, order, rounds_of, strict=False))
+        rows.sort(key=_first)
+        return rows
 
-    def _times(
-        self, prepared: list[_Prepared], order: list[int], starts: list[int], ends: list[int]
-    ) -> None:
-        """Only when each command is due, and which are Stops: what a load count needs."""
-        assert self.times is not None and self.stops is not None
-        per_step = [1 + len(p[1]) if p[0] >= 0 else 0 for p in prepared]
-        if all(n == 1 for n in per_step):
-            self.times.extend(starts)  # one command starts each step: the usual case
-        else:
-            for start, index in zip(starts, order, strict=True):
-                self.times.extend([start] * per_step[index])
-        if any(p[2] >= 0 for p in prepared):
-            self.times.extend(compress(ends, [prepared[i][2] >= 0 for i in order]))
-        if any(p[6] for p in prepared):
-            self.stops.extend(compress(ends, [prepared[i][6] for i in order]))
+    def _spaced(
+        self, rows: list[Event], spans: list[SpanRow], limit: int
+    ) -> tuple[list[Event], list[SpanRow]]:
+        """``rows`` (in time order) and ``spans`` with the spacing of one address kept
+        (see the module docstring); the end position's span follows its command."""
+        gaps = self.rows.gaps_on(self.site, self.camera.bus)
+        times = list(map(_first, rows))
+        if all(map(le, map(gaps.__getitem__, map(_third, rows)), map(sub, times[1:], times))):
+            return rows, spans
+        planned = {(rnd, step): (start, end) for start, end, _, step, rnd in spans}
+        rows, left_out = _space(rows, gaps, planned, limit)
+        first_at: dict[tuple[int, int], int] = {}
+        for row in rows:
+            first_at.setdefault((row[4], row[3]), row[0])
+        moved: list[SpanRow] = []
+        for start, end, camera, step, rnd in spans:
+            key = (rnd, step)
+            if key in left_out:
+                continue
+            # A step starts when its first command goes; it still ends when planned.
+            begin = first_at.get(key, start)
+            moved.append((begin, begin if step == END_STEP else end, camera, step, rnd))
+        if rows:
+            self.t = max(self.t, rows[-1][0])
+        return rows, moved
+
+    def _emit(self, rows: list[Event], spans: list[SpanRow]) -> None:
+        if self.times is None:
+            self.events.extend(rows)
+            self.spans.extend(spans)
+            return
+        assert self.stops is not None
+        stops = self.rows.stop_indexes()
+        self.times.extend(map(_first, rows))
+        self.stops.extend(row[0] for row in rows if row[2] in stops)
 
     def _prepare(self, routine: StepRoutine, step: Step) -> _Prepared:
         starts, close, transit, dwell, jittered = self._step(routine, step)
@@ -623,26 +769,22 @@ class _CameraPlan:
                 return (), None, 0, ms(step.wait), False
         raise AssertionError(step)  # pragma: no cover - the union is closed
 
-    def _end(self, routine: StepRoutine) -> None:
+    def _end(self, routine: StepRoutine) -> int | None:
+        """The end position's go-to (a command-table index), None if there is none."""
         end = routine.end
         if end == "stay":
-            return
+            return None
         if isinstance(end, int):
             preset, label = end, f"end: goto {end}"
         else:
             if self.camera.home is None:
                 if end == "return":
-                    return  # nothing to fall back to; the engine hands the camera back
+                    return None  # nothing to fall back to; the engine hands the camera back
                 raise TourError(f"{routine.name}: camera {self.name} has no home preset")
             preset = self.camera.home
             label = f"end: {end} (goto {preset})"
         self.end_label = label
-        if self.times is not None:
-            self.times.append(self.t)
-            return
-        goto = self.rows.command(GotoPreset(preset))
-        self.events.append((self.t, self.index, goto, END_STEP, 0))
-        self.spans.append((self.t, self.t, self.index, END_STEP, 0))
+        return self.rows.command(GotoPreset(preset))
 
     # -- resolution against the camera ------------------------------------------------
 
@@ -676,6 +818,75 @@ class _CameraPlan:
         if step.zoom_speed is not None:
             return (ZoomLensSpeed(step.zoom_speed), move)
         return (move,)
+
+
+def _space(
+    rows: list[Event], gaps: list[int], planned: dict[tuple[int, int], tuple[int, int]], limit: int
+) -> tuple[list[Event], set[tuple[int, int]]]:
+    """One camera's ``rows`` (in time order) moved apart by ``gaps`` (ms after each
+    command, by table index), none past ``limit``; and the steps left out, as
+    ``(round, step)``. ``planned`` is each step's planned ``(start, end)``.
+
+    Forward, each command goes at its time or the spacing after the one before,
+    whichever is later (a step pushed past its planned end is left out). If that puts
+    the last past the limit, commands are pulled back from it, each to the spacing
+    before the next, as far as they need; a step that would so start before its
+    planned start is left out, and the camera is spaced again without it.
+    """
+    pulled_out: set[tuple[int, int]] = set()
+    while True:
+        out, left_out = _forward(rows, gaps, planned, pulled_out)
+        culprit = _pull_back(out, gaps, planned, limit)
+        if culprit is None:
+            return out, left_out | pulled_out
+        pulled_out.add(culprit)
+
+
+def _forward(
+    rows: list[Event],
+    gaps: list[int],
+    planned: dict[tuple[int, int], tuple[int, int]],
+    skip: set[tuple[int, int]],
+) -> tuple[list[Event], set[tuple[int, int]]]:
+    out: list[Event] = []
+    left_out: set[tuple[int, int]] = set()
+    free = -_NEVER  # the soonest the next command may go
+    current: tuple[int, int] | None = None
+    for row in rows:
+        t, _, which, step, rnd = row
+        key = (rnd, step)
+        if key in skip or key in left_out:
+            continue
+        if key != current:
+            current = key
+            if step != END_STEP and free > planned[key][1]:
+                left_out.add(key)
+                continue
+        if t < free:
+            t = free
+            out.append((t, row[1], which, step, rnd))
+        else:
+            out.append(row)
+        free = t + gaps[which]
+    return out, left_out
+
+
+def _pull_back(
+    out: list[Event], gaps: list[int], planned: dict[tuple[int, int], tuple[int, int]], limit: int
+) -> tuple[int, int] | None:
+    """Pull the tail of ``out`` back within ``limit`` (in place); the step that would
+    have to start before its planned start, or None."""
+    cap = limit
+    for index in range(len(out) - 1, -1, -1):
+        t, camera, which, step, rnd = out[index]
+        if index < len(out) - 1:
+            cap = out[index + 1][0] - gaps[which]
+        if t <= cap:
+            return None
+        if step != END_STEP and cap < planned[(rnd, step)][0]:
+            return (rnd, step)
+        out[index] = (cap, camera, which, step, rnd)
+    return None
 
 
 def _timeline(

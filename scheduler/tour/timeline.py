@@ -17,6 +17,7 @@ from datetime import UTC, datetime, timedelta
 from itertools import accumulate, islice, repeat
 from operator import add, floordiv, sub
 
+from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import Stop
 from scheduler.tour.calendar import Occurrence, occurrences
 from scheduler.tour.compiler import (
@@ -41,7 +42,8 @@ __all__ = [
     "running",
 ]
 
-STOP_COPIES = 2
+#: How many times the arbiter sends a stop (its default, which the engine runs).
+STOP_COPIES = DEFAULT_REDUNDANCY.get(Stop.kind, 1)
 LOAD_WINDOW_S = 1.0
 # Events are packed as time_ms << _SHIFT | source index: one flat int sort.
 _SHIFT = 20

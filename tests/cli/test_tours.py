@@ -154,7 +154,8 @@ def test_preview_the_nightly_wash_on_the_gate(capsys: pytest.CaptureFixture[str]
         "2026-01-06 03:20:00.000 GMT gate #1 goto 20 nightly-wash step 1: goto wash",
         "2026-01-06 03:20:04.000 GMT gate #1 aux wash on nightly-wash step 2: wash on for 8s",
         "2026-01-06 03:20:12.000 GMT gate #1 aux wash off nightly-wash step 2: wash on for 8s",
-        "2026-01-06 03:20:12.000 GMT gate #1 aux wiper on nightly-wash step 3: wiper on for 6s",
+        # The wiper's ON waits out the site's 80 ms address gap after the wash's OFF.
+        "2026-01-06 03:20:12.080 GMT gate #1 aux wiper on nightly-wash step 3: wiper on for 6s",
         "2026-01-06 03:20:18.000 GMT gate #1 aux wiper off nightly-wash step 3: wiper on for 6s",
     ]
     assert all(" gate " in line for line in out.splitlines() if line.startswith("2026"))

@@ -525,3 +525,19 @@ def test_a_manual_on_longer_than_its_limit_says_when_the_watchdog_ends_it() -> N
     reply = r.engine.manual("gate", AuxOn(3), 20.0, actor="ops")
     assert "the wash limit is 10 s: the watchdog switches it off then" in reply["message"]
     assert "limit" not in r.engine.manual("gate", AuxOn(2), 20.0, actor="ops")["message"]
+
+
+def test_the_example_night_tour_on_an_idle_bus_is_played_on_time() -> None:
+    """The perimeter walk alone on the example site (its bus keeps 80 ms between frames
+    to one address and sends every stop twice): every scheduled frame leaves on time,
+    the go-to after each move's stop too."""
+    texts = {k: v for k, v in example_texts().items() if k in ("site.yaml", "night.yaml")}
+    start = datetime(2026, 12, 15, 22, 0, tzinfo=UTC)
+    r = Rig(texts, start)
+    r.run(600)
+    (bus,) = r.status()["buses"]
+    moves = [t for t, c in r.commands(1) if isinstance(c, Move)]
+    assert len(moves) >= 5
+    assert bus["scheduled_lateness_n"] > 100
+    assert bus["scheduled_lateness_p99_ms"] == 0.0
+    assert bus["scheduled_lateness_max_ms"] < 1000 * FRAME

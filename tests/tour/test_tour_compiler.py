@@ -73,19 +73,23 @@ def test_one_round_of_every_kind_of_step() -> None:
         }
     )
     plan = compile_occurrence(SITE, job, Occurrence(T0))
+    # The test bus (9600 8N1, no address gap) keeps frames to one address a slot
+    # (8.3 ms, 9 on the ms grid) apart, and a stop's two copies 100 ms apart: the
+    # command after a Stop waits 109 ms, the one after any other command 9 ms.
     assert lines(plan) == [
         (0.0, "gate", "goto 3"),
         (13.0, "gate", "patrol 1"),
         (33.0, "gate", "stop"),
-        (33.0, "gate", "move left pan-speed=0x10 tilt-speed=0x10"),
+        (33.109, "gate", "move left pan-speed=0x10 tilt-speed=0x10"),
         (35.0, "gate", "stop"),
-        (35.0, "gate", "aux wash on"),
+        (35.109, "gate", "aux wash on"),
         (40.0, "gate", "aux wash off"),
         (44.0, "gate", "autopan"),
         (45.0, "gate", "stop"),
-        (45.0, "gate", "goto 1"),
+        (45.109, "gate", "goto 1"),
     ]
-    assert plan.duration_s == 45.0
+    # A job has no window to keep: its end position comes a spacing late.
+    assert plan.duration_s == 45.109
     assert plan.kind == "job"
     lanes = {describe(c.command): c.lane for c in plan.commands}
     assert lanes["stop"] is Lane.SAFETY
@@ -95,7 +99,9 @@ def test_one_round_of_every_kind_of_step() -> None:
     assert tags[0] == (0, "goto 3")
     assert tags[2] == (1, "patrol 1 for 20s")
     assert tags[-1] == (END_STEP, "end: home (goto 1)")
-    assert plan.step_spans("gate")[(0, 3)] == (35.0, 40.0)
+    # A step moved by the spacing starts when its command goes and ends when planned.
+    assert plan.step_spans("gate")[(0, 2)] == (33.109, 35.0)
+    assert plan.step_spans("gate")[(0, 3)] == (35.109, 40.0)
 
 
 def test_the_window_cuts_the_last_step_and_sends_the_camera_home() -> None:
@@ -112,9 +118,10 @@ def test_the_window_cuts_the_last_step_and_sends_the_camera_home() -> None:
 
 def test_a_patrol_cut_by_the_window_is_stopped_at_the_close() -> None:
     plan = compile_occurrence(SITE, tour(steps=[{"patrol": 2, "for": "1m"}]), window(30))
+    # The end position keeps to the close, so the patrol's stop goes a spacing before it.
     assert lines(plan) == [
         (0.0, "gate", "patrol 2"),
-        (30.0, "gate", "stop"),
+        (29.891, "gate", "stop"),
         (30.0, "gate", "goto 1"),
     ]
 
@@ -330,7 +337,7 @@ def test_a_job_in_the_skipped_hour_runs_at_the_transition() -> None:
     plan = compile_occurrence(SITE, job, occurrence)
     assert plan.start == datetime(2026, 3, 29, 1, 0, tzinfo=UTC)
     assert plan.due(plan.commands[0]).astimezone(SITE.zone).strftime("%H:%M %Z") == "02:00 BST"
-    assert plan.duration_s == 5.0
+    assert plan.duration_s == 5.009  # the home goto a spacing after the wiper's OFF
 
 
 # --- properties -------------------------------------------------------------------

@@ -40,7 +40,8 @@ def at(seconds: float) -> datetime:
     [
         (5, (0, 0), (0, 1), 13, "inside the first goto: the patrol is next"),
         (13, (0, 1), (0, 1), 13, "exactly at a step's start: that step is due now"),
-        (4200, (102, 1), (102, 2), 4215, "a restart at 23:10: round 102, mid-patrol"),
+        # The patrol's stop is at 4215; the goto after it waits out the stop's copies.
+        (4200, (102, 1), (102, 2), 4215.109, "a restart at 23:10: round 102, mid-patrol"),
         (-60, None, (0, 0), 0, "before the window opens: the first step"),
     ],
 )
@@ -58,7 +59,7 @@ def test_where_the_gate_camera_stands(
     assert point.next is not None
     assert (point.next.round, point.next.step) == next_step, why
     assert point.next_due == at(due)
-    assert point.wait_s == max(0.0, due - seconds)
+    assert point.wait_s == pytest.approx(max(0.0, due - seconds))
     first = point.remainder.commands[0]
     assert first.offset_s == due
     assert (first.tag.round, first.tag.step) == next_step
@@ -93,9 +94,10 @@ def test_after_the_window_nothing_is_left() -> None:
 def test_resume_all_cameras_at_once() -> None:
     points = resume_all(SITE, TOUR, NIGHT_OCC, at(20))
     assert sorted(points) == ["gate", "yard"]
-    assert points["gate"].next_due == at(33)  # gate: goto 0..13, patrol 13..33
+    # gate: goto 0..13, patrol 13..33, and its goto 4 a stop's spacing (109 ms) later.
+    assert points["gate"].next_due == at(33.109)
     # yard starts 5 s later with a 1 s transit: goto 5..16, patrol 16..36.
-    assert points["yard"].next_due == at(36)
+    assert points["yard"].next_due == at(36.109)
 
 
 def test_a_naive_instant_is_refused() -> None:
