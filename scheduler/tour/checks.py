@@ -29,15 +29,18 @@ from operator import eq, itemgetter, lt
 from zoneinfo import ZoneInfo
 
 from scheduler.tour.calendar import Occurrence, occurrences
-from scheduler.tour.compiler import camera_extents
+from scheduler.tour.compiler import camera_extents, shortest_timed_step
 from scheduler.tour.fields import format_duration, ms, suggest
 from scheduler.tour.model import (
     DEFAULT_RELAY_LIMITS,
+    AutopanStep,
     AuxStep,
     Bundle,
     Camera,
     GotoStep,
     LightsStep,
+    MoveStep,
+    PatrolStep,
     RelayJob,
     Routine,
     Site,
@@ -228,6 +231,8 @@ def _check_relay_job(
         if number is None:
             grouped.add((*base, "aux"), f"{{who}} has no {job.aux!r} output", name)
             continue
+        if job.for_ is not None:
+            _check_length(site, camera, job.for_, path=(*base, "for"), who=name, grouped=grouped)
         limit = site.relay_limit(camera.aux_name(number))
         if job.for_ is not None and job.for_ > limit:
             problems.append(
@@ -258,6 +263,10 @@ def _check_steps(
         here: Path = (*base, "steps", index)
         for name in names:
             camera = site.cameras[name]
+            timed = _timed(step)
+            if timed is not None:
+                key, length = timed
+                _check_length(site, camera, length, path=(*here, key), who=name, grouped=grouped)
             if isinstance(step, GotoStep) and step.goto == "home" and camera.home is None:
                 grouped.add((*here, "goto"), "{who} has no home preset (home: in the site)", name)
             if isinstance(step, GotoStep) and step.goto == "wash" and camera.wash_preset is None:
@@ -296,6 +305,36 @@ def _check_steps(
             grouped.add(
                 (*base, "steps"), "a round of steps takes no time on {who}; give a dwell", name
             )
+
+
+def _timed(step: object) -> tuple[str, timedelta] | None:
+    """The field and length of a step that opens and closes (move, patrol, autopan, relay)."""
+    if isinstance(step, MoveStep | PatrolStep):
+        return "for", step.for_
+    if isinstance(step, AutopanStep):
+        return "autopan", step.autopan
+    if isinstance(step, AuxStep):
+        return "for", step.for_
+    if isinstance(step, WashStep | WiperStep | LightsStep):
+        return step.verb, step.duration
+    return None
+
+
+def _check_length(
+    site: Site, camera: Camera, length: timedelta, *, path: Path, who: str, grouped: _Grouped
+) -> None:
+    # The arbiter keeps frames to one address apart, so a shorter step would silently
+    # last that long instead: say so where it is written.
+    bus = site.buses.get(camera.bus) if camera.bus is not None else None
+    least = shortest_timed_step(bus)
+    if length < least:
+        grouped.add(
+            path,
+            f"{format_duration(length)} is shorter than two frames to {{who}} can be apart "
+            f"on its bus ({format_duration(least)}: address_gap and frame time); "
+            f"give at least {format_duration(least)}",
+            who,
+        )
 
 
 def _round_ms(site: Site, routine: StepRoutine, camera: str) -> int:

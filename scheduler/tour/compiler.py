@@ -318,6 +318,12 @@ def _spacing_s(bus: Bus | None, copies: int) -> float:
     return (copies - 1) * max(DEFAULT_REPEAT_GAP, after) + after
 
 
+def shortest_timed_step(bus: Bus | None) -> timedelta:
+    """The least a step that opens and closes (move then stop, ON then OFF) can last on
+    ``bus``: its two frames to one address are an :func:`address_spacing` apart."""
+    return timedelta(milliseconds=_ms_up(_spacing_s(bus, 1)))
+
+
 def _widest_spacing(site: Site, camera: str) -> timedelta:
     """The largest :func:`address_spacing` of any command on ``camera``'s bus."""
     name = site.cameras[camera].bus

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -347,6 +348,11 @@ def _ms(low: int, high: int) -> st.SearchStrategy[str]:
     return st.integers(low, high).map(lambda n: f"{n}ms")
 
 
+# Timed steps as short as validation lets them be on SITE's bus (a frame slot, 9 ms);
+# shorter ones are refused by the checks, and their handling has tests of its own
+# (test_tour_spacing.py).
+TIMED_MIN = 9
+
 STEPS = st.one_of(
     st.builds(
         lambda p, d, t: {"goto": p, "dwell": d, "transit": t},
@@ -354,18 +360,18 @@ STEPS = st.one_of(
         _ms(0, 20_000),
         _ms(100, 5000),
     ),
-    st.builds(lambda p, f: {"patrol": p, "for": f}, st.integers(1, 2), _ms(1, 60_000)),
-    st.builds(lambda f: {"autopan": f}, _ms(1, 60_000)),
+    st.builds(lambda p, f: {"patrol": p, "for": f}, st.integers(1, 2), _ms(TIMED_MIN, 60_000)),
+    st.builds(lambda f: {"autopan": f}, _ms(TIMED_MIN, 60_000)),
     st.builds(
         lambda m, s, f: {"move": m, "speed": s, "for": f},
         st.sampled_from(["left", "right up", "in", "down far", "open"]),
         st.integers(0, 0x3F),
-        _ms(1, 10_000),
+        _ms(TIMED_MIN, 10_000),
     ),
-    st.builds(lambda f: {"wash": f}, _ms(1, 10_000)),
-    st.builds(lambda f: {"wiper": f}, _ms(1, 30_000)),
-    st.builds(lambda f: {"lights": f}, _ms(1, 60_000)),
-    st.builds(lambda n, f: {"aux": n, "for": f}, st.integers(4, 8), _ms(1, 10_000)),
+    st.builds(lambda f: {"wash": f}, _ms(TIMED_MIN, 10_000)),
+    st.builds(lambda f: {"wiper": f}, _ms(TIMED_MIN, 30_000)),
+    st.builds(lambda f: {"lights": f}, _ms(TIMED_MIN, 60_000)),
+    st.builds(lambda n, f: {"aux": n, "for": f}, st.integers(4, 8), _ms(TIMED_MIN, 10_000)),
     st.builds(lambda f: {"wait": f}, _ms(1, 10_000)),
 )
 
@@ -390,7 +396,9 @@ def tours(draw: st.DrawFn) -> tuple[Tour, Occurrence]:
     else:
         body["direction"] = draw(st.sampled_from(["forward", "backward", "alternate"]))
     start = T0 + timedelta(minutes=draw(st.integers(0, 60 * 24 * 30)))
-    length = timedelta(milliseconds=draw(st.integers(1, 2 * 3600 * 1000)))
+    # Up to 20 minutes: long enough for many rounds and a cut at the close, short enough
+    # that a round of the shortest steps compiles in well under a second.
+    length = timedelta(milliseconds=draw(st.integers(1, 20 * 60 * 1000)))
     return Tour.model_validate(body), Occurrence(start, start + length)
 
 
@@ -455,22 +463,25 @@ def test_each_step_runs_no_longer_than_written(case: tuple[Tour, Occurrence]) ->
     routine, occurrence = case
     plan = compile_occurrence(SITE, routine, occurrence)
     jitter = routine.jitter.total_seconds()
+    lengths: dict[str, Callable[[Any], float]] = {
+        "goto": lambda s: (
+            (s.transit or timedelta(0)).total_seconds()
+            + (s.dwell or routine.dwell).total_seconds()
+            + jitter
+        ),
+        "patrol": lambda s: s.for_.total_seconds(),
+        "move": lambda s: s.for_.total_seconds(),
+        "aux": lambda s: s.for_.total_seconds(),
+        "autopan": lambda s: s.autopan.total_seconds(),
+        "wait": lambda s: s.wait.total_seconds(),
+    }
+    written_s = [
+        lengths.get(step.verb, lambda s: s.duration.total_seconds())(step) for step in routine.steps
+    ]
     for span in plan.spans:
         if span.step == END_STEP:
             continue
-        step = routine.steps[span.step]
-        written = {
-            "goto": lambda s: (
-                (s.transit or timedelta(0)).total_seconds()
-                + (s.dwell or routine.dwell).total_seconds()
-                + jitter
-            ),
-            "patrol": lambda s: s.for_.total_seconds(),
-            "move": lambda s: s.for_.total_seconds(),
-            "aux": lambda s: s.for_.total_seconds(),
-            "autopan": lambda s: s.autopan.total_seconds(),
-            "wait": lambda s: s.wait.total_seconds(),
-        }.get(step.verb, lambda s: s.duration.total_seconds())(step)
+        written = written_s[span.step]
         assert span.end_s - span.start_s <= written + 1e-9
 
 

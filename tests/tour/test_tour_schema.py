@@ -259,6 +259,18 @@ TOUR_ROWS = [
         "a round of nothing would loop forever",
     ),
     (
+        _tour(steps=[{"move": ["left"], "for": "5ms"}, {"goto": 3}]),
+        "tours.t.steps[0].for: 5ms is shorter than two frames to camera gate can be apart on "
+        "its bus (9ms: address_gap and frame time); give at least 9ms",
+        "a move cannot end sooner than the bus can carry its stop",
+    ),
+    (
+        _tour(steps=[{"goto": 3}, {"wiper": "8ms"}]),
+        "tours.t.steps[1].wiper: 8ms is shorter than two frames to camera gate can be apart on "
+        "its bus (9ms: address_gap and frame time); give at least 9ms",
+        "a relay cannot go off sooner than the bus can carry its OFF",
+    ),
+    (
         _tour(cameras=["gate", "dock", "yard"], steps=[{"wash": "5s"}], end="stay"),
         "tours.t.steps[0].wash: a wash step needs a camera with a wash output; camera dock has "
         "lights 1, wiper 2",
@@ -288,6 +300,12 @@ RELAY_ROWS = [
         {"cameras": ["dock"], "aux": "wash", "schedule": NIGHT},
         "relays.r.aux: camera dock has no 'wash' output",
         "the output must exist",
+    ),
+    (
+        {"cameras": ["gate"], "aux": "lights", "schedule": {"at": "03:00"}, "for": "1ms"},
+        "relays.r.for: 1ms is shorter than two frames to camera gate can be apart on its bus "
+        "(9ms: address_gap and frame time); give at least 9ms",
+        "a relay job's OFF needs room on the bus",
     ),
     (
         {"cameras": ["gate"], "aux": "wash", "schedule": {"at": "03:00"}, "for": "30s"},
