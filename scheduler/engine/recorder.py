@@ -68,7 +68,7 @@ class Recorder:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._poke = threading.Event()  # set on every put: ends the writer's idle probing
-        self._retrying = 0
+        self._in_hand = 0
         self._lock = threading.Lock()
         self.fault: str | None = None
         self.fault_since: datetime | None = None
@@ -96,7 +96,7 @@ class Recorder:
 
     @property
     def backlog(self) -> int:
-        return self._queue.qsize() + self._retrying
+        return self._queue.qsize() + self._in_hand
 
     def _put(self, item: _Item | None, *, block: bool = True) -> None:
         self._queue.put(item, block=block)
@@ -182,6 +182,9 @@ class Recorder:
             item = self._next()
             if item is None:
                 return
+            # Counted from the moment it leaves the queue: a record being written, or
+            # waiting out its back-off, is still not in the database.
+            self._in_hand = 1
             delay = RETRY_INITIAL_S
             while True:
                 try:
@@ -197,9 +200,7 @@ class Recorder:
                     log.warning(
                         "database unavailable writing %s; retrying in %gs", item.what, delay
                     )
-                    self._retrying = 1
                     stopped = self._clock.wait(self._stop, delay)
-                    self._retrying = 0
                     if stopped:
                         return
                     delay = min(delay * 2, RETRY_MAX_S)
@@ -209,6 +210,7 @@ class Recorder:
                     item.error = err
                     log.error("could not record %s: %s", item.what, err)
                     break
+            self._in_hand = 0
             if item.done is not None:
                 item.done.set()
 

@@ -4,6 +4,7 @@ relay ONs written before sending and refused at once while it is known to be dow
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from datetime import UTC, datetime
 
 import pytest
@@ -137,6 +138,17 @@ def test_an_off_queued_before_an_on_lands_before_it() -> None:
         recorder.stop(timeout=2)
 
 
+def _eventually(condition: Callable[[], bool], within_s: float = 5.0) -> bool:
+    """Whether ``condition`` holds within ``within_s`` of real time (another thread's
+    state, not a timing claim)."""
+    pause = threading.Event()
+    for _ in range(int(within_s / 0.005)):
+        if condition():
+            return True
+        pause.wait(0.005)
+    return condition()
+
+
 def test_with_a_probe_a_relay_on_is_refused_at_once_while_records_wait_to_be_retried() -> None:
     # The ON is asked for on the engine's thread: waiting there behind a record in its
     # back-off would hold up every camera's frames for the call's whole timeout.
@@ -151,6 +163,8 @@ def test_with_a_probe_a_relay_on_is_refused_at_once_while_records_wait_to_be_ret
         records.audit(actor="ops", action="goto 3", camera="gate", detail=None, at=AT)
         with store.changed:
             assert store.changed.wait_for(lambda: store.failures >= 1, timeout=5)
+        # The store has failed; the recorder's thread notes the fault just after.
+        assert _eventually(lambda: recorder.fault is not None), "the fault is never noted"
         assert recorder.backlog == 1, "the record in its back-off still counts as waiting"
         clock.advance(0.5)  # not yet time to retry the audit entry
         clock.advance(1.0)  # and the last relay ON was asked for long ago
