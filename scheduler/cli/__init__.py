@@ -26,6 +26,7 @@ _GROUPS: dict[str, tuple[str, ...]] = {
     "scheduler.cli.tours": ("tour",),
     "scheduler.cli.schedule": ("schedule",),
     "scheduler.cli.store": ("db",),
+    "scheduler.cli.log": ("log",),
     "scheduler.cli.engine": ("run", "control", "status"),
 }
 

@@ -332,7 +332,8 @@ def _stored_site(args: argparse.Namespace) -> tuple[str, str] | None:
         return f"(site {sites[0].name} in the database)", repo.export(sites[0].name, kind="site")
 
 
-def _site_zone(infos: Sequence[Any]) -> ZoneInfo:
+def site_zone(infos: Sequence[Any]) -> ZoneInfo:
+    """The site's time zone among stored definitions (UTC if none is stored)."""
     for info in infos:
         if info.kind == "site":
             try:
@@ -366,7 +367,7 @@ def _list(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    zone, now = _site_zone(everything), datetime.now(UTC)
+    zone, now = site_zone(everything), datetime.now(UTC)
     table = Table(box=None, pad_edge=False, header_style="bold")
     for column in ("NAME", "KIND", "CAMERAS", "SCHEDULE", "NEXT RUN", "ENABLED", "REV"):
         table.add_column(column, justify="right" if column == "REV" else "left")
@@ -388,7 +389,7 @@ def _list(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         info = repo.show(args.name, kind=args.kind)
-        zone = _site_zone(repo.definitions())
+        zone = site_zone(repo.definitions())
         written = None if args.json else _as_written(repo, info)
     if args.json:
         emit_json(info.model_dump(mode="json"))

@@ -222,11 +222,25 @@ class Journal:
         with self._db.transaction() as session:
             return [_relay(row) for row in session.scalars(query)]
 
-    def relay_history(self, *, bus: str | None = None, limit: int = 100) -> list[RelayRecord]:
+    def relay_history(
+        self,
+        *,
+        bus: str | None = None,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> list[RelayRecord]:
         """Journal entries, open or closed, newest first."""
         query = select(RelayRow).order_by(RelayRow.on_since.desc(), RelayRow.id.desc())
         if bus is not None:
             query = query.where(RelayRow.bus == bus)
+        if camera is not None:
+            query = query.where(RelayRow.camera == camera)
+        if since is not None:
+            query = query.where(RelayRow.on_since >= since)
+        if open_only:
+            query = query.where(RelayRow.off_at.is_(None))
         with self._db.transaction() as session:
             return [_relay(row) for row in session.scalars(query.limit(limit))]
 

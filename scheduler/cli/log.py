@@ -1,0 +1,167 @@
+"""``bbv log``: what the engine recorded in the database, for people and scripts.
+
+Three journals, newest first: ``runs`` (which tour or job ran on which camera, from
+when to when, how it ended), ``audit`` (every manual command and override, who sent it)
+and ``relays`` (every relay ON the engine journaled, and when and why it went OFF).
+Times print in the site's zone; ``--json`` prints one JSON object per line.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from datetime import UTC, datetime, timedelta
+from typing import TYPE_CHECKING, Any
+from zoneinfo import ZoneInfo
+
+from scheduler.cli.output import emit, emit_json
+from scheduler.cli.store import DB_HELP, site_zone
+from scheduler.errors import UsageError
+
+if TYPE_CHECKING:
+    from scheduler.store import Journal
+    from scheduler.store.records import AuditEntry, RelayRecord, RunRecord
+
+_EPILOG = """\
+examples:
+  bbv log                              the last 50 runs of tours and jobs
+  bbv log audit --since 1d             manual commands of the last day, who sent them
+  bbv log relays --camera quay         the relay journal of one camera
+  bbv log relays --open                relays the journal shows ON now
+  bbv log runs --json --limit 500 | jq 'select(.outcome != "completed")'
+"""
+
+_MOST = timedelta(days=366)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "log",
+        help="runs, manual commands and relay switching the engine recorded",
+        description="Print what the engine recorded in the database, newest first.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "journal",
+        nargs="?",
+        choices=("runs", "audit", "relays"),
+        default="runs",
+        help="which record (default: runs)",
+    )
+    p.add_argument("--camera", metavar="NAME", help="only this camera")
+    p.add_argument("--since", metavar="DURATION", help="only the last DURATION (2h, 1d, 30m)")
+    p.add_argument("--open", action="store_true", help="runs still running, relays still ON")
+    p.add_argument("--limit", metavar="N", default="50", help="at most N entries (50)")
+    p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument("--db", metavar="URL", help=DB_HELP)
+    p.set_defaults(handler=_log)
+
+
+def _limit(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 100_000:
+        raise UsageError(f"--limit must be 1-100000, got {text!r}")
+    return value
+
+
+def _since(text: str | None, now: datetime) -> datetime | None:
+    if text is None:
+        return None
+    from scheduler.errors import ValidationError
+    from scheduler.tour.fields import parse_duration
+
+    try:
+        return now - parse_duration(text, "--since", most=_MOST)
+    except (ValueError, ValidationError) as err:
+        raise UsageError(f"--since {text!r}: write a duration such as 30m, 2h or 1d") from err
+
+
+def _log(args: argparse.Namespace) -> int:
+    from scheduler.store import Journal, TourRepository, open_database
+
+    limit = _limit(args.limit)
+    since = _since(args.since, datetime.now(UTC))
+    if args.open and args.journal == "audit":
+        raise UsageError("--open goes with runs or relays: the audit log has nothing open")
+    db = open_database(args.db)
+    try:
+        zone = site_zone(TourRepository(db).definitions())
+        entries = _READERS[args.journal](Journal(db), args, since, limit)
+    finally:
+        db.close()
+    if args.json:
+        for entry in entries:
+            emit_json(entry.model_dump(mode="json"))
+    elif not entries:
+        emit(f"no {args.journal} recorded{' that match' if _filtered(args) else ' yet'}")
+    else:
+        for entry in entries:
+            emit(_LINES[args.journal](entry, zone))
+    return 0
+
+
+def _filtered(args: argparse.Namespace) -> bool:
+    return bool(args.camera or args.since or args.open)
+
+
+_Since = datetime | None
+
+
+def _runs(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
+    return journal.runs(camera=args.camera, since=since, open_only=args.open, limit=limit)
+
+
+def _audit(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
+    return journal.audit_log(camera=args.camera, since=since, limit=limit)
+
+
+def _relays(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
+    return journal.relay_history(camera=args.camera, since=since, open_only=args.open, limit=limit)
+
+
+_READERS: dict[str, Callable[[Journal, argparse.Namespace, _Since, int], list[Any]]] = {
+    "runs": _runs,
+    "audit": _audit,
+    "relays": _relays,
+}
+
+
+def _at(instant: datetime | None, zone: ZoneInfo) -> str:
+    return "-" if instant is None else f"{instant.astimezone(zone):%Y-%m-%d %H:%M:%S %Z}"
+
+
+def _run_line(run: RunRecord, zone: ZoneInfo) -> str:
+    ended = "running" if run.ended_at is None else f"until {_at(run.ended_at, zone)}"
+    outcome = f" {run.outcome}" if run.outcome else ""
+    detail = f" ({run.detail})" if run.detail else ""
+    revision = f" rev {run.revision}" if run.revision is not None else ""
+    return (
+        f"{_at(run.started_at, zone)}  {run.kind} {run.name}{revision} on {run.camera}  "
+        f"{ended}{outcome}{detail}"
+    )
+
+
+def _audit_line(entry: AuditEntry, zone: ZoneInfo) -> str:
+    camera = f"{entry.camera}  " if entry.camera else ""
+    return f"{_at(entry.at, zone)}  {camera}{entry.action}  by {entry.actor} ({entry.source})"
+
+
+def _relay_line(entry: RelayRecord, zone: ZoneInfo) -> str:
+    who = entry.camera or f"{entry.bus}:{entry.address}"
+    off = (
+        "still ON"
+        if entry.off_at is None
+        else f"OFF {_at(entry.off_at, zone)} ({entry.off_reason or 'off'})"
+    )
+    return f"{_at(entry.since, zone)}  {who} aux {entry.aux} ON ({entry.tag})  {off}"
+
+
+_LINES: dict[str, Callable[[Any, ZoneInfo], str]] = {
+    "runs": _run_line,
+    "audit": _audit_line,
+    "relays": _relay_line,
+}

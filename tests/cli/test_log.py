@@ -1,0 +1,121 @@
+"""``bbv log``: runs, audit and relay journal read back from a SQLite file."""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+from scheduler.cli import main
+from scheduler.store import Journal, open_database
+
+TOURS = Path(__file__).resolve().parents[2] / "tours"
+NOW = datetime.now(UTC).replace(microsecond=0)
+
+
+@pytest.fixture
+def url(tmp_path: Path) -> str:
+    """A database holding the example site and a little history of each kind."""
+    url = f"sqlite:///{tmp_path / 'log.sqlite'}"
+    assert main(["tour", "apply", str(TOURS), "--db", url]) == 0
+    db = open_database(url)
+    try:
+        journal = Journal(db)
+        old = NOW - timedelta(days=2)
+        run = journal.start_run(kind="tour", name="night-perimeter", camera="gate", at=old)
+        journal.end_run(run, outcome="completed", at=old + timedelta(hours=1))
+        journal.start_run(kind="job", name="nightly-wash", camera="quay", at=NOW)
+        journal.audit(actor="ops@desk", action="goto 3", source="api", camera="quay", at=NOW)
+        journal.audit(actor="ops@desk", action="hold", source="api", camera="gate", at=old)
+        journal.record_on("main", 2, 3, since=old, tag="wash", camera="quay")
+        journal.record_off("main", 2, 3, at=old + timedelta(seconds=8), reason="watchdog")
+        journal.record_on("main", 1, 1, since=NOW, tag="lights", camera="gate")
+    finally:
+        db.close()
+    return url
+
+
+def _log(capsys: pytest.CaptureFixture[str], url: str, *args: str) -> tuple[int, list[str], str]:
+    capsys.readouterr()  # what the fixture printed
+    code = main(["log", *args, "--db", url])
+    out, err = capsys.readouterr()
+    return code, out.splitlines(), err
+
+
+def _local(instant: datetime) -> str:
+    # The example site keeps London time.
+    from zoneinfo import ZoneInfo
+
+    return f"{instant.astimezone(ZoneInfo('Europe/London')):%Y-%m-%d %H:%M:%S %Z}"
+
+
+def test_runs_newest_first_in_the_sites_zone(capsys: pytest.CaptureFixture[str], url: str) -> None:
+    code, lines, _ = _log(capsys, url)
+    old = NOW - timedelta(days=2)
+    assert code == 0
+    assert lines == [
+        f"{_local(NOW)}  job nightly-wash on quay  running",
+        f"{_local(old)}  tour night-perimeter on gate  until "
+        f"{_local(old + timedelta(hours=1))} completed",
+    ]
+
+
+def test_filters_narrow_each_journal(capsys: pytest.CaptureFixture[str], url: str) -> None:
+    assert _log(capsys, url, "runs", "--open")[1] == [
+        f"{_local(NOW)}  job nightly-wash on quay  running"
+    ]
+    assert _log(capsys, url, "audit", "--since", "1d")[1] == [
+        f"{_local(NOW)}  quay  goto 3  by ops@desk (api)"
+    ]
+    assert _log(capsys, url, "audit", "--camera", "gate")[1] == [
+        f"{_local(NOW - timedelta(days=2))}  gate  hold  by ops@desk (api)"
+    ]
+    old = NOW - timedelta(days=2)
+    assert _log(capsys, url, "relays")[1] == [
+        f"{_local(NOW)}  gate aux 1 ON (lights)  still ON",
+        f"{_local(old)}  quay aux 3 ON (wash)  OFF {_local(old + timedelta(seconds=8))} (watchdog)",
+    ]
+    assert _log(capsys, url, "relays", "--open", "--camera", "quay")[1] == [
+        "no relays recorded that match"
+    ]
+    assert len(_log(capsys, url, "relays", "--limit", "1")[1]) == 1
+
+
+def test_json_lines_carry_every_field(capsys: pytest.CaptureFixture[str], url: str) -> None:
+    code, lines, _ = _log(capsys, url, "relays", "--open", "--json")
+    assert code == 0
+    (entry,) = [json.loads(line) for line in lines]
+    assert (entry["camera"], entry["aux"], entry["off_at"], entry["tag"]) == (
+        "gate",
+        1,
+        None,
+        "lights",
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--limit", "0"], "bbv: error: --limit must be 1-100000, got '0'\n"),
+        (
+            ["--since", "soon"],
+            "bbv: error: --since 'soon': write a duration such as 30m, 2h or 1d\n",
+        ),
+        (
+            ["audit", "--open"],
+            "bbv: error: --open goes with runs or relays: the audit log has nothing open\n",
+        ),
+    ],
+)
+def test_bad_arguments_are_one_line(
+    capsys: pytest.CaptureFixture[str], url: str, args: list[str], message: str
+) -> None:
+    code, lines, err = _log(capsys, url, *args)
+    assert (code, lines, err) == (1, [], message)
+
+
+def test_an_empty_database_says_so(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, lines, _ = _log(capsys, f"sqlite:///{tmp_path / 'empty.sqlite'}", "audit")
+    assert (code, lines) == (0, ["no audit recorded yet"])
