@@ -174,7 +174,7 @@ class Engine:
             self._threads = threads
             self._loaded = loaded
             self.started_wall = self.clock.now()
-            self._open_buses(threads)
+            self._open_buses()
             self._make_safe()
             self.records.close_open_runs(list(self.buses), self.clock.now())
             if self._triggers is None:
@@ -209,20 +209,24 @@ class Engine:
             check_leases=self.check_leases if self._leases else None,
         )
 
-    def _open_buses(self, threads: bool) -> None:
+    def _open_bus(self, name: str) -> BusUnit:
+        """An arbiter on bus ``name``'s port, as at start (also when a fence lifts)."""
+        return open_bus(
+            name,
+            self.site.buses[name],
+            lambda: self.site,
+            factory=self._arbiter_factory,
+            clock=self.clock,
+            journal=self._journal,
+            home_on_stop=self.options.home_on_stop,
+            wake=self._wake.set,
+            threads=self._threads,
+        )
+
+    def _open_buses(self) -> None:
         try:
-            for name, bus in self.site.buses.items():
-                unit = open_bus(
-                    name,
-                    bus,
-                    lambda: self.site,
-                    factory=self._arbiter_factory,
-                    clock=self.clock,
-                    journal=self._journal,
-                    home_on_stop=self.options.home_on_stop,
-                    wake=self._wake.set,
-                    threads=threads,
-                )
+            for name in self.site.buses:
+                unit = self._open_bus(name)
                 unit.lease = self._leases.get(name)
                 self.buses[name] = unit
         except BaseException:
@@ -862,17 +866,7 @@ class Engine:
         if not unit.arbiter.closed:
             unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
         try:
-            fresh = open_bus(
-                name,
-                self.site.buses[name],
-                lambda: self.site,
-                factory=self._arbiter_factory,
-                clock=self.clock,
-                journal=self._journal,
-                home_on_stop=self.options.home_on_stop,
-                wake=self._wake.set,
-                threads=self._threads,
-            )
+            fresh = self._open_bus(name)
         except (BbvError, OSError) as err:
             fault = f"port {unit.port} not reopened after the fence: {err}; retrying"
             if fault != unit.fault:

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
+from scheduler.bus.lease import LeaseState
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
@@ -175,3 +176,21 @@ class Rig:
 
     def status(self) -> dict[str, Any]:
         return self.engine.status()
+
+
+class ScriptedLease:
+    """A bus lease whose check answers what the test sets in ``state``."""
+
+    bus, port = "main", "sim://x"
+
+    def __init__(self) -> None:
+        self.state = LeaseState.HELD
+
+    def acquire(self) -> None:
+        pass
+
+    def check(self) -> LeaseState:
+        return self.state
+
+    def release(self) -> None:
+        pass

@@ -149,26 +149,25 @@ class APSchedulerTriggers:
         )
         self.scheduler.add_listener(self._missed, EVENT_JOB_MISSED)
         self.scheduler.add_listener(self._failed, EVENT_JOB_ERROR)
-        self.scheduler.add_job(
-            poll,
-            IntervalTrigger(seconds=poll_s),
-            id="poll-definitions",
-            name="poll definitions for changes",
-            misfire_grace_time=None,
-        )
-        self.scheduler.add_job(
-            replan,
-            IntervalTrigger(seconds=REPLAN_EVERY.total_seconds()),
-            id="replan",
-            name="extend the plan over the horizon",
-            misfire_grace_time=None,
-        )
+        housekeeping = [
+            (poll, poll_s, "poll-definitions", "poll definitions for changes"),
+            (replan, REPLAN_EVERY.total_seconds(), "replan", "extend the plan over the horizon"),
+        ]
         if check_leases is not None:
+            housekeeping.append(
+                (
+                    check_leases,
+                    LEASE_CHECK_S,
+                    "check-leases",
+                    "check that this engine still holds its bus leases",
+                )
+            )
+        for job, every_s, job_id, title in housekeeping:
             self.scheduler.add_job(
-                check_leases,
-                IntervalTrigger(seconds=LEASE_CHECK_S),
-                id="check-leases",
-                name="check that this engine still holds its bus leases",
+                job,
+                IntervalTrigger(seconds=every_s),
+                id=job_id,
+                name=title,
                 misfire_grace_time=None,
             )
         self._firings: dict[str, Firing] = {}

@@ -13,7 +13,7 @@ from scheduler.engine.control import CameraBusyError, EngineStoppingError
 from scheduler.engine.ownership import Rank
 from scheduler.engine.runtime import EngineOptions
 from scheduler.engine.safety import MemoryJournal
-from scheduler.engine.testing import SITE, Rig, example_texts
+from scheduler.engine.testing import SITE, Rig, ScriptedLease, example_texts
 from scheduler.errors import ControlError, DatabaseUnavailableError, NotFoundError
 from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop
 
@@ -379,24 +379,8 @@ def test_a_database_outage_is_reported_and_the_tours_play_on() -> None:
     assert r.status()["faults"] == []
 
 
-class LostLease:
-    bus, port = "main", "sim://x"
-
-    def __init__(self) -> None:
-        self.state = LeaseState.HELD
-
-    def acquire(self) -> None:
-        pass
-
-    def check(self) -> LeaseState:
-        return self.state
-
-    def release(self) -> None:
-        pass
-
-
 def test_a_lost_lease_halts_the_engine_without_sending_anything_more() -> None:
-    lease = LostLease()
+    lease = ScriptedLease()
     r = rig(WALK, start_engine=False)
     r.engine._leases = {"main": lease}
     r.engine.start(threads=False)
@@ -475,7 +459,7 @@ def test_status_lateness_is_of_the_scheduled_lane_without_the_startup_burst() ->
 def test_an_unreachable_lease_is_logged_and_shown_then_its_return(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    lease = LostLease()
+    lease = ScriptedLease()
     r = rig(WALK, start_engine=False)
     r.engine._leases = {"main": lease}
     r.engine.start(threads=False)

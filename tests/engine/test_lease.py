@@ -24,7 +24,7 @@ from scheduler.bus.lease import (
     wait_for,
 )
 from scheduler.engine.control import CameraBusyError
-from scheduler.engine.testing import SITE, Rig
+from scheduler.engine.testing import SITE, Rig, ScriptedLease
 from scheduler.errors import LeaseHeldError
 from scheduler.protocol import AuxOff, GotoPreset, Move, Pan, Stop
 from scheduler.testing import FakeClock
@@ -350,24 +350,6 @@ def test_an_unreachable_database_leaves_the_lease_uncertain() -> None:
 
 
 # --- fencing: a holder cut off from the database while a standby waits ---------------------
-
-
-class ScriptedLease:
-    """A bus lease whose check answers what the test says."""
-
-    bus, port = "main", "sim://x"
-
-    def __init__(self) -> None:
-        self.state = LeaseState.HELD
-
-    def acquire(self) -> None:
-        pass
-
-    def check(self) -> LeaseState:
-        return self.state
-
-    def release(self) -> None:
-        pass
 
 
 # Monday 2 March 2026, UTC: the walk's steps from 10:00 on gate (transit 2 s, dwell 10 s):
