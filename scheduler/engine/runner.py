@@ -26,7 +26,6 @@ import enum
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timedelta
 
 from scheduler.bus.lanes import Lane
 from scheduler.engine.recorder import RunHandle
@@ -324,14 +323,6 @@ class Runner:
         self.state = RunnerState.PAUSED
         log.debug("%r paused: %d queued frame(s) cancelled, cleanup %s", self, cancelled, cleanup)
         return cleanup
-
-    def instant_at(self, now: float) -> datetime:
-        """Where monotonic ``now`` falls in the occurrence, as a wall-clock instant.
-
-        Usually the same as the wall clock; not for a missed job run late, whose
-        plan was shifted to start when it was caught up.
-        """
-        return self.occurrence.start + timedelta(seconds=now - self.base)
 
     @property
     def end_at(self) -> float:

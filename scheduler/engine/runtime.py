@@ -45,7 +45,7 @@ from scheduler.bus.lease import Lease, LeaseState
 from scheduler.clock import Clock
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
 from scheduler.engine.control import EngineStoppingError
-from scheduler.engine.manual import MANUAL, ManualDesk, ManualSession
+from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
 from scheduler.engine.recorder import Records
 from scheduler.engine.runner import Runner, RunnerState, split_by_camera
@@ -926,9 +926,6 @@ class Engine:
         if owner is None:
             return None
         return self._runners.get((camera, owner.holder))
-
-    def manual_session(self, camera: str) -> ManualSession | None:
-        return self.desk.sessions.get(camera)
 
     @property
     def loaded(self) -> Loaded | None:
