@@ -5,10 +5,11 @@ One :class:`BusArbiter` per line per process (a second one for the same port rai
 thread; one thread of the arbiter's own puts them on the wire, paced from computed wire
 time, by lane and deadline (see :mod:`scheduler.bus.core` for the decisions and
 :mod:`scheduler.bus.pacing` for the arithmetic). That thread waits on an event with the
-injected clock, so an idle line costs no CPU; on the system clock it polls the clock
-for the last fraction of a millisecond before a due frame, so that the frame starts on
-its slot (see :mod:`scheduler.bus.waker`). A test drives the same steps by hand with
-``pump()`` on a fake clock.
+injected clock, so an idle line costs no CPU. How it times each write depends on the
+port (:mod:`scheduler.bus.waker`): on a real serial port it keeps the UART's transmit
+buffer one frame ahead and lets the UART pace; on a pty or a network port it sleeps to
+the slot on absolute deadlines. ``stats().pacing`` says which. A test drives the same
+steps by hand with ``pump()`` on a fake clock.
 
 Submissions never wake the thread for nothing: it is woken only when a new frame could
 leave (or expire) before the time it already planned to wake.
@@ -27,8 +28,10 @@ by the late policy, and the rest leave at line pace, never as a burst.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import sys
 import threading
 import weakref
 from collections.abc import Callable, Mapping
@@ -48,7 +51,7 @@ from scheduler.bus.transport import (
     normalise_url,
     open_transport,
 )
-from scheduler.bus.waker import WakeTuner
+from scheduler.bus.waker import Pacing, WakeTuner, uart_handover, uart_wire_free
 from scheduler.clock import Clock, SystemClock
 from scheduler.errors import BusError, QueueFullError, SecondWriterError
 from scheduler.protocol import Command
@@ -57,6 +60,8 @@ from scheduler.protocol.frame import check_address
 log = logging.getLogger(__name__)
 
 _STEP_FAILURE_PAUSE = 1.0
+_PR_SET_TIMERSLACK = 29  # linux/prctl.h
+_TIMER_SLACK_NS = 1000
 
 _writers: weakref.WeakValueDictionary[str, BusArbiter] = weakref.WeakValueDictionary()
 _writers_lock = threading.Lock()
@@ -105,7 +110,12 @@ class BusArbiter:
         stats_window: float = 10.0,
         write_timeout: float = DEFAULT_WRITE_TIMEOUT,
         poll: bool | None = None,
+        pacing_mode: Pacing | str | None = None,
     ) -> None:
+        """``poll`` tunes the timed wake-ups to the system's timers (on by default with
+        the system clock); ``pacing_mode`` forces ``"software"`` or ``"uart"`` pacing
+        (by default: UART on a serial port whose driver reports its output buffer,
+        software elsewhere)."""
         self.fmt = fmt or pacing.LineFormat()
         self._clock: Clock = clock or SystemClock()
         if isinstance(port, str):
@@ -152,10 +162,12 @@ class BusArbiter:
         self._retry_delay = retry_initial
         self._attempt = 0
         self._tuner = WakeTuner(
-            poll=isinstance(self._clock, SystemClock) if poll is None else poll,
-            max_lead=self._core.tolerance,
+            learn=isinstance(self._clock, SystemClock) if poll is None else poll,
+            tolerance=self._core.tolerance,
         )
-        self._polled_until: float | None = None
+        self._pacing_request = None if pacing_mode is None else Pacing(pacing_mode)
+        self._pacing = Pacing.SOFTWARE
+        self._wire_free = -math.inf  # UART pacing: when the last queued frame has left
         self._step_earliest: float | None = None
         # The thread's plan, made atomically with its decision: awake (it will decide
         # again before sleeping), or asleep until a time (None: until woken).
@@ -178,6 +190,11 @@ class BusArbiter:
     def slot(self) -> float:
         """Seconds from frame start to frame start when saturated (frame time + extra gap)."""
         return self._core.slot
+
+    @property
+    def pacing(self) -> Pacing:
+        """Who keeps frames apart on the open port: the UART's buffer, or this thread."""
+        return self._pacing
 
     @property
     def running(self) -> bool:
@@ -205,8 +222,7 @@ class BusArbiter:
                 self._lose(err, now)
             return
         with self._lock:
-            self._transport = transport
-            self._state = PortState.OPEN
+            self._attach(transport)
             self._core.note(PortEvent(now, self._clock.now(), self.url, PortState.OPEN))
 
     def start(self, *, require_port: bool = True) -> BusArbiter:
@@ -365,7 +381,7 @@ class BusArbiter:
 
     def stats(self) -> BusStats:
         with self._lock:
-            return self._core.snapshot(self._clock.monotonic(), self.url, self._state)
+            return self._core.snapshot(self._clock.monotonic(), self.url, self._state, self._pacing)
 
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener(event)`` for every SentFrame, DroppedFrame and PortEvent."""
@@ -397,28 +413,52 @@ class BusArbiter:
             next_at = self._while_lost(now)
             if next_at is not None:
                 return next_at
+            now = self._clock.monotonic()
+        uart = self._pacing is Pacing.UART
+        line_now = now
+        if uart:
+            free = self._uart_free(now)
+            if free is None:
+                return self._clock.monotonic()  # the port failed: the lost branch next
+            if free - now > self.frame_time + EPSILON:
+                # More than a frame still queued in the driver (a burst from elsewhere,
+                # a stalled adapter): let it drain to one before adding another.
+                resume = free - self.frame_time
+                with self._lock:
+                    self._plan(resume)
+                self._finish_step()
+                return resume
+            # A frame handed over now starts when the wire frees: that is its "now".
+            line_now = max(now, free)
         with self._lock:
             self._awake = True
-            action = self._core.next_action(now, wall)
+            action = self._core.next_action(line_now, wall)
             if isinstance(action, Send):
                 self._in_flight = action.item
             else:
                 self._update_idle()
                 self._plan(action.until)
         if isinstance(action, Send):
-            self._send(action)
+            sent = self._send(action, line_now if uart else None)
+            if sent and uart:
+                # The UART paces the frame just queued; look again half a frame before
+                # it leaves the wire. A submission meanwhile could not start sooner.
+                handover = uart_handover(self._wire_free, self.frame_time)
+                with self._lock:
+                    self._plan(handover)
+                self._finish_step()
+                return handover
             self._finish_step()
             return self._clock.monotonic()
         self._finish_step()
         self._step_earliest = action.earliest
         return action.until
 
-    def _send(self, action: Send) -> None:
+    def _send(self, action: Send, line_start: float | None) -> bool:
+        """Write one frame; whether it went. ``line_start`` (UART pacing) is when it
+        starts on the wire, behind what the driver still holds."""
         transport = self._transport
         began = self._clock.monotonic()
-        polled, self._polled_until = self._polled_until, None
-        if polled is not None:
-            self._tuner.decided(began - polled)
         try:
             if transport is None:
                 raise BusError(f"port {self.url} is not open")
@@ -428,12 +468,35 @@ class BusArbiter:
                 self._in_flight = None
                 self._core.requeue(action.item)
                 self._lose(err, self._clock.monotonic())
-            return
+            return False
         ended = self._clock.monotonic()
+        if line_start is not None:
+            # A write that blocked may have put the bytes out only as it returned.
+            start = line_start if ended - began <= self._core.tolerance else max(line_start, ended)
+            began = ended = start
+            self._wire_free = start + self.frame_time
         with self._lock:
             self._in_flight = None
             self._core.commit(action, began, ended, self._clock.now())
             self._update_idle()
+        return True
+
+    def _uart_free(self, now: float) -> float | None:
+        """When the UART's transmit buffer will be empty, from its ``out_waiting``; None
+        when asking failed (the port is then lost)."""
+        transport = self._transport
+        try:
+            if transport is None:
+                raise BusError(f"port {self.url} is not open")
+            backlog = int(transport.out_waiting())  # type: ignore[attr-defined]
+        except Exception as err:
+            with self._lock:
+                self._lose(err, self._clock.monotonic())
+            self._finish_step()
+            return None
+        # A driver that passes bytes on to an adapter's own FIFO reports them gone
+        # early; the wire is busy until the last frame's computed end all the same.
+        return max(uart_wire_free(now, backlog, self.fmt.byte_time), self._wire_free)
 
     def _while_lost(self, now: float) -> float | None:
         """Retry the port when due; the next step's time, or None once it is back."""
@@ -469,8 +532,7 @@ class BusArbiter:
             return self._retry_at
         with self._lock:
             self._core.stats.reopen_attempts += 1
-            self._transport = transport
-            self._state = PortState.OPEN
+            self._attach(transport)
             self._core.note(
                 PortEvent(now, self._clock.now(), self.url, PortState.OPEN, attempt=self._attempt)
             )
@@ -501,6 +563,8 @@ class BusArbiter:
     # The thread ---------------------------------------------------------------------------
 
     def _run(self) -> None:
+        if isinstance(self._clock, SystemClock):
+            _fine_timer_slack()
         while not self._stopping:
             self._wake.clear()
             try:
@@ -514,27 +578,23 @@ class BusArbiter:
             self._sleep_until(next_at)
 
     def _sleep_until(self, next_at: float | None) -> None:
-        """Sleep (or, for the last stretch, poll the clock) until ``next_at`` or a wake."""
-        self._polled_until = None
+        """Sleep until the step's time (aimed by the tuner) or a wake; spin only the
+        last, bounded stretch of a wake-up that came before the frame may start."""
         if next_at is None:
             self._clock.wait(self._wake, None)
             return
-        # Poll up to the write's lead before the slot, but not past what the step allows.
-        until = next_at - self._tuner.lead
-        if self._step_earliest is not None:
-            until = max(until, self._step_earliest)
-        remaining = until - self._clock.monotonic()
-        if remaining <= 0:
-            return
-        timeout = self._tuner.timeout(remaining)
-        if timeout is None:
-            while self._clock.monotonic() < until and not self._wake.is_set():
+        earliest = self._step_earliest
+        now = self._clock.monotonic()
+        if earliest is not None and self._tuner.spin(earliest - now):
+            while self._clock.monotonic() < earliest and not self._wake.is_set():
                 pass
-            self._polled_until = self._clock.monotonic()
             return
-        asked = self._clock.monotonic() + timeout
+        until = next_at if earliest is None else self._tuner.aim(earliest, next_at)
+        timeout = until - now
+        if timeout <= 0:
+            return
         if not self._clock.wait(self._wake, timeout):
-            self._tuner.overslept(self._clock.monotonic() - asked)
+            self._tuner.overslept(self._clock.monotonic() - until)
 
     # Internals ------------------------------------------------------------------------
 
@@ -554,6 +614,16 @@ class BusArbiter:
         if item.latest is not None and item.latest < target:
             return True
         return self._core.soonest_start(item, now) < target - self._core.tolerance - EPSILON
+
+    def _attach(self, transport: Transport) -> None:
+        """Take an opened port and choose its pacing. Lock held."""
+        self._transport = transport
+        self._state = PortState.OPEN
+        self._wire_free = -math.inf
+        uart = bool(getattr(transport, "uart_paced", False))
+        if self._pacing_request is not None:
+            uart = self._pacing_request is Pacing.UART and hasattr(transport, "out_waiting")
+        self._pacing = Pacing.UART if uart else Pacing.SOFTWARE
 
     def _check_open(self) -> None:
         if self.closed or self._stopping:
@@ -590,3 +660,15 @@ class BusArbiter:
             waiters = list(self._waiters)
         for room in waiters:
             room.set()
+
+
+def _fine_timer_slack() -> None:
+    """Let this thread's timers fire within 1 us instead of Linux's default 50 us of
+    slack: it took the median oversleep of an 8 ms wait from ~97 us to ~55 us on a
+    2-vCPU VM, which keeps a wake-up inside the pacing tolerance without spinning."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, _TIMER_SLACK_NS, 0, 0, 0)

@@ -37,11 +37,12 @@ from scheduler.bus.queue import (
     conflict_key,
     order_key,
 )
-from scheduler.bus.stats import BusStats, LastFrame, StatsRecorder
+from scheduler.bus.stats import BusStats, StatsRecorder
 from scheduler.bus.ticket import Ticket
+from scheduler.bus.waker import Pacing
 from scheduler.clock import Clock
 from scheduler.errors import BusError, LineFormatError
-from scheduler.protocol import Command, describe, encode
+from scheduler.protocol import Command, encode
 
 # Float instants (a fake clock's advance_to, sums of slots) can land a hair short of a
 # deadline; anything within this counts as reached, so a step never waits for nothing.
@@ -119,6 +120,10 @@ class BusCore:
         self._address_last: dict[int, float] = {}
         self._seq = 0
         self._events: list[BusEvent] = []
+        # Relay chains change only when an aux frame is queued or leaves; rebuilding them
+        # every step was ~10% of a saturated bus's samples. Keyed by the queue's version.
+        self._chains_at = -1
+        self._chains: tuple[dict[int, tuple[Lane, QueuedFrame]], set[int]] = ({}, set())
 
     # Submission -----------------------------------------------------------------
 
@@ -266,13 +271,14 @@ class BusCore:
         late = item.latest is not None and start > item.latest + EPSILON
         item.ticket._copy_sent(start)
         lateness = start - item.not_before
-        last = LastFrame(wall, describe(item.command), item.frame.hex())
         self.stats.sent(
             start,
             nbytes=len(item.data),
             lateness=lateness,
             address=item.address,
-            last=last,
+            wall=wall,
+            command=item.command,
+            frame=item.frame,
             late=late,
         )
         event = SentFrame(
@@ -304,8 +310,10 @@ class BusCore:
         events, self._events = self._events, []
         return events
 
-    def snapshot(self, now: float, url: str, state: PortState) -> BusStats:
-        return self.stats.snapshot(now, url, state, self.queue.depths())
+    def snapshot(
+        self, now: float, url: str, state: PortState, pacing: Pacing = Pacing.SOFTWARE
+    ) -> BusStats:
+        return self.stats.snapshot(now, url, state, self.queue.depths(), pacing)
 
     # Internals -----------------------------------------------------------------------
 
@@ -321,6 +329,9 @@ class BusCore:
 
     def _relay_chains(self) -> tuple[dict[int, tuple[Lane, QueuedFrame]], set[int]]:
         """Per relay, only the first frame may go; it takes the most urgent lane behind it."""
+        version = self.queue.chains_version
+        if version == self._chains_at:
+            return self._chains
         promoted: dict[int, tuple[Lane, QueuedFrame]] = {}
         blocked: set[int] = set()
         for chain in self.queue.relay_chains():
@@ -329,6 +340,7 @@ class BusCore:
             if lane < head.lane:
                 promoted[id(head)] = (lane, head)
             blocked.update(id(q) for q in chain[1:])
+        self._chains_at, self._chains = version, (promoted, blocked)
         return promoted, blocked
 
     def _drop(self, item: QueuedFrame, reason: DropReason, now: float, wall: datetime) -> None:

@@ -137,6 +137,8 @@ class FrameQueue:
         self._chains: dict[Key, list[QueuedFrame]] = {}
         self._repeats: dict[int, QueuedFrame] = {}
         self._deadlines: list[_Entry] = []
+        #: bumped whenever a relay's frames change: a cache of relay_chains() is stale
+        self.chains_version = 0
 
     def __len__(self) -> int:
         return len(self._items)
@@ -167,6 +169,7 @@ class FrameQueue:
             self._groups.setdefault(item.group, []).append(item)
         if item.order is not None:
             self._chains.setdefault(item.order, []).append(item)
+            self.chains_version += 1
         if item.copy > 1:
             self._repeats[item.seq] = item
 
@@ -189,6 +192,8 @@ class FrameQueue:
                 members.remove(item)
                 if not members:
                     del index[key]
+        if item.order is not None:
+            self.chains_version += 1
         self._repeats.pop(item.seq, None)
 
     def release(self, until: float) -> None:

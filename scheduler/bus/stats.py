@@ -14,6 +14,8 @@ from typing import Any
 
 from scheduler.bus.events import DropReason, PortState
 from scheduler.bus.lanes import Lane
+from scheduler.bus.waker import Pacing
+from scheduler.protocol import Command, Frame, describe
 
 LATENESS_SAMPLES = 1024
 
@@ -60,6 +62,7 @@ class BusStats:
     port_losses: int
     reopen_attempts: int
     last_frames: dict[int, LastFrame] = field(default_factory=dict)
+    pacing: Pacing = Pacing.SOFTWARE  # who keeps frames apart: the UART or the thread
 
     @property
     def queued(self) -> int:
@@ -88,6 +91,7 @@ class BusStats:
             "drops": {reason.value: self.drops.get(reason, 0) for reason in DropReason},
             "port_losses": self.port_losses,
             "reopen_attempts": self.reopen_attempts,
+            "pacing": self.pacing.value,
             "last_frames": {
                 str(address): {
                     "at": last.wall.isoformat(),
@@ -113,7 +117,10 @@ class StatsRecorder:
         self._starts: deque[float] = deque()
         self._lateness: deque[float] = deque(maxlen=LATENESS_SAMPLES)
         self._since: float | None = None
-        self.last_frames: dict[int, LastFrame] = {}
+        # Per address, what was last sent; its text is built only when a snapshot asks
+        # (describe() and hex() on every frame were ~6% of a saturated bus's samples).
+        self._last: dict[int, tuple[datetime, Command, Frame]] = {}
+        self._last_text: dict[int, tuple[tuple[datetime, Command, Frame], LastFrame]] = {}
 
     def started(self, now: float) -> None:
         if self._since is None:
@@ -126,16 +133,34 @@ class StatsRecorder:
         nbytes: int,
         lateness: float,
         address: int,
-        last: LastFrame,
+        wall: datetime,
+        command: Command,
+        frame: Frame,
         late: bool,
     ) -> None:
         self.frames_sent += 1
         self.bytes_sent += nbytes
-        self.late_sent += int(late)
-        self._starts.append(start)
+        if late:
+            self.late_sent += 1
+        starts = self._starts
+        starts.append(start)
         self._lateness.append(lateness)
-        self.last_frames[address] = last
-        self._trim(start)
+        self._last[address] = (wall, command, frame)
+        horizon = start - self.window
+        while starts[0] < horizon:
+            starts.popleft()
+
+    @property
+    def last_frames(self) -> dict[int, LastFrame]:
+        """The last frame sent to each address, as text."""
+        out: dict[int, LastFrame] = {}
+        for address, raw in self._last.items():
+            cached = self._last_text.get(address)
+            if cached is None or cached[0] is not raw:
+                cached = (raw, LastFrame(raw[0], describe(raw[1]), raw[2].hex()))
+                self._last_text[address] = cached
+            out[address] = cached[1]
+        return out
 
     def dropped(self, reason: DropReason) -> None:
         self.drops[reason] += 1
@@ -144,7 +169,14 @@ class StatsRecorder:
         while self._starts and self._starts[0] < now - self.window:
             self._starts.popleft()
 
-    def snapshot(self, now: float, url: str, state: PortState, depths: dict[Lane, int]) -> BusStats:
+    def snapshot(
+        self,
+        now: float,
+        url: str,
+        state: PortState,
+        depths: dict[Lane, int],
+        pacing: Pacing = Pacing.SOFTWARE,
+    ) -> BusStats:
         self._trim(now)
         span = min(self.window, now - self._since) if self._since is not None else 0.0
         count = len(self._starts)
@@ -167,5 +199,6 @@ class StatsRecorder:
             drops=dict(self.drops),
             port_losses=self.port_losses,
             reopen_attempts=self.reopen_attempts,
-            last_frames=dict(self.last_frames),
+            last_frames=self.last_frames,
+            pacing=pacing,
         )

@@ -9,6 +9,12 @@ opened exclusively (``flock``), so a second program cannot write to the same lin
 pyserial's errors become :class:`~scheduler.errors.TransportError` (cannot open or
 configure) and :class:`~scheduler.errors.PortLostError` (failed while in use), each
 one line that names the port.
+
+A transport on a real serial device is *UART-paced* (``uart_paced``): its driver's
+``out_waiting`` counts the bytes the UART has still to send, so the arbiter can keep
+one frame queued behind the one on the wire and let the UART keep time. A pty (its
+buffer drains as fast as the other side reads), ``socket://``, ``rfc2217://``,
+``loop://`` and ``sim://`` are not, and are paced by the arbiter's clock.
 """
 
 from __future__ import annotations
@@ -17,11 +23,18 @@ import contextlib
 import errno
 import os
 import re
+import stat
+import sys
 import urllib.parse
 from collections.abc import Callable
 from typing import Protocol
 
 import serial
+
+if sys.platform != "win32":
+    from serial.serialposix import Serial as PosixSerial
+else:  # pragma: no cover - the project runs on POSIX; Windows ports take the slow path
+    PosixSerial = None
 
 from scheduler.bus.pacing import LineFormat
 from scheduler.errors import PortLostError, TransportError
@@ -63,6 +76,25 @@ class Transport(Protocol):
 
 
 TransportFactory = Callable[[], Transport]
+
+# Linux pty slaves (/dev/pts/N: majors 136-143), the legacy BSD-style pty pair (majors
+# 2 and 3) and the multiplexer /dev/ptmx (5, 2): terminals whose "output buffer" drains
+# as fast as the other side reads, not at the line's rate.
+_PTY_MAJORS = frozenset({2, 3, *range(136, 144)})
+_PTMX = (5, 2)
+_PTY_NAME = re.compile(r"^/dev/(pts/\d+|pty[p-za-e][0-9a-f]|tty[p-za-e][0-9a-f]|ttys\d+)$")
+
+
+def is_pty(fd: int, path: str) -> bool:
+    """Whether the open terminal ``fd`` (opened from ``path``) is a pseudo-terminal."""
+    try:
+        info = os.fstat(fd)
+    except OSError:
+        return False
+    if sys.platform.startswith("linux") and stat.S_ISCHR(info.st_mode):
+        device = (os.major(info.st_rdev), os.minor(info.st_rdev))
+        return device[0] in _PTY_MAJORS or device == _PTMX
+    return bool(_PTY_NAME.match(os.path.realpath(path)))
 
 
 def is_device_path(url: str) -> bool:
@@ -130,6 +162,26 @@ class SerialTransport:
         self._port = port
         self._url = url
         self._timeout: float | None = port.timeout
+        # A POSIX serial port's descriptor (non-blocking, as pyserial opens it): a frame
+        # goes out in one os.write, with pyserial's loop (a Timeout and a select per
+        # call, ~40% of a write's 40 us on a pty) only for a write the driver cuts short.
+        self._fd: int | None = None
+        self._uart_paced = False
+        if PosixSerial is not None and isinstance(port, PosixSerial) and port.fd is not None:
+            self._fd = port.fd
+            self._uart_paced = is_device_path(url) and not is_pty(port.fd, url)
+
+    @property
+    def uart_paced(self) -> bool:
+        """Whether ``out_waiting`` tells when the UART has sent the bytes written."""
+        return self._uart_paced
+
+    def out_waiting(self) -> int:
+        """Bytes written but not yet sent by the port (its driver's output buffer)."""
+        try:
+            return int(getattr(self._port, "out_waiting"))  # noqa: B009 - not on SerialBase
+        except (serial.SerialException, OSError, ValueError, TypeError) as err:
+            raise PortLostError(f"port {self._url} lost: {_reason(err)}") from err
 
     @property
     def url(self) -> str:
@@ -140,6 +192,16 @@ class SerialTransport:
         return bool(self._port.is_open)
 
     def write(self, data: bytes) -> None:
+        if self._fd is not None:
+            try:
+                done = os.write(self._fd, data)
+            except BlockingIOError:
+                done = 0
+            except OSError as err:
+                raise PortLostError(f"port {self._url} lost: {_reason(err)}") from err
+            if done == len(data):
+                return
+            data = data[done:]
         try:
             written = self._port.write(data)
         except serial.SerialTimeoutException as err:

@@ -1,57 +1,85 @@
-"""How the arbiter's thread times its wake-ups so that a write starts on its slot.
+"""How the arbiter's thread times its writes: the UART's own buffer, or a timed sleep.
 
-Pure arithmetic on measured numbers: the thread measures, this decides. Between
-"sleep until T" and bytes handed to the port stand two delays that, measured on a
-2-vCPU Linux VM, are far larger than the slack pacing allows (1% of a frame time,
-83 us at 9600 8N1): a timer wakes 0.1-0.2 ms late (p99 over 2 ms), and the first
-steps after an 8 ms sleep run cold (a decision that takes 8 us warm took ~110 us).
-Jitter on both is too large to learn away. So the thread sleeps until a short while
-before the slot (the learned oversleep plus a margin), and spends that last stretch
-polling the clock: bounded to well under a millisecond per frame, and only when a
-frame is due then, so an idle line costs no CPU. A fake clock's waits are exact and it
-never needs (nor could survive) the polling, so it is used only with the system clock.
+Pure arithmetic on measured numbers: the thread measures, this decides.
 
-Even warm, a decision takes tens of microseconds to reach the write; the polling stops
-that much (``lead``, learned, at most the pacing tolerance) before the slot, so the
-write begins on it. A frame never starts before the instant its decision allowed.
+**UART pacing** (a real serial port): the UART sends queued bytes back to back at
+exactly the line's rate, so the thread need not be on time at all. It hands the next
+frame to the driver while the previous one still drains (at most one frame queued
+behind the one on the wire, read from pyserial's ``out_waiting``), and books it to
+start when the wire frees. It wakes once a frame, half a frame time before the wire
+frees: an oversleep of up to 4 ms at 9600 baud costs nothing, and a stop waits behind
+at most the frame on the wire and the one queued.
+
+**Software pacing** (a pty, ``socket://``, ``rfc2217://``, ``sim://``: ports that take
+bytes at once or whose buffer says nothing about the wire): the thread sleeps to the
+slot. A frame may start anywhere from ``tolerance`` before its slot to ``tolerance``
+after it at no cost in throughput (see :mod:`scheduler.bus.pacing`), so the sleep
+aims at the middle of that window, minus the learned oversleep of timer wake-ups.
+Measured on a 2-vCPU Linux VM with the thread's timer slack at 1 us, a sleep of 8 ms
+woke 55 us late at the median, 80 us at p90 and 100-130 us at p99: the window (166 us
+at 9600 8N1) holds nearly all of them, and a spin is only needed when a wake-up
+lands before the window opens (fast lines, whose window is narrower than the jitter).
+That spin is bounded (``SPIN_MAX``); anything earlier sleeps again. The busy poll this
+replaces cost about 0.7 ms of CPU a frame and held the interpreter lock meanwhile.
+
+A fake clock's waits are exact, so on one the thread sleeps straight to the slot.
 """
 
 from __future__ import annotations
 
+import enum
+
+#: a wake-up this close before the soonest instant a frame may start spins the rest
+SPIN_MAX = 0.0002
+#: how far one sample moves the learned oversleep. It tracks the median, not the mean:
+#: a wake-up 1.7 ms late once in a few hundred pulled a mean to 87 us while the median
+#: was 50 us, and the aim then woke most frames early.
+MEDIAN_STEP = 0.000002
 MAX_OVERSLEEP = 0.002
-SPIN_MARGIN = 0.0005
+
+
+class Pacing(enum.Enum):
+    """Who keeps the frames a slot apart on the wire."""
+
+    UART = "uart"  # the port's transmit buffer; the thread keeps it topped up
+    SOFTWARE = "software"  # the thread's timed wake-ups on absolute deadlines
 
 
 class WakeTuner:
-    """Learned oversleep of timer wake-ups, and the split of a wait into sleep and poll."""
+    """Learned oversleep of timer wake-ups, and where to aim a sleep before a slot."""
 
-    def __init__(self, *, poll: bool, max_lead: float) -> None:
-        self.poll = poll
-        self.max_lead = max_lead
+    def __init__(self, *, learn: bool, tolerance: float) -> None:
+        self.learn = learn
+        self.tolerance = tolerance
         self.oversleep = 0.0
-        self.lead = 0.0
 
-    @property
-    def poll_window(self) -> float:
-        """How long before a deadline the thread stops sleeping and polls instead."""
-        return self.oversleep + SPIN_MARGIN if self.poll else 0.0
+    def aim(self, earliest: float, slot: float) -> float:
+        """The instant to sleep until, for a frame that may start from ``earliest`` (a
+        tolerance before its ``slot``) to a tolerance after the slot. Exact waits (a
+        fake clock's) go to the slot itself."""
+        if not self.learn:
+            return slot
+        return min(slot, earliest + self.tolerance - self.oversleep)
 
-    def timeout(self, remaining: float) -> float | None:
-        """Seconds to sleep when ``remaining`` are left; None: poll the rest."""
-        window = self.poll_window
-        if not self.poll:
-            return remaining
-        if remaining <= window:
-            return None
-        return remaining - window
-
-    def decided(self, latency: float) -> None:
-        """A write began ``latency`` seconds after the polling that preceded it stopped."""
-        if self.poll:
-            latency = min(self.max_lead, max(0.0, latency))
-            self.lead = 0.8 * self.lead + 0.2 * latency
+    def spin(self, remaining: float) -> bool:
+        """Whether ``remaining`` seconds before a frame may start are spun, not slept."""
+        return self.learn and 0.0 < remaining <= SPIN_MAX
 
     def overslept(self, late: float) -> None:
         """A timed wait ended ``late`` seconds after it was asked to."""
-        late = min(MAX_OVERSLEEP, max(0.0, late))
-        self.oversleep = 0.8 * self.oversleep + 0.2 * late
+        if self.learn:
+            if late > self.oversleep:
+                self.oversleep = min(MAX_OVERSLEEP, self.oversleep + MEDIAN_STEP)
+            elif late < self.oversleep:
+                self.oversleep = max(0.0, self.oversleep - MEDIAN_STEP)
+
+
+def uart_handover(wire_free: float, frame_time: float) -> float:
+    """When to hand the next frame to a UART whose wire frees at ``wire_free``: half a
+    frame before, so that it waits queued behind the one draining."""
+    return wire_free - 0.5 * frame_time
+
+
+def uart_wire_free(now: float, backlog_bytes: int, byte_time: float) -> float:
+    """When a UART holding ``backlog_bytes`` unsent bytes at ``now`` has sent them all."""
+    return now + max(0, backlog_bytes) * byte_time

@@ -213,7 +213,8 @@ def status_tables(status: dict[str, Any]) -> list[Any]:
     # Lateness of the tours' and jobs' frames: what their timing depends on (the
     # all-lanes figure counts the start-up burst of stops; it is in --json).
     late = "sched late p50/p99 ms"
-    for column in ("bus", "port", "state", "frames/s", "util", "queue", late, "drops"):
+    columns = ("bus", "port", "state", "pacing", "frames/s", "util", "queue", late, "drops")
+    for column in columns:
         buses.add_column(column, no_wrap=True)
     for bus in status.get("buses", []):
         util = bus.get("utilisation")
@@ -221,6 +222,7 @@ def status_tables(status: dict[str, Any]) -> list[Any]:
             str(bus.get("bus", "")),
             str(bus.get("port", "")),
             str(bus.get("port_state", "")),
+            str(bus.get("pacing") or "-"),
             f"{bus.get('frames_per_s', 0):.1f}",
             f"{util * 100:.0f}%" if isinstance(util, int | float) else "-",
             str(bus.get("queue", "-")),

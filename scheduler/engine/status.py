@@ -12,14 +12,16 @@
                   "scheduled_lateness_p99_ms", "scheduled_lateness_max_ms",
                   "scheduled_lateness_n", "lateness_p50_ms", "lateness_p99_ms",
                   "lateness_max_ms", "drops", "drops_by_reason", "late_sent",
-                  "port_losses", "lease"}],
+                  "port_losses", "pacing", "lease"}],
      "faults":  ["..."]}
 
 Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``manual``,
 ``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
 frames left against their due times (recent frames, not those held behind the
 start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
-manual frames queued behind one another included.
+manual frames queued behind one another included. ``pacing`` says who keeps the
+frames a slot apart: ``uart`` (a serial port's transmit buffer) or ``software`` (the
+arbiter's timed wake-ups, on ptys and network ports).
 """
 
 from __future__ import annotations
@@ -132,6 +134,7 @@ def build_status(engine: Engine) -> dict[str, Any]:
                 "drops_by_reason": {r.value: n for r, n in stats.drops.items() if n},
                 "late_sent": stats.late_sent,
                 "port_losses": stats.port_losses,
+                "pacing": stats.pacing.value,
                 "lease": unit.lease_state,
                 "fault": unit.fault,
             }

@@ -13,7 +13,7 @@ import serial
 
 from scheduler.bus import transport as transport_module
 from scheduler.bus.pacing import LineFormat
-from scheduler.bus.transport import SerialTransport, normalise_url, open_transport
+from scheduler.bus.transport import SerialTransport, is_pty, normalise_url, open_transport
 from scheduler.errors import PortLostError, TransportError
 
 GOTO_3 = bytes.fromhex("B0 00 00 07 00 03 BF 0B")
@@ -192,3 +192,50 @@ def test_pty_bytes_and_loss(pty_pair: tuple[int, str]) -> None:
                 port.write(GOTO_3)
     finally:
         port.close()
+
+
+@pytest.mark.slow
+def test_a_pty_is_paced_by_the_arbiter_not_its_buffer(pty_pair: tuple[int, str]) -> None:
+    # A pty's output queue drains as fast as the other side reads: it says nothing
+    # about a wire, so it must not be UART-paced.
+    _, path = pty_pair
+    port = open_transport(path)
+    try:
+        assert not port.uart_paced
+        assert port.out_waiting() == 0
+    finally:
+        port.close()
+
+
+def test_network_and_loop_ports_are_paced_by_the_arbiter() -> None:
+    port = open_transport("loop://")
+    try:
+        assert not port.uart_paced
+    finally:
+        port.close()
+
+
+@pytest.mark.parametrize(
+    ("path", "expected", "why"),
+    [
+        ("/dev/null", False, "a character device that is no terminal"),
+        ("/dev/ptmx", True, "the pty multiplexer"),
+    ],
+)
+def test_is_pty(path: str, expected: bool, why: str) -> None:
+    if not os.path.exists(path):
+        pytest.skip(f"no {path} here")
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        assert is_pty(fd, path) is expected, why
+    finally:
+        os.close(fd)
+
+
+def test_is_pty_for_a_pty_slave(pty_pair: tuple[int, str]) -> None:
+    _, path = pty_pair
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        assert is_pty(fd, path)
+    finally:
+        os.close(fd)

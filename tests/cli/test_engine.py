@@ -104,6 +104,7 @@ def test_status_json_and_table(served: tuple[Rig, str], capsys: pytest.CaptureFi
     gate = status["cameras"][0]
     assert (gate["camera"], gate["owner"], gate["run"], gate["step"]) == ("gate", "tour", "walk", 1)
     assert status["buses"][0]["port_state"] == "open"
+    assert status["buses"][0]["pacing"] == "software", "a sim:// line is paced by the arbiter"
     assert main(["status", "--api", api]) == 0
     table = capsys.readouterr().out
     assert "gate" in table and "walk" in table and "goto 2" in table
