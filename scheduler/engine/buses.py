@@ -37,7 +37,7 @@ from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
 from scheduler.bus.stats import LATENESS_SAMPLES, percentile
 from scheduler.clock import Clock
-from scheduler.engine.safety import BusGuard, RelayJournal
+from scheduler.engine.safety import BusGuard, RelayJournal, WatchdogThread
 from scheduler.errors import BbvError
 from scheduler.protocol import AuxOff, Stop, describe
 from scheduler.tour.model import Bus, Camera, Site
@@ -114,6 +114,10 @@ class BusUnit:
     lease: Lease | None = None
     lease_state: str = "held"
     lateness: ScheduledLateness = field(default_factory=ScheduledLateness)
+    #: the guard's watchdog on a thread of its own (None: the engine's tick runs it)
+    watchdog: WatchdogThread | None = None
+    #: set while the bus is fenced: the watchdog sends nothing to a closed port
+    fenced: bool = False
 
 
 SiteFn = Callable[[], Site]
@@ -175,6 +179,10 @@ def open_bus(
     except BaseException:
         arbiter.close(drain=False)
         raise
+    if threads:
+        unit.watchdog = WatchdogThread(
+            guard, clock, alive=lambda: not arbiter.closed, active=lambda: not unit.fenced
+        ).start()
     return unit
 
 

@@ -1,31 +1,35 @@
 """Plays one camera's part of a compiled occurrence onto its bus; pauses and resumes it.
 
-A :class:`Runner` holds the commands of one (routine, occurrence, camera) and the
-monotonic instant ``base`` at which the occurrence started. It does not own a thread:
-the engine calls :meth:`Runner.feed` whenever :meth:`Runner.next_feed` comes round,
-and the runner hands every command due within the look-ahead to the bus with
-``not_before = base + offset`` (the arbiter paces it to the wire from there). Feeding
-a little ahead, rather than the whole night at once, keeps the arbiter's queue short
-and lets a pause cancel everything not yet sent.
+A :class:`Runner` holds the :class:`~scheduler.tour.track.Track` of one (routine,
+occurrence, camera): the camera's compact rows of the plan, no command objects, and
+the monotonic instant ``base`` at which the occurrence started. It does not own a
+thread: the engine calls :meth:`Runner.feed` whenever :meth:`Runner.next_feed` comes
+round, and the runner hands every row due within the look-ahead to the bus with
+``not_before = base + offset`` (the arbiter paces it to the wire from there). Feeding a
+little ahead, rather than the whole night at once, keeps the arbiter's queue short and
+lets a pause cancel everything not yet sent. What a runner keeps is an index into its
+track, so its cost per frame does not depend on how long the window is.
 
-Scheduled frames carry a ``latest`` deadline (``stale_s`` after their time) so that a
-port that comes back after an outage does not get a burst of stale go-tos; stops and
-relay OFFs have none, because late is better than never for them.
+Scheduled frames carry a ``latest`` deadline, ``stale_s`` after their due time, so
+that a port that comes back after an outage, or a feed that fell behind, does not get
+a burst of stale go-tos; stops and relay OFFs have none, because late is better than
+never for them.
 
 Pause (the camera was taken by a higher owner) cancels the runner's queued frames and
 stops what its own schedule had running: a Stop if a movement, patrol or autopan was
-in progress, an OFF for every relay it had switched on. Resume asks the compiler's
-resume function where the occurrence stands now and continues at the *next* step,
-never replaying what was missed; a relay hold (lights dusk to dawn) is the exception:
-its one step is switched on again for the rest of its window.
+in progress, an OFF for every relay it had switched on (the runner keeps that state
+as it feeds). Resume asks :func:`scheduler.tour.track.position` where the occurrence
+stands now and continues at the *next* step, never replaying what was missed; a relay
+hold (lights dusk to dawn) is the exception: its one step is switched on again for the
+rest of its window.
 """
 
 from __future__ import annotations
 
 import enum
 import logging
+from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 from scheduler.bus.lanes import Lane
 from scheduler.engine.recorder import RunHandle
@@ -33,8 +37,9 @@ from scheduler.engine.safety import FrameSink
 from scheduler.errors import QueueFullError
 from scheduler.protocol import AuxOff, AuxOn, Command, Stop
 from scheduler.tour.calendar import Occurrence
-from scheduler.tour.compiler import END_STEP, FrameSchedule, StepSpan, TimedCommand
+from scheduler.tour.compiler import END_STEP, Event, StepSpan
 from scheduler.tour.model import RelayJob, Routine, Tour
+from scheduler.tour.track import Kind, Track, position
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +49,7 @@ QUEUE_FULL_RETRY_S = 0.05
 #: a relay or movement whose scheduled end lies within this of "now" counts as running
 #: at a pause (its OFF or Stop may be in flight, or queued and just cancelled)
 _RECENT_S = 1.0
+_RECENT_MS = round(_RECENT_S * 1000)
 
 
 class RunnerState(enum.Enum):
@@ -53,41 +59,6 @@ class RunnerState(enum.Enum):
     DONE = "done"
 
 
-@dataclass(frozen=True, slots=True)
-class Interval:
-    """Something the schedule keeps running from ``start_s`` to ``end_s``."""
-
-    start_s: float
-    end_s: float
-    aux: int | None  # None: a movement (ended by a Stop)
-
-
-def intervals(commands: Sequence[TimedCommand]) -> list[Interval]:
-    """Relay ON..OFF and movement..Stop spans of a camera's commands."""
-    out: list[Interval] = []
-    relay_on: dict[int, float] = {}
-    moving_since: float | None = None
-    for tc in commands:
-        cmd = tc.command
-        if isinstance(cmd, AuxOn):
-            relay_on.setdefault(int(cmd.aux), tc.offset_s)
-        elif isinstance(cmd, AuxOff):
-            start = relay_on.pop(int(cmd.aux), None)
-            if start is not None:
-                out.append(Interval(start, tc.offset_s, int(cmd.aux)))
-        elif isinstance(cmd, Stop):
-            if moving_since is not None:
-                out.append(Interval(moving_since, tc.offset_s, None))
-                moving_since = None
-        elif cmd.latches_motion and moving_since is None:
-            moving_since = tc.offset_s
-    end = float("inf")
-    out.extend(Interval(start, end, aux) for aux, start in relay_on.items())
-    if moving_since is not None:
-        out.append(Interval(moving_since, end, None))
-    return out
-
-
 def rank_of(routine: Routine) -> str:
     """``tour``, ``maintenance`` or ``relay``: how the routine holds its camera."""
     if isinstance(routine, Tour):
@@ -95,62 +66,54 @@ def rank_of(routine: Routine) -> str:
     return "relay" if isinstance(routine, RelayJob) else "maintenance"
 
 
-@dataclass(frozen=True, slots=True)
-class CameraPlan:
-    """One camera's part of a compiled occurrence: its commands and its step spans."""
-
-    camera: str
-    address: int
-    commands: tuple[TimedCommand, ...]
-    spans: tuple[StepSpan, ...]
+def holder_of(routine: Routine, occurrence: Occurrence) -> str:
+    """The ownership key of a routine's runners of one occurrence (one per camera)."""
+    return f"{rank_of(routine)}:{routine.name}@{occurrence.start.isoformat()}"
 
 
-def split_by_camera(plan: FrameSchedule) -> dict[str, CameraPlan]:
-    """Every camera's part of ``plan``, in one pass (not one pass per camera)."""
-    commands: dict[str, list[TimedCommand]] = {}
-    spans: dict[str, list[StepSpan]] = {}
-    for tc in plan.commands:
-        commands.setdefault(tc.camera, []).append(tc)
-    for span in plan.spans:
-        spans.setdefault(span.camera, []).append(span)
-    out = {}
-    for camera in plan.cameras():
-        own = spans.get(camera, [])
-        cmds = commands.get(camera, [])
-        address = own[0].address if own else (cmds[0].address if cmds else 0)
-        out[camera] = CameraPlan(camera, address, tuple(cmds), tuple(own))
-    return out
+class _Running:
+    """What the rows handed to the bus so far keep running: relays switched ON and
+    not yet OFF, a movement not yet stopped, and the recent closes (offsets in ms).
 
+    Kept as the rows are fed, so a pause knows what to undo without a scan."""
 
-@dataclass(frozen=True, slots=True)
-class Resumed:
-    """Where a camera's plan stands at an offset: the step running, the next, the rest."""
+    __slots__ = ("closes", "moving", "relays")
 
-    running: StepSpan | None
-    next: StepSpan | None
-    commands: tuple[TimedCommand, ...]
-    spans: tuple[StepSpan, ...]
+    def __init__(self) -> None:
+        self.relays: dict[int, int] = {}
+        self.moving: int | None = None
+        self.closes: deque[tuple[int, int | None]] = deque()
 
+    def fed(self, kind: int, command: Command, offset: int) -> None:
+        if isinstance(command, AuxOn):
+            self.relays.setdefault(int(command.aux), offset)
+        elif isinstance(command, AuxOff):
+            if self.relays.pop(int(command.aux), None) is not None:
+                self._closed(offset, int(command.aux))
+        elif kind == Kind.STOP:
+            if self.moving is not None:
+                self.moving = None
+                self._closed(offset, None)
+        elif kind == Kind.LATCH and self.moving is None:
+            self.moving = offset
 
-def resume_in(part: CameraPlan, offset_s: float) -> Resumed:
-    """The step after ``offset_s`` (seconds from the occurrence start) and what follows.
+    def _closed(self, offset: int, aux: int | None) -> None:
+        closes = self.closes
+        closes.append((offset, aux))
+        while closes and closes[0][0] < offset - 10 * _RECENT_MS:
+            closes.popleft()  # a bounded memory: only the last few seconds matter
 
-    The same answer as :func:`scheduler.tour.resume.resume` (the tests check it), worked
-    out on the plan the runner already holds instead of compiling the occurrence again
-    for every camera that is handed back.
-    """
-    offset = round(offset_s * 1000) / 1000  # the compiler's millisecond grid
-    running = next((s for s in part.spans if s.contains(offset)), None)
-    upcoming = tuple(
-        s
-        for s in part.spans
-        if s.start_s > offset or (s.start_s == offset and (running is None or s is running))
-    )
-    if not upcoming:
-        return Resumed(running, None, (), ())
-    keep = {(s.round, s.step) for s in upcoming}
-    commands = tuple(c for c in part.commands if (c.tag.round, c.tag.step) in keep)
-    return Resumed(running, upcoming[0], commands, upcoming)
+    def cleanup(self, offset_ms: int) -> list[Command]:
+        """Stops and OFFs for what is running, or ended within ``_RECENT_S``."""
+        out: list[Command] = []
+        recent = [aux for end, aux in self.closes if end >= offset_ms - _RECENT_MS]
+        for aux in [*self.relays, *recent]:
+            command: Command = Stop() if aux is None else AuxOff(aux)
+            if command not in out:
+                out.append(command)
+        if self.moving is not None and Stop() not in out:
+            out.insert(0, Stop())
+        return out
 
 
 class Runner:
@@ -161,35 +124,39 @@ class Runner:
         ident: int,
         routine: Routine,
         occurrence: Occurrence,
-        plan: FrameSchedule,
-        part: CameraPlan,
+        track: Track,
         *,
         bus: str,
         base: float,
         revision: int | None = None,
     ) -> None:
+        plan = track.plan
         self.id = ident
         self.routine = routine
         self.occurrence = occurrence
-        self.camera = part.camera
-        self.address = part.address
+        self.track = track
+        self.camera = track.camera
+        self.address = track.address
         self.bus = bus
         self.base = base
         self.revision = revision
         self.seed = plan.seed
         self.duration_s = plan.duration_s
-        self.full = part
         self.prefix = f"r{ident}:"
         self.state = RunnerState.WAITING
         self.run: RunHandle | None = None
-        self._pending: list[TimedCommand] = list(part.commands)
+        # What is left to play: ``_rows[_next:]`` (the track's rows, or a short list
+        # of its own for a relay hold put back on), and spans from ``_span_from``.
+        self._rows: Sequence[Event] = track.events
         self._next = 0
-        self._spans: tuple[StepSpan, ...] = part.spans
-        self._fed_until = float("-inf")  # offset of the last command handed over
-        self._intervals = intervals(part.commands)
+        self._span_from = 0
+        self._running = _Running()
         self.resumed = 0
         self.agenda_seq = 0  # the engine's agenda entry that is current for this runner
         self.blocked_until = float("-inf")  # the arbiter's queue was full: not before
+        events = track.events
+        self.first_due: float | None = base + events[0][0] / 1000 if events else None
+        self.last_due: float = base + events[-1][0] / 1000 if events else base
 
     # identity ----------------------------------------------------------------------
 
@@ -200,7 +167,7 @@ class Runner:
     @property
     def holder(self) -> str:
         """The ownership key of this runner (one per routine, occurrence and camera)."""
-        return f"{self.kind}:{self.routine.name}@{self.occurrence.start.isoformat()}"
+        return holder_of(self.routine, self.occurrence)
 
     @property
     def priority(self) -> int:
@@ -211,29 +178,23 @@ class Runner:
 
     # time --------------------------------------------------------------------------
 
-    def due(self, tc: TimedCommand) -> float:
-        return self.base + tc.offset_s
-
-    @property
-    def first_due(self) -> float | None:
-        return self.due(self.full.commands[0]) if self.full.commands else None
-
-    @property
-    def last_due(self) -> float:
-        return self.due(self.full.commands[-1]) if self.full.commands else self.base
-
     def offset(self, now: float) -> float:
         return now - self.base
 
     def next_feed(self, lookahead: float) -> float | None:
         """When :meth:`feed` next has something to hand over (None: nothing left)."""
-        if self.state is not RunnerState.PLAYING or self._next >= len(self._pending):
+        if self.state is not RunnerState.PLAYING or self._next >= len(self._rows):
             return None
-        return self.due(self._pending[self._next]) - lookahead
+        return self.base + self._rows[self._next][0] / 1000 - lookahead
 
     @property
     def done(self) -> bool:
         return self.state is RunnerState.DONE
+
+    @property
+    def pending(self) -> int:
+        """How many rows are still to be handed over."""
+        return len(self._rows) - self._next
 
     def next_action(self, lookahead: float) -> float | None:
         """When the engine must next look at this runner (monotonic), None: never."""
@@ -249,77 +210,80 @@ class Runner:
 
     def finished(self, now: float) -> bool:
         """Everything handed over and the last command's time has come."""
-        if self._next < len(self._pending):
+        if self._next < len(self._rows):
             return False
-        return now >= self.last_due or not self._pending
+        return now >= self.last_due or not self._rows
 
     def span_at(self, now: float) -> StepSpan | None:
         """The step running at monotonic ``now`` (None between steps or outside)."""
-        offset = self.offset(now)
-        return next((s for s in self._spans if s.contains(offset)), None)
+        index = self.track.span_index_at(round(self.offset(now) * 1000))
+        if index is None or index < self._span_from:
+            return None
+        return self.track.span(index)
 
     def next_span(self, now: float) -> StepSpan | None:
-        offset = self.offset(now)
-        return next((s for s in self._spans if s.start_s > offset), None)
+        index = max(self._span_from, self.track.span_index_after(round(self.offset(now) * 1000)))
+        return self.track.span(index) if index < len(self.track.spans) else None
 
     # playing -----------------------------------------------------------------------
 
     def feed(self, sink: FrameSink, now: float, *, lookahead: float, stale: float) -> int:
-        """Hand every command due by ``now + lookahead`` to ``sink``; how many went."""
+        """Hand every row due by ``now + lookahead`` to ``sink``; how many went."""
         count = 0
-        while self._next < len(self._pending):
-            tc = self._pending[self._next]
-            not_before = self.due(tc)
-            if not_before > now + lookahead:
+        rows, track, base = self._rows, self.track, self.base
+        table, kinds = track.plan.command_table, track.kinds
+        horizon = now + lookahead
+        while self._next < len(rows):
+            row = rows[self._next]
+            offset = row[0]
+            # The very sum next_feed() makes, so a runner woken for a row feeds it.
+            not_before = base + offset / 1000
+            if not_before > horizon:
                 break
-            must_go = isinstance(tc.command, Stop | AuxOff)
-            latest = None if must_go else max(not_before, now) + stale
+            which = row[2]
+            kind = kinds[which]
+            command = table[which]
+            must_go = kind in (Kind.STOP, Kind.OFF)
             try:
                 sink.submit(
-                    tc.address,
-                    tc.command,
-                    lane=tc.lane,
+                    self.address,
+                    command,
+                    lane=Lane.SAFETY if must_go else Lane.SCHEDULED,
                     not_before=not_before,
-                    latest=latest,
-                    tag=self.tag_of(tc),
+                    # Counted from when it was due, not from when it was fed: a row fed
+                    # late (a full queue, a slow engine) is dropped, not sent stale.
+                    latest=None if must_go else not_before + stale,
+                    tag=self.tag_of(row),
                     block=False,
                 )
             except QueueFullError:
                 # Back-pressure: try again a little later rather than at once, in a loop.
                 self.blocked_until = now + QUEUE_FULL_RETRY_S
                 break
-            self._fed_until = tc.offset_s
+            if kind != Kind.OTHER:
+                self._running.fed(kind, command, offset)
             self._next += 1
             count += 1
         return count
 
     def skip_one(self) -> None:
-        """Give up the command due next (its ON could not be journaled)."""
-        if self._next < len(self._pending):
+        """Give up the row due next (its ON could not be journaled)."""
+        if self._next < len(self._rows):
             self._next += 1
 
-    def tag_of(self, tc: TimedCommand) -> str:
-        step = "end" if tc.tag.step == END_STEP else str(tc.tag.step + 1)
-        return f"{self.prefix}{self.routine.name}#{step}"
+    def tag_of(self, row: Event) -> str:
+        step = row[3]
+        return f"{self.prefix}{self.routine.name}#{'end' if step == END_STEP else step + 1}"
 
     # pause and resume ----------------------------------------------------------------
 
     def pause(self, sink: FrameSink, cancel: Callable[[str], int], now: float) -> list[Command]:
         """Cancel what is queued and stop what this runner's schedule has running."""
         cancelled = cancel(self.prefix)
-        offset = self.offset(now)
-        cleanup: list[Command] = []
-        fed_until = self._fed_until
-        for interval in self._intervals:
-            # Started (handed to the bus) and not over long enough ago to be sure.
-            if interval.start_s > fed_until or interval.end_s < offset - _RECENT_S:
-                continue
-            command: Command = Stop() if interval.aux is None else AuxOff(interval.aux)
-            if command not in cleanup:
-                cleanup.append(command)
+        cleanup = self._running.cleanup(round(self.offset(now) * 1000))
         for command in cleanup:
             sink.submit(self.address, command, lane=Lane.SAFETY, tag=f"{self.prefix}pause")
-        self._pending, self._next = self._pending[self._next :], 0
+        self._running = _Running()
         self.state = RunnerState.PAUSED
         log.debug("%r paused: %d queued frame(s) cancelled, cleanup %s", self, cancelled, cleanup)
         return cleanup
@@ -335,34 +299,29 @@ class Runner:
     def resume(self, now: float) -> StepSpan | None:
         """Continue at the next step after ``now``; the step it will start with (or None)."""
         self.resumed += 1
+        self._running = _Running()
+        self.state = RunnerState.PLAYING
         if isinstance(self.routine, RelayJob):
             return self._resume_relay(now)
-        point = resume_in(self.full, now - self.base)
-        offset = self.offset(now)
-        self._pending = [c for c in point.commands if c.offset_s >= offset - 1e-9]
-        self._spans = point.spans
-        self._intervals = intervals(self._pending)
-        self._fed_until = float("-inf")
-        self._next = 0
-        self.state = RunnerState.PLAYING
-        return point.next
+        at = position(self.track, now - self.base)
+        self._rows = self.track.events
+        self._next = at.event
+        self._span_from = len(self.track.spans) if at.next is None else at.next
+        return None if at.next is None else self.track.span(at.next)
 
     def _resume_relay(self, now: float) -> StepSpan | None:
         # A relay hold has one step for the whole window: put its ON back now and keep
         # its OFF at the close, instead of leaving the output off until tomorrow.
-        offset = self.offset(now)
-        commands = list(self.full.commands)
-        off = [c for c in commands if isinstance(c.command, AuxOff) and c.offset_s > offset]
+        track = self.track
+        offset = round(self.offset(now) * 1000)
+        off = [r for r in track.events if track.kind(r) == Kind.OFF and r[0] > offset]
         if not off:
-            self._pending, self._next, self.state = [], 0, RunnerState.PLAYING
+            self._rows, self._next = (), 0
             return None
-        on = [c._replace(offset_s=offset) for c in commands if isinstance(c.command, AuxOn)]
-        self._pending = [*on, *off]
-        self._intervals = intervals(self._pending)
-        self._fed_until = float("-inf")
+        on = [(offset, *r[1:]) for r in track.events if track.kind(r) == Kind.ON]
+        self._rows = [*on, *off]
         self._next = 0
-        self.state = RunnerState.PLAYING
-        return self.full.spans[0] if self.full.spans else None
+        return track.span(0) if track.spans else None
 
     def start(self) -> None:
         """Begin playing from the first command (an occurrence caught at its start)."""
@@ -370,4 +329,4 @@ class Runner:
 
     def finish(self) -> None:
         self.state = RunnerState.DONE
-        self._pending, self._next = [], 0
+        self._rows, self._next = (), 0

@@ -36,7 +36,7 @@ import os
 import socket
 import threading
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -48,7 +48,7 @@ from scheduler.engine.control import EngineStoppingError
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
 from scheduler.engine.recorder import Records
-from scheduler.engine.runner import Runner, RunnerState, split_by_camera
+from scheduler.engine.runner import Runner, RunnerState, holder_of
 from scheduler.engine.safety import RelayJournal
 from scheduler.engine.sources import DefinitionSource, Loaded
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
@@ -56,9 +56,10 @@ from scheduler.errors import BbvError, EngineError, NotFoundError
 from scheduler.protocol import AuxOff, Command, Stop
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence, active_at, previous_occurrence
-from scheduler.tour.compiler import compile_occurrence
+from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import Bundle, Routine, Site
+from scheduler.tour.track import Track, split
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,26 @@ def _topology(site: Site) -> tuple[Any, ...]:
     buses = tuple(sorted((n, b.port, b.baud, b.format) for n, b in site.buses.items()))
     cams = tuple(sorted((n, c.bus, c.address) for n, c in site.cameras.items()))
     return (buses, cams)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """An occurrence compiled and split by camera, off the engine lock, to be installed
+    under it. ``now``: play from the install instant (a missed job run once), not from
+    the plan's own start."""
+
+    routine: Routine
+    occurrence: Occurrence
+    plan: FrameSchedule
+    tracks: dict[str, Track]
+    now: bool = False
+
+
+def _prepare(
+    site: Site, routine: Routine, occ: Occurrence, *, plan: FrameSchedule | None = None
+) -> _Prepared:
+    plan = plan if plan is not None else compile_occurrence(site, routine, occ)
+    return _Prepared(routine, occ, plan, split(plan))
 
 
 class Engine:
@@ -180,7 +201,12 @@ class Engine:
             if self._triggers is None:
                 self._triggers = self._default_triggers() if threads else ClockTriggers()
             self._replan()
-            self._join_running(self.clock.now())
+        # Compiling what runs now takes as long as the windows are long: off the lock,
+        # so status answers and the relay watchdog is not held up meanwhile.
+        joins = self._plan_joins(loaded.bundle, self.clock.now())
+        with self._lock:
+            for prepared in joins:
+                self._install(prepared)
             self.state = "running"
         log.info(
             "engine %s running site %s from %s: %d tour(s), %d job(s), %d bus(es)",
@@ -282,6 +308,8 @@ class Engine:
                 unit.arbiter.close(drain=False)  # another engine drives it now: send nothing
             else:
                 unit.arbiter.close(drain=True, timeout=self.options.shutdown_timeout_s)
+            if unit.watchdog is not None:
+                unit.watchdog.stop()
         with self._lock:
             self.state = "stopped"
         log.info("engine stopped")
@@ -309,10 +337,15 @@ class Engine:
         with self._lock:
             if self.state != "running":
                 return None
-            now, wall = self.clock.monotonic(), self.clock.now()
             assert self._triggers is not None
-            for firing in self._triggers.take_due(wall):
-                self._fire_locked(firing)
+            firings = self._triggers.take_due(self.clock.now())
+        prepared = [p for p in map(self._plan_firing, firings) if p is not None]
+        with self._lock:
+            if self.state != "running":
+                return None
+            for one in prepared:
+                self._install(one)
+            now, wall = self.clock.monotonic(), self.clock.now()
             expiry = self.ownership.next_expiry()
             if expiry is not None and expiry <= now:
                 for change in self.ownership.expire(now):
@@ -322,15 +355,17 @@ class Engine:
             self._drive_runners(now, wall)
             closing = self._close_fenced(now) if self._fenced else None
             for unit in self.buses.values():
-                if unit.name not in self._fenced:
-                    unit.guard.check_watchdog()
+                if unit.watchdog is None and unit.name not in self._fenced:
+                    unit.guard.check_watchdog()  # single-threaded (tests): no watchdog thread
             due = self._next_due(now, wall)
             return closing if due is None or (closing is not None and closing < due) else due
 
     def _next_due(self, now: float, wall: datetime) -> float | None:
         times: list[float | None] = [self.ownership.next_expiry()]
         times += [
-            u.guard.next_deadline() for u in self.buses.values() if u.name not in self._fenced
+            u.guard.next_deadline()
+            for u in self.buses.values()
+            if u.watchdog is None and u.name not in self._fenced
         ]
         times.append(self.desk.next_timer())
         while self._agenda and self._agenda[0][2].agenda_seq != self._agenda[0][1]:
@@ -348,24 +383,29 @@ class Engine:
 
     def fire(self, firing: Firing) -> None:
         """A trigger came round (APScheduler's thread): start that occurrence."""
-        with self._lock:
-            if self.state == "running":
-                self._fire_locked(firing)
+        if self.state != "running":
+            return
+        prepared = self._plan_firing(firing)  # compiled off the lock
+        if prepared is not None:
+            with self._lock:
+                if self.state == "running":
+                    self._install(prepared)
         self._wake.set()
 
-    def _fire_locked(self, firing: Firing) -> None:
+    def _plan_firing(self, firing: Firing) -> _Prepared | None:
+        """What a firing starts, compiled (no lock held); None: nothing."""
         routine = self._routine(firing.routine)
         if routine is None:
             log.info("trigger of %s ignored: no longer defined or enabled", firing.routine)
-            return
+            return None
+        site = self.site
         wall = self.clock.now()
         late = (wall - firing.occurrence.start).total_seconds()
         if firing.is_window:
             if firing.occurrence.end is not None and wall >= firing.occurrence.end:
                 log.warning("window of %s at %s fired after it closed", routine.name, firing.key)
-                return
-            self._launch(routine, firing.occurrence)
-            return
+                return None
+            return _prepare(site, routine, firing.occurrence)
         if late > self.options.misfire_grace_s:
             log.warning(
                 "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
@@ -374,12 +414,12 @@ class Engine:
                 late,
                 self.options.misfire_grace_s,
             )
-            return
+            return None
+        prepared = _prepare(site, routine, firing.occurrence)
         if late > _ON_TIME_S:
             log.warning("%s fired %.1f s late: running it once now", routine.name, late)
-            self._launch(routine, firing.occurrence, base=self.clock.monotonic())
-        else:
-            self._launch(routine, firing.occurrence)
+            return replace(prepared, now=True)
+        return prepared
 
     def replan(self) -> None:
         """Extend the trigger plan over the horizon (hourly, and after every change)."""
@@ -391,15 +431,21 @@ class Engine:
         assert self._triggers is not None
         self._triggers.plan(upcoming(self.bundle, self.clock.now(), self.options.horizon))
 
-    def _join_running(self, wall: datetime) -> None:
-        """Join what the calendar says is running now (see the module docstring)."""
-        site = self.site
-        for routine in self.bundle.routines():
+    def _plan_joins(
+        self, bundle: Bundle, wall: datetime, only: set[str] | None = None
+    ) -> list[_Prepared]:
+        """What the calendar says runs at ``wall``, compiled (see the module docstring);
+        no lock held. ``only``: just these routines."""
+        site = bundle.site
+        out: list[_Prepared] = []
+        for routine in bundle.routines():
+            if only is not None and routine.name not in only:
+                continue
             schedule = routine.schedule
             if schedule.kind == "window":
                 occ = active_at(schedule, site.place, wall)
                 if occ is not None:
-                    self._launch(routine, occ)
+                    out.append(_prepare(site, routine, occ))
                 continue
             prev = previous_occurrence(schedule, site.place, wall)
             if prev is None:
@@ -411,9 +457,9 @@ class Engine:
                 log.warning(
                     "%s was missed %.0f s ago: running it once now", routine.name, missed_by
                 )
-                self._launch(routine, prev, base=self.clock.monotonic())
+                out.append(replace(_prepare(site, routine, prev, plan=plan), now=True))
             elif plan.end > wall:
-                self._launch(routine, prev, plan=plan)
+                out.append(_prepare(site, routine, prev, plan=plan))
             elif not ran and missed_by <= 86400:
                 log.info(
                     "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
@@ -422,41 +468,38 @@ class Engine:
                     missed_by,
                     self.options.misfire_grace_s,
                 )
+        return out
 
-    def _launch(
-        self,
-        routine: Routine,
-        occ: Occurrence,
-        *,
-        base: float | None = None,
-        plan: Any = None,
-    ) -> list[Runner]:
+    def _install(self, prepared: _Prepared) -> list[Runner]:
+        """Runners for a prepared occurrence (lock held): a pass over its cameras, no
+        compiling. A routine redefined since it was compiled is left to the reload."""
+        routine, occ, plan = prepared.routine, prepared.occurrence, prepared.plan
+        if self._routine(routine.name) != routine:
+            log.info("%s changed while it was being compiled: left to the reload", routine.name)
+            return []
         site = self.site
-        if plan is None:
-            plan = compile_occurrence(site, routine, occ)
         now, wall = self.clock.monotonic(), self.clock.now()
-        if base is None:
-            base = now + (plan.start - wall).total_seconds()
+        base = now if prepared.now else now + (plan.start - wall).total_seconds()
         revision = None if self._loaded is None else self._loaded.revisions.get(routine.name)
         made = []
-        for camera, part in split_by_camera(plan).items():
-            if not part.commands:
+        for camera, track in prepared.tracks.items():
+            if not track.events:
                 continue  # staggered past the window's close: no turn this time
+            holder = holder_of(routine, occ)
+            existing = self._runners.get((camera, holder))
+            if existing is not None and existing.state is not RunnerState.DONE:
+                continue  # joined at start and fired by the trigger: one runner
             runner = Runner(
                 self._next_id,
                 routine,
                 occ,
-                plan,
-                part,
+                track,
                 bus=site.cameras[camera].bus or "",
                 base=base,
                 revision=revision,
             )
-            key = (camera, runner.holder)
-            if key in self._runners and self._runners[key].state is not RunnerState.DONE:
-                continue  # joined at start and fired by the trigger: one runner
             self._next_id += 1
-            self._runners[key] = runner
+            self._runners[(camera, holder)] = runner
             self._reschedule(runner)
             made.append(runner)
         if made:
@@ -678,25 +721,34 @@ class Engine:
         """Re-read the definitions now and apply the change."""
         with self._lock:
             self._check_running()
+            old = self.bundle
+            live = {r.routine.name for r in self._runners.values() if not r.done}
         try:
             loaded = self.source.load()
         except BbvError as err:
             self._set_fault(f"definitions not reloaded: {err}")
             log.error("definitions not reloaded, the engine keeps what it runs: %s", err)
             raise
-        with self._lock:
-            self._check_running()
-            self._set_fault(None)
-            return self._swap(loaded)
-
-    def _swap(self, loaded: Loaded) -> dict[str, Any]:
-        old = self.bundle
         new = loaded.bundle
         if _topology(old.site) != _topology(new.site):
             message = "site buses or camera addresses changed: restart the engine to apply"
             self._set_fault(message)
             log.error("%s (the engine keeps the site it started with)", message)
             raise EngineError(message)
+        # Changed routines, and ones with nothing running, are compiled off the lock.
+        changed = sorted(
+            {r.name for r in new.routines() if self._routine_in(old, r.name) != r}
+            | {r.name for r in old.routines() if self._routine_in(new, r.name) is None}
+        )
+        again = set(changed) | {r.name for r in new.routines() if r.name not in live}
+        joins = self._plan_joins(new, self.clock.now(), only=again)
+        with self._lock:
+            self._check_running()
+            self._set_fault(None)
+            return self._swap(loaded, changed, joins)
+
+    def _swap(self, loaded: Loaded, changed: list[str], joins: list[_Prepared]) -> dict[str, Any]:
+        new = loaded.bundle
         wall = self.clock.now()
         stopped = 0
         for runner in list(self._runners.values()):
@@ -707,13 +759,10 @@ class Engine:
                     runner.pause(unit.guard, unit.arbiter.cancel, self.clock.monotonic())
                 self._end_runner(runner, "stopped", "its definition changed or was disabled", wall)
                 stopped += 1
-        changed = sorted(
-            {r.name for r in new.routines() if self._routine_in(old, r.name) != r}
-            | {r.name for r in old.routines() if self._routine_in(new, r.name) is None}
-        )
         self._loaded = loaded
         self._replan()
-        self._join_running(wall)
+        for prepared in joins:
+            self._install(prepared)
         log.info(
             "definitions reloaded (%s): %d changed (%s), %d runner(s) restarted",
             loaded.generation,
@@ -822,6 +871,7 @@ class Engine:
         """
         now = self.clock.monotonic()
         unit.lease_state = "fenced"
+        unit.fenced = True
         self._fenced[unit.name] = now + _FENCE_DRAIN_S
         for camera, _address in self.cameras_of_bus(unit.name):
             if camera in self.desk.sessions:

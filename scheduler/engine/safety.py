@@ -7,7 +7,8 @@ which keeps four promises:
   arbiter (if the journal cannot record it, the ON is not sent), so a process that
   dies with a relay on leaves a trace the next start can act on;
 * every ON has a maximum on-time; the :class:`RelayWatchdog` sends the OFF in the
-  SAFETY lane when it runs out, whoever forgot it;
+  SAFETY lane when it runs out, whoever forgot it, from a thread of its own
+  (:class:`WatchdogThread`), so that a stalled engine still has its relays cut on time;
 * at start, relays the journal still shows ON are switched OFF before anything else
   (:meth:`BusGuard.startup_off`), then every camera gets a stop;
 * at shutdown every camera that moved gets a stop, every relay an OFF, and cameras
@@ -243,6 +244,8 @@ class BusGuard:
         self._wire: dict[int, CameraWire] = {a: CameraWire(a) for a in addresses or []}
         self._fired: dict[RelayKey, float] = {}  # watchdog OFFs in flight: when re-sent
         self.on_change: Callable[[], None] = lambda: None
+        #: called when a deadline is armed (wakes the :class:`WatchdogThread`)
+        self.on_armed: Callable[[], None] = lambda: None
 
     # sending -----------------------------------------------------------------
 
@@ -278,6 +281,7 @@ class BusGuard:
             with self._lock:
                 # Armed from the planned send time, tightened when the frame is seen sent.
                 self.watchdog.arm(key, now + lead + limit)
+            self.on_armed()
         return self._sink.submit(
             address, command, lane=lane, not_before=not_before, latest=latest, tag=tag, block=block
         )
@@ -290,6 +294,7 @@ class BusGuard:
     def on_sent(self, address: int, command: Command, tag: str = "") -> None:
         """Listener for frames that left: keeps wire state, watchdog and journal true."""
         now = self._clock.monotonic()
+        armed = False
         with self._lock:
             wire = self._wire.setdefault(address, CameraWire(address))
             wire.last_command = command
@@ -299,6 +304,7 @@ class BusGuard:
                 key = RelayKey(self.bus, address, int(command.aux))
                 wire.relays_on.add(int(command.aux))
                 self.watchdog.arm(key, now + self._limit(key))
+                armed = True
             elif isinstance(command, AuxOff):
                 key = RelayKey(self.bus, address, int(command.aux))
                 wire.relays_on.discard(int(command.aux))
@@ -311,6 +317,8 @@ class BusGuard:
             elif isinstance(command, GotoPreset):
                 wire.moving = False
                 wire.moved = True
+        if armed:
+            self.on_armed()
         if isinstance(command, AuxOff):
             try:
                 reason = tag if tag in _OFF_REASONS else "off"
@@ -401,6 +409,7 @@ class BusGuard:
         # An OFF we send must be seen sent; arming makes the watchdog re-send it if not.
         with self._lock:
             self.watchdog.arm(key, self._clock.monotonic() + WATCHDOG_RETRY_S)
+        self.on_armed()
 
     def shutdown(self, addresses: list[int] | None = None) -> list[tuple[int, Command]]:
         """Stop, OFF and home everything; the frames submitted (all SAFETY lane).
@@ -432,3 +441,71 @@ class BusGuard:
         for address, command in frames:
             self._sink.submit(address, command, lane=Lane.SAFETY, tag="shutdown")
         return frames
+
+
+#: the watchdog thread looks at least this often whether its bus is still open
+_WATCHDOG_IDLE_S = 1.0
+
+
+class WatchdogThread:
+    """Runs one guard's watchdog on a thread of its own.
+
+    The engine's thread may be busy or stuck (a slow database write, a long reload);
+    a wash must still go OFF when its limit runs out. The thread sleeps until the
+    guard's next deadline (woken early when a relay is armed), sends the OFFs that are
+    due and goes back to sleep; it ends when its bus's port is closed for good
+    (``alive`` turns False) or at :meth:`stop`. It takes no lock but the guard's.
+    """
+
+    def __init__(
+        self,
+        guard: BusGuard,
+        clock: Clock,
+        *,
+        alive: Callable[[], bool] = lambda: True,
+        active: Callable[[], bool] = lambda: True,
+    ) -> None:
+        self._guard = guard
+        self._clock = clock
+        self._alive = alive
+        self._active = active  # False while the bus is fenced: its port is closed
+        self._wake = threading.Event()
+        self._halt = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, name=f"bbv-watchdog-{guard.bus}", daemon=True
+        )
+        guard.on_armed = self._wake.set
+
+    def start(self) -> WatchdogThread:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._halt.set()
+        self._wake.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    def join(self, timeout: float) -> None:
+        """Wait for the thread to end by itself (its bus closed)."""
+        self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        guard, clock = self._guard, self._clock
+        while not self._halt.is_set() and self._alive():
+            self._wake.clear()
+            active = self._active()
+            if active:
+                try:
+                    guard.check_watchdog()
+                except Exception:
+                    log.exception("bus %s: watchdog check failed", guard.bus)
+            deadline = guard.next_deadline() if active else None
+            timeout = _WATCHDOG_IDLE_S
+            if deadline is not None:
+                timeout = min(timeout, max(0.0, deadline - clock.monotonic()))
+            clock.wait(self._wake, timeout)

@@ -5,7 +5,8 @@ manual override or a maintenance job hands a camera back. The answer is the step
 should be running now and the next step to start; the engine waits for that step's
 start rather than restarting the tour or replaying what it missed, and plays
 ``remainder``, the camera's commands from that step on. The plan is recompiled from
-the same seed, so the remainder is exactly what would have run.
+the same seed, so the remainder is exactly what would have run. Where a camera stands
+is :func:`scheduler.tour.track.position`, the same algorithm the engine's runners use.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from scheduler.errors import TourError
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, StepSpan, compile_occurrence, resolve_cameras
 from scheduler.tour.model import Routine, Site
+from scheduler.tour.track import Track, position, split
 
 __all__ = ["ResumePoint", "resume", "resume_all"]
 
@@ -77,25 +79,18 @@ def _point(plan: FrameSchedule, camera: str, instant: datetime) -> ResumePoint:
     if instant.tzinfo is None:
         raise TourError(f"resume needs an aware instant, got {instant.isoformat()}")
     instant = instant.astimezone(UTC)
-    own = plan.for_camera(camera)
-    offset = (instant - plan.start).total_seconds()
-    # Millisecond offsets: compare on the same grid, so 23:10:00.000 is a step's start.
-    offset = round(offset * 1000) / 1000
-    running = next((s for s in own.spans if s.contains(offset)), None)
-    upcoming = [
-        s
-        for s in own.spans
-        if s.start_s > offset or (s.start_s == offset and (running is None or s is running))
-    ]
-    first = upcoming[0] if upcoming else None
-    if first is None:
-        empty = replace(own, events=(), span_rows=())
+    track: Track | None = split(plan).get(camera)
+    if track is None:
+        empty = replace(plan.for_camera(camera), events=(), span_rows=())
+        return ResumePoint(camera, instant, None, None, None, empty)
+    at = position(track, (instant - plan.start).total_seconds())
+    running = None if at.running is None else track.span(at.running)
+    if at.next is None:
+        empty = replace(plan, events=(), span_rows=())
         return ResumePoint(camera, instant, running, None, None, empty)
-    keep = {(s.round, s.step) for s in upcoming}
+    first = track.span(at.next)
     remainder = replace(
-        own,
-        events=tuple(e for e in own.events if (e[4], e[3]) in keep),
-        span_rows=tuple(r for r in own.span_rows if (r[4], r[3]) in keep),
+        plan, events=tuple(track.events[at.event :]), span_rows=tuple(track.spans[at.next :])
     )
     due = plan.start + timedelta(milliseconds=round(first.start_s * 1000))
     return ResumePoint(camera, instant, running, first, due, remainder)

@@ -1,5 +1,5 @@
 """The runner: feeding ahead, pausing (cancel + stop what its schedule had running),
-resuming at the next step exactly as the compiler's resume function says."""
+resuming at the next step; and the track's resume algorithm against a linear scan."""
 
 from __future__ import annotations
 
@@ -11,21 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scheduler.bus.lanes import Lane
-from scheduler.engine.runner import (
-    Interval,
-    Runner,
-    RunnerState,
-    intervals,
-    resume_in,
-    split_by_camera,
-)
+from scheduler.engine.runner import Runner, RunnerState, _Running
 from scheduler.errors import QueueFullError
-from scheduler.protocol import AuxOff, AuxOn, Command, Stop
+from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
 from scheduler.tour.calendar import Occurrence
-from scheduler.tour.compiler import compile_occurrence
+from scheduler.tour.compiler import StepSpan, TimedCommand, compile_occurrence
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle
 from scheduler.tour.resume import resume
+from scheduler.tour.track import kinds_of, position, split
 
 SITE = """\
 site:
@@ -92,52 +86,74 @@ class Sink:
 def runner_of(bundle: Bundle, camera: str = "a", base: float = 1000.0) -> Runner:
     tour = bundle.tours["t"]
     plan = compile_occurrence(bundle.site, tour, OCC)
-    part = split_by_camera(plan)[camera]
-    return Runner(1, tour, OCC, plan, part, bus="main", base=base)
+    return Runner(1, tour, OCC, split(plan)[camera], bus="main", base=base)
 
 
-def test_split_by_camera_matches_the_compilers_own_split(bundle: Bundle) -> None:
+def test_split_matches_the_compilers_own_split(bundle: Bundle) -> None:
     plan = compile_occurrence(bundle.site, bundle.tours["t"], OCC)
-    for camera, part in split_by_camera(plan).items():
+    tracks = split(plan)
+    assert list(tracks) == plan.cameras()
+    for camera, track in tracks.items():
         own = plan.for_camera(camera)
-        assert part.commands == own.commands
-        assert part.spans == own.spans
+        assert tuple(map(track.timed, track.events)) == own.commands
+        assert tuple(map(track.span, range(len(track.spans)))) == own.spans
+
+
+def linear_resume(
+    commands: tuple[TimedCommand, ...], spans: tuple[StepSpan, ...], offset_s: float
+) -> tuple[StepSpan | None, StepSpan | None, tuple[TimedCommand, ...]]:
+    """The resume rule by a plain scan (the oracle): the step running, the next step,
+    and the commands of the next step and every later one."""
+    offset = round(offset_s * 1000) / 1000
+    running = next((s for s in spans if s.contains(offset)), None)
+    upcoming = [
+        s
+        for s in spans
+        if s.start_s > offset or (s.start_s == offset and (running is None or s is running))
+    ]
+    keep = {(s.round, s.step) for s in upcoming}
+    rest = tuple(c for c in commands if (c.tag.round, c.tag.step) in keep)
+    return running, (upcoming[0] if upcoming else None), rest
 
 
 @settings(max_examples=100, deadline=None)
 @given(st.floats(min_value=-5, max_value=3700))
-def test_resume_in_agrees_with_the_compilers_resume(bundle: Bundle, offset: float) -> None:
+def test_position_agrees_with_a_linear_scan(bundle: Bundle, offset: float) -> None:
     # Hypothesis calls this with one fixture value; that is what we want here.
     tour = bundle.tours["t"]
     plan = compile_occurrence(bundle.site, tour, OCC)
-    parts = split_by_camera(plan)
     instant = START + timedelta(milliseconds=round(offset * 1000))
-    for camera, part in parts.items():
+    for camera, track in split(plan).items():
+        own = plan.for_camera(camera)
+        running, upcoming, rest = linear_resume(own.commands, own.spans, offset)
+        at = position(track, offset)
+        assert (None if at.running is None else track.span(at.running)) == running
+        assert (None if at.next is None else track.span(at.next)) == upcoming
+        assert tuple(map(track.timed, track.events[at.event :])) == rest
         theirs = resume(bundle.site, tour, OCC, instant, camera=camera, seed=plan.seed)
-        ours = resume_in(part, offset)
-        assert ours.next == theirs.next
-        assert ours.running == theirs.running
-        assert ours.commands == theirs.remainder.commands
+        assert (theirs.running, theirs.next, theirs.remainder.commands) == (running, upcoming, rest)
 
 
 @pytest.mark.parametrize(
-    ("commands", "expected", "reason"),
+    ("fed", "at_ms", "expected", "reason"),
     [
-        ([(0, AuxOn(3)), (5, AuxOff(3))], [Interval(0, 5, 3)], "a relay ON..OFF"),
-        ([(0, Stop())], [], "a stop alone starts nothing"),
-        ([(1, AuxOn(1))], [Interval(1, float("inf"), 1)], "an ON never switched off"),
-        ([(0, AuxOn(1)), (1, AuxOn(1)), (2, AuxOff(1))], [Interval(0, 2, 1)], "ON twice"),
+        ([(0, AuxOn(3)), (5000, AuxOff(3))], 5500, [AuxOff(3)], "an OFF just sent may be queued"),
+        ([(0, AuxOn(3)), (5000, AuxOff(3))], 7000, [], "an OFF long sent: nothing to undo"),
+        ([(0, Stop())], 100, [], "a stop alone starts nothing"),
+        ([(1000, AuxOn(1))], 90_000, [AuxOff(1)], "an ON not yet switched off"),
+        ([(0, AuxOn(1)), (1, AuxOn(1)), (2, AuxOff(1))], 3, [AuxOff(1)], "ON twice, one OFF"),
+        ([(0, Move(pan=Pan.LEFT))], 60_000, [Stop()], "a movement still latched"),
+        ([(0, RunPatrol(1)), (20_000, Stop())], 20_400, [Stop()], "a patrol stopped just now"),
+        ([(0, GotoPreset(2))], 100, [], "a go-to leaves nothing running"),
     ],
 )
-def test_intervals(
-    bundle: Bundle,
-    commands: list[tuple[float, Command]],
-    expected: list[Interval],
-    reason: str,
+def test_pause_undoes_what_the_fed_rows_left_running(
+    fed: list[tuple[int, Command]], at_ms: int, expected: list[Command], reason: str
 ) -> None:
-    template = runner_of(bundle).full.commands[0]
-    tcs = [template._replace(offset_s=t, command=c) for t, c in commands]
-    assert intervals(tcs) == expected, reason
+    running = _Running()
+    for offset, command in fed:
+        running.fed(kinds_of([command])[0], command, offset)
+    assert running.cleanup(at_ms) == expected, reason
 
 
 def test_feed_hands_over_only_the_lookahead(bundle: Bundle) -> None:
@@ -148,6 +164,16 @@ def test_feed_hands_over_only_the_lookahead(bundle: Bundle) -> None:
     assert runner.feed(sink, 1000.0, lookahead=0.5, stale=2.0) == 0
     address, _, lane, not_before, latest, tag = sink.frames[0]
     assert (address, lane, not_before, latest) == (1, Lane.SCHEDULED, 1000.0, 1002.0)
+    assert tag.startswith("r1:t#")
+
+
+def test_a_row_fed_late_keeps_the_deadline_of_its_due_time(bundle: Bundle) -> None:
+    runner = runner_of(bundle)
+    runner.start()
+    sink = Sink()
+    runner.feed(sink, 1001.5, lookahead=0.5, stale=2.0)  # the goto at 0 fed 1.5 s late
+    _, _, _, not_before, latest, tag = sink.frames[0]
+    assert (not_before, latest) == (1000.0, 1002.0), "stale 2 s after it was due, not fed"
     assert tag.startswith("r1:t#")
     assert runner.next_feed(0.5) is not None and runner.next_feed(0.5) > 1000.0
 
@@ -175,7 +201,8 @@ def test_a_full_queue_holds_the_command_back(bundle: Bundle) -> None:
 
 
 def _relay_step_start(runner: Runner) -> float:
-    return next(c.offset_s for c in runner.full.commands if isinstance(c.command, AuxOn))
+    track = runner.track
+    return next(r[0] / 1000 for r in track.events if isinstance(track.command(r), AuxOn))
 
 
 def test_pause_inside_a_relay_step_cancels_and_switches_off(bundle: Bundle) -> None:
@@ -197,7 +224,8 @@ def test_pause_while_dwelling_sends_nothing(bundle: Bundle) -> None:
     runner = runner_of(bundle)
     runner.start()
     sink = Sink()
-    goto = next(s for s in runner.full.spans if s.verb == "goto" and s.start_s > 0)
+    spans = map(runner.track.span, range(len(runner.track.spans)))
+    goto = next(s for s in spans if s.verb == "goto" and s.start_s > 0)
     now = 1000.0 + (goto.start_s + goto.end_s) / 2  # mid-dwell, the step before long over
     runner.feed(sink, now, lookahead=0.5, stale=2.0)
     assert runner.pause(sink, lambda prefix: 0, now) == []

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from typing import Any
 
 import pytest
 
 from scheduler.bus.lanes import Lane
 from scheduler.engine.buses import ScheduledLateness
-from scheduler.engine.safety import BusGuard, MemoryJournal, OpenRelay, RelayKey
+from scheduler.engine.safety import BusGuard, MemoryJournal, OpenRelay, RelayKey, WatchdogThread
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
 from scheduler.testing import FakeClock
@@ -255,3 +257,52 @@ def test_scheduled_lateness_leaves_out_frames_due_during_the_startup_burst() -> 
     lateness.sent(102.0, 0.0015)
     n, p50, p99, top = lateness.snapshot()
     assert (n, p50, p99, top) == (2, 0.0005, 0.0015, 0.0015)
+
+
+class Stamped(Sink):
+    """A sink that notes the fake-clock time of each OFF and sets an event for it."""
+
+    def __init__(self, journal: MemoryJournal, clock: FakeClock) -> None:
+        super().__init__(journal)
+        self.clock = clock
+        self.offs: list[float] = []
+        self.off_sent = threading.Event()
+
+    def submit(self, address: int, command: Command, **kw: Any) -> object:
+        super().submit(address, command, **kw)
+        if isinstance(command, AuxOff):
+            self.offs.append(self.clock.monotonic())
+            self.off_sent.set()
+        return None
+
+
+def test_the_watchdog_thread_cuts_a_relay_with_nobody_else_ticking(clock: FakeClock) -> None:
+    # Nothing but the watchdog's own thread calls check_watchdog here: the engine's
+    # thread might as well be stuck.
+    journal = MemoryJournal()
+    sink = Stamped(journal, clock)
+    guard = BusGuard("main", sink, journal, clock, max_on_s=lambda a, x: 30.0, addresses=[1])
+    dog = WatchdogThread(guard, clock).start()
+    try:
+        guard.submit(1, AuxOn(2), lane=Lane.MANUAL)
+        guard.on_sent(1, AuxOn(2))
+        on_at = clock.monotonic()
+        clock.advance(30.0)
+        # A bound on real time only so that a broken thread fails instead of hanging.
+        assert sink.off_sent.wait(10), "the watchdog thread sent the OFF"
+        assert sink.offs == [on_at + 30.0], "at the limit, not later"
+        assert sink.frames[-1].tag == "watchdog"
+    finally:
+        dog.stop()
+    assert not dog.running
+
+
+def test_the_watchdog_thread_ends_with_its_bus(clock: FakeClock) -> None:
+    guard, _, _ = make(clock)
+    alive = threading.Event()
+    alive.set()
+    dog = WatchdogThread(guard, clock, alive=alive.is_set).start()
+    alive.clear()
+    clock.advance(2.0)  # past its idle look
+    dog.join(timeout=10)
+    assert not dog.running, "ended by itself once its bus closed"

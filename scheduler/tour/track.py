@@ -1,0 +1,202 @@
+"""PURE: one camera's part of a compiled plan, and where it stands at an offset.
+
+A :class:`Track` is a camera's rows of a :class:`~scheduler.tour.compiler.FrameSchedule`
+(its ``events`` and ``span_rows``, tuples of ints) with their offsets beside them, so
+that "where does this camera's plan stand at offset t" is a bisection rather than a
+scan of the night. Nothing here builds a command object per row: a row becomes a
+:class:`~scheduler.tour.compiler.TimedCommand` only when something asks for that row
+(the runner, when it hands the row to the bus).
+
+:func:`position` is the one resume algorithm: the engine's runners use it when a
+camera is handed back or a restart joins a window, and :mod:`scheduler.tour.resume`
+answers with it. Its rules: the step *running* at the offset is the one whose span
+contains it; the plan continues at the *next* step (the running one only if it starts
+exactly at the offset), never replaying the rest of the running step; a step without
+commands (a wait) may be the next step.
+
+Within one camera the compiler keeps rows in time order, no two at one instant, and
+a step's rows after the rows of the steps before it (the last Stop or OFF of a step
+may be pushed by the address spacing past a following wait's start, never past the
+next command); the tests check these against a linear scan.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left, bisect_right
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from scheduler.bus.lanes import Lane
+from scheduler.protocol import AuxOff, AuxOn, Command, Stop
+from scheduler.tour.compiler import (
+    END_STEP,
+    Event,
+    FrameSchedule,
+    SpanRow,
+    StepSpan,
+    Tag,
+    TimedCommand,
+)
+
+__all__ = ["Kind", "Position", "Track", "kinds_of", "position", "split"]
+
+
+class Kind:
+    """What a command does to the state a pause must undo (ints, for speed)."""
+
+    OTHER = 0
+    LATCH = 1  # starts a movement, patrol or autopan: ended by a Stop
+    STOP = 2
+    ON = 3
+    OFF = 4
+
+
+def kinds_of(table: Sequence[Command]) -> tuple[int, ...]:
+    """The :class:`Kind` of each command of a plan's command table."""
+    out = []
+    for command in table:
+        if isinstance(command, Stop):
+            out.append(Kind.STOP)
+        elif isinstance(command, AuxOn):
+            out.append(Kind.ON)
+        elif isinstance(command, AuxOff):
+            out.append(Kind.OFF)
+        elif command.latches_motion:
+            out.append(Kind.LATCH)
+        else:
+            out.append(Kind.OTHER)
+    return tuple(out)
+
+
+@dataclass(eq=False)
+class Track:
+    """One camera's rows of ``plan``: ``events`` and ``spans`` in time order, with
+    ``times`` (ms) and ``span_starts`` (ms) for bisection."""
+
+    plan: FrameSchedule
+    camera: str
+    index: int
+    address: int
+    events: Sequence[Event]
+    spans: Sequence[SpanRow]
+    kinds: tuple[int, ...]
+    times: list[int] = field(init=False)
+    span_starts: list[int] = field(init=False)
+    _span_of: dict[tuple[int, int], int] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.times = [e[0] for e in self.events]
+        self.span_starts = [s[0] for s in self.spans]
+
+    # rows as values ---------------------------------------------------------------
+
+    def command(self, row: Event) -> Command:
+        return self.plan.command_table[row[2]]
+
+    def kind(self, row: Event) -> int:
+        return self.kinds[row[2]]
+
+    def lane(self, row: Event) -> Lane:
+        kind = self.kinds[row[2]]
+        return Lane.SAFETY if kind in (Kind.STOP, Kind.OFF) else Lane.SCHEDULED
+
+    def label(self, step: int) -> str:
+        plan = self.plan
+        return plan.end_labels[self.index] if step == END_STEP else plan.labels[step]
+
+    def timed(self, row: Event) -> TimedCommand:
+        """The row as the compiler's :class:`TimedCommand` (built on demand)."""
+        offset, _, which, step, rnd = row
+        tag = Tag(self.plan.source, step, self.label(step), rnd)
+        command = self.plan.command_table[which]
+        return TimedCommand(offset / 1000, self.address, command, self.lane(row), tag, self.camera)
+
+    def span(self, index: int) -> StepSpan:
+        start, end, _, step, rnd = self.spans[index]
+        verb = "end" if step == END_STEP else self.plan.verbs[step]
+        return StepSpan(
+            self.camera, self.address, step, rnd, verb, self.label(step), start / 1000, end / 1000
+        )
+
+    # where an offset falls ----------------------------------------------------------
+
+    def span_index_at(self, offset_ms: int) -> int | None:
+        """The span containing ``offset_ms`` (start <= offset < end), if any."""
+        spans = self.spans
+        index = bisect_right(self.span_starts, offset_ms) - 1
+        # Spans do not overlap; a zero-length one (the end position) may share a start
+        # with, or sit just after, the span that contains the offset.
+        for candidate in (index, index - 1):
+            if candidate >= 0 and spans[candidate][0] <= offset_ms < spans[candidate][1]:
+                return candidate
+        return None
+
+    def span_index_after(self, offset_ms: int) -> int:
+        """The first span starting after ``offset_ms`` (``len(spans)`` if none)."""
+        return bisect_right(self.span_starts, offset_ms)
+
+    def first_event_of(self, span_index: int) -> int:
+        """The first row of ``spans[span_index]`` or a later step (``len(events)``: none)."""
+        if span_index >= len(self.spans):
+            return len(self.events)
+        span_of = self._spans_by_key()
+        index = bisect_left(self.times, self.spans[span_index][0])
+        events = self.events
+        # A step's last Stop / OFF, pushed by the address spacing, may lie past the
+        # start of a following wait: it is not part of what comes next.
+        while index < len(events) and span_of.get((events[index][4], events[index][3]), -1) < (
+            span_index
+        ):
+            index += 1
+        return index
+
+    def _spans_by_key(self) -> dict[tuple[int, int], int]:
+        # Built on the first resume only (handing a camera back is rare; feeding is not).
+        if self._span_of is None:
+            self._span_of = {(s[4], s[3]): i for i, s in enumerate(self.spans)}
+        return self._span_of
+
+
+def split(plan: FrameSchedule) -> dict[str, Track]:
+    """Every camera's :class:`Track` of ``plan`` in one pass over its rows, in the
+    routine's camera order; cameras the plan gives no step are left out."""
+    events: list[list[Event]] = [[] for _ in plan.camera_names]
+    spans: list[list[SpanRow]] = [[] for _ in plan.camera_names]
+    for event in plan.events:
+        events[event[1]].append(event)
+    for row in plan.span_rows:
+        spans[row[2]].append(row)
+    kinds = kinds_of(plan.command_table)
+    return {
+        name: Track(plan, name, i, plan.addresses[i], events[i], spans[i], kinds)
+        for i, name in enumerate(plan.camera_names)
+        if spans[i]
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Position:
+    """Where a track stands at an offset (see the module docstring).
+
+    ``running`` and ``next`` are span indexes (None: none); ``event`` is the index of
+    the first row to play from ``next`` on (``len(track.events)``: nothing left).
+    """
+
+    running: int | None
+    next: int | None
+    event: int
+
+
+def position(track: Track, offset_s: float) -> Position:
+    """Where ``track`` stands ``offset_s`` seconds after the occurrence start."""
+    offset = round(offset_s * 1000)  # the compiler's millisecond grid
+    running = track.span_index_at(offset)
+    if running is not None and track.spans[running][0] == offset:
+        upcoming = running
+    elif running is None:
+        upcoming = bisect_left(track.span_starts, offset)
+    else:
+        upcoming = track.span_index_after(offset)
+    if upcoming >= len(track.spans):
+        return Position(running, None, len(track.events))
+    return Position(running, upcoming, track.first_event_of(upcoming))
