@@ -16,7 +16,9 @@ Over ``[now, now + horizon)`` (the calendar):
     overlap (tour < maintenance, so a job over a tour is the normal case);
   - a relay schedule's window is within the on-time limit of its output;
   - no tour or job switches an output that a relay schedule holds on at the time;
-  - each bus's busiest second is within what its line carries (``load_horizon``).
+  - each bus's busiest second is within what its line carries (``load_horizon``),
+    bounded by rounds and spans and counted only where the bound is over
+    (:mod:`scheduler.tour.capacity`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from operator import eq, itemgetter, lt
 from zoneinfo import ZoneInfo
 
 from scheduler.tour.calendar import Occurrence, occurrences
+from scheduler.tour.capacity import bus_peaks
 from scheduler.tour.compiler import camera_extents, shortest_timed_step
 from scheduler.tour.fields import format_duration, ms, suggest
 from scheduler.tour.model import (
@@ -50,7 +53,6 @@ from scheduler.tour.model import (
     section_of,
 )
 from scheduler.tour.problems import Path, Problem
-from scheduler.tour.timeline import bus_loads, load_bounds, plans
 
 __all__ = [
     "DEFAULT_HORIZON",
@@ -63,8 +65,9 @@ __all__ = [
 ]
 
 DEFAULT_HORIZON = timedelta(days=14)
-# Frames are counted by compiling every plan, the costliest check: one day from `now`
-# holds a whole night and a whole day (bench/compile.py: about 0.5 s for 96 cameras).
+# One day from `now` holds a whole night and a whole day. The load is bounded per run
+# and counted only where the bound is over (scheduler.tour.capacity), so the horizon
+# no longer sets the cost.
 DEFAULT_LOAD_HORIZON = timedelta(days=1)
 
 
@@ -594,20 +597,18 @@ def _relay_conflicts(bundle: Bundle, busy: dict[str, list[_Interval]]) -> list[P
 def _bus_load(bundle: Bundle, start: datetime, end: datetime) -> list[Problem]:
     site = bundle.site
     problems: list[Problem] = []
-    # A bound from frame times first (no plans built); only a bus that may be over
-    # is counted exactly, to name its worst second.
-    if not any(load.over for load in load_bounds(bundle, start, end)):
-        return problems
-    for load in bus_loads(bundle, plans(bundle, start, end), start, end):
-        if not load.over or load.peak_at is None:
+    # Bounded from each routine's steps and the spans its runs hold, with frames counted
+    # only where the bound is over (scheduler.tour.capacity).
+    for bound, peak in bus_peaks(bundle, start, end):
+        if peak.frames <= bound.capacity or peak.at is None:
             continue
-        bus = site.buses[load.bus]
+        bus = site.buses[bound.bus]
         problems.append(
             Problem(
-                ("site", "buses", load.bus),
-                f"bus {load.bus} must carry {load.peak_frames} frames in the second from "
-                f"{_when(load.peak_at, site.zone)} ({', '.join(load.peak_sources[:3])}), "
-                f"more than the {load.window_capacity} its line carries at {bus.baud} "
+                ("site", "buses", bound.bus),
+                f"bus {bound.bus} must carry {peak.frames} frames in the second from "
+                f"{_when(peak.at, site.zone)} ({', '.join(peak.sources[:3])}), "
+                f"more than the {bound.capacity} its line carries at {bus.baud} "
                 f"{bus.format}; stagger the cameras or lengthen the dwells",
             )
         )

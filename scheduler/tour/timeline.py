@@ -14,8 +14,8 @@ from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from itertools import accumulate, islice, repeat
-from operator import add, floordiv, sub
+from itertools import accumulate, repeat
+from operator import sub
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import Stop
@@ -24,7 +24,6 @@ from scheduler.tour.compiler import (
     FrameSchedule,
     TimedCommand,
     compile_occurrence,
-    frame_times,
     longest_run,
 )
 from scheduler.tour.model import Bundle, Routine
@@ -36,7 +35,7 @@ __all__ = [
     "Row",
     "arbitrate",
     "bus_loads",
-    "load_bounds",
+    "busiest",
     "plans",
     "rows",
     "running",
@@ -87,46 +86,6 @@ def running(
             longest = longest_run(site, routine)
             since = start - (TRIGGER_LOOKBACK if longest is None else longest)
         out.extend((routine, o) for o in occurrences(schedule, site.place, since, end))
-    return out
-
-
-def load_bounds(bundle: Bundle, start: datetime, end: datetime) -> list[BusLoad]:
-    """Per bus, the frames due in ``[start, end)`` and an upper bound on its busiest
-    second, from frame times alone (:func:`scheduler.tour.compiler.frame_times`).
-
-    The bound is the two fullest adjacent whole seconds (any one-second window lies
-    within two), so a bus under its capacity here is under it exactly; ``peak_at``
-    is None. For the exact peak, :func:`bus_loads` of compiled plans.
-    """
-    site = bundle.site
-    lo, hi = _epoch_ms(start), _epoch_ms(end)
-    window = round(LOAD_WINDOW_S * 1000)
-    origin = lo - lo % window  # the whole second the range starts in
-    # Per bus, one entry per frame: its whole second counted from ``origin``. Kept to
-    # small ints (epoch ms are two-digit ints, slow to add) and made by C-level maps,
-    # then counted once per bus.
-    seconds: dict[str, list[int]] = {name: [] for name in site.buses}
-    for routine, occurrence in running(bundle, start, end):
-        times = frame_times(site, routine, occurrence)
-        offset = _epoch_ms(times.start) - origin  # ms of a frame time -> ms from origin
-        low, high = lo - origin - offset, hi - origin - offset  # the range, as frame times
-        for name, due, stops in zip(times.camera_names, times.times, times.stops, strict=True):
-            found = seconds.get(site.cameras[name].bus or "")
-            if found is None:
-                continue
-            for part in (due, *repeat(stops, STOP_COPIES - 1)):
-                # Frame times are sorted: the range is a slice.
-                kept = islice(part, bisect_left(part, low), bisect_left(part, high))
-                shifted = map(offset.__add__, kept) if offset else kept
-                found.extend(map(floordiv, shifted, repeat(window)))
-    out = []
-    for name, found in seconds.items():
-        counts = Counter(found)
-        # Each second with the one after it: C-level maps over the counted seconds.
-        following = map(counts.get, map((1).__add__, counts), repeat(0))
-        peak = max(map(add, counts.values(), following), default=0)
-        capacity = site.buses[name].capacity_fps
-        out.append(BusLoad(name, len(found), (hi - lo) / 1000, capacity, peak, None, ()))
     return out
 
 
@@ -349,7 +308,7 @@ def _exact(
         for _ in range(STOP_COPIES - 1):
             items.extend([(base + row[0]) << _SHIFT | source for row in stops])
     items.sort()
-    peak, peak_first = _busiest(items, window)
+    peak, peak_first = busiest(items, window)
     peak_at = None
     ranked: tuple[str, ...] = ()
     if items:
@@ -361,13 +320,14 @@ def _exact(
     return BusLoad(name, frames, seconds, capacity, peak, peak_at, ranked)
 
 
-def _busiest(items: list[int], window: int) -> tuple[int, int]:
-    """``(count, first index)`` of the fullest ``window`` ms in sorted events."""
+def busiest(items: list[int], window: int, shift: int = _SHIFT) -> tuple[int, int]:
+    """``(count, first index)`` of the fullest ``window`` ms in sorted events, each
+    ``time_ms << shift | tag``."""
     if not items:
         return 0, 0
     # For each event, where the window that opens with it closes: C-level bisects over
     # the list instead of a Python two-pointer loop (a million events a day).
-    ends = [((event >> _SHIFT) + window) << _SHIFT for event in items]
+    ends = [((event >> shift) + window) << shift for event in items]
     reach = list(map(bisect_left, repeat(items), ends, range(len(items))))
     counts = list(map(sub, reach, range(len(items))))
     peak = max(counts)

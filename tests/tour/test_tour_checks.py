@@ -8,8 +8,9 @@ from typing import Any
 import pytest
 from tourkit import NIGHT, NOW, load, problems, tours_text, without_place
 
+from scheduler.tour.capacity import bus_bounds, bus_peaks
 from scheduler.tour.checks import check_calendar
-from scheduler.tour.timeline import bus_loads, load_bounds, plans
+from scheduler.tour.timeline import bus_loads, plans
 
 EVENING = {"window": {"from": "18:00", "to": "23:00"}}
 
@@ -172,11 +173,14 @@ def test_bus_load_counts_stops_twice_and_finds_the_busiest_second() -> None:
     assert load_.mean_fps == pytest.approx(30.0)
     assert load_.window_capacity == 120
     assert not load_.over
-    # The bound from frame times alone never says less than the exact peak, and
-    # counts the same frames.
-    (quick,) = load_bounds(bundle, start, start + timedelta(minutes=1))
-    assert quick.peak_frames >= load_.peak_frames
-    assert quick.frames == load_.frames
+    # The bound from the steps and spans alone never says less than the exact peak.
+    # With no address gap the spacing lets a camera have 113 frames a second, so the
+    # bound is over the line's 120 and the frames are counted where it is: the same.
+    (quick,) = bus_bounds(bundle, start, start + timedelta(minutes=1))
+    assert quick.bound >= load_.peak_frames
+    assert quick.over
+    ((_, peak),) = bus_peaks(bundle, start, start + timedelta(minutes=1))
+    assert (peak.frames, peak.at, peak.sources) == (30, start, ("jog",))
 
 
 def test_a_slower_line_is_over_committed_by_the_same_tour() -> None:
