@@ -10,7 +10,7 @@ import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import asdict
-from datetime import datetime
+from datetime import datetime, timedelta
 from types import FrameType
 from typing import Any
 
@@ -113,11 +113,15 @@ class _Printer:
         )
 
     def event(self, event: TraceEvent) -> None:
-        wall, elapsed = self._stamp()
+        # Stamped when the line took the frame in, not when it is printed: a reader of
+        # the pipe times what the receivers did, whatever the pipe's delay.
+        now, mono = self._clock.now(), self._clock.monotonic()
+        wall = now - timedelta(seconds=max(0.0, mono - event.at))
         data: dict[str, Any] = {
             "event": event.kind,
             "time": wall.isoformat(),
-            "elapsed": round(elapsed, 6),
+            "elapsed": round(event.at - self._start, 6),
+            "monotonic": round(event.at, 6),
             "text": event.text,
         }
         who = "---"

@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import pytest
 
@@ -29,34 +29,57 @@ from scheduler.bus.lease import TAKEOVER_GRACE_S
 pytestmark = pytest.mark.slow
 
 BBV = [str(Path(sys.executable).parent / "bbv")]
+T = TypeVar("T")
 
 
 @dataclass
 class Child:
-    """A child process whose output lines are collected with their arrival times."""
+    """A child process whose output lines are collected as they come.
+
+    Waits are on a condition the reader thread signals for every line, never on a
+    poll; timing comes from the stamps the simulator prints, not from pipe arrival.
+    """
 
     proc: subprocess.Popen[str]
     lines: list[tuple[float, str]] = field(default_factory=list)
+    arrived: threading.Condition = field(default_factory=threading.Condition)
+    reader: threading.Thread | None = None
 
     def start_reader(self) -> None:
         def read() -> None:
             assert self.proc.stdout is not None
             for line in self.proc.stdout:
-                self.lines.append((time.monotonic(), line.rstrip("\n")))
+                with self.arrived:
+                    self.lines.append((time.monotonic(), line.rstrip("\n")))
+                    self.arrived.notify_all()
 
-        threading.Thread(target=read, daemon=True).start()
+        self.reader = threading.Thread(target=read, daemon=True)
+        self.reader.start()
+
+    def wait_for(self, find: Callable[[], T | None], timeout: float, what: str) -> T:
+        """Wait until ``find()`` answers (checked at each new line) or fail after ``timeout``."""
+        end = time.monotonic() + timeout
+        with self.arrived:
+            while True:
+                found = find()
+                if found is not None:
+                    return found
+                left = end - time.monotonic()
+                if left <= 0:
+                    text = "\n".join(line for _, line in self.lines[-30:])
+                    raise AssertionError(f"{what} within {timeout} s; last lines:\n{text}")
+                self.arrived.wait(left)
 
     def wait_line(self, pred: Callable[[str], bool], timeout: float) -> tuple[float, str]:
-        end = time.monotonic() + timeout
-        seen = 0
-        while time.monotonic() < end:
-            for at, line in self.lines[seen:]:
-                if pred(line):
-                    return at, line
-            seen = len(self.lines)
-            time.sleep(0.02)
-        text = "\n".join(line for _, line in self.lines[-30:])
-        raise AssertionError(f"no matching line within {timeout} s; last lines:\n{text}")
+        def find() -> tuple[float, str] | None:
+            return next(((at, line) for at, line in self.lines if pred(line)), None)
+
+        return self.wait_for(find, timeout, "no matching line")
+
+    def wait_eof(self, timeout: float = 5.0) -> None:
+        """Wait until every line the process wrote has been read."""
+        assert self.reader is not None
+        self.reader.join(timeout)
 
     def text(self) -> str:
         return "\n".join(line for _, line in self.lines)
@@ -81,7 +104,12 @@ def spawn(args: list[str], env: dict[str, str] | None = None) -> Child:
 
 
 class Sim:
-    """``bbv simulate --trace --json`` on a pty or TCP port: the receivers' side."""
+    """``bbv simulate --trace --json`` on a pty or TCP port: the receivers' side.
+
+    Event times are the simulator's own: ``monotonic`` is when its line took the frame
+    in, on the system's monotonic clock, the one this process's ``time.monotonic``
+    reads too.
+    """
 
     def __init__(self, port: str = "pty") -> None:
         self.child = spawn(["simulate", "--port", port, "--addresses", "1-4", "--trace", "--json"])
@@ -90,22 +118,27 @@ class Sim:
 
     def events(self) -> list[tuple[float, dict[str, Any]]]:
         out = []
-        for at, line in self.child.lines:
+        for _, line in list(self.child.lines):
             if line.startswith("{"):
                 event = json.loads(line)
                 if "command" in event:
-                    out.append((at, event))
+                    out.append((float(event["monotonic"]), event))
         return out
 
     def wait_command(self, address: int, command: str, timeout: float, after: float = 0.0) -> float:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        def find() -> float | None:
             for at, event in self.events():
                 if at >= after and event.get("address") == address and event["command"] == command:
                     return at
-            time.sleep(0.02)
-        seen = [(round(a, 2), e.get("address"), e["command"]) for a, e in self.events()[-20:]]
-        raise AssertionError(f"{command!r} never reached camera {address}; last: {seen}")
+            return None
+
+        try:
+            return self.child.wait_for(find, timeout, f"{command!r} to camera {address}")
+        except AssertionError:
+            seen = [(round(a, 2), e.get("address"), e["command"]) for a, e in self.events()[-20:]]
+            raise AssertionError(
+                f"{command!r} never reached camera {address}; last: {seen}"
+            ) from None
 
 
 SITE = """\
@@ -233,7 +266,7 @@ def test_a_second_engine_on_the_bus_is_refused(
     first.wait_line(lambda line: "running site proc-site" in line, 15)
     second = run_engine(tmp_path, folder, children)
     assert second.proc.wait(timeout=15) == 1
-    time.sleep(0.1)
+    second.wait_eof()
     assert f"is driven by another engine (pid {first.proc.pid} on host" in second.text()
     assert first.proc.poll() is None, "the first engine runs on"
 
@@ -257,8 +290,7 @@ def test_kill_9_mid_wash_then_restart_switches_the_wash_off(
     folder = write_site(tmp_path / "site", sim.url, WASH_NOW.format(at=at))
     first = run_engine(tmp_path, folder, children)
     on = sim.wait_command(1, "aux wash on", 15)
-    time.sleep(0.5)
-    os.kill(first.proc.pid, signal.SIGKILL)
+    os.kill(first.proc.pid, signal.SIGKILL)  # the wash lasts 8 s: killed in the middle
     first.proc.wait(timeout=5)
     assert not any(e["command"] == "aux wash off" for _, e in sim.events()), "still on"
     spawned = time.monotonic()
@@ -269,7 +301,11 @@ def test_kill_9_mid_wash_then_restart_switches_the_wash_off(
     assert off - spawned < 5.0
     print(f"wash OFF {off - spawned:.2f} s after the restart was spawned")
     assert "1 relay(s) were left ON: switched OFF" in second.text()
-    time.sleep(0.5)
+    # Stopped cleanly, the engine sends the camera home last: by the time the simulator
+    # shows that, it shows everything the engine sent before it.
+    second.proc.send_signal(signal.SIGTERM)
+    assert second.proc.wait(timeout=10) == 0
+    sim.wait_command(1, "goto 1", 5, after=off)
     ons = [e for _, e in sim.events() if e["command"] == "aux wash on"]
     assert len(ons) == 1, "the interrupted job is not run again"
 
