@@ -8,8 +8,10 @@ time, by lane and deadline (see :mod:`scheduler.bus.core` for the decisions and
 injected clock, so an idle line costs no CPU. How it times each write depends on the
 port (:mod:`scheduler.bus.waker`): on a real serial port it keeps the UART's transmit
 buffer one frame ahead and lets the UART pace; on a pty or a network port it sleeps to
-the slot on absolute deadlines. ``stats().pacing`` says which. A test drives the same
-steps by hand with ``pump()`` on a fake clock.
+the slot on absolute deadlines. ``stats().pacing`` says which. The first writer thread
+on the system clock also lowers the process's interpreter-lock switch interval to
+``SWITCH_INTERVAL`` (0.5 ms), so that no other thread holds a bus thread off its slot
+for long. A test drives the same steps by hand with ``pump()`` on a fake clock.
 
 Submissions never wake the thread for nothing: it is woken only when a new frame could
 leave (or expire) before the time it already planned to wake.
@@ -62,6 +64,11 @@ log = logging.getLogger(__name__)
 _STEP_FAILURE_PAUSE = 1.0
 _PR_SET_TIMERSLACK = 29  # linux/prctl.h
 _TIMER_SLACK_NS = 1000
+# A thread that holds the interpreter lock keeps it up to the switch interval while a
+# bus thread woken for its slot waits (5 ms by default: more than half a frame time at
+# 9600 baud). On bench/multibus.py, 16 buses fed by one producer thread on a loaded
+# 2-vCPU VM, the worst bus reached 0.955 of its line at 5 ms and 0.986 at 0.5 ms.
+SWITCH_INTERVAL = 0.0005
 
 _writers: weakref.WeakValueDictionary[str, BusArbiter] = weakref.WeakValueDictionary()
 _writers_lock = threading.Lock()
@@ -565,6 +572,8 @@ class BusArbiter:
     def _run(self) -> None:
         if isinstance(self._clock, SystemClock):
             _fine_timer_slack()
+            if sys.getswitchinterval() > SWITCH_INTERVAL:
+                sys.setswitchinterval(SWITCH_INTERVAL)
         while not self._stopping:
             self._wake.clear()
             try:
@@ -589,7 +598,7 @@ class BusArbiter:
             while self._clock.monotonic() < earliest and not self._wake.is_set():
                 pass
             return
-        until = next_at if earliest is None else self._tuner.aim(earliest, next_at)
+        until = next_at if earliest is None else self._tuner.aim(next_at)
         timeout = until - now
         if timeout <= 0:
             return

@@ -233,7 +233,8 @@ class BusCore:
         if best is not None:
             _, item, ready = best
             self.queue.remove(item)
-            return Send(item, pacing.planned_start(self._due, ready, now, self.tolerance))
+            planned = pacing.planned_start(self._due, ready, now, self.tolerance, self.slot)
+            return Send(item, planned)
         pending = self.queue.next_not_before()
         if pending is not None:
             soonest = min(soonest, pending)

@@ -9,15 +9,20 @@ adapter accepts bytes at once, and ``tcdrain`` returns early on some adapters. S
 absolute deadlines (``due += slot``), so time spent writing adds no drift::
 
     due(n+1) = planned(n) + slot       slot = frame time + extra inter-frame gap
-    planned(n) = max(due(n), start - tolerance)   while the line is busy
+    planned(n) = due(n)                while the line is busy and start - due <= slot
+    planned(n) = start - tolerance     after a stall (later than that)
     ready = max(not before, address free)         drives an idle line instead
 
-Wake-ups run late by tens of microseconds; a frame may therefore start up to
-``slack`` of a slot (the tolerance) before its slot, so such jitter costs no
-throughput, while the start-to-start spacing never drops below ``(1 - slack)`` slots.
-Up to one tolerance of lateness is made up by the frames after it; more is forgotten
-rather than paid back: a stall, an idle line or a port loss never makes frames leave
-faster than the line's pace.
+Wake-ups run late by tens of microseconds, and on a loaded machine now and then by a
+millisecond or more (a timer, the interpreter lock, the scheduler). A frame may
+therefore start up to ``slack`` of a slot (the tolerance) before its slot, and up to
+one slot of lateness is carried: the frames after a late one start at the spacing
+floor, ``(1 - slack)`` slots apart, until the schedule is caught up. So jitter costs
+no throughput, while the start-to-start spacing never drops below ``(1 - slack)``
+slots. More than a slot late (a stall, an idle line, a port loss) is forgotten rather
+than paid back: frames never leave faster than that floor, and never as a burst.
+Carrying only a tolerance cost 2-4% of a line's throughput with 4-16 buses in one
+process on a loaded 2-vCPU VM (bench/multibus.py): every late wake-up was lost time.
 """
 
 from __future__ import annotations
@@ -141,18 +146,21 @@ def ready_time(not_before: float, address_ready: float) -> float:
     return max(not_before, address_ready)
 
 
-def planned_start(due: float | None, ready: float, now: float, tolerance: float) -> float:
+def planned_start(
+    due: float | None, ready: float, now: float, tolerance: float, carry: float = 0.0
+) -> float:
     """The start the schedule books for an item that became ready at ``ready``, chosen at
     ``now`` (when its write begins).
 
-    On a busy line (the slot ``due`` came after the item was ready) a late wake-up is
-    booked at most ``tolerance`` late, so later frames make up that much; anything
-    more (a stall) is forgotten. On an idle line the item's own ready time counts,
-    unless it is more than a tolerance ago (it waited through a port loss, say): then
-    the frame starts a fresh schedule. Lateness is never paid back faster than pace.
+    On a busy line (the slot ``due`` came after the item was ready) a wake-up up to
+    ``carry`` late (the arbiter passes one slot) is booked at the slot, so later frames
+    make it up at the spacing floor; a later one (a stall) is booked at most
+    ``tolerance`` late and the rest forgotten. On an idle line the item's own ready
+    time counts, unless it is more than a tolerance ago (it waited through a port loss,
+    say): then the frame starts a fresh schedule.
     """
     if due is not None and due >= ready:
-        return max(due, now - tolerance)
+        return due if now - due <= carry else max(due, now - tolerance)
     return ready if now - ready <= tolerance else now
 
 

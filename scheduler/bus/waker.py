@@ -12,15 +12,16 @@ at most the frame on the wire and the one queued.
 
 **Software pacing** (a pty, ``socket://``, ``rfc2217://``, ``sim://``: ports that take
 bytes at once or whose buffer says nothing about the wire): the thread sleeps to the
-slot. A frame may start anywhere from ``tolerance`` before its slot to ``tolerance``
-after it at no cost in throughput (see :mod:`scheduler.bus.pacing`), so the sleep
-aims at the middle of that window, minus the learned oversleep of timer wake-ups.
-Measured on a 2-vCPU Linux VM with the thread's timer slack at 1 us, a sleep of 8 ms
-woke 55 us late at the median, 80 us at p90 and 100-130 us at p99: the window (166 us
-at 9600 8N1) holds nearly all of them, and a spin is only needed when a wake-up
-lands before the window opens (fast lines, whose window is narrower than the jitter).
-That spin is bounded (``SPIN_MAX``); anything earlier sleeps again. The busy poll this
-replaces cost about 0.7 ms of CPU a frame and held the interpreter lock meanwhile.
+slot. A frame may start from ``tolerance`` before its slot, and lateness up to a
+slot is made up by the frames after it (see :mod:`scheduler.bus.pacing`), so the
+sleep aims at the slot minus the learned median oversleep of timer wake-ups. Measured
+on a 2-vCPU Linux VM with the thread's timer slack at 1 us, a sleep of 8 ms woke 55 us
+late at the median, 80 us at p90 and 100-130 us at p99: with the tolerance (83 us at
+9600 8N1) nearly all land in time, and a spin is needed only for a wake-up that comes
+before the frame may start (the median aim lands half of them early when the line is
+catching up at its spacing floor, and on fast lines). That spin is bounded
+(``SPIN_MAX``); anything earlier sleeps again. The busy poll this replaces cost about
+0.7 ms of CPU a frame and held the interpreter lock meanwhile.
 
 A fake clock's waits are exact, so on one the thread sleeps straight to the slot.
 """
@@ -53,13 +54,10 @@ class WakeTuner:
         self.tolerance = tolerance
         self.oversleep = 0.0
 
-    def aim(self, earliest: float, slot: float) -> float:
-        """The instant to sleep until, for a frame that may start from ``earliest`` (a
-        tolerance before its ``slot``) to a tolerance after the slot. Exact waits (a
-        fake clock's) go to the slot itself."""
-        if not self.learn:
-            return slot
-        return min(slot, earliest + self.tolerance - self.oversleep)
+    def aim(self, slot: float) -> float:
+        """The instant to sleep until for a frame due to start at ``slot``: the learned
+        median oversleep before it. Exact waits (a fake clock's) go to the slot."""
+        return slot - self.oversleep if self.learn else slot
 
     def spin(self, remaining: float) -> bool:
         """Whether ``remaining`` seconds before a frame may start are spun, not slept."""

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import pytest
 
 from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.protocol import GotoPreset, ZoomLensSpeed
@@ -157,3 +158,24 @@ def test_lane_does_not_change_pacing(
         bus.submit(1 + i, GotoPreset(1), lane=lane)
     drive(bus, clock, clock.monotonic() + 1.0)
     assert gaps(line.starts()) == pytest.approx([FT] * 3, abs=1e-9)
+
+
+def test_a_late_frame_is_made_up_at_the_spacing_floor(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
+) -> None:
+    # The second write blocks 0.5 ms (six tolerances): the frames after it start 0.99
+    # frame times apart until the schedule is caught up, so the line loses nothing.
+    sent: list[float] = []
+    bus = make_bus()
+    bus.add_listener(lambda e: sent.append(e.at_monotonic) if isinstance(e, SentFrame) else None)
+    t0 = clock.monotonic()
+    for i in range(20):
+        bus.submit(1 + i, GotoPreset(1), coalesce=False)
+    bus.pump()
+    clock.advance_to(t0 + FT)
+    line.stall = 0.0005
+    drive(bus, clock, t0 + 1.0)
+    assert len(sent) == 20
+    assert sent[1] == pytest.approx(t0 + FT + 0.0005)
+    assert min(gaps(sent)) >= 0.99 * FT - 1e-9
+    assert sent[-1] == pytest.approx(t0 + 19 * FT, abs=1e-9)

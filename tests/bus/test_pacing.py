@@ -175,3 +175,19 @@ def test_schedule_never_crowds(lateness: list[float]) -> None:
         now = at
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     assert min(gaps) >= (1 - SLACK) * FT - 1e-12
+
+
+# (due, ready, now, carry, expected booking, why)
+CARRIED = [
+    (10.0, 9.0, 10.0 + 3 * TOL, FT, 10.0, "late within a slot: booked at the slot"),
+    (10.0, 9.0, 10.0 + FT, FT, 10.0, "a whole slot late: still carried"),
+    (10.0, 9.0, 10.0 + 2 * FT, FT, 10.0 + 2 * FT - TOL, "later: a stall, forgotten"),
+    (4.0, 5.0, 9.0, FT, 9.0, "an idle line carries nothing"),
+]
+
+
+@pytest.mark.parametrize(("due", "ready", "now", "carry", "expected", "why"), CARRIED)
+def test_planned_start_carries_up_to_a_slot_of_lateness(
+    *, due: float, ready: float, now: float, carry: float, expected: float, why: str
+) -> None:
+    assert pacing.planned_start(due, ready, now, TOL, carry) == pytest.approx(expected), why

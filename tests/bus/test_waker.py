@@ -18,21 +18,16 @@ TOL = 0.01 * FT
 
 def test_exact_waits_go_to_the_slot() -> None:
     tuner = WakeTuner(learn=False, tolerance=TOL)
-    assert tuner.aim(10.0 - TOL, 10.0) == 10.0
+    assert tuner.aim(10.0) == 10.0
     assert not tuner.spin(0.0001)
     tuner.overslept(0.001)
     assert tuner.oversleep == 0.0
 
 
 def test_a_sleep_aims_the_median_wake_up_at_the_slot() -> None:
-    # The window a frame may start in is [slot - tolerance, slot + tolerance]; a wake-up
-    # that runs late by the learned median lands on the slot, in the window's middle.
     tuner = WakeTuner(learn=True, tolerance=TOL)
     tuner.oversleep = 0.00005
-    assert tuner.aim(10.0 - TOL, 10.0) == pytest.approx(10.0 - 0.00005)
-    # Never later than the slot, even when the timers are learned to be early.
-    tuner.oversleep = 0.0
-    assert tuner.aim(10.0 - TOL, 10.0) == pytest.approx(10.0)
+    assert tuner.aim(10.0) == pytest.approx(10.0 - 0.00005)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,251 @@
+"""Many buses from one process: 1, 4 and 16 saturated lines on ptys, and what they cost.
+
+Each bus is a :class:`BusArbiter` writing to its own pty at 9600 8N1 (120 frames/s);
+one producer thread keeps every bus's scheduled lane full, as an engine thread would.
+A separate reader process (so that it competes for no interpreter lock) reads every
+pty and stamps each chunk with ``time.monotonic_ns``.
+
+Per bus it reports the throughput ratio (frames/s over the line limit) from the
+arbiter's own starts and from the reader's stamps, and the smallest start-to-start
+spacing the arbiter booked; for the process, the CPU time it used while saturated as
+a share of one core, and that CPU per frame sent. With ``--load`` a busy process
+started by the bench keeps the other core loaded meanwhile.
+
+Run:  .venv/bin/python bench/multibus.py [--buses 1,4,16] [--duration 10] [--load] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import multiprocessing
+import multiprocessing.connection
+import os
+import selectors
+import sys
+import threading
+import time
+from contextlib import ExitStack
+from typing import Any
+
+from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import BusEvent, SentFrame
+from scheduler.bus.lanes import Lane
+from scheduler.bus.pacing import LineFormat
+from scheduler.errors import QueueFullError
+from scheduler.protocol import Command, FrameReader, Garbage, GotoPreset, ZoomLensSpeed
+
+TARGET_THROUGHPUT = 0.99
+TARGET_CPU_16 = 0.25  # share of one core for 16 buses
+
+
+def _reader(
+    masters: list[int], slaves: list[int], conn: multiprocessing.connection.Connection
+) -> None:
+    """Child process: read every pty until each device side closes; send back per bus
+    the time each frame was complete."""
+    for slave in slaves:
+        os.close(slave)
+    selector = selectors.DefaultSelector()
+    for index, fd in enumerate(masters):
+        selector.register(fd, selectors.EVENT_READ, index)
+    readers = [FrameReader() for _ in masters]
+    stamps: list[list[float]] = [[] for _ in masters]
+    garbage = [0] * len(masters)
+    open_count = len(masters)
+    while open_count:
+        for key, _ in selector.select():
+            index = key.data
+            try:
+                data = os.read(key.fd, 4096)
+            except OSError:
+                data = b""
+            if not data:
+                selector.unregister(key.fd)
+                open_count -= 1
+                continue
+            now = time.monotonic_ns() / 1e9
+            for item in readers[index].feed(data):
+                if isinstance(item, Garbage):
+                    garbage[index] += len(item.data)
+                else:
+                    stamps[index].append(now)
+    conn.send((stamps, garbage))
+    conn.close()
+
+
+def _busy() -> None:
+    """Child process: keep a core busy until killed."""
+    while True:
+        pass
+
+
+def _traffic(addresses: int) -> list[tuple[int, Command]]:
+    out: list[tuple[int, Command]] = []
+    for address in range(1, addresses + 1):
+        command: Command = (
+            GotoPreset(1 + address % 32) if address % 3 else ZoomLensSpeed(address % 4)
+        )
+        out.append((address, command))
+    return out
+
+
+def _produce(buses: list[BusArbiter], until: float, halt: threading.Event) -> None:
+    # Top every lane up, then sleep while they drain a little: each bus stays saturated
+    # and the producer wakes a few times a second, not once per frame.
+    traffic = _traffic(6)
+    counters = [0] * len(buses)
+    while time.monotonic() < until and not halt.is_set():
+        for index, bus in enumerate(buses):
+            try:
+                while True:
+                    address, command = traffic[counters[index] % len(traffic)]
+                    bus.submit(address, command, lane=Lane.SCHEDULED, block=False, coalesce=False)
+                    counters[index] += 1
+            except QueueFullError:
+                pass
+        halt.wait(0.25)
+
+
+def _rate(times: list[float]) -> float:
+    return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else math.nan
+
+
+def _run(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
+    pairs = [os.openpty() for _ in range(count)]
+    masters = [m for m, _ in pairs]
+    paths = [os.ttyname(s) for _, s in pairs]
+    parent_end, child_end = multiprocessing.Pipe(duplex=False)
+    child = multiprocessing.get_context("fork").Process(
+        target=_reader, args=(masters, [s for _, s in pairs], child_end), daemon=True
+    )
+    child.start()
+    for master in masters:
+        os.close(master)
+    sent: list[list[float]] = [[] for _ in range(count)]
+
+    def listener(index: int) -> Any:
+        def listen(event: BusEvent) -> None:
+            if isinstance(event, SentFrame):
+                sent[index].append(event.at_monotonic)
+
+        return listen
+
+    with ExitStack() as stack:
+        buses = []
+        for index, path in enumerate(paths):
+            bus = BusArbiter(path, fmt, capacity=256)
+            bus.add_listener(listener(index))
+            buses.append(stack.enter_context(bus))
+        halt = threading.Event()
+        begin = time.monotonic()
+        until = begin + duration
+        producer = threading.Thread(target=_produce, args=(buses, until, halt))
+        producer.start()
+        time.sleep(0.5)  # the lanes fill and every line is busy: measure from here
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        frames0 = sum(len(s) for s in sent)
+        producer.join()
+        cpu1, wall1 = time.process_time(), time.monotonic()
+        frames1 = sum(len(s) for s in sent)
+        pacing = sorted({bus.pacing.value for bus in buses})
+        for bus in buses:
+            bus.close(drain=False)
+    for _, slave in pairs:
+        os.close(slave)
+    stamps, garbage = parent_end.recv() if parent_end.poll(10) else ([[]] * count, [0] * count)
+    child.join(5)
+
+    limit = fmt.frames_per_second()
+    ft = fmt.frame_time()
+    own_ratios, reader_ratios, min_spacing = [], [], []
+    for index in range(count):
+        window = [t for t in sent[index] if wall0 <= t <= wall1]
+        own_ratios.append(_rate(window) / limit)
+        wire = [t for t in stamps[index] if wall0 <= t <= wall1]
+        reader_ratios.append(_rate(wire) / limit)
+        gaps = [(b - a) / ft for a, b in itertools.pairwise(window)]
+        min_spacing.append(min(gaps) if gaps else math.nan)
+    frames = frames1 - frames0
+    cpu = cpu1 - cpu0
+    wall = wall1 - wall0
+    return {
+        "buses": count,
+        "pacing": pacing,
+        "measured_s": wall,
+        "frames": frames,
+        "frames_per_s": frames / wall,
+        "throughput_ratio": {
+            "arbiter_min": min(own_ratios),
+            "arbiter_mean": sum(own_ratios) / count,
+            "reader_min": min(reader_ratios),
+            "reader_mean": sum(reader_ratios) / count,
+        },
+        "min_spacing_frame_times": min(min_spacing),
+        "garbage_bytes": sum(garbage),
+        "cpu_share_of_a_core": cpu / wall,
+        "cpu_per_frame_us": cpu / frames * 1e6 if frames else math.nan,
+    }
+
+
+def _report(results: list[dict[str, Any]], loaded: bool) -> None:
+    print(
+        "many buses from one process over ptys, 9600 8N1 (limit 120 frames/s a bus)"
+        + (", other core loaded by a busy process" if loaded else "")
+    )
+    print(
+        f"{'buses':>5}  {'frames/s':>8}  {'thru min/mean (arbiter)':>24}  "
+        f"{'thru min/mean (reader)':>23}  {'min gap':>7}  {'CPU':>6}  {'CPU/frame':>9}  pacing"
+    )
+    for r in results:
+        t = r["throughput_ratio"]
+        print(
+            f"{r['buses']:>5}  {r['frames_per_s']:>8.1f}  "
+            f"{t['arbiter_min']:>11.4f} / {t['arbiter_mean']:.4f}  "
+            f"{t['reader_min']:>10.4f} / {t['reader_mean']:.4f}  "
+            f"{r['min_spacing_frame_times']:>7.4f}  {r['cpu_share_of_a_core']:>6.1%}  "
+            f"{r['cpu_per_frame_us']:>6.0f} us  {','.join(r['pacing'])}"
+        )
+        if r["garbage_bytes"]:
+            print(f"       {r['garbage_bytes']} garbage byte(s) read")
+    for r in results:
+        ok = min(r["throughput_ratio"].values()) >= TARGET_THROUGHPUT
+        print(f"  [{'PASS' if ok else 'FAIL'}] {r['buses']} bus(es): every bus >= 0.99 of its line")
+        if r["buses"] >= 16:
+            ok = r["cpu_share_of_a_core"] < TARGET_CPU_16
+            print(f"  [{'PASS' if ok else 'FAIL'}] {r['buses']} buses: under 25% of one core")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--buses", default="1,4,16", help="bus counts to run (1,4,16)")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds per run (10)")
+    parser.add_argument("--load", action="store_true", help="load the other core meanwhile")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = parser.parse_args(argv)
+    fmt = LineFormat()
+    results = []
+    for count in (int(n) for n in args.buses.split(",")):
+        hog = None
+        if args.load:
+            hog = multiprocessing.get_context("fork").Process(target=_busy, daemon=True)
+            hog.start()
+        try:
+            results.append(_run(count, args.duration, fmt))
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.join()
+    if args.json:
+        print(json.dumps({"loaded": args.load, "runs": results}, indent=2))
+    else:
+        _report(results, args.load)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
