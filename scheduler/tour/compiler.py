@@ -160,6 +160,11 @@ SpanRow = tuple[int, int, int, int, int]
 _SAFETY_TYPES = (Stop, AuxOff)
 
 
+class StreamTooDense(TourError):
+    """A plan whose last commands, pulled back from the window's close, would move
+    commands already handed out: compile it whole."""
+
+
 @dataclass(frozen=True)
 class FrameSchedule:
     """The compiled plan of one occurrence: sorted commands, step spans, duration.
@@ -599,17 +604,7 @@ class _CameraPlan:
         rounds = routine.repeat if isinstance(routine.repeat, int) else None
         if rounds is None and limit is None:
             raise TourError(f"{routine.name}: repeat forever needs a window to end it")
-        camera = self.camera
-        alike = (
-            self.site.transit_of(self.name),
-            camera.home,
-            camera.wash_preset,
-            *camera.aux.items(),
-        )
-        prepared = self.rows.prepared.get(alike)
-        if prepared is None:
-            prepared = [self._prepare(routine, step) for step in routine.steps]
-            self.rows.prepared[alike] = prepared
+        prepared = self.prepared_steps(routine)
         order, rounds_of, starts, ends = _timeline(
             routine,
             prepared,
@@ -652,6 +647,99 @@ class _CameraPlan:
         if end is not None:
             spans.append((self.t, self.t, self.index, END_STEP, 0))
         self._emit(*self._spaced(rows, spans, _NEVER if window is None else window))
+
+    def prepared_steps(self, routine: StepRoutine) -> list[_Prepared]:
+        """The routine's steps worked out for this camera (shared by cameras alike)."""
+        camera = self.camera
+        alike = (
+            self.site.transit_of(self.name),
+            camera.home,
+            camera.wash_preset,
+            *camera.aux.items(),
+        )
+        prepared = self.rows.prepared.get(alike)
+        if prepared is None:
+            prepared = [self._prepare(routine, step) for step in routine.steps]
+            self.rows.prepared[alike] = prepared
+        return prepared
+
+    # -- a chunk at a time (scheduler.tour.stream) -------------------------------------
+
+    def relay_chunks(
+        self, job: RelayJob, lead: int, window: int
+    ) -> Iterator[tuple[list[Event], list[SpanRow]]]:
+        """:meth:`relay_hold` as one chunk (its two rows are worked out at once)."""
+        events, spans = self.events, self.spans
+        self.events, self.spans = [], []
+        self.relay_hold(job, lead, window)
+        rows, own = self.events, self.spans
+        self.events, self.spans = events, spans
+        return iter([(rows, own)])
+
+    def step_chunks(
+        self,
+        routine: StepRoutine,
+        lead: int,
+        window: int,
+        rng: random.Random | None,
+        *,
+        end: int | None,
+        horizon: int,
+    ) -> Iterator[tuple[list[Event], list[SpanRow]]]:
+        """:meth:`steps` a chunk of about ``horizon`` ms at a time: the same rows.
+
+        ``end`` is the end position (from :meth:`_end`, called beforehand so that the
+        command table is complete before the first chunk). Each chunk is spaced from
+        where the one before left the address free; the last two are held back and
+        spaced together with the end position, so that pulling a cut step back from
+        the close has the rows it could move. (A plan so dense that the pull-back would
+        reach further back raises :class:`StreamTooDense`; compile it whole instead.)
+        """
+        limit = window
+        if isinstance(routine.repeat, timedelta):
+            limit = min(limit, lead + ms(routine.repeat))
+        rounds = routine.repeat if isinstance(routine.repeat, int) else None
+        prepared = self.prepared_steps(routine)
+        gaps = self.rows.gaps_on(self.site, self.camera.bus)
+        firsts = [p[0] for p in prepared]
+        single = all(p[0] >= 0 and not p[1] and p[2] < 0 for p in prepared)
+        free = -_NEVER
+        held: list[tuple[list[Event], list[SpanRow]]] = []
+        self.t = lead
+        chunks = _timeline_chunks(
+            routine,
+            prepared,
+            lead=lead,
+            stop_at=limit,
+            last_round=_NEVER if rounds is None else rounds,
+            rng=rng,
+            horizon=horizon,
+        )
+        for order, rounds_of, starts, ends in chunks:
+            if not starts:
+                continue
+            self.t = ends[-1]
+            if single:
+                which = map(firsts.__getitem__, order)
+                rows = list(zip(starts, repeat(self.index), which, order, rounds_of, strict=False))
+            else:
+                rows = self._rows(prepared, order, rounds_of, starts, ends)
+            spans = list(zip(starts, ends, repeat(self.index), order, rounds_of, strict=False))
+            held.append((rows, spans))
+            if len(held) > 2:
+                out, moved = self._spaced(*held.pop(0), _NEVER, free)
+                if out:
+                    free = out[-1][0] + gaps[out[-1][2]]
+                yield out, moved
+        rows = [row for chunk in held for row in chunk[0]]
+        spans = [span for chunk in held for span in chunk[1]]  # the last, with the close
+        if end is not None:
+            rows.append((self.t, self.index, end, END_STEP, 0))
+            spans.append((self.t, self.t, self.index, END_STEP, 0))
+        out, moved = self._spaced(rows, spans, window, free)
+        if out and out[0][0] < free:
+            raise StreamTooDense(f"{routine.name}: {self.name}'s plan is too dense to stream")
+        yield out, moved
 
     def _plain_and_spaced(
         self, prepared: list[_Prepared], starts: list[int], end: int | None
@@ -702,16 +790,19 @@ class _CameraPlan:
         return rows
 
     def _spaced(
-        self, rows: list[Event], spans: list[SpanRow], limit: int
+        self, rows: list[Event], spans: list[SpanRow], limit: int, free: int = -_NEVER
     ) -> tuple[list[Event], list[SpanRow]]:
         """``rows`` (in time order) and ``spans`` with the spacing of one address kept
-        (see the module docstring); the end position's span follows its command."""
+        (see the module docstring); the end position's span follows its command.
+        ``free``: the soonest the first row may go (rows before these went already)."""
         gaps = self.rows.gaps_on(self.site, self.camera.bus)
         times = list(map(_first, rows))
-        if all(map(le, map(gaps.__getitem__, map(_third, rows)), map(sub, times[1:], times))):
+        if (not times or times[0] >= free) and all(
+            map(le, map(gaps.__getitem__, map(_third, rows)), map(sub, times[1:], times))
+        ):
             return rows, spans
         planned = {(rnd, step): (start, end) for start, end, _, step, rnd in spans}
-        rows, left_out = _space(rows, gaps, planned, limit)
+        rows, left_out = _space(rows, gaps, planned, limit, free)
         first_at: dict[tuple[int, int], int] = {}
         for row in rows:
             first_at.setdefault((row[4], row[3]), row[0])
@@ -827,7 +918,11 @@ class _CameraPlan:
 
 
 def _space(
-    rows: list[Event], gaps: list[int], planned: dict[tuple[int, int], tuple[int, int]], limit: int
+    rows: list[Event],
+    gaps: list[int],
+    planned: dict[tuple[int, int], tuple[int, int]],
+    limit: int,
+    free: int = -_NEVER,
 ) -> tuple[list[Event], set[tuple[int, int]]]:
     """One camera's ``rows`` (in time order) moved apart by ``gaps`` (ms after each
     command, by table index), none past ``limit``; and the steps left out, as
@@ -841,7 +936,7 @@ def _space(
     """
     pulled_out: set[tuple[int, int]] = set()
     while True:
-        out, left_out = _forward(rows, gaps, planned, pulled_out)
+        out, left_out = _forward(rows, gaps, planned, pulled_out, free)
         culprit = _pull_back(out, gaps, planned, limit)
         if culprit is None:
             return out, left_out | pulled_out
@@ -853,10 +948,10 @@ def _forward(
     gaps: list[int],
     planned: dict[tuple[int, int], tuple[int, int]],
     skip: set[tuple[int, int]],
+    free: int = -_NEVER,  # the soonest the next command may go
 ) -> tuple[list[Event], set[tuple[int, int]]]:
     out: list[Event] = []
     left_out: set[tuple[int, int]] = set()
-    free = -_NEVER  # the soonest the next command may go
     current: tuple[int, int] | None = None
     for row in rows:
         t, _, which, step, rnd = row
@@ -904,13 +999,42 @@ def _timeline(
     last_round: int,
     rng: random.Random | None,
 ) -> tuple[list[int], list[int], list[int], list[int]]:
-    """Which step runs in which round, and when each starts and ends (ms).
+    """Which step runs in which round, and when each starts and ends (ms): the whole
+    of :func:`_timeline_chunks`."""
+    order: list[int] = []
+    rounds_of: list[int] = []
+    starts: list[int] = []
+    ends: list[int] = []
+    for chunk in _timeline_chunks(
+        routine, prepared, lead=lead, stop_at=stop_at, last_round=last_round, rng=rng
+    ):
+        order.extend(chunk[0])
+        rounds_of.extend(chunk[1])
+        starts.extend(chunk[2])
+        ends.extend(chunk[3])
+    return order, rounds_of, starts, ends
+
+
+def _timeline_chunks(
+    routine: StepRoutine,
+    prepared: list[_Prepared],
+    *,
+    lead: int,
+    stop_at: int,
+    last_round: int,
+    rng: random.Random | None,
+    horizon: int | None = None,
+) -> Iterator[tuple[list[int], list[int], list[int], list[int]]]:
+    """The timeline a chunk of whole rounds at a time: ``(order, rounds_of, starts,
+    ends)`` of the chunk's steps, in time order.
 
     Rounds are drawn a chunk at a time (enough to fill the window at the shortest
-    round length), then summed and cut at the close by C-level accumulate and bisect
-    rather than a Python loop per step. Within a round the shuffle is drawn first,
-    then each dwell's jitter in step order, so a plan's first hour is the same
-    whatever the window's length.
+    round length, or ``horizon`` ms of it), then summed and cut at the close by C-level
+    accumulate and bisect rather than a Python loop per step. Within a round the
+    shuffle is drawn first, then each dwell's jitter in step order, so the draws, and
+    the plan, are the same whatever the chunks: a plan's first hour is the same
+    whatever the window's length, and a plan streamed a chunk at a time is the plan
+    compiled at once.
     """
     count = len(prepared)
     transits = [p[3] for p in prepared]
@@ -933,15 +1057,15 @@ def _timeline(
     # Only a random order draws from the stream; other orders let a whole chunk's
     # jitter be drawn at once.
     whole_chunk = mapped and not (routine.random and count > 1)
-    order: list[int] = []
-    rounds_of: list[int] = []
-    starts: list[int] = []
-    ends: list[int] = []
     t, rnd = lead, 0
     while rnd < last_round and t < stop_at:
-        wanted = (stop_at - t) // shortest + 1 if shortest and stop_at != _NEVER else 1
+        span = stop_at - t if horizon is None else min(stop_at - t, horizon)
+        wanted = span // shortest + 1 if shortest and stop_at != _NEVER else 1
+        if horizon is not None and shortest and stop_at == _NEVER:
+            wanted = horizon // shortest + 1
         chunk = max(1, min(wanted, last_round - rnd, _CHUNK_STEPS // count))
         picked_all: list[int] = []
+        rounds_of: list[int] = []
         lengths: list[int] = []
         for r in range(rnd, rnd + chunk):
             picked = _order(routine, r, count, rng)
@@ -969,18 +1093,15 @@ def _timeline(
             raise TourError(f"{routine.name}: a round of steps takes no time")
         # Steps that start before the close run; the last of them is cut at it.
         taken = bisect_left(marks, stop_at, 0, len(picked_all))
-        del rounds_of[len(rounds_of) - len(picked_all) + taken :]
-        order.extend(picked_all[:taken])
-        starts.extend(marks[:taken])
+        del rounds_of[taken:]
         cut = marks[1 : taken + 1]
         if cut and cut[-1] > stop_at:
             cut[-1] = stop_at
-        ends.extend(cut)
+        yield picked_all[:taken], rounds_of, marks[:taken], cut
         if taken < len(picked_all):
-            break
+            return
         t = marks[-1]
         rnd += chunk
-    return order, rounds_of, starts, ends
 
 
 def _jittered(

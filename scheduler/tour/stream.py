@@ -1,0 +1,130 @@
+"""PURE: a window's plan a stretch at a time, per camera, instead of all at once.
+
+:func:`~scheduler.tour.compiler.compile_occurrence` builds the whole of an occurrence:
+for a dusk-to-dawn window of 96 cameras at a short dwell that is millions of rows and
+seconds of work. :func:`stream_occurrence` gives the same rows (the tests check them
+against the whole compile, for many horizons) without holding them: its ``plan`` is
+the occurrence's header (the command table, labels, seed, duration; no rows), and each
+camera's iterator yields ``(events, span_rows)`` chunks of about ``horizon_s`` of
+steps, in time order. What a stream keeps is its camera's timeline state and the
+last two chunks (held back until the close, which may pull a cut step's commands
+back), so memory does not grow with the window's length.
+
+Only window occurrences stream: a job without a window is as long as its steps, and is
+compiled whole.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from datetime import UTC
+
+from scheduler.errors import TourError
+from scheduler.tour.calendar import Occurrence
+from scheduler.tour.compiler import (
+    Event,
+    FrameSchedule,
+    SpanRow,
+    StreamTooDense,
+    _camera_rng,
+    _CameraPlan,
+    _Rows,
+    _setup,
+)
+from scheduler.tour.model import RelayJob, Routine, Site
+
+__all__ = [
+    "DEFAULT_HORIZON_S",
+    "Chunk",
+    "PlanStream",
+    "StreamTooDense",
+    "drain",
+    "stream_occurrence",
+]
+
+#: how much of a camera's plan one chunk covers (a few hundred rows at short dwells)
+DEFAULT_HORIZON_S = 600.0
+
+Chunk = tuple[list[Event], list[SpanRow]]
+
+
+@dataclass(frozen=True)
+class PlanStream:
+    """An occurrence's header and, per camera with a turn, an iterator of its chunks."""
+
+    plan: FrameSchedule
+    cameras: dict[str, Iterator[Chunk]]
+
+
+def stream_occurrence(
+    site: Site,
+    routine: Routine,
+    occurrence: Occurrence,
+    *,
+    seed: int | None = None,
+    horizon_s: float = DEFAULT_HORIZON_S,
+) -> PlanStream:
+    """The plan of ``routine`` for one window occurrence, a chunk at a time."""
+    if occurrence.end is None:
+        raise TourError(f"{routine.name}: only a window occurrence streams; compile a job whole")
+    seed, window, names, stagger = _setup(site, routine, occurrence, seed)
+    assert window is not None
+    horizon = max(1, round(horizon_s * 1000))
+    rows = _Rows([], [], {})
+    cameras: dict[str, Iterator[Chunk]] = {}
+    end_labels: list[str] = []
+    for index, name in enumerate(names):
+        lead = index * stagger
+        plan = _CameraPlan(site, routine, name, index, rows)
+        # Everything that adds to the command table happens here, camera by camera
+        # as the whole compile does it, so the table (and every row's index into it)
+        # is the same and is complete before the first chunk.
+        if lead < window:
+            if isinstance(routine, RelayJob):
+                cameras[name] = plan.relay_chunks(routine, lead, window)
+            else:
+                plan.prepared_steps(routine)
+                end = plan._end(routine)
+                rng = _camera_rng(seed, name, routine)
+                cameras[name] = plan.step_chunks(
+                    routine, lead, window, rng, end=end, horizon=horizon
+                )
+        end_labels.append(plan.end_label)
+    labels: tuple[str, ...]
+    verbs: tuple[str, ...]
+    if isinstance(routine, RelayJob):
+        labels, verbs = (routine.label(),), ("relay",)
+    else:
+        labels = tuple(step.label() for step in routine.steps)
+        verbs = tuple(step.verb for step in routine.steps)
+    header = FrameSchedule(
+        source=routine.name,
+        kind=routine.kind,
+        priority=routine.priority,
+        start=occurrence.start.astimezone(UTC),
+        duration_s=window / 1000,
+        seed=seed,
+        camera_names=tuple(names),
+        addresses=tuple(site.cameras[n].address for n in names),
+        labels=labels,
+        verbs=verbs,
+        end_labels=tuple(end_labels),
+        command_table=tuple(rows.table),
+        events=(),
+        span_rows=(),
+    )
+    return PlanStream(header, cameras)
+
+
+def drain(stream: PlanStream) -> dict[str, Chunk]:
+    """Every camera's rows of a stream, whole (for tests and small plans)."""
+    out: dict[str, Chunk] = {}
+    for name, chunks in stream.cameras.items():
+        events: list[Event] = []
+        spans: list[SpanRow] = []
+        for chunk_events, chunk_spans in chunks:
+            events.extend(chunk_events)
+            spans.extend(chunk_spans)
+        out[name] = (events, spans)
+    return out

@@ -1,0 +1,94 @@
+"""A streamed plan is the whole plan: the same rows, whatever the chunks."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_tour_compiler import SITE, T0, tours, window
+from test_tour_spacing import GAPPED, PLAIN
+
+from scheduler.errors import TourError
+from scheduler.tour.calendar import Occurrence
+from scheduler.tour.compiler import compile_occurrence
+from scheduler.tour.model import RelayJob, Site, Tour
+from scheduler.tour.stream import drain, stream_occurrence
+
+PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def same_as_whole(site: Site, routine: Tour | RelayJob, occ: Occurrence, horizon_s: float) -> None:
+    whole = compile_occurrence(site, routine, occ)
+    stream = stream_occurrence(site, routine, occ, horizon_s=horizon_s)
+    header = stream.plan
+    assert header.command_table == whole.command_table
+    assert (header.camera_names, header.end_labels) == (whole.camera_names, whole.end_labels)
+    assert (header.duration_s, header.seed, header.start) == (
+        whole.duration_s,
+        whole.seed,
+        whole.start,
+    )
+    rows = drain(stream)
+    for index, name in enumerate(whole.camera_names):
+        events = [e for e in whole.events if e[1] == index]
+        spans = [s for s in whole.span_rows if s[2] == index]
+        got = rows.get(name, ([], []))
+        assert got == (events, spans), f"camera {name}, horizon {horizon_s} s"
+
+
+@PROPERTY
+@given(tours(), st.sampled_from([PLAIN, GAPPED]), st.sampled_from([0.5, 7.0, 60.0, 600.0]))
+def test_a_stream_yields_the_whole_plans_rows(
+    case: tuple[Tour, Occurrence], site: Site, horizon_s: float
+) -> None:
+    routine, occurrence = case
+    same_as_whole(site, routine, occurrence, horizon_s)
+
+
+def test_a_long_window_comes_in_chunks_of_the_horizon() -> None:
+    tour = Tour.model_validate(
+        {
+            "name": "t",
+            "cameras": ["gate"],
+            "schedule": {"window": {"from": "22:00", "to": "06:00"}},
+            "dwell": "10s",
+            "steps": [{"goto": 2}, {"goto": 3}],
+        }
+    )
+    occ = window(8 * 3600)
+    chunks = list(stream_occurrence(SITE, tour, occ, horizon_s=600).cameras["gate"])
+    # 8 h of 12 s steps (10 s dwell, 2 s transit) in 10-minute chunks.
+    assert 45 <= len(chunks) <= 50
+    assert max(len(events) for events, _ in chunks) <= 2 * 600 // 12 + 2
+    same_as_whole(SITE, tour, occ, 600)
+
+
+def test_a_relay_hold_streams_as_one_chunk() -> None:
+    job = RelayJob.model_validate(
+        {
+            "name": "lights",
+            "cameras": ["dock"],
+            "aux": "lights",
+            "schedule": {"window": {"from": "dusk", "to": "dawn"}},
+        }
+    )
+    occ = window(10 * 3600)
+    (chunk,) = list(stream_occurrence(SITE, job, occ).cameras["dock"])
+    assert len(chunk[0]) == 2
+    same_as_whole(SITE, job, occ, 600)
+
+
+def test_a_job_without_a_window_does_not_stream() -> None:
+    tour = Tour.model_validate(
+        {
+            "name": "t",
+            "cameras": ["gate"],
+            "schedule": {"at": "03:00"},
+            "repeat": 1,
+            "steps": [{"goto": 2}],
+        }
+    )
+    with pytest.raises(TourError, match="only a window occurrence streams"):
+        stream_occurrence(SITE, tour, Occurrence(T0 + timedelta(hours=3)))
