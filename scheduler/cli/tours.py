@@ -7,6 +7,7 @@ File commands (``validate``, ``preview``) are registered here; database commands
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from collections.abc import Sequence
 from datetime import datetime, timedelta
@@ -24,9 +25,13 @@ from scheduler.tour.loader import load_paths
 from scheduler.tour.model import Bundle
 from scheduler.tour.problems import format_problems
 from scheduler.tour.svg import render_svg
-from scheduler.tour.timeline import BusLoad, Row, arbitrate, bus_loads, plans, rows
+from scheduler.tour.timeline import BusLoad, Row, Tally, arbitrate, bus_loads, plans, rows, tally
 
 MAX_PREVIEW = timedelta(days=31)
+# More commands than this are counted per tour and job unless --list asks for each: a
+# 96-camera day is 465,000 lines, 9 s of formatting alone (cProfile) and no one's
+# reading.
+LIST_LIMIT = 5_000
 
 _WHEN_HELP = (
     'WHEN is "now", a date (2026-12-24: midnight in the site\'s time zone), a local time '
@@ -54,7 +59,8 @@ _PREVIEW_EPILOG = f"""\
 Prints each command the engine would send, one per line: the wall-clock time (site
 time zone, milliseconds), the camera, the command, the tour or job and its step; then,
 per bus, the frames it must carry against what its line can (stops count twice: the
-engine sends each stop twice).
+engine sends each stop twice). Past {LIST_LIMIT:,} commands (or with --summary) it prints
+how many each tour and job sends and holds back instead; --list prints each anyway.
 
 examples:
   bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m
@@ -118,6 +124,17 @@ def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentPar
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
     p.add_argument("--svg", metavar="FILE", help="also write a timeline picture to FILE")
+    shape = p.add_mutually_exclusive_group()
+    shape.add_argument(
+        "--list",
+        action="store_true",
+        help=f"print every command, even more than {LIST_LIMIT:,} (the default with --json)",
+    )
+    shape.add_argument(
+        "--summary",
+        action="store_true",
+        help="print the commands per tour and job instead of each one",
+    )
     p.set_defaults(handler=_preview)
 
 
@@ -232,6 +249,18 @@ def _invalid(args: argparse.Namespace, where: str, problems: Sequence[str]) -> i
 
 
 def _preview(args: argparse.Namespace) -> int:
+    # Plans are rows of ints the cyclic collector need not scan; with it on, its passes
+    # took 0.2 s of a 24-hour preview of 96 cameras (1.6 s against 1.4 s, three runs).
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        return _preview_with(args)
+    finally:
+        if collecting:
+            gc.enable()
+
+
+def _preview_with(args: argparse.Namespace) -> int:
     span = _duration(args.duration, "--for", MAX_PREVIEW)
     try:
         bundle = load_paths(args.paths)
@@ -250,10 +279,16 @@ def _preview(args: argparse.Namespace) -> int:
     if cameras is not None:
         wanted = set(cameras)
         compiled = [p for p in everything if wanted & set(p.cameras())]
-    selected, held = arbitrate(rows(compiled, start, end, cameras=cameras), everything)
     loads = bus_loads(bundle, everything, start, end)
     if args.svg:
         _write_svg(Path(args.svg), render_svg(bundle, compiled, start, end, cameras=cameras))
+    if not args.list and (args.summary or not args.json):
+        tallies = tally(compiled, everything, start, end, cameras=cameras)
+        if args.summary or sum(t.sent + t.held for t in tallies) > LIST_LIMIT:
+            return _preview_summary(
+                args, bundle, tallies, loads, span=(start, end), cameras=cameras
+            )
+    selected, held = arbitrate(rows(compiled, start, end, cameras=cameras), everything)
     if args.json:
         for row in selected:
             emit_json(_row_json(bundle, row))
@@ -269,6 +304,59 @@ def _preview(args: argparse.Namespace) -> int:
         emit(
             f"nothing runs from {_clock(start, zone)} to {_clock(end, zone)}"
             + (f" on {', '.join(cameras)}" if cameras else "")
+        )
+    emit("")
+    if held:
+        emit(
+            f"held back: {_n(held, 'command')} of tours and jobs while a higher one drove "
+            "the camera (maintenance over tours, then priority)"
+        )
+    for load in loads:
+        emit(_load_text(bundle, load))
+    return 0
+
+
+def _preview_summary(
+    args: argparse.Namespace,
+    bundle: Bundle,
+    tallies: Sequence[Tally],
+    loads: Sequence[BusLoad],
+    *,
+    span: tuple[datetime, datetime],
+    cameras: Sequence[str] | None,
+) -> int:
+    held = sum(t.held for t in tallies)
+    if args.json:
+        for found in tallies:
+            emit_json(
+                {
+                    "type": "tally",
+                    "source": found.source,
+                    "kind": found.kind,
+                    "runs": found.runs,
+                    "cameras": found.cameras,
+                    "commands": found.sent,
+                    "held": found.held,
+                }
+            )
+        for load in loads:
+            emit_json(_load_json(load))
+        emit_json({"type": "held", "commands": held})
+        return 0
+    zone = bundle.site.zone
+    start, end = span
+    total = sum(t.sent for t in tallies)
+    where = f" on {', '.join(cameras)}" if cameras else ""
+    emit(
+        f"{_n(total, 'command')} from {_clock(start, zone)} to {_clock(end, zone)}{where}, "
+        "per tour and job (--list prints each one):"
+    )
+    width = max((len(t.source) for t in tallies), default=4)
+    for found in tallies:
+        back = f", {found.held:,} held back" if found.held else ""
+        emit(
+            f"  {found.source:<{width}}  {found.kind:<4}  {_n(found.runs, 'run'):>9} on "
+            f"{_n(found.cameras, 'camera'):<11}  {found.sent:>9,} sent{back}"
         )
     emit("")
     if held:

@@ -14,13 +14,14 @@ from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from itertools import accumulate, repeat
-from operator import sub
+from itertools import accumulate, islice, repeat
+from operator import add, floordiv, itemgetter, lshift
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import Stop
 from scheduler.tour.calendar import Occurrence, occurrences
 from scheduler.tour.compiler import (
+    END_STEP,
     FrameSchedule,
     TimedCommand,
     compile_occurrence,
@@ -33,12 +34,14 @@ __all__ = [
     "STOP_COPIES",
     "BusLoad",
     "Row",
+    "Tally",
     "arbitrate",
     "bus_loads",
     "busiest",
     "plans",
     "rows",
     "running",
+    "tally",
 ]
 
 #: How many times the arbiter sends a stop (its default, which the engine runs).
@@ -212,6 +215,183 @@ class _Holds:
 
 
 @dataclass(frozen=True)
+class Tally:
+    """What one tour or job sends over a stretch, as :func:`arbitrate` would decide it:
+    ``sent`` commands kept, ``held`` held back, over ``runs`` runs on ``cameras``."""
+
+    source: str
+    kind: str
+    runs: int
+    cameras: int
+    sent: int
+    held: int
+
+
+# A step's commands come no later than this after its span's planned end (the spacing
+# of one address pushes them by a few frame slots at most).
+_STEP_SLACK_MS = 60_000
+
+
+def tally(
+    selected: Sequence[FrameSchedule],
+    schedules: Sequence[FrameSchedule],
+    start: datetime,
+    end: datetime,
+    *,
+    cameras: Sequence[str] | None = None,
+) -> list[Tally]:
+    """Per source (in order of first appearance), the counts of
+    ``arbitrate(rows(selected, start, end, cameras=cameras), schedules)``, without a
+    row per command: a day of 96 cameras is 465,000 rows, and building, sorting and
+    arbitrating them took 4.4 s of a 24-hour preview (cProfile: rows 2.3 s, arbitrate
+    2.2 s). Only the commands a higher run's hold can reach are looked at one by one.
+    """
+    wanted = set(cameras) if cameras is not None else None
+    lo_us, hi_us = _epoch_us(start), _epoch_us(end)
+    holds = _LazyHolds(schedules)
+    counts: dict[str, list[int]] = {}
+    kinds: dict[str, str] = {}
+    seen: dict[str, set[str]] = {}
+    for plan in selected:
+        base = _epoch_us(plan.start)
+        events = plan.events
+        first = bisect_left(events, (_ms_up_from(lo_us - base),))
+        last = bisect_left(events, (_ms_up_from(hi_us - base),))
+        per_camera = Counter(map(_CAMERA, islice(events, first, last)))
+        names = plan.camera_names
+        if wanted is not None:
+            per_camera = Counter({c: n for c, n in per_camera.items() if names[c] in wanted})
+        if not per_camera:
+            continue
+        held = _held(plan, per_camera, holds, base=base, first=first, last=last)
+        row = counts.setdefault(plan.source, [0, 0, 0])
+        kinds.setdefault(plan.source, plan.kind)
+        row[0] += 1
+        row[1] += sum(per_camera.values()) - held
+        row[2] += held
+        seen.setdefault(plan.source, set()).update(names[c] for c in per_camera)
+    return [
+        Tally(source, kinds[source], runs, len(seen[source]), sent, held)
+        for source, (runs, sent, held) in counts.items()
+    ]
+
+
+def _rank(plan: FrameSchedule) -> tuple[int, int, datetime]:
+    return (1 if plan.kind == "job" else 0, plan.priority, plan.start)
+
+
+class _LazyHolds:
+    """The holds of :func:`arbitrate` (epoch µs), a run's extents worked out only when
+    a lower run on one of its cameras asks for them: a day's tour plan has 460,000
+    spans, and its extents alone took 0.35 s of a 24-hour preview (cProfile), while
+    nothing on its cameras ranks below it."""
+
+    def __init__(self, schedules: Sequence[FrameSchedule]) -> None:
+        self.on: dict[str, list[FrameSchedule]] = {}
+        for plan in schedules:
+            if plan.verbs == ("relay",):
+                continue  # a relay schedule switches an output; it does not drive the head
+            for name in plan.camera_names:
+                self.on.setdefault(name, []).append(plan)
+        self.ranks = {id(plan): _rank(plan) for plan in schedules}
+        self.spans: dict[int, dict[str, tuple[int, int]]] = {}
+
+    def against(
+        self, plan: FrameSchedule, camera: str, *, returning: bool
+    ) -> list[tuple[int, int, bool]]:
+        """``(start, end, higher)`` of the other runs' holds on ``camera`` that may hold
+        back a command of ``plan``: those ranked above it, and with ``returning`` all."""
+        mine = self.ranks.get(id(plan)) or _rank(plan)
+        out: list[tuple[int, int, bool]] = []
+        for other in self.on.get(camera, ()):
+            if other is plan:
+                continue
+            higher = self.ranks[id(other)] > mine
+            if not (higher or returning):
+                continue
+            spans = self.spans.get(id(other))
+            if spans is None:
+                spans = self.spans[id(other)] = {
+                    name: (
+                        _epoch_us(other.start + timedelta(seconds=lo)),
+                        _epoch_us(other.start + timedelta(seconds=hi)),
+                    )
+                    for name, (lo, hi) in other.extents().items()
+                }
+            span = spans.get(camera)
+            if span is not None:
+                out.append((*span, higher))
+        return out
+
+
+def _held(
+    plan: FrameSchedule,
+    per_camera: Counter[int],
+    holds: _LazyHolds,
+    *,
+    base: int,
+    first: int,
+    last: int,
+) -> int:
+    """How many of ``plan``'s events ``first:last`` on the cameras of ``per_camera``
+    :func:`arbitrate` holds back."""
+    events, spans = plan.events, plan.span_rows
+    if first >= last:
+        return 0
+    # A hold that opens after the last command cannot reach it (one that closed before
+    # the first still can: a long step may have begun in it).
+    latest = base + events[last - 1][0] * 1000
+    blocked: set[int] = set()
+    for camera in per_camera:
+        returning = plan.end_labels[camera].startswith("end: return")
+        for a_us, b_us, higher in holds.against(
+            plan, plan.camera_names[camera], returning=returning
+        ):
+            if a_us > latest:
+                continue
+            a, b = _ms_up_from(a_us - base), _ms_up_from(b_us - base)  # offsets in [a, b)
+            due = range(max(first, bisect_left(events, (a,))), min(last, bisect_left(events, (b,))))
+            if higher:
+                # A command due while a higher run holds the camera.
+                blocked.update(i for i in due if events[i][1] == camera)
+                # The rest of a step that started while it held the camera.
+                lo_s, hi_s = bisect_left(spans, (a,)), bisect_left(spans, (b,))
+                for began, planned_end, owner, step, rnd in spans[lo_s:hi_s]:
+                    if owner != camera or planned_end + _STEP_SLACK_MS < events[first][0]:
+                        continue
+                    reach = bisect_left(events, (planned_end + _STEP_SLACK_MS + 1,))
+                    start_at = max(first, bisect_left(events, (began,)))
+                    blocked.update(
+                        i
+                        for i in range(start_at, min(last, reach))
+                        if events[i][1] == camera
+                        and events[i][3] == step
+                        and events[i][4] == rnd
+                        and events[i][0] != began
+                    )
+            elif returning:
+                # The way back of a job is dropped when another run holds the camera.
+                blocked.update(
+                    i for i in due if events[i][1] == camera and events[i][3] == END_STEP
+                )
+    return len(blocked)
+
+
+_CAMERA = itemgetter(1)
+_first = itemgetter(0)
+
+
+def _ms_up_from(micros: int) -> int:
+    """The first whole-ms offset at or after ``micros``."""
+    return -(-micros // 1000)
+
+
+def _epoch_us(instant: datetime) -> int:
+    delta = instant.astimezone(UTC) - datetime(1970, 1, 1, tzinfo=UTC)
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+
+
+@dataclass(frozen=True)
 class BusLoad:
     """Frames one bus must carry over a stretch, against what its line can carry.
 
@@ -299,20 +479,25 @@ def _exact(
     sources: list[str] = []
     index_of: dict[str, int] = {}
     items: list[int] = []
+    # Times from the earliest plan's start, not the epoch: ints of fewer digits add
+    # and sort faster.
+    origin = min((base for base, *_ in parts), default=0)
     for base, source_name, rows, stops in parts:
         source = index_of.setdefault(source_name, len(index_of))
         if source == len(sources):
             sources.append(source_name)
-        # One int per frame, time_ms << _SHIFT | source: a flat int sort, no key.
-        items.extend([(base + row[0]) << _SHIFT | source for row in rows])
-        for _ in range(STOP_COPIES - 1):
-            items.extend([(base + row[0]) << _SHIFT | source for row in stops])
+        # One int per frame, time_ms << _SHIFT | source: a flat int sort, no key. The
+        # low bits of ``base << _SHIFT`` are clear, so adding it and the source is the
+        # same as the or; as C-level maps, a third of a comprehension's time.
+        tag = ((base - origin) << _SHIFT) + source
+        for part in (rows, *repeat(stops, STOP_COPIES - 1)):
+            items.extend(map(add, map(lshift, map(_first, part), repeat(_SHIFT)), repeat(tag)))
     items.sort()
     peak, peak_first = busiest(items, window)
     peak_at = None
     ranked: tuple[str, ...] = ()
     if items:
-        peak_at = datetime.fromtimestamp((items[peak_first] >> _SHIFT) / 1000, UTC)
+        peak_at = datetime.fromtimestamp((origin + (items[peak_first] >> _SHIFT)) / 1000, UTC)
         counts = Counter(event & _MASK for event in items[peak_first : peak_first + peak])
         ranked = tuple(
             sources[i] for i, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
@@ -322,16 +507,34 @@ def _exact(
 
 def busiest(items: list[int], window: int, shift: int = _SHIFT) -> tuple[int, int]:
     """``(count, first index)`` of the fullest ``window`` ms in sorted events, each
-    ``time_ms << shift | tag``."""
+    ``time_ms << shift | tag``: the window that opens with the earliest event of the
+    most.
+
+    Events are counted per whole window first; a window lies within two whole ones,
+    so only where two neighbours hold at least the best found so far is counted
+    exactly, busiest first. A day's 465,000 frames: 0.05 s, where a bisection from
+    every event took 0.2 s (cProfile).
+    """
     if not items:
         return 0, 0
-    # For each event, where the window that opens with it closes: C-level bisects over
-    # the list instead of a Python two-pointer loop (a million events a day).
-    ends = [((event >> shift) + window) << shift for event in items]
-    reach = list(map(bisect_left, repeat(items), ends, range(len(items))))
-    counts = list(map(sub, reach, range(len(items))))
-    peak = max(counts)
-    return peak, counts.index(peak)
+    times = [event >> shift for event in items]
+    per = Counter(map(floordiv, times, repeat(window)))
+    following = map(per.get, map((1).__add__, per), repeat(0))
+    bounds = dict(zip(per, map(add, per.values(), following), strict=True))
+    best, first = 0, 0
+    # The fullest pair first sets a high bar; then, in time order, only pairs that
+    # reach it are counted (the earliest of equal windows wins).
+    top = max(bounds, key=bounds.__getitem__)
+    for whole in (top, *sorted(bounds)):
+        if bounds[whole] < best:
+            continue
+        lo = bisect_left(times, whole * window)
+        hi = bisect_left(times, (whole + 1) * window, lo)
+        for index in range(lo, hi):
+            count = bisect_left(times, times[index] + window, index) - index
+            if count > best or (count == best and index < first):
+                best, first = count, index
+    return best, first
 
 
 def _epoch_ms(instant: datetime) -> int:

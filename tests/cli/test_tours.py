@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -306,3 +307,57 @@ def test_help_teaches_with_examples(capsys: pytest.CaptureFixture[str]) -> None:
     assert "bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m" in out
     code, out, _ = run(capsys, "tour", "validate", "--help")
     assert "file:line:column" in out
+
+
+def test_a_long_preview_counts_per_tour_and_job(capsys: pytest.CaptureFixture[str]) -> None:
+    day = ("tour", "preview", "tours/", "--from", "2026-01-06", "--for", "1d")
+    code, listed, _ = run(capsys, *day, "--list")
+    assert code == 0
+    commands = [line for line in listed.splitlines() if line.startswith("2026-")]
+    assert len(commands) > 5_000  # past the listing limit: a summary by default
+    code, out, _ = run(capsys, *day)
+    assert code == 0
+    lines = out.splitlines()
+    assert lines[0] == (
+        f"{len(commands)} commands from 2026-01-06 00:00:00.000 GMT to 2026-01-07 "
+        "00:00:00.000 GMT, per tour and job (--list prints each one):"
+    )
+    rows = [
+        re.fullmatch(r"  (\S+) +(tour|job) .* ([\d,]+) sent(, ([\d,]+) held back)?", line)
+        for line in lines[1 : lines.index("")]
+    ]
+    assert all(rows)
+    # Per tour and job, what the listing sends; seven of them in the example site.
+    assert len(rows) == 7
+    assert sum(int(r[3].replace(",", "")) for r in rows if r) == len(commands)
+    # The same held-back and bus lines as the full listing.
+    assert lines[-2:] == listed.splitlines()[-2:]
+
+
+def test_a_summary_as_json_agrees_with_the_json_listing(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    day = ("tour", "preview", "tours/", "--from", "2026-01-06", "--for", "1d", "--json")
+    for camera in ([], ["--camera", "gate"]):
+        code, listed, _ = run(capsys, *day, *camera)
+        assert code == 0
+        records = [json.loads(line) for line in listed.splitlines()]
+        counted: dict[str, int] = {}
+        for record in records:
+            if record["type"] == "command":
+                counted[record["source"]] = counted.get(record["source"], 0) + 1
+        code, out, _ = run(capsys, *day, *camera, "--summary")
+        assert code == 0
+        summary = [json.loads(line) for line in out.splitlines()]
+        tallies = [r for r in summary if r["type"] == "tally"]
+        assert {t["source"]: t["commands"] for t in tallies if t["commands"]} == counted
+        assert summary[-1] == records[-1]  # the held-back count
+        assert [r for r in summary if r["type"] == "bus"] == [
+            r for r in records if r["type"] == "bus"
+        ]
+
+
+def test_list_and_summary_are_one_or_the_other(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(capsys, "tour", "preview", "tours/", "--list", "--summary")
+    assert code == 2
+    assert "not allowed with argument" in err

@@ -13,10 +13,11 @@ from tourkit import NIGHT, load, tours_text
 from scheduler.protocol import describe
 from scheduler.tour.loader import load_paths
 from scheduler.tour.svg import render_svg
-from scheduler.tour.timeline import _Hold, _Holds, arbitrate, plans, rows
+from scheduler.tour.timeline import Row, _Hold, _Holds, arbitrate, busiest, plans, rows, tally
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 SVG = "{http://www.w3.org/2000/svg}"
+_EXAMPLE = load_paths([TOURS])
 
 
 def _bundle():  # type: ignore[no-untyped-def]
@@ -133,3 +134,62 @@ def test_the_holds_open_at_an_instant_are_exactly_those_that_contain_it(
         instant = _T0 + timedelta(seconds=probe)
         found = sorted(h.rank[1] for h in index.covering(instant))
         assert found == sorted(h.rank[1] for h in made if h.start <= instant < h.end)
+
+
+def _counted(kept: list[Row], held: int) -> tuple[dict[str, int], int]:
+    sent: dict[str, int] = {}
+    for row in kept:
+        sent[row.plan.source] = sent.get(row.plan.source, 0) + 1
+    return sent, held
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    offset=st.integers(0, 2 * 86_400),
+    length=st.integers(1, 6 * 3600),
+    camera=st.sampled_from([None, "gate", "quay", "yard"]),
+)
+def test_a_tally_counts_what_arbitrate_keeps_and_holds_back(
+    offset: int, length: int, camera: str | None
+) -> None:
+    # The example site: a nightly wash and an hourly wiper over the night tour, a day
+    # tour, patrols and relays; any stretch of two days, any camera.
+    bundle = _EXAMPLE
+    start = datetime(2026, 1, 5, tzinfo=UTC) + timedelta(seconds=offset)
+    end = start + timedelta(seconds=length)
+    everything = plans(bundle, start, end)
+    wanted = None if camera is None else [camera]
+    selected = everything if camera is None else [p for p in everything if camera in p.cameras()]
+    kept, held = arbitrate(rows(selected, start, end, cameras=wanted), everything)
+    found = tally(selected, everything, start, end, cameras=wanted)
+    sent, _ = _counted(kept, held)
+    assert {t.source: t.sent for t in found if t.sent} == sent
+    assert sum(t.held for t in found) == held
+
+
+def test_a_tally_of_the_wash_over_the_walk() -> None:
+    bundle = _bundle()
+    start = datetime(2026, 1, 5, 22, 59, 50, tzinfo=UTC)
+    end = start + timedelta(seconds=40)
+    compiled = plans(bundle, start, end)
+    # As arbitrate has it above: the wash's three commands (its way back dropped),
+    # and of the walk's gate gotos (23:00:01, :14, :27) the two while the wash holds
+    # the gate; the yard's come every 11 s (1 s transit): 22:59:57, 23:00:08, :19.
+    found = {
+        t.source: (t.runs, t.cameras, t.sent, t.held) for t in tally(compiled, compiled, start, end)
+    }
+    assert found == {"walk": (1, 2, 1 + 3, 2), "wash": (1, 1, 3, 1)}
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    times=st.lists(st.integers(0, 5_000), max_size=200),
+    window=st.sampled_from([1, 7, 250, 1000]),
+)
+def test_the_busiest_window_is_the_earliest_of_the_fullest(times: list[int], window: int) -> None:
+    items = sorted(t << 4 | (t % 3) for t in times)
+    plain = [item >> 4 for item in items]
+    # Every window that opens with an event, counted by hand.
+    counts = [sum(1 for u in plain[i:] if u < t + window) for i, t in enumerate(plain)]
+    expected = (max(counts), counts.index(max(counts))) if counts else (0, 0)
+    assert busiest(items, window, 4) == expected
