@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable, Sequence
 
@@ -50,6 +51,8 @@ QUEUE_FULL_RETRY_S = 0.05
 #: at a pause (its OFF or Stop may be in flight, or queued and just cancelled)
 _RECENT_S = 1.0
 _RECENT_MS = round(_RECENT_S * 1000)
+#: rows and spans of a streamed track over by more than this are forgotten (ms)
+_KEEP_MS = 5_000
 
 
 class RunnerState(enum.Enum):
@@ -154,9 +157,8 @@ class Runner:
         self.resumed = 0
         self.agenda_seq = 0  # the engine's agenda entry that is current for this runner
         self.blocked_until = float("-inf")  # the arbiter's queue was full: not before
-        events = track.events
-        self.first_due: float | None = base + events[0][0] / 1000 if events else None
-        self.last_due: float = base + events[-1][0] / 1000 if events else base
+        first = track.first_time
+        self.first_due: float | None = None if first is None else base + first / 1000
 
     # identity ----------------------------------------------------------------------
 
@@ -181,20 +183,48 @@ class Runner:
     def offset(self, now: float) -> float:
         return now - self.base
 
+    @property
+    def last_due(self) -> float:
+        """When the last row is due; until a streamed track is exhausted, its close."""
+        track = self.track
+        if track.exhausted:
+            return self.base if track.last_time is None else self.base + track.last_time / 1000
+        return self.base + self.duration_s
+
     def next_feed(self, lookahead: float) -> float | None:
         """When :meth:`feed` next has something to hand over (None: nothing left)."""
-        if self.state is not RunnerState.PLAYING or self._next >= len(self._rows):
+        if self.state is not RunnerState.PLAYING:
+            return None
+        if self._next >= len(self._rows) and not self._refill(None):
             return None
         return self.base + self._rows[self._next][0] / 1000 - lookahead
+
+    def _refill(self, now: float | None) -> bool:
+        """Load the next chunk of a streamed track once every held row is handed over;
+        with ``now``, first forget what has been over for a while (a resume only ever
+        looks ahead of now, so nothing it needs goes)."""
+        track = self.track
+        if self._rows is not track.events or track.exhausted:
+            return False
+        if now is not None:
+            over = round(self.offset(now) * 1000) - _KEEP_MS
+            rows = min(self._next, bisect_left(track.times, over))
+            spans = 0
+            while spans < len(track.spans) and track.spans[spans][1] < over:
+                spans += 1
+            track.drop(rows, spans)
+            self._next -= rows
+            self._span_from = max(0, self._span_from - spans)
+        return track.more()
 
     @property
     def done(self) -> bool:
         return self.state is RunnerState.DONE
 
     @property
-    def pending(self) -> int:
-        """How many rows are still to be handed over."""
-        return len(self._rows) - self._next
+    def pending_more(self) -> bool:
+        """Whether a streamed track has rows still to come."""
+        return not self.track.exhausted
 
     def next_action(self, lookahead: float) -> float | None:
         """When the engine must next look at this runner (monotonic), None: never."""
@@ -210,7 +240,7 @@ class Runner:
 
     def finished(self, now: float) -> bool:
         """Everything handed over and the last command's time has come."""
-        if self._next < len(self._rows):
+        if self._next < len(self._rows) or (self._rows is self.track.events and self.pending_more):
             return False
         return now >= self.last_due or not self._rows
 
@@ -233,7 +263,7 @@ class Runner:
         rows, track, base = self._rows, self.track, self.base
         table, kinds = track.plan.command_table, track.kinds
         horizon = now + lookahead
-        while self._next < len(rows):
+        while self._next < len(rows) or self._refill(now):
             row = rows[self._next]
             offset = row[0]
             # The very sum next_feed() makes, so a runner woken for a row feeds it.

@@ -59,7 +59,8 @@ from scheduler.tour.calendar import Occurrence, active_at, previous_occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import Bundle, Routine, Site
-from scheduler.tour.track import Track, split
+from scheduler.tour.stream import stream_occurrence, streams
+from scheduler.tour.track import Track, split, stream_tracks
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,8 @@ _MAX_SLEEP_S = 5.0
 #: a fenced bus's port closes once its safety frames left, or after this at the latest
 _FENCE_DRAIN_S = 1.0
 _FENCE_TAG = "fence"
+#: a window joined in the middle keeps the rows of the last minute before the join
+_JOIN_MARGIN_MS = 60_000
 
 
 @dataclass(frozen=True)
@@ -119,8 +122,26 @@ class _Prepared:
 
 
 def _prepare(
-    site: Site, routine: Routine, occ: Occurrence, *, plan: FrameSchedule | None = None
+    site: Site,
+    routine: Routine,
+    occ: Occurrence,
+    *,
+    plan: FrameSchedule | None = None,
+    at: datetime | None = None,
 ) -> _Prepared:
+    """An occurrence ready to install: a window streamed (its cameras' tracks moved on
+    to about ``at``, so a join in the middle of a night holds no more than a start),
+    anything else compiled whole."""
+    if plan is None and occ.end is not None and streams(site, routine):
+        stream = stream_occurrence(site, routine, occ)
+        tracks = stream_tracks(stream)
+        if at is not None:
+            # A minute short of ``at``: a camera that starts within it starts from the
+            # top, and only rows over long before are passed by (and forgotten).
+            offset = round((at - stream.plan.start).total_seconds() * 1000) - _JOIN_MARGIN_MS
+            for track in tracks.values():
+                track.cover(offset)
+        return _Prepared(routine, occ, stream.plan, tracks)
     plan = plan if plan is not None else compile_occurrence(site, routine, occ)
     return _Prepared(routine, occ, plan, split(plan))
 
@@ -405,7 +426,7 @@ class Engine:
             if firing.occurrence.end is not None and wall >= firing.occurrence.end:
                 log.warning("window of %s at %s fired after it closed", routine.name, firing.key)
                 return None
-            return _prepare(site, routine, firing.occurrence)
+            return _prepare(site, routine, firing.occurrence, at=wall)
         if late > self.options.misfire_grace_s:
             log.warning(
                 "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
@@ -445,7 +466,7 @@ class Engine:
             if schedule.kind == "window":
                 occ = active_at(schedule, site.place, wall)
                 if occ is not None:
-                    out.append(_prepare(site, routine, occ))
+                    out.append(_prepare(site, routine, occ, at=wall))
                 continue
             prev = previous_occurrence(schedule, site.place, wall)
             if prev is None:

@@ -10,8 +10,13 @@ steps, in time order. What a stream keeps is its camera's timeline state and the
 last two chunks (held back until the close, which may pull a cut step's commands
 back), so memory does not grow with the window's length.
 
-Only window occurrences stream: a job without a window is as long as its steps, and is
-compiled whole.
+Only window occurrences stream: a job without a window is as long as its steps, and
+is compiled whole, and so is a relay hold (two rows a camera). So is a routine whose
+steps are so short against the bus's address spacing that pushed commands could pile
+up over many steps (:func:`streams`): pulling its cut step back from the close might
+then move commands of a chunk already handed out. With every step at least
+:data:`STEP_SPACINGS` spacings long, a push is absorbed within the step it falls in,
+and what the close pulls back lies in the last two chunks.
 """
 
 from __future__ import annotations
@@ -31,8 +36,23 @@ from scheduler.tour.compiler import (
     _CameraPlan,
     _Rows,
     _setup,
+    _widest_spacing,
+    resolve_cameras,
 )
-from scheduler.tour.model import RelayJob, Routine, Site
+from scheduler.tour.model import (
+    AutopanStep,
+    AuxStep,
+    GotoStep,
+    LightsStep,
+    MoveStep,
+    PatrolStep,
+    RelayJob,
+    Routine,
+    Site,
+    WaitStep,
+    WashStep,
+    WiperStep,
+)
 
 __all__ = [
     "DEFAULT_HORIZON_S",
@@ -41,12 +61,44 @@ __all__ = [
     "StreamTooDense",
     "drain",
     "stream_occurrence",
+    "streams",
 ]
 
 #: how much of a camera's plan one chunk covers (a few hundred rows at short dwells)
 DEFAULT_HORIZON_S = 600.0
 
 Chunk = tuple[list[Event], list[SpanRow]]
+
+#: the least length of every step, in address spacings, for a routine to stream
+STEP_SPACINGS = 3
+
+
+def streams(site: Site, routine: Routine) -> bool:
+    """Whether a window occurrence of ``routine`` streams (see the module docstring)."""
+    if isinstance(routine, RelayJob):
+        # Two rows a camera, and a resume puts the ON back: nothing to gain, and the
+        # runner needs the ON row whenever the port comes back.
+        return False
+    widest = max(_widest_spacing(site, name) for name in resolve_cameras(site, routine))
+    for step in routine.steps:
+        match step:
+            case GotoStep():
+                # The transit only lengthens a step: leaving it out errs on the safe side.
+                dwell = step.dwell if step.dwell is not None else routine.dwell
+                shortest = dwell - routine.jitter
+            case WaitStep():
+                shortest = step.wait
+            case PatrolStep() | MoveStep():
+                shortest = step.for_
+            case AutopanStep():
+                shortest = step.autopan
+            case WashStep() | WiperStep() | LightsStep() | AuxStep():
+                shortest = step.duration
+            case _:  # pragma: no cover - the union is closed
+                return False
+        if shortest < STEP_SPACINGS * widest:
+            return False
+    return True
 
 
 @dataclass(frozen=True)

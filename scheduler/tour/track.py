@@ -23,7 +23,7 @@ next command); the tests check these against a linear scan.
 from __future__ import annotations
 
 from bisect import bisect_left, bisect_right
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 from scheduler.bus.lanes import Lane
@@ -37,8 +37,9 @@ from scheduler.tour.compiler import (
     Tag,
     TimedCommand,
 )
+from scheduler.tour.stream import Chunk, PlanStream
 
-__all__ = ["Kind", "Position", "Track", "kinds_of", "position", "split"]
+__all__ = ["Kind", "Position", "Track", "kinds_of", "position", "split", "stream_tracks"]
 
 
 class Kind:
@@ -71,22 +72,82 @@ def kinds_of(table: Sequence[Command]) -> tuple[int, ...]:
 @dataclass(eq=False)
 class Track:
     """One camera's rows of ``plan``: ``events`` and ``spans`` in time order, with
-    ``times`` (ms) and ``span_starts`` (ms) for bisection."""
+    ``times`` (ms) and ``span_starts`` (ms) for bisection.
+
+    A whole track has every row. A streamed one (``source``, from
+    :func:`stream_tracks`) holds a few chunks: :meth:`more` appends the next,
+    :meth:`drop` forgets rows that are over, :meth:`cover` moves the buffer forward
+    to an offset; so what it holds does not grow with the window's length.
+    """
 
     plan: FrameSchedule
     camera: str
     index: int
     address: int
-    events: Sequence[Event]
-    spans: Sequence[SpanRow]
+    events: list[Event]
+    spans: list[SpanRow]
     kinds: tuple[int, ...]
+    source: Iterator[Chunk] | None = None
     times: list[int] = field(init=False)
     span_starts: list[int] = field(init=False)
+    #: the offset of the last row seen so far (of the whole track once exhausted)
+    last_time: int | None = field(default=None, init=False)
+    #: the offset of the track's very first row (kept when it is dropped)
+    first_time: int | None = field(default=None, init=False)
     _span_of: dict[tuple[int, int], int] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.times = [e[0] for e in self.events]
         self.span_starts = [s[0] for s in self.spans]
+        if self.events:
+            self.first_time, self.last_time = self.events[0][0], self.events[-1][0]
+
+    # a buffer over a stream -----------------------------------------------------------
+
+    @property
+    def exhausted(self) -> bool:
+        """Every row of the plan has been appended (a whole track always)."""
+        return self.source is None
+
+    def more(self) -> bool:
+        """Append the next chunk with anything in it; False when there is none."""
+        if self.source is None:
+            return False
+        for events, spans in self.source:
+            if not events and not spans:
+                continue
+            self.events.extend(events)
+            self.spans.extend(spans)
+            self.times.extend(e[0] for e in events)
+            self.span_starts.extend(s[0] for s in spans)
+            if events:
+                if self.first_time is None:
+                    self.first_time = events[0][0]
+                self.last_time = events[-1][0]
+            self._span_of = None
+            return True
+        self.source = None
+        return False
+
+    def drop(self, events: int, spans: int) -> None:
+        """Forget the first ``events`` rows and ``spans`` spans (they are over)."""
+        if events:
+            del self.events[:events], self.times[:events]
+        if spans:
+            del self.spans[:spans], self.span_starts[:spans]
+            self._span_of = None
+
+    def cover(self, offset_ms: int) -> None:
+        """Hold the span running at ``offset_ms`` and the one after it (if the plan has
+        them), forgetting rows and spans over before it on the way."""
+        while self.source is not None and (not self.spans or self.spans[-1][0] <= offset_ms):
+            over_events = bisect_left(self.times, offset_ms)
+            over_spans = 0
+            while over_spans < len(self.spans) and self.spans[over_spans][1] <= offset_ms:
+                over_spans += 1
+            self.drop(over_events, over_spans)
+            if not self.more():
+                break
 
     # rows as values ---------------------------------------------------------------
 
@@ -157,6 +218,21 @@ class Track:
         return self._span_of
 
 
+def stream_tracks(stream: PlanStream) -> dict[str, Track]:
+    """Every camera's streamed :class:`Track`, its first chunk loaded; cameras whose
+    plan has no row are left out."""
+    header = stream.plan
+    kinds = kinds_of(header.command_table)
+    out: dict[str, Track] = {}
+    for name, chunks in stream.cameras.items():
+        i = header.camera_names.index(name)
+        track = Track(header, name, i, header.addresses[i], [], [], kinds, chunks)
+        track.more()
+        if track.events:
+            out[name] = track
+    return out
+
+
 def split(plan: FrameSchedule) -> dict[str, Track]:
     """Every camera's :class:`Track` of ``plan`` in one pass over its rows, in the
     routine's camera order; cameras the plan gives no step are left out."""
@@ -190,6 +266,7 @@ class Position:
 def position(track: Track, offset_s: float) -> Position:
     """Where ``track`` stands ``offset_s`` seconds after the occurrence start."""
     offset = round(offset_s * 1000)  # the compiler's millisecond grid
+    track.cover(offset)
     running = track.span_index_at(offset)
     if running is not None and track.spans[running][0] == offset:
         upcoming = running

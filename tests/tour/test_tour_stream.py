@@ -14,7 +14,7 @@ from scheduler.errors import TourError
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import compile_occurrence
 from scheduler.tour.model import RelayJob, Site, Tour
-from scheduler.tour.stream import drain, stream_occurrence
+from scheduler.tour.stream import drain, stream_occurrence, streams
 
 PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -92,3 +92,37 @@ def test_a_job_without_a_window_does_not_stream() -> None:
     )
     with pytest.raises(TourError, match="only a window occurrence streams"):
         stream_occurrence(SITE, tour, Occurrence(T0 + timedelta(hours=3)))
+
+
+@pytest.mark.parametrize(
+    ("step", "streamed", "why"),
+    [
+        ({"goto": 2, "dwell": "10s"}, True, "a preset walk"),
+        ({"move": "left", "for": "1s"}, True, "a move of many spacings"),
+        ({"move": "left", "for": "300ms"}, False, "under three spacings (180 ms) on this bus"),
+        ({"wait": "200ms"}, False, "a short wait between steps"),
+        ({"goto": 2, "dwell": "1s"}, True, "a short dwell, still many spacings"),
+    ],
+)
+def test_what_streams(step: dict[str, object], streamed: bool, why: str) -> None:
+    tour = Tour.model_validate(
+        {
+            "name": "t",
+            "cameras": ["gate"],
+            "schedule": {"window": {"from": "22:00", "to": "06:00"}},
+            "steps": [{"goto": 3, "dwell": "5s"}, step],
+        }
+    )
+    assert streams(GAPPED, tour) is streamed, why
+
+
+def test_a_relay_hold_is_compiled_whole() -> None:
+    job = RelayJob.model_validate(
+        {
+            "name": "lights",
+            "cameras": ["dock"],
+            "aux": "lights",
+            "schedule": {"window": {"from": "dusk", "to": "dawn"}},
+        }
+    )
+    assert not streams(SITE, job)

@@ -1,0 +1,102 @@
+"""A long window played from a stream: what reaches the wire is the whole plan's, on
+time, across chunk boundaries and after a join in the middle, and what a runner holds
+stays a few chunks."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+from scheduler.engine.testing import SITE, Rig
+from scheduler.protocol import AuxOff, AuxOn, Command, Stop
+from scheduler.tour.calendar import Occurrence
+from scheduler.tour.compiler import compile_occurrence
+from scheduler.tour.stream import DEFAULT_HORIZON_S
+
+OPEN = datetime(2026, 3, 2, 22, 0, tzinfo=UTC)
+NIGHT = """\
+tours:
+  night:
+    cameras: [gate, quay]
+    schedule: {window: {from: "22:00", to: "06:00"}}
+    stagger: 3s
+    jitter: 2s
+    steps:
+      - goto: 2
+        dwell: 20s
+      - move: left
+        for: 3s
+      - goto: 3
+        dwell: 15s
+      - wash: 4s
+"""
+OCC = Occurrence(OPEN, OPEN + timedelta(hours=8))
+FRAME = 1 / 120  # one frame at 9600 8N1
+
+
+def rig(start: datetime) -> Rig:
+    files = {"site.yaml": SITE, "night.yaml": NIGHT}
+    return Rig(files, start, presets={1: [1, 2, 3, 20], 2: [1, 2, 3, 20]})
+
+
+def planned(r: Rig, address: int, since: float, until: float) -> list[tuple[float, Command]]:
+    """The whole plan's commands to ``address`` due in [since, until) rig seconds."""
+    bundle = r.engine.bundle
+    plan = compile_occurrence(bundle.site, bundle.tours["night"], OCC)
+    offset = (OCC.start - r.wall0).total_seconds()
+    due = [(c.offset_s + offset, c.command) for c in plan.commands if c.address == address]
+    return [(t, c) for t, c in due if since <= t < until]
+
+
+def played(r: Rig, address: int, since: float) -> list[tuple[float, Command]]:
+    return [(t, c) for t, c in r.commands(address) if t >= since]
+
+
+def same_on_time(got: list[tuple[float, Command]], want: list[tuple[float, Command]]) -> None:
+    assert [c for _, c in got] == [c for _, c in want]
+    # Sent at their due time, give or take the frames of the other camera and a stop's copy.
+    late = [g - w for (g, _), (w, _) in zip(got, want, strict=True)]
+    assert min(late) >= -1e-6 and max(late) <= 4 * FRAME + 0.11
+
+
+def stopped_copies(commands: list[tuple[float, Command]]) -> list[tuple[float, Command]]:
+    """One entry for each stop the line saw twice (a stop is sent twice, 100 ms apart)."""
+    out: list[tuple[float, Command]] = []
+    for t, c in commands:
+        if isinstance(c, Stop) and out and isinstance(out[-1][1], Stop) and t - out[-1][0] < 0.2:
+            continue
+        out.append((t, c))
+    return out
+
+
+def test_a_night_plays_the_whole_plan_across_chunks() -> None:
+    r = rig(OPEN - timedelta(seconds=5))
+    r.run(5 + 2.5 * DEFAULT_HORIZON_S)  # past two chunk boundaries
+    since, until = 5.0, 5 + 2.4 * DEFAULT_HORIZON_S
+    for address in (1, 2):
+        got = stopped_copies([x for x in played(r, address, since) if x[0] < until + 1])
+        want = planned(r, address, since, until)
+        assert len(want) > 150
+        same_on_time(got[: len(want)], want)
+    held = max(len(runner.track.events) for runner in r.engine.runners())
+    assert held <= 4 * 200, "a runner holds a few chunks, not the night"
+
+
+def test_a_join_in_the_middle_of_the_night_plays_the_rest_of_the_plan() -> None:
+    join = OPEN + timedelta(hours=4, minutes=7, seconds=11)
+    r = rig(join)
+    r.run(120)
+    for address in (1, 2):
+        # Joined at the next step: before it only the start-up stop, then the whole
+        # plan's commands from that step on, on time (never the rest of a step that was
+        # running at the join, such as a wash's OFF without its ON).
+        got = stopped_copies(played(r, address, 0.0))
+        assert got[0][1] == Stop() and got[0][0] < 0.1, "the start-up stop"
+        first_step = next(t for t, _ in planned(r, address, 0.0, 118) if t >= got[1][0] - 0.1)
+        want = planned(r, address, first_step, 118)
+        same_on_time(got[1 : 1 + len(want)], want)
+        ons = [c for _, c in got if isinstance(c, AuxOn)]
+        offs = [c for _, c in got if isinstance(c, AuxOff)]
+        assert len(offs) >= len(ons) - 1, "every ON played has its OFF"
+    for runner in r.engine.runners():
+        assert not runner.track.exhausted
+        assert len(runner.track.events) <= 4 * 200, "moved on to the join, the night not held"
