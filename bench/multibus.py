@@ -11,7 +11,8 @@ spacing the arbiter booked; for the process, the CPU time it used while saturate
 a share of one core, and that CPU per frame sent. With ``--load`` a busy process
 started by the bench keeps the other core loaded meanwhile.
 
-Run:  .venv/bin/python bench/multibus.py [--buses 1,4,16] [--duration 10] [--load] [--json]
+Run:  .venv/bin/python bench/multibus.py [--buses 1,4,16] [--duration 10] [--load]
+                                        [--own-threads] [--json]
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ def _rate(times: list[float]) -> float:
     return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else math.nan
 
 
-def _run(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
+def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> dict[str, Any]:
     pairs = [os.openpty() for _ in range(count)]
     masters = [m for m, _ in pairs]
     paths = [os.ttyname(s) for _, s in pairs]
@@ -136,7 +137,7 @@ def _run(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
     with ExitStack() as stack:
         buses = []
         for index, path in enumerate(paths):
-            bus = BusArbiter(path, fmt, capacity=256)
+            bus = BusArbiter(path, fmt, capacity=256, pacer=False if own_threads else None)
             bus.add_listener(listener(index))
             buses.append(stack.enter_context(bus))
         halt = threading.Event()
@@ -151,6 +152,7 @@ def _run(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
         cpu1, wall1 = time.process_time(), time.monotonic()
         frames1 = sum(len(s) for s in sent)
         pacing = sorted({bus.pacing.value for bus in buses})
+        threads = sorted({"shared" if bus.shared else "own" for bus in buses})
         for bus in buses:
             bus.close(drain=False)
     for _, slave in pairs:
@@ -174,6 +176,7 @@ def _run(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
     return {
         "buses": count,
         "pacing": pacing,
+        "threads": threads,
         "measured_s": wall,
         "frames": frames,
         "frames_per_s": frames / wall,
@@ -207,6 +210,7 @@ def _report(results: list[dict[str, Any]], loaded: bool) -> None:
             f"{t['reader_min']:>10.4f} / {t['reader_mean']:.4f}  "
             f"{r['min_spacing_frame_times']:>7.4f}  {r['cpu_share_of_a_core']:>6.1%}  "
             f"{r['cpu_per_frame_us']:>6.0f} us  {','.join(r['pacing'])}"
+            f" ({','.join(r['threads'])} thread)"
         )
         if r["garbage_bytes"]:
             print(f"       {r['garbage_bytes']} garbage byte(s) read")
@@ -225,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--buses", default="1,4,16", help="bus counts to run (1,4,16)")
     parser.add_argument("--duration", type=float, default=10.0, help="seconds per run (10)")
     parser.add_argument("--load", action="store_true", help="load the other core meanwhile")
+    parser.add_argument(
+        "--own-threads", action="store_true", help="a thread per bus, not the shared pacer"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     fmt = LineFormat()
@@ -235,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             hog = multiprocessing.get_context("fork").Process(target=_busy, daemon=True)
             hog.start()
         try:
-            results.append(_run(count, args.duration, fmt))
+            results.append(_run(count, args.duration, fmt, own_threads=args.own_threads))
         finally:
             if hog is not None:
                 hog.kill()

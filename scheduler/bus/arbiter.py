@@ -8,10 +8,10 @@ time, by lane and deadline (see :mod:`scheduler.bus.core` for the decisions and
 injected clock, so an idle line costs no CPU. How it times each write depends on the
 port (:mod:`scheduler.bus.waker`): on a real serial port it keeps the UART's transmit
 buffer one frame ahead and lets the UART pace; on a pty or a network port it sleeps to
-the slot on absolute deadlines. ``stats().pacing`` says which. The first writer thread
-on the system clock also lowers the process's interpreter-lock switch interval to
-``SWITCH_INTERVAL`` (0.5 ms), so that no other thread holds a bus thread off its slot
-for long. A test drives the same steps by hand with ``pump()`` on a fake clock.
+the slot on absolute deadlines. ``stats().pacing`` says which. Software-paced local
+ports (ptys, ``sim://``, ``loop://``) are stepped by the process's one shared pacer
+thread rather than a thread each (:mod:`scheduler.bus.pacer`); it is still one writer
+per line. A test drives the same steps by hand with ``pump()`` on a fake clock.
 
 Submissions never wake the thread for nothing: it is woken only when a new frame could
 leave (or expire) before the time it already planned to wake.
@@ -30,10 +30,8 @@ by the late policy, and the rest leave at line pace, never as a burst.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import sys
 import threading
 import weakref
 from collections.abc import Callable, Mapping
@@ -43,6 +41,7 @@ from scheduler.bus import pacing
 from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send
 from scheduler.bus.events import DropReason, LatePolicy, Listener, PortEvent, PortState
 from scheduler.bus.lanes import Lane
+from scheduler.bus.pacer import SharedPacer, tune_thread
 from scheduler.bus.queue import QueuedFrame
 from scheduler.bus.stats import BusStats
 from scheduler.bus.ticket import Ticket
@@ -50,6 +49,7 @@ from scheduler.bus.transport import (
     DEFAULT_WRITE_TIMEOUT,
     Transport,
     TransportFactory,
+    is_device_path,
     normalise_url,
     open_transport,
 )
@@ -62,13 +62,6 @@ from scheduler.protocol.frame import check_address
 log = logging.getLogger(__name__)
 
 _STEP_FAILURE_PAUSE = 1.0
-_PR_SET_TIMERSLACK = 29  # linux/prctl.h
-_TIMER_SLACK_NS = 1000
-# A thread that holds the interpreter lock keeps it up to the switch interval while a
-# bus thread woken for its slot waits (5 ms by default: more than half a frame time at
-# 9600 baud). On bench/multibus.py, 16 buses fed by one producer thread on a loaded
-# 2-vCPU VM, the worst bus reached 0.955 of its line at 5 ms and 0.986 at 0.5 ms.
-SWITCH_INTERVAL = 0.0005
 
 _writers: weakref.WeakValueDictionary[str, BusArbiter] = weakref.WeakValueDictionary()
 _writers_lock = threading.Lock()
@@ -118,11 +111,15 @@ class BusArbiter:
         write_timeout: float = DEFAULT_WRITE_TIMEOUT,
         poll: bool | None = None,
         pacing_mode: Pacing | str | None = None,
+        pacer: SharedPacer | bool | None = None,
     ) -> None:
         """``poll`` tunes the timed wake-ups to the system's timers (on by default with
         the system clock); ``pacing_mode`` forces ``"software"`` or ``"uart"`` pacing
         (by default: UART on a serial port whose driver reports its output buffer,
-        software elsewhere)."""
+        software elsewhere). ``pacer`` says who runs the steps once started: a
+        :class:`SharedPacer`, True for the process's one, False for a thread of this
+        arbiter's own; by default the shared one for a software-paced local port (a
+        pty, ``sim://``, ``loop://``) on the system clock, an own thread otherwise."""
         self.fmt = fmt or pacing.LineFormat()
         self._clock: Clock = clock or SystemClock()
         if isinstance(port, str):
@@ -169,12 +166,13 @@ class BusArbiter:
         self._retry_delay = retry_initial
         self._attempt = 0
         self._tuner = WakeTuner(
-            learn=isinstance(self._clock, SystemClock) if poll is None else poll,
-            tolerance=self._core.tolerance,
+            learn=isinstance(self._clock, SystemClock) if poll is None else poll
         )
         self._pacing_request = None if pacing_mode is None else Pacing(pacing_mode)
         self._pacing = Pacing.SOFTWARE
         self._wire_free = -math.inf  # UART pacing: when the last queued frame has left
+        self._pacer_request = pacer
+        self._pacer: SharedPacer | None = None
         self._step_earliest: float | None = None
         # The thread's plan, made atomically with its decision: awake (it will decide
         # again before sleeping), or asleep until a time (None: until woken).
@@ -205,7 +203,14 @@ class BusArbiter:
 
     @property
     def running(self) -> bool:
+        if self._pacer is not None:
+            return True
         return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def shared(self) -> bool:
+        """Whether the process's shared pacer runs this line's steps."""
+        return self._pacer is not None
 
     # Life cycle -----------------------------------------------------------------------
 
@@ -235,7 +240,12 @@ class BusArbiter:
     def start(self, *, require_port: bool = True) -> BusArbiter:
         """Open the port and start the writer thread; returns self."""
         self.open(require_port=require_port)
-        if self._thread is None:
+        if self._thread is None and self._pacer is None:
+            pacer = self._choose_pacer()
+            if pacer is not None:
+                self._pacer = pacer
+                pacer.add(self)
+                return self
             self._thread = threading.Thread(
                 target=self._run, name=f"bbv-bus {self.url}", daemon=True
             )
@@ -249,10 +259,12 @@ class BusArbiter:
         if self.closed:
             return
         current = threading.current_thread()
-        if drain and self.running and self._thread is not current:
+        if drain and self.running and not self._on_writer_thread():
             self._clock.wait(self._idle, timeout)
         self._stopping = True
         self._wake.set()
+        if self._pacer is not None:
+            self._pacer.remove(self)
         if self._thread is not None and self._thread is not current:
             self._thread.join()
         with self._lock:
@@ -350,7 +362,7 @@ class BusArbiter:
                 with self._lock:
                     self._waiters.discard(room)
         if wake:
-            self._wake.set()
+            self._kick()
         return item.ticket
 
     def cancel(self, what: str | Callable[[QueuedFrame], bool]) -> int:
@@ -370,7 +382,7 @@ class BusArbiter:
             count = self._core.cancel(match, self._clock.monotonic(), self._clock.now())
             self._update_idle()
         self._notify_room()
-        self._wake.set()
+        self._kick()
         return count
 
     def receive(self, size: int, timeout: float) -> bytes:
@@ -407,7 +419,7 @@ class BusArbiter:
         monotonic time the next step is due, or None when only a submission can make
         anything happen. The thread runs the same step; tests call this by hand on a
         fake clock (never while the thread runs)."""
-        if self.running and threading.current_thread() is not self._thread:
+        if self.running and not self._on_writer_thread():
             raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
         return self._step()
 
@@ -455,6 +467,11 @@ class BusArbiter:
                     self._plan(handover)
                 self._finish_step()
                 return handover
+            if sent:
+                # The spacing floor keeps the next frame at least (1 - slack) slots off,
+                # so the next step is a wait: decide it now, and tell the listeners
+                # once for both (a second pass of the loop was ~8% of a frame's CPU).
+                return self._step()
             self._finish_step()
             return self._clock.monotonic()
         self._finish_step()
@@ -569,11 +586,18 @@ class BusArbiter:
 
     # The thread ---------------------------------------------------------------------------
 
+    def paced_step(self) -> tuple[float | None, float | None]:
+        """One step for the shared pacer: when to step next, and the soonest a frame may
+        start (see :class:`~scheduler.bus.pacer.Paced`)."""
+        if self._stopping:
+            return None, None
+        self._wake.clear()
+        next_at = self._step()
+        return next_at, self._step_earliest
+
     def _run(self) -> None:
         if isinstance(self._clock, SystemClock):
-            _fine_timer_slack()
-            if sys.getswitchinterval() > SWITCH_INTERVAL:
-                sys.setswitchinterval(SWITCH_INTERVAL)
+            tune_thread()
         while not self._stopping:
             self._wake.clear()
             try:
@@ -624,6 +648,31 @@ class BusArbiter:
             return True
         return self._core.soonest_start(item, now) < target - self._core.tolerance - EPSILON
 
+    def _kick(self) -> None:
+        """Have the writer decide again now."""
+        if self._pacer is not None:
+            self._pacer.kick(self)
+        else:
+            self._wake.set()
+
+    def _on_writer_thread(self) -> bool:
+        current = threading.current_thread()
+        if self._pacer is not None:
+            return current is self._pacer.thread
+        return current is self._thread
+
+    def _choose_pacer(self) -> SharedPacer | None:
+        request = self._pacer_request
+        if isinstance(request, SharedPacer):
+            return request
+        if request is None:
+            scheme = self._key.partition("://")[0] if "://" in self._key else ""
+            local = is_device_path(self._key) or scheme in ("sim", "loop")
+            request = (
+                isinstance(self._clock, SystemClock) and self._pacing is Pacing.SOFTWARE and local
+            )
+        return SharedPacer.default() if request else None
+
     def _attach(self, transport: Transport) -> None:
         """Take an opened port and choose its pacing. Lock held."""
         self._transport = transport
@@ -669,15 +718,3 @@ class BusArbiter:
             waiters = list(self._waiters)
         for room in waiters:
             room.set()
-
-
-def _fine_timer_slack() -> None:
-    """Let this thread's timers fire within 1 us instead of Linux's default 50 us of
-    slack: it took the median oversleep of an 8 ms wait from ~97 us to ~55 us on a
-    2-vCPU VM, which keeps a wake-up inside the pacing tolerance without spinning."""
-    if sys.platform != "linux":
-        return
-    import ctypes
-
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, _TIMER_SLACK_NS, 0, 0, 0)

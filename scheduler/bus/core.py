@@ -50,6 +50,7 @@ EPSILON = 1e-9
 DEFAULT_REDUNDANCY = pacing.DEFAULT_REDUNDANCY
 DEFAULT_REPEAT_GAP = pacing.DEFAULT_REPEAT_GAP
 DEFAULT_CAPACITY = 256
+_LANES = tuple(Lane)  # iterating the enum class itself costs a generator per step
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,7 +209,7 @@ class BusCore:
         promoted, blocked = self._relay_chains()
         best: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
         soonest = math.inf
-        for lane in Lane:
+        for lane in _LANES:
             for item in self.queue.ready(lane):
                 if id(item) in blocked:
                     continue

@@ -49,9 +49,8 @@ class Pacing(enum.Enum):
 class WakeTuner:
     """Learned oversleep of timer wake-ups, and where to aim a sleep before a slot."""
 
-    def __init__(self, *, learn: bool, tolerance: float) -> None:
+    def __init__(self, *, learn: bool) -> None:
         self.learn = learn
-        self.tolerance = tolerance
         self.oversleep = 0.0
 
     def aim(self, slot: float) -> float:

@@ -17,7 +17,7 @@ TOL = 0.01 * FT
 
 
 def test_exact_waits_go_to_the_slot() -> None:
-    tuner = WakeTuner(learn=False, tolerance=TOL)
+    tuner = WakeTuner(learn=False)
     assert tuner.aim(10.0) == 10.0
     assert not tuner.spin(0.0001)
     tuner.overslept(0.001)
@@ -25,7 +25,7 @@ def test_exact_waits_go_to_the_slot() -> None:
 
 
 def test_a_sleep_aims_the_median_wake_up_at_the_slot() -> None:
-    tuner = WakeTuner(learn=True, tolerance=TOL)
+    tuner = WakeTuner(learn=True)
     tuner.oversleep = 0.00005
     assert tuner.aim(10.0) == pytest.approx(10.0 - 0.00005)
 
@@ -41,11 +41,11 @@ def test_a_sleep_aims_the_median_wake_up_at_the_slot() -> None:
     ],
 )
 def test_only_a_short_stretch_is_spun(remaining: float, spun: bool, why: str) -> None:
-    assert WakeTuner(learn=True, tolerance=TOL).spin(remaining) is spun, why
+    assert WakeTuner(learn=True).spin(remaining) is spun, why
 
 
 def test_the_learned_oversleep_tracks_the_median_not_the_outliers() -> None:
-    tuner = WakeTuner(learn=True, tolerance=TOL)
+    tuner = WakeTuner(learn=True)
     # 60 us typical, with one wake-up in twenty 2 ms late (a busy VM).
     samples = [0.002 if i % 20 == 0 else 0.00006 for i in range(2000)]
     for late in samples:
