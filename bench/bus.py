@@ -19,7 +19,13 @@ Phases: saturation (a producer keeps the scheduled lane full with frames for eve
 address, while stops are injected in the safety lane at random instants), drain, then
 an idle stretch with the arbiter running and nothing queued.
 
-Run:  .venv/bin/python bench/bus.py [--duration 20] [--idle 3] [--json] [--check]
+The whole run is made twice by default: once on an otherwise idle machine, and once
+with the other core kept busy by a process the bench starts itself (``--load``). CPU
+is this process's (arbiter, producer and stop injector; the reader is apart), as a
+share of one core and per frame sent while saturated.
+
+Run:  .venv/bin/python bench/bus.py [--duration 20] [--idle 3] [--load both|no|yes]
+                                    [--json] [--check]
 """
 
 from __future__ import annotations
@@ -51,6 +57,13 @@ TARGET_THROUGHPUT = 0.99
 TARGET_MIN_SPACING = 0.99
 TARGET_STOP_P99 = 2.0
 TARGET_IDLE_CPU = 0.01  # share of one core
+TARGET_CPU_PER_FRAME = 300e-6  # seconds of CPU per frame at line rate
+
+
+def _busy() -> None:
+    """Child process: keep a core busy until killed."""
+    while True:
+        pass
 
 
 def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) -> None:
@@ -103,6 +116,7 @@ class Run:
     stops: list[tuple[float, int]] = field(default_factory=list)  # (submitted, address)
     saturation: tuple[float, float] = (0.0, 0.0)
     cpu_saturated: float = 0.0
+    pacing: str = ""
     idle: tuple[float, float] = (0.0, 0.0)  # (wall seconds, cpu seconds)
 
 
@@ -173,6 +187,7 @@ def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
             worker.join()
         run.saturation = (begin, until)
         run.cpu_saturated = time.process_time() - cpu0
+        run.pacing = bus.pacing.value + (" (shared pacer)" if bus.shared else "")
         while bus.stats().queued:  # drain what is left, then measure the idle line
             time.sleep(0.1)
         time.sleep(0.5)
@@ -240,7 +255,9 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
     delivery = {i: (seen[i][0] - writes[i][1]) * 1e3 for i in window if writes and i < len(seen)}
     short = _short_reader_gaps(window, seen, writes, delivery, ft)
     idle_wall, idle_cpu = run.idle
+    saturated_frames = sum(1 for e in run.sent if begin <= e.at_monotonic <= end)
     return {
+        "pacing": run.pacing,
         "line": str(fmt),
         "frame_time_ms": ft * 1e3,
         "line_limit_fps": limit,
@@ -277,6 +294,7 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
             },
         },
         "cpu_saturated_share": run.cpu_saturated / (end - begin),
+        "cpu_per_frame_us": run.cpu_saturated / max(1, saturated_frames) * 1e6,
         "cpu_idle_share": idle_cpu / idle_wall,
         "idle_s": idle_wall,
     }
@@ -338,6 +356,10 @@ def _verdicts(r: dict[str, Any]) -> list[tuple[str, bool]]:
             r["stop_latency_frame_times"]["reader"]["p99"] <= TARGET_STOP_P99,
         ),
         (f"idle CPU < {TARGET_IDLE_CPU:.0%} of a core", r["cpu_idle_share"] < TARGET_IDLE_CPU),
+        (
+            f"CPU per frame at line rate < {TARGET_CPU_PER_FRAME * 1e6:.0f} us",
+            r["cpu_per_frame_us"] < TARGET_CPU_PER_FRAME * 1e6,
+        ),
     ]
 
 
@@ -347,7 +369,7 @@ def _report(r: dict[str, Any]) -> None:
 
     print(
         f"bus bench over a pty: {r['line']}, frame {r['frame_time_ms']:.3f} ms, "
-        f"limit {r['line_limit_fps']:.1f} frames/s"
+        f"limit {r['line_limit_fps']:.1f} frames/s, pacing {r['pacing']}"
     )
     print(
         f"frames sent {r['frames_sent']}, read {r['frames_read']}, "
@@ -391,7 +413,8 @@ def _report(r: dict[str, Any]) -> None:
     for side in ("arbiter", "reader"):
         print(row(side, lat[side]))
     print(
-        f"CPU: saturated {r['cpu_saturated_share']:.1%} of a core, "
+        f"CPU: saturated {r['cpu_saturated_share']:.1%} of a core "
+        f"({r['cpu_per_frame_us']:.0f} us a frame), "
         f"idle {r['cpu_idle_share']:.2%} over {r['idle_s']:.1f} s"
     )
     for name, ok in _verdicts(r):
@@ -408,11 +431,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stops", type=float, default=4.0, help="stops injected per second (4)")
     parser.add_argument("--baud", type=int, default=9600)
     parser.add_argument("--format", default="8N1")
+    parser.add_argument(
+        "--load",
+        choices=("both", "no", "yes"),
+        default="both",
+        help="run idle, with the other core loaded by a busy process, or both (both)",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--check", action="store_true", help="exit 1 when a target is missed")
     args = parser.parse_args(argv)
     fmt = LineFormat.parse(args.format, args.baud)
+    modes = {"both": (False, True), "no": (False,), "yes": (True,)}[args.load]
+    results: dict[str, dict[str, Any]] = {}
+    for loaded in modes:
+        hog = None
+        if loaded:
+            hog = multiprocessing.get_context("fork").Process(target=_busy, daemon=True)
+            hog.start()
+        try:
+            results["loaded" if loaded else "idle"] = _one_run(fmt, args)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.join()
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for name, result in results.items():
+            print(f"=== {name} machine" + (": the other core busy" if name == "loaded" else ""))
+            _report(result)
+    missed = any(not ok for r in results.values() for _, ok in _verdicts(r))
+    return 1 if args.check and missed else 0
 
+
+def _one_run(fmt: LineFormat, args: argparse.Namespace) -> dict[str, Any]:
     master, slave = os.openpty()
     path = os.ttyname(slave)
     parent_end, child_end = multiprocessing.Pipe(duplex=False)
@@ -428,12 +480,7 @@ def main(argv: list[str] | None = None) -> int:
         os.close(slave)
     chunks: list[tuple[int, bytes]] = parent_end.recv() if parent_end.poll(10) else []
     child.join(5)
-    result = _analyse(run, chunks, fmt)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        _report(result)
-    return 1 if args.check and not all(ok for _, ok in _verdicts(result)) else 0
+    return _analyse(run, chunks, fmt)
 
 
 if __name__ == "__main__":

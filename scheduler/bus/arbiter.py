@@ -469,8 +469,8 @@ class BusArbiter:
                 return handover
             if sent:
                 # The spacing floor keeps the next frame at least (1 - slack) slots off,
-                # so the next step is a wait: decide it now, and tell the listeners
-                # once for both (a second pass of the loop was ~8% of a frame's CPU).
+                # so the next step is a wait: decide it now, and tell the listeners once
+                # for both (with core's lane tuple, pump() went from 46 to 42 us a frame).
                 return self._step()
             self._finish_step()
             return self._clock.monotonic()
