@@ -45,6 +45,7 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
+from functools import cached_property
 from itertools import repeat
 from math import ceil
 
@@ -96,6 +97,7 @@ STRETCH = timedelta(minutes=1)
 MARGIN = timedelta(minutes=1)
 _SHIFT = 20
 _MASK = (1 << _SHIFT) - 1
+_NEVER = 1 << 62
 
 
 @dataclass(frozen=True)
@@ -195,6 +197,22 @@ class BusBound:
     bound: int
     over: tuple[tuple[int, int], ...]
     runs: tuple[tuple[Routine, Occurrence], ...]
+
+    @cached_property
+    def reach(self) -> tuple[tuple[int, int], ...]:
+        """Per run, the epoch ms it starts at and the latest it may send a frame at
+        (a trigger run's end is not known without compiling it: any time)."""
+        return tuple(
+            (epoch_ms(o.start), _NEVER if o.end is None else epoch_ms(o.end)) for _, o in self.runs
+        )
+
+    def meeting(self, lo_ms: int, hi_ms: int) -> list[tuple[Routine, Occurrence]]:
+        """The runs that may send frames in ``[lo_ms, hi_ms)``."""
+        return [
+            run
+            for run, (first, last) in zip(self.runs, self.reach, strict=True)
+            if first < hi_ms and last >= lo_ms
+        ]
 
 
 def window_capacity(capacity_fps: float) -> int:
@@ -366,7 +384,7 @@ def bus_peaks(bundle: Bundle, start: datetime, end: datetime) -> list[tuple[BusB
         for look_lo, look_hi in looks:
             # Frames of the windows that start in the look: up to a window after it.
             a, b = max(lo_ms, look_lo), min(hi_ms, look_hi + WINDOW_MS - 1)
-            runs = [r for r in bound.runs if _meets(r, a, b)]
+            runs = bound.meeting(a, b)
             peak = exact_peak(bundle, bound.bus, runs, a, b)
             if best is None or peak.frames > best.frames:
                 best = peak
@@ -386,28 +404,18 @@ def _cheapest(bound: BusBound, lo_ms: int, hi_ms: int) -> tuple[int, int]:
     that far: each from its start, so a run open since before the range (last night's,
     at ``now``) is dearer than one that opens later in it (tonight's, at dusk)."""
     stretch = ms(STRETCH)
-    starts = [epoch_ms(occurrence.start) for _, occurrence in bound.runs]
     candidates: set[tuple[int, int]] = set()  # (first window start, its stretch's end)
     for g0, g1 in bound.over:
         candidates.add((g0, g1))
-        candidates.update((s, g1) for s in starts if g0 < s < g1)
+        candidates.update((s, g1) for s, _ in bound.reach if g0 < s < g1)
     options: list[tuple[int, int, int]] = []
     for a, g1 in sorted(candidates)[:_CANDIDATES]:
         b = min(g1, a + stretch)
         lo, hi = max(lo_ms, a), min(hi_ms, b + WINDOW_MS - 1)
-        cost = sum(hi - s for r, s in zip(bound.runs, starts, strict=True) if _meets(r, lo, hi))
+        cost = sum(hi - s for s, last in bound.reach if s < hi and last >= lo)
         options.append((cost, a, b))
     _, a, b = min(options)
     return a, b
-
-
-def _meets(run: tuple[Routine, Occurrence], lo_ms: int, hi_ms: int) -> bool:
-    """Whether a run may send frames in ``[lo_ms, hi_ms)`` (a trigger run's end is not
-    known without compiling it: it may)."""
-    _, occurrence = run
-    if epoch_ms(occurrence.start) >= hi_ms:
-        return False
-    return occurrence.end is None or epoch_ms(occurrence.end) >= lo_ms
 
 
 def epoch_ms(instant: datetime) -> int:

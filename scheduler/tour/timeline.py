@@ -28,6 +28,7 @@ from scheduler.tour.compiler import (
     longest_run,
 )
 from scheduler.tour.model import Bundle, Routine
+from scheduler.tour.schedule import Schedule
 
 __all__ = [
     "LOAD_WINDOW_S",
@@ -82,13 +83,18 @@ def running(
     open then, and the triggers back to each job's longest run before ``start``."""
     site = bundle.site
     out: list[tuple[Routine, Occurrence]] = []
+    # Routines that share a schedule share its occurrences: worked out once.
+    seen: dict[tuple[Schedule, datetime], list[Occurrence]] = {}
     for routine in bundle.routines() if routines is None else routines:
         schedule = routine.schedule
         since = start
         if schedule.kind == "trigger":
             longest = longest_run(site, routine)
             since = start - (TRIGGER_LOOKBACK if longest is None else longest)
-        out.extend((routine, o) for o in occurrences(schedule, site.place, since, end))
+        found = seen.get((schedule, since))
+        if found is None:
+            found = seen[(schedule, since)] = occurrences(schedule, site.place, since, end)
+        out.extend((routine, o) for o in found)
     return out
 
 
