@@ -1,32 +1,48 @@
-"""Compile benchmark: a 96-camera site for a day, and 10,000 tours.
+"""Compile and check benchmark: a 96-camera site for a day, many tours, an over-commit.
 
-Run:  .venv/bin/python bench/compile.py [--tours N] [--repeat R]
+Run:  .venv/bin/python bench/compile.py [--tours N] [--validate-tours N ...] [--repeat R]
 
 1. Builds (in memory) a site with 96 cameras on one 9600 8N1 bus and one tour that
    walks all of them through 32 presets (15 s dwell, 3 s transit, jitter) all day,
    plus an hourly wiper sweep; then times, in one run:
      - validation: load + schema + references + the calendar checks (14-day overlap
-       horizon, 1-day bus load by compiling every plan);
-     - compiling the day's occurrence (one plan of ~460,000 commands).
-2. Compiles 10,000 different tours (each one camera, 2-32 presets, random options)
-   for a one-hour window each and prints the time per tour.
+       horizon, 1-day bus load), from midnight (the day's close is the range's end)
+       and from 13:17 (the close falls inside it, where the bound cannot decide and
+       the frames around it are counted);
+     - compiling the day's occurrence (one plan of ~460,000 commands);
+     - ``bbv tour preview --for 24h`` of the site, in-process (its summary: the
+       listing of every command is behind ``--list``).
+2. Validates ``--validate-tours`` tours (default 5,000 and 10,000; each on one camera,
+   2-8 presets, in one of the day's windows, none overlapping): the whole load from
+   YAML, and the calendar checks alone.
+3. Refuses an over-committed bus written dusk to dawn (16 cameras jogging 100 ms
+   moves on one 9600 8N1 line), and prints the problem.
+4. Compiles ``--tours`` different tours (each one camera, 2-32 presets, random
+   options) for a one-hour window each and prints the time per tour.
 
-Times are the best of ``--repeat`` runs (wall clock, ``time.perf_counter``); peak
-memory is measured in a separate pass under ``tracemalloc`` (which slows Python
-down, so it is not timed).
+Times are the best of ``--repeat`` runs (wall clock, ``time.perf_counter``) unless
+said otherwise; peak memory is measured in a separate pass under ``tracemalloc``
+(which slows Python down, so it is not timed).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import random
+import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 from typing import TypeVar
 
+from scheduler.cli import main as bbv
+from scheduler.errors import ValidationError
 from scheduler.tour.calendar import Occurrence
+from scheduler.tour.checks import check_calendar
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle, Tour
@@ -127,34 +143,128 @@ def random_tours(count: int, bundle: Bundle) -> list[Tour]:
     return tours
 
 
+def many_tours_yaml(count: int, cameras: int = 96) -> str:
+    """``count`` tours, each on one camera in a window of its own: a camera's day is
+    cut into as many windows as it has tours (a minute apart), so none overlap."""
+    rng = random.Random(20260302)
+    per_camera = -(-count // cameras)
+    slot = 1440 // per_camera
+    lines = ["tours:"]
+    for index in range(count):
+        camera, turn = index % cameras + 1, index // cameras
+        opens, closes = turn * slot, turn * slot + slot - 1
+        lines += [
+            f"  t{index}:",
+            f"    cameras: [cam{camera:02d}]",
+            f'    schedule: {{window: {{from: "{opens // 60:02d}:{opens % 60:02d}", '
+            f'to: "{closes // 60:02d}:{closes % 60:02d}"}}}}',
+            f"    jitter: {rng.randint(0, 3)}s",
+            "    steps:",
+        ]
+        lines += [
+            f"      - {{goto: {rng.randint(1, 32)}, dwell: {rng.randint(5, 30)}s}}"
+            for _ in range(rng.randint(2, 8))
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def over_commit_yaml(cameras: int = 16) -> str:
+    names = ", ".join(f"cam{n:02d}" for n in range(1, cameras + 1))
+    return f"""\
+tours:
+  jog:
+    cameras: [{names}]
+    schedule: {{window: {{from: dusk, to: dawn}}}}
+    end: stay
+    steps:
+      - move: left
+        for: 100ms
+      - wait: 100ms
+"""
+
+
+def refused(files: dict[str, str]) -> list[str]:
+    try:
+        load_texts(files, now=NOW)
+    except ValidationError as err:
+        return list(err.problems)
+    return []
+
+
+def preview(files: dict[str, str], *argv: str) -> str:
+    with tempfile.TemporaryDirectory() as where:
+        for name, text in files.items():
+            (Path(where) / name).write_text(text, encoding="utf-8")
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            code = bbv(["tour", "preview", where, *argv])
+        assert code == 0, out.getvalue()
+        return out.getvalue()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--tours", type=int, default=10_000)
+    parser.add_argument("--validate-tours", type=int, nargs="*", default=[5_000, 10_000])
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
 
     files = {"site.yaml": site_yaml(96), "tours.yaml": tours_yaml()}
     validate_s, bundle = best(args.repeat, lambda: load_texts(files, now=NOW))
+    midday = NOW + timedelta(hours=13, minutes=17)
+    midday_s, _ = best(args.repeat, lambda: load_texts(files, now=midday))
     tour = bundle.tours["all-day"]
     day = Occurrence(NOW, NOW + timedelta(days=1))
     compile_s, plan = best(args.repeat, lambda: compile_occurrence(bundle.site, tour, day))
     frames = len(plan.commands)
     print("96 cameras x 32-preset tour, one day (9600 8N1, one bus):")
     print(
-        f"  validate (schema, references, 14 d overlaps, 1 d bus load): {validate_s * 1000:8.1f} ms"
+        f"  validate from 00:00 (schema, references, 14 d overlaps, 1 d bus load): "
+        f"{validate_s * 1000:8.1f} ms"
     )
     print(
-        f"  compile one day:                                            {compile_s * 1000:8.1f} ms"
-        f"  ({frames:,} commands, {compile_s / frames * 1e6:.2f} us each)"
+        f"  validate from 13:17 (the close in range: frames counted around it): "
+        f"{midday_s * 1000:8.1f} ms"
     )
     print(
-        f"  validate + compile a day:                                   "
+        f"  compile one day:                                                      "
+        f"{compile_s * 1000:8.1f} ms  ({frames:,} commands, {compile_s / frames * 1e6:.2f} us each)"
+    )
+    print(
+        f"  validate + compile a day:                                             "
         f"{(validate_s + compile_s) * 1000:8.1f} ms"
     )
     print(
         f"  peak memory: validate {peak_mib(lambda: load_texts(files, now=NOW)):.1f} MiB, "
         f"compile a day {peak_mib(lambda: compile_occurrence(bundle.site, tour, day)):.1f} MiB"
     )
+    span = ("--from", "2026-03-02", "--for", "24h")
+    preview_s, text = best(args.repeat, lambda: preview(files, *span))
+    print(
+        f"  bbv tour preview --for 24h (in-process, summary):                      "
+        f"{preview_s * 1000:8.1f} ms"
+    )
+    print("    " + text.splitlines()[0])
+
+    for count in args.validate_tours:
+        many = {"site.yaml": site_yaml(96), "tours.yaml": many_tours_yaml(count)}
+        began = time.perf_counter()
+        loaded = load_texts(many, now=NOW)
+        whole_s = time.perf_counter() - began
+        checks_s, found = best(args.repeat, lambda: check_calendar(loaded, NOW))  # noqa: B023
+        assert not found, found[:3]
+        print(f"{count:,} tours (one camera each, 2-8 presets, windows that do not overlap):")
+        print(f"  validate from YAML (once; YAML parsing is most of it):  {whole_s:8.2f} s")
+        print(f"  the calendar checks alone (overlaps, relays, bus load): {checks_s:8.2f} s")
+
+    over = {"site.yaml": site_yaml(16), "tours.yaml": over_commit_yaml(16)}
+    began_cpu = time.process_time()
+    refuse_s, lines = best(args.repeat, lambda: refused(over))
+    cpu = (time.process_time() - began_cpu) / args.repeat
+    assert lines, "the over-commit was accepted"
+    print("16 cameras jogging dusk to dawn on one 9600 8N1 line (an over-commit):")
+    print(f"  refused in {refuse_s * 1000:.1f} ms ({cpu * 1000:.1f} ms of CPU a run, mean):")
+    print(f"    {lines[0]}")
 
     tours = random_tours(args.tours, bundle)
     hour = Occurrence(NOW + timedelta(hours=22), NOW + timedelta(hours=23))
