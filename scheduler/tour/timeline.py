@@ -15,7 +15,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from itertools import accumulate, islice, repeat
-from operator import add, floordiv, itemgetter, lshift
+from operator import add, floordiv, itemgetter
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import Stop
@@ -48,9 +48,6 @@ __all__ = [
 #: How many times the arbiter sends a stop (its default, which the engine runs).
 STOP_COPIES = DEFAULT_REDUNDANCY.get(Stop.kind, 1)
 LOAD_WINDOW_S = 1.0
-# Events are packed as time_ms << _SHIFT | source index: one flat int sort.
-_SHIFT = 20
-_MASK = (1 << _SHIFT) - 1
 # A trigger job that started before the range may still be running in it: look back
 # by its longest run (or a day, if its window bounds it instead).
 TRIGGER_LOOKBACK = timedelta(days=1)
@@ -482,39 +479,39 @@ def _due_rows(
 def _exact(
     name: str, parts: list[_Part], window: int, *, frames: int, seconds: float, capacity: float
 ) -> BusLoad:
-    sources: list[str] = []
-    index_of: dict[str, int] = {}
-    items: list[int] = []
-    # Times from the earliest plan's start, not the epoch: ints of fewer digits add
-    # and sort faster.
+    # One int per frame, its ms from the earliest plan's start (fewer digits than epoch
+    # ms: they add and sort faster), made by C-level maps; the sources of the busiest
+    # window are counted afterwards, by bisection in each plan's rows. Tagging every
+    # frame with its source instead took 0.11 s of a 96-camera day's 0.3 s (cProfile).
     origin = min((base for base, *_ in parts), default=0)
-    for base, source_name, rows, stops in parts:
-        source = index_of.setdefault(source_name, len(index_of))
-        if source == len(sources):
-            sources.append(source_name)
-        # One int per frame, time_ms << _SHIFT | source: a flat int sort, no key. The
-        # low bits of ``base << _SHIFT`` are clear, so adding it and the source is the
-        # same as the or; as C-level maps, a third of a comprehension's time.
-        tag = ((base - origin) << _SHIFT) + source
+    items: list[int] = []
+    for base, _, rows, stops in parts:
+        offset = base - origin
         for part in (rows, *repeat(stops, STOP_COPIES - 1)):
-            items.extend(map(add, map(lshift, map(_first, part), repeat(_SHIFT)), repeat(tag)))
+            times = map(_first, part)
+            items.extend(map(add, times, repeat(offset)) if offset else times)
     items.sort()
     peak, peak_first = busiest(items, window)
-    peak_at = None
-    ranked: tuple[str, ...] = ()
-    if items:
-        peak_at = datetime.fromtimestamp((origin + (items[peak_first] >> _SHIFT)) / 1000, UTC)
-        counts = Counter(event & _MASK for event in items[peak_first : peak_first + peak])
-        ranked = tuple(
-            sources[i] for i, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
-        )
+    if not items:
+        return BusLoad(name, frames, seconds, capacity, 0, None, ())
+    at = items[peak_first]
+    counts: dict[str, int] = {}
+    for base, source, rows, stops in parts:
+        lo = at + origin - base
+        for part in (rows, *repeat(stops, STOP_COPIES - 1)):
+            found = bisect_left(part, (lo + window,)) - bisect_left(part, (lo,))
+            if found:
+                counts[source] = counts.get(source, 0) + found
+    order = {source: i for i, source in enumerate(dict.fromkeys(p[1] for p in parts))}
+    ranked = tuple(sorted(counts, key=lambda source: (-counts[source], order[source])))
+    peak_at = datetime.fromtimestamp((origin + at) / 1000, UTC)
     return BusLoad(name, frames, seconds, capacity, peak, peak_at, ranked)
 
 
-def busiest(items: list[int], window: int, shift: int = _SHIFT) -> tuple[int, int]:
+def busiest(items: list[int], window: int, shift: int = 0) -> tuple[int, int]:
     """``(count, first index)`` of the fullest ``window`` ms in sorted events, each
-    ``time_ms << shift | tag``: the window that opens with the earliest event of the
-    most.
+    ``time_ms << shift | tag`` (plain ms with no shift): the window that opens with the
+    earliest event of the most.
 
     Events are counted per whole window first; a window lies within two whole ones,
     so only where two neighbours hold at least the best found so far is counted
