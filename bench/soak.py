@@ -19,6 +19,16 @@ Run:  .venv/bin/python bench/soak.py [--seconds 60] [--cameras 96] [--dwell 1.5]
 
 Aim: lateness p99 under 2 ms and within 2x of the bare loop below 80 % bus
 load, RSS under 100 MB, idle CPU near zero.
+
+Long windows (``--long``): the engine joins a window in its middle, as a restart at
+night does: 96 cameras in a 12 h window at a 10 s dwell, and in a 24 h window at a
+1.5 s dwell (at 1 s, 96 cameras would ask 96 frames/s of a line that carries 80).
+Printed per case: how long ``start()`` took and how long it held the engine lock, the
+lock's hold times while it then runs (max, p99: every acquisition is timed), each
+camera's first scheduled frame after the join (lateness p99, max; aim 5 ms), RSS, CPU
+per frame over ``--seconds`` of play, and the bare loop on the same frames.
+
+Run:  .venv/bin/python bench/soak.py --long [--seconds 30] [--json]
 """
 
 from __future__ import annotations
@@ -48,6 +58,7 @@ from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.bus.stats import percentile
 from scheduler.clock import SystemClock
+from scheduler.engine.buses import STARTUP_TAG
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
@@ -56,6 +67,8 @@ from scheduler.protocol import Frame, FrameReader, GotoPreset, decode
 from scheduler.tour.calendar import active_at
 from scheduler.tour.compiler import compile_occurrence
 from scheduler.tour.loader import load_paths
+from scheduler.tour.stream import stream_occurrence
+from scheduler.tour.track import stream_tracks
 
 TARGET_P99_MS = 2.0
 TARGET_RATIO = 2.0
@@ -129,10 +142,22 @@ class Listener:
 
 
 def site_files(
-    folder: Path, port: str, cameras: int, dwell: float, *, open_now: bool, seconds: float
+    folder: Path,
+    port: str,
+    cameras: int,
+    dwell: float,
+    *,
+    open_now: bool,
+    seconds: float,
+    window_h: float | None = None,
 ) -> None:
     now = datetime.now(UTC)
-    if open_now:
+    if window_h is not None:
+        # A window of ``window_h`` hours, joined in its middle (whole minutes, as the
+        # schedule is written; 24 h is from a time to the same time).
+        start = now - timedelta(hours=window_h / 2)
+        end = start + timedelta(hours=window_h)
+    elif open_now:
         # Open a minute ago, closing a few minutes after the soak: the plan the engine
         # holds is what a site with this dwell would hold for that long.
         start, end = now - timedelta(minutes=1), now + timedelta(seconds=seconds + 180)
@@ -354,6 +379,271 @@ def bare_loop(due: list[tuple[float, bytes]]) -> list[float]:
     return lateness
 
 
+# --- long windows -------------------------------------------------------------------------
+
+
+class TimedLock:
+    """An RLock that times every outermost hold (the engine's lock, measured)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._local = threading.local()
+        self.holds: list[float] = []
+
+    def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
+        got = self._lock.acquire(blocking, timeout)
+        if got:
+            depth = getattr(self._local, "depth", 0)
+            if depth == 0:
+                self._local.since = time.perf_counter()
+            self._local.depth = depth + 1
+        return got
+
+    def release(self) -> None:
+        self._local.depth -= 1
+        if self._local.depth == 0:
+            self.holds.append(time.perf_counter() - self._local.since)
+        self._lock.release()
+
+    def __enter__(self) -> bool:
+        return self.acquire()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.release()
+
+    def take(self) -> list[float]:
+        out, self.holds = self.holds, []
+        return out
+
+
+@dataclass
+class LongResult:
+    window_h: float
+    dwell_s: float
+    start_s: float
+    start_lock_max_ms: float
+    restart_first_ms: list[float]
+    reload_s: float
+    reload_lock_max_ms: float
+    lock_max_ms: float
+    lock_p99_ms: float
+    lock_holds: int
+    first_late_ms: list[float]
+    lateness_ms: list[float]
+    frames: int
+    seconds: float
+    cpu_per_frame_us: float
+    rss_mb: float
+    rss_peak_mb: float
+    bare_ms: list[float]
+
+
+def long_phase(window_h: float, dwell: float, cameras: int, seconds: float) -> LongResult:
+    frame_time = LineFormat().frame_time()
+    pty = Pty.open()
+    listener = Listener(pty)
+    first: dict[int, float] = {}
+    lateness: list[float] = []
+    guard = threading.Lock()
+
+    stops_left = [0.0]  # when the last start-up stop had left the wire
+
+    def listen(event: BusEvent) -> None:
+        if not isinstance(event, SentFrame):
+            return
+        if event.tag == STARTUP_TAG:
+            stops_left[0] = max(stops_left[0], event.at_monotonic + frame_time)
+        elif event.lane is Lane.SCHEDULED and event.copy == 1:
+            with guard:
+                due = event.at_monotonic - event.lateness
+                # A frame due while the start-up stops still held the line waits for
+                # them by design; a join is judged by the first frame due after them.
+                if due >= stops_left[0]:
+                    first.setdefault(event.address, event.lateness)
+                lateness.append(event.lateness)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        site_files(
+            folder, pty.path, cameras, dwell, open_now=True, seconds=seconds, window_h=window_h
+        )
+        bundle = load_paths([folder])
+        engine, recorder = make_engine(folder)
+        timed = TimedLock()
+        engine._lock = timed  # type: ignore[assignment]
+        t0 = time.perf_counter()
+        engine.start()
+        start_s = time.perf_counter() - t0
+        start_holds = timed.take()
+        unit = engine.buses["main"]
+        unit.arbiter.add_listener(listen)
+        # A restart joins behind its start-up stops (two a camera, on the line first).
+        time.sleep(2 * cameras / LineFormat().frames_per_second() + dwell + 1.0)
+        with guard:
+            restart_first = list(first.values())
+        # A join without them: the tour taken away and applied again, mid-window.
+        site_text = (folder / "site.yaml").read_text()
+        head, tours = site_text.split("tours:\n", 1)
+        (folder / "site.yaml").write_text(head)
+        engine.reload()
+        time.sleep(1.0)
+        with guard:
+            first.clear()
+            stops_left[0] = 0.0
+        (folder / "tours.yaml").write_text("tours:\n" + tours)
+        timed.take()
+        t0 = time.perf_counter()
+        engine.reload()
+        reload_s = time.perf_counter() - t0
+        reload_holds = timed.take()
+        time.sleep(dwell + 1.0)
+        timed.take()
+        with guard:
+            lateness.clear()
+            rejoin_first = list(first.values())
+        frames0 = unit.arbiter.stats().frames_sent
+        cpu0, m0, wall0 = cpu_s(), time.monotonic(), datetime.now(UTC)
+        time.sleep(seconds)
+        cpu1, m1 = cpu_s(), time.monotonic()
+        frames = unit.arbiter.stats().frames_sent - frames0
+        holds = timed.take()
+        with guard:
+            measured = list(lateness)
+        rss, peak = rss_mb()
+        engine.stop()
+        recorder.stop()
+    listener.finish()
+    pty.close()
+    # The bare loop on the frames due in the measured stretch, from the same plan.
+    tour = bundle.tours["walk"]
+    occ = active_at(tour.schedule, bundle.site.place, wall0)
+    assert occ is not None
+    offset0 = round((wall0 - occ.start).total_seconds() * 1000)
+    due: list[tuple[float, bytes]] = []
+    for track in stream_tracks(stream_occurrence(bundle.site, tour, occ)).values():
+        track.cover(offset0)
+        while True:
+            for row in track.events:
+                if offset0 <= row[0] < offset0 + seconds * 1000:
+                    command = track.command(row)
+                    frame = Frame(track.address, *command.payload()).to_bytes()
+                    due.append(((row[0] - offset0) / 1000, frame))
+            if track.exhausted or (track.times and track.times[-1] >= offset0 + seconds * 1000):
+                break
+            track.drop(len(track.events), 0)
+            track.more()
+    due.sort(key=lambda item: item[0])
+    bare = bare_loop(due)
+    return LongResult(
+        window_h=window_h,
+        dwell_s=dwell,
+        start_s=start_s,
+        start_lock_max_ms=max(start_holds, default=0.0) * 1000,
+        restart_first_ms=[x * 1000 for x in restart_first],
+        reload_s=reload_s,
+        reload_lock_max_ms=max(reload_holds, default=0.0) * 1000,
+        lock_max_ms=max(holds, default=0.0) * 1000,
+        lock_p99_ms=pct(holds, 99) * 1000,
+        lock_holds=len(holds),
+        first_late_ms=[x * 1000 for x in rejoin_first],
+        lateness_ms=[x * 1000 for x in measured],
+        frames=frames,
+        seconds=m1 - m0,
+        cpu_per_frame_us=(cpu1 - cpu0) / max(1, frames) * 1e6,
+        rss_mb=rss,
+        rss_peak_mb=peak,
+        bare_ms=bare,
+    )
+
+
+LONG_CASES = ((12.0, 10.0), (24.0, 1.5))
+TARGET_FIRST_P99_MS = 5.0
+
+
+def long_main(seconds: float, cameras: int, as_json: bool) -> int:
+    results = []
+    for window_h, dwell in LONG_CASES:
+        r = long_phase(window_h, dwell, cameras, seconds)
+        item: dict[str, Any] = {
+            "window_h": window_h,
+            "dwell_s": dwell,
+            "cameras": cameras,
+            "start_s": round(r.start_s, 3),
+            "start_lock_max_ms": round(r.start_lock_max_ms, 3),
+            "restart_first_frame_lateness_ms": {
+                "p50": round(pct(r.restart_first_ms, 50), 3),
+                "p99": round(pct(r.restart_first_ms, 99), 3),
+                "cameras": len(r.restart_first_ms),
+            },
+            "reload_s": round(r.reload_s, 3),
+            "reload_lock_max_ms": round(r.reload_lock_max_ms, 3),
+            "lock_hold_ms": {
+                "max": round(r.lock_max_ms, 3),
+                "p99": round(r.lock_p99_ms, 3),
+                "n": r.lock_holds,
+            },
+            "first_frame_lateness_ms": {
+                "p99": round(pct(r.first_late_ms, 99), 3),
+                "max": round(max(r.first_late_ms, default=float("nan")), 3),
+                "cameras": len(r.first_late_ms),
+            },
+            "lateness_ms": {
+                "p50": round(pct(r.lateness_ms, 50), 3),
+                "p99": round(pct(r.lateness_ms, 99), 3),
+                "n": len(r.lateness_ms),
+            },
+            "bare_loop_lateness_ms": {
+                "p50": round(pct(r.bare_ms, 50), 3),
+                "p99": round(pct(r.bare_ms, 99), 3),
+                "n": len(r.bare_ms),
+            },
+            "frames_per_s": round(r.frames / r.seconds, 1),
+            "cpu_per_frame_us": round(r.cpu_per_frame_us, 1),
+            "rss_mb": round(r.rss_mb, 1),
+            "rss_peak_mb": round(r.rss_peak_mb, 1),
+            "first_frame_p99_within_5_ms": pct(r.first_late_ms, 99) <= TARGET_FIRST_P99_MS,
+        }
+        results.append(item)
+        if as_json:
+            continue
+        late, bare = item["lateness_ms"], item["bare_loop_lateness_ms"]
+        lock, joined = item["lock_hold_ms"], item["first_frame_lateness_ms"]
+        print(
+            f"long window: {cameras} cameras, {window_h:g} h at a {dwell:g} s dwell, joined mid-way"
+        )
+        print(
+            f"  start         {r.start_s:.3f} s, lock held at most "
+            f"{r.start_lock_max_ms:.2f} ms of it"
+        )
+        restart = item["restart_first_frame_lateness_ms"]
+        print(
+            f"  restart       first frames due after the start-up stops: p50 "
+            f"{restart['p50']:.1f} ms, p99 {restart['p99']:.1f} ms late (the stops' backlog)"
+        )
+        print(
+            f"  re-applied    reload {r.reload_s:.3f} s, lock held at most "
+            f"{r.reload_lock_max_ms:.2f} ms of it"
+        )
+        print(
+            f"  lock holds    max {lock['max']:.3f} ms   p99 {lock['p99']:.3f} ms   ({lock['n']}), "
+            "playing"
+        )
+        print(
+            f"  first frames  p99 {joined['p99']:.3f} ms   max {joined['max']:.3f} ms late, "
+            "after the re-apply "
+            f"({joined['cameras']} cameras)"
+        )
+        print(f"  lateness      p50 {late['p50']:.3f} ms   p99 {late['p99']:.3f} ms")
+        print(f"  bare loop     p50 {bare['p50']:.3f} ms   p99 {bare['p99']:.3f} ms")
+        print(
+            f"  frames        {item['frames_per_s']}/s, CPU per frame "
+            f"{item['cpu_per_frame_us']:.0f} us, RSS {r.rss_mb:.1f} MB (peak {r.rss_peak_mb:.1f})"
+        )
+    if as_json:
+        print(json.dumps(results, sort_keys=True))
+    return 0
+
+
 # --- report ---------------------------------------------------------------------------------
 
 
@@ -364,10 +654,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dwell", type=float, default=1.5, help="dwell per preset, s (1.5)")
     parser.add_argument("--idle", type=float, default=5.0, help="idle phase length, s (5)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--long", action="store_true", help="the long-window cases instead")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if not 1 <= args.cameras <= 96:
         parser.error("--cameras must be 1-96")
+    if args.long:
+        return long_main(args.seconds, args.cameras, args.json)
 
     idle = idle_phase(args.idle, args.cameras, args.dwell)
     soak = soak_phase(args.seconds, args.cameras, args.dwell)

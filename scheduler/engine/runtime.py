@@ -218,9 +218,12 @@ class Engine:
             self.started_wall = self.clock.now()
             self._open_buses()
             self._make_safe()
-            self.records.close_open_runs(list(self.buses), self.clock.now())
-            if self._triggers is None:
-                self._triggers = self._default_triggers() if threads else ClockTriggers()
+        # Outside the lock: the watchdog threads and the bus run meanwhile, and neither
+        # the database nor APScheduler's set-up has any business holding them up.
+        self.records.close_open_runs(list(self.buses), self.clock.now())
+        if self._triggers is None:
+            self._triggers = self._default_triggers() if threads else ClockTriggers()
+        with self._lock:
             self._replan()
         # Compiling what runs now takes as long as the windows are long: off the lock,
         # so status answers and the relay watchdog is not held up meanwhile.

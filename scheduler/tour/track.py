@@ -200,11 +200,15 @@ class Track:
         """The first row of ``spans[span_index]`` or a later step (``len(events)``: none)."""
         if span_index >= len(self.spans):
             return len(self.events)
-        span_of = self._spans_by_key()
         index = bisect_left(self.times, self.spans[span_index][0])
-        events = self.events
+        events, spans = self.events, self.spans
+        if index < len(events):
+            first = events[index]
+            if (first[4], first[3]) == (spans[span_index][4], spans[span_index][3]):
+                return index  # the usual case: the step's own first command
         # A step's last Stop / OFF, pushed by the address spacing, may lie past the
         # start of a following wait: it is not part of what comes next.
+        span_of = self._spans_by_key()
         while index < len(events) and span_of.get((events[index][4], events[index][3]), -1) < (
             span_index
         ):
