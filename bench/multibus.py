@@ -153,6 +153,8 @@ def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> 
         frames1 = sum(len(s) for s in sent)
         pacing = sorted({bus.pacing.value for bus in buses})
         threads = sorted({"shared" if bus.shared else "own" for bus in buses})
+        rss = _rss_mb()
+        thread_count = threading.active_count()
         for bus in buses:
             bus.close(drain=False)
     for _, slave in pairs:
@@ -190,7 +192,20 @@ def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> 
         "garbage_bytes": sum(garbage),
         "cpu_share_of_a_core": cpu / wall,
         "cpu_per_frame_us": cpu / frames * 1e6 if frames else math.nan,
+        "rss_mb": rss,
+        "threads_alive": thread_count,
     }
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return math.nan
 
 
 def _report(results: list[dict[str, Any]], loaded: bool) -> None:
@@ -212,6 +227,7 @@ def _report(results: list[dict[str, Any]], loaded: bool) -> None:
             f"{r['cpu_per_frame_us']:>6.0f} us  {','.join(r['pacing'])}"
             f" ({','.join(r['threads'])} thread)"
         )
+        print(f"       RSS {r['rss_mb']:.1f} MB, {r['threads_alive']} threads")
         if r["garbage_bytes"]:
             print(f"       {r['garbage_bytes']} garbage byte(s) read")
     for r in results:

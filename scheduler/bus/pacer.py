@@ -110,7 +110,7 @@ class SharedPacer:
         with self._lock:
             self._lines[line] = (-math.inf, None)
             if self._threaded and (self._thread is None or not self._thread.is_alive()):
-                self._thread = threading.Thread(target=self._run, name="bbv-pacer", daemon=True)
+                self._thread = threading.Thread(target=self._run, name="bbv-bus pacer", daemon=True)
                 self._thread.start()
         self._wake.set()
 
