@@ -345,7 +345,8 @@ class BusArbiter:
                 now = self._clock.monotonic()
                 if self._core.admits(item, now):
                     self._core.enqueue(item, now, self._clock.now())
-                    self._idle.clear()
+                    if self._idle.is_set():
+                        self._idle.clear()
                     wake = self._needs_wake(item, now)
                     break
                 remaining = None if deadline is None else deadline - now
@@ -591,7 +592,6 @@ class BusArbiter:
         start (see :class:`~scheduler.bus.pacer.Paced`)."""
         if self._stopping:
             return None, None
-        self._wake.clear()
         next_at = self._step()
         return next_at, self._step_earliest
 
@@ -693,10 +693,13 @@ class BusArbiter:
             transport.close()
 
     def _update_idle(self) -> None:
-        if not len(self._core.queue) and self._in_flight is None:
-            self._idle.set()
-        else:
-            self._idle.clear()
+        # Event.set/clear take the event's lock: only on a change (several per frame).
+        idle = not len(self._core.queue) and self._in_flight is None
+        if idle != self._idle.is_set():
+            if idle:
+                self._idle.set()
+            else:
+                self._idle.clear()
 
     def _finish_step(self) -> None:
         self._dispatch()

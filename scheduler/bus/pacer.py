@@ -134,6 +134,10 @@ class SharedPacer:
     def run_due(self) -> float | None:
         """Step every line that is due now; the soonest next step of any (None: only a
         kick can make anything happen). The thread's loop; tests call it by hand."""
+        return self._run_due()[0]
+
+    def _run_due(self) -> tuple[float | None, float | None]:
+        """``run_due``, with the soonest-a-frame-may-start of the line due first."""
         now = self.clock.monotonic()
         with self._lock:
             kicked, self._kicked = self._kicked, set()
@@ -142,55 +146,44 @@ class SharedPacer:
                 for line, (at, _) in self._lines.items()
                 if line in kicked or (at is not None and at <= now + _EPSILON)
             ]
-        for line in due:
+        if due:
             with self._stepping:
-                with self._lock:
-                    if line not in self._lines:
-                        continue
-                try:
-                    plan = line.paced_step()
-                except Exception:
-                    # A bug must not stop every line nor spin: log, pause this one.
-                    log.exception("bus %s: arbiter step failed", line.url)
-                    plan = (self.clock.monotonic() + _STEP_FAILURE_PAUSE, None)
-                with self._lock:
-                    if line in self._lines:
-                        self._lines[line] = plan
-        return self._soonest()
-
-    def _soonest(self) -> float | None:
+                for line in due:
+                    try:
+                        plan = line.paced_step()
+                    except Exception:
+                        # A bug must not stop every line nor spin: log, pause this one.
+                        log.exception("bus %s: arbiter step failed", line.url)
+                        plan = (self.clock.monotonic() + _STEP_FAILURE_PAUSE, None)
+                    with self._lock:
+                        if line in self._lines:
+                            self._lines[line] = plan
         with self._lock:
             if self._kicked:
-                return -math.inf
-            times = [at for at, _ in self._lines.values() if at is not None]
-        return min(times) if times else None
-
-    def _plan_of_soonest(self, soonest: float) -> float | None:
-        """The soonest-a-frame-may-start of the line due at ``soonest``, if it says."""
-        with self._lock:
+                return -math.inf, None
+            soonest: tuple[float | None, float | None] = (None, None)
             for at, earliest in self._lines.values():
-                if at == soonest:
-                    return earliest
-        return None
+                if at is not None and (soonest[0] is None or at < soonest[0]):
+                    soonest = (at, earliest)
+        return soonest
 
     def _run(self) -> None:
         if isinstance(self.clock, SystemClock):
             tune_thread()
         while True:
             self._wake.clear()
-            soonest = self.run_due()
+            soonest, earliest = self._run_due()
             with self._lock:
                 if not self._lines:
                     self._thread = None
                     return
-            self._sleep_until(soonest)
+            self._sleep_until(soonest, earliest)
 
-    def _sleep_until(self, soonest: float | None) -> None:
+    def _sleep_until(self, soonest: float | None, earliest: float | None) -> None:
         if soonest is None:
             self.clock.wait(self._wake, None)
             return
         now = self.clock.monotonic()
-        earliest = self._plan_of_soonest(soonest)
         if earliest is not None and self._tuner.spin(earliest - now):
             while self.clock.monotonic() < earliest and not self._wake.is_set():
                 pass

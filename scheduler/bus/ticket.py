@@ -10,6 +10,9 @@ from scheduler.bus.lanes import Lane
 from scheduler.clock import Clock
 from scheduler.protocol import Command, Frame
 
+# Guards the lazy creation of a ticket's event (two waiters must share one).
+_EVENT_LOCK = threading.Lock()
+
 
 class TicketState(enum.Enum):
     PENDING = "pending"  # queued, or a repeat is still to go
@@ -33,7 +36,10 @@ class Ticket:
         self.address, self.command, self.frame = address, command, frame
         self.lane, self.tag = lane, tag
         self._clock = clock
-        self._done = threading.Event()
+        # Made only when someone waits: most tickets are never waited on, and an Event
+        # (a Condition and its lock) was ~7 us of a submission's ~24 us.
+        self._event: threading.Event | None = None
+        self._resolved = False
         self._outstanding = 0
         self.state = TicketState.PENDING
         self.reason: DropReason | None = None
@@ -42,11 +48,21 @@ class Ticket:
 
     @property
     def done(self) -> bool:
-        return self._done.is_set()
+        return self._resolved
 
     def wait(self, timeout: float | None = None) -> TicketState:
         """Block until resolved or ``timeout`` passes; the state either way."""
-        self._clock.wait(self._done, timeout)
+        if self._resolved:
+            return self.state
+        with _EVENT_LOCK:
+            if self._event is None:
+                self._event = threading.Event()
+            event = self._event
+        # The arbiter marks the ticket resolved before it looks for an event to set: an
+        # event made after that look is set here instead.
+        if self._resolved:
+            event.set()
+        self._clock.wait(event, timeout)
         return self.state
 
     def __repr__(self) -> str:
@@ -70,4 +86,7 @@ class Ticket:
         self._outstanding -= 1
         if self._outstanding <= 0:
             self.state = TicketState.SENT if self.sent_at else TicketState.DROPPED
-            self._done.set()
+            self._resolved = True
+            event = self._event
+            if event is not None:
+                event.set()

@@ -16,7 +16,7 @@ from scheduler.bus.lanes import Lane
 from scheduler.bus.queue import QueuedFrame
 from scheduler.bus.ticket import TicketState
 from scheduler.errors import BusError, RangeError, SecondWriterError, TransportError
-from scheduler.protocol import GotoPreset, Stop, ZoomLensSpeed
+from scheduler.protocol import GotoPreset, Stop, ZoomLensSpeed, encode
 from scheduler.testing import FakeClock
 
 from .conftest import FakeLine, drive
@@ -196,3 +196,25 @@ def test_context_manager_releases_the_line_when_the_port_is_missing(clock: FakeC
     ):
         pass
     BusArbiter(line, clock=clock, name="fake://gone").close()
+
+
+def test_a_ticket_wakes_a_waiter_whenever_it_started_waiting(clock: FakeClock) -> None:
+    # The ticket makes its event only when someone waits: a waiter that comes before,
+    # or after, the ticket is resolved returns with the final state either way.
+    import threading
+
+    from scheduler.bus.ticket import Ticket
+
+    early = Ticket(1, Stop(), encode(1, Stop()), lane=Lane.SAFETY, tag=None, clock=clock)
+    early._add_copy()
+    states: list[TicketState] = []
+    waiter = threading.Thread(target=lambda: states.append(early.wait()))
+    waiter.start()
+    early._copy_sent(clock.monotonic())
+    waiter.join(5.0)
+    assert states == [TicketState.SENT]
+    late = Ticket(2, Stop(), encode(2, Stop()), lane=Lane.SAFETY, tag=None, clock=clock)
+    late._add_copy()
+    late._copy_dropped(DropReason.CANCELLED)
+    assert late.done
+    assert late.wait(0) is TicketState.DROPPED
