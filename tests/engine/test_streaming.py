@@ -4,6 +4,7 @@ stays a few chunks."""
 
 from __future__ import annotations
 
+import threading
 from datetime import UTC, datetime, timedelta
 
 from scheduler.engine.testing import SITE, Rig
@@ -100,3 +101,44 @@ def test_a_join_in_the_middle_of_the_night_plays_the_rest_of_the_plan() -> None:
     for runner in r.engine.runners():
         assert not runner.track.exhausted
         assert len(runner.track.events) <= 4 * 200, "moved on to the join, the night not held"
+
+
+def test_a_stalled_engine_still_has_its_relay_cut_at_the_limit() -> None:
+    # The engine's own threads on the rig's fake clock; the test holds the engine's
+    # lock, so its thread can do nothing at all while the wash limit (10 s) runs out.
+    files = {"site.yaml": SITE}
+    r = Rig(files, OPEN, start_engine=False)
+    r.engine.start(threads=True)
+    try:
+        r.engine.manual("gate", AuxOn(3), None)
+        on_at = _run_until_seen(r, AuxOn(3))
+        with r.engine._lock:
+            r.clock.advance(9.9)
+            off_at = _run_until_seen(r, AuxOff(3))
+        limit = off_at - on_at
+        # (Within half a second: the clock moves on in steps while the threads catch up.)
+        assert 10.0 <= limit <= 10.5, f"the OFF {limit:.3f} s after the ON"
+    finally:
+        _stop(r)
+
+
+def _run_until_seen(r: Rig, command: Command) -> float:
+    """Move the fake clock on in 5 ms steps until the line has taken ``command`` in;
+    when it did, by the line's own stamp (rig seconds)."""
+    for _ in range(10_000):
+        found = next((t.at for t in r.line.received if t.command == command), None)
+        if found is not None:
+            return found - r.mono0
+        r.clock.advance(0.005)
+        # Let the threads the clock woke act on it before the next step.
+        threading.Event().wait(0.002)
+    raise AssertionError(f"{command} never reached the line")
+
+
+def _stop(r: Rig) -> None:
+    """Stop a threaded engine on the fake clock: its shutdown waits on that clock."""
+    stopper = threading.Thread(target=r.engine.stop, daemon=True)
+    stopper.start()
+    while stopper.is_alive():
+        r.clock.advance(0.05)
+        stopper.join(0.005)
