@@ -43,6 +43,7 @@ from typing import Any
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease, LeaseState
 from scheduler.clock import Clock
+from scheduler.engine import startpolicy
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
 from scheduler.engine.control import EngineStoppingError
 from scheduler.engine.manual import MANUAL, ManualDesk
@@ -51,11 +52,12 @@ from scheduler.engine.recorder import Records
 from scheduler.engine.runner import Runner, RunnerState, holder_of
 from scheduler.engine.safety import RelayJournal
 from scheduler.engine.sources import DefinitionSource, Loaded
+from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
 from scheduler.protocol import AuxOff, Command, Stop
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
-from scheduler.tour.calendar import Occurrence, active_at, previous_occurrence
+from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import Bundle, Routine, Site
@@ -66,8 +68,6 @@ log = logging.getLogger(__name__)
 
 SAFETY = "safety"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
-#: a runner given its camera this soon after its first command starts from the top
-_ON_TIME_S = 0.5
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
 #: a fenced bus's port closes once its safety frames left, or after this at the latest
@@ -422,28 +422,26 @@ class Engine:
         if routine is None:
             log.info("trigger of %s ignored: no longer defined or enabled", firing.routine)
             return None
-        site = self.site
         wall = self.clock.now()
-        late = (wall - firing.occurrence.start).total_seconds()
-        if firing.is_window:
-            if firing.occurrence.end is not None and wall >= firing.occurrence.end:
-                log.warning("window of %s at %s fired after it closed", routine.name, firing.key)
-                return None
-            return _prepare(site, routine, firing.occurrence, at=wall)
-        if late > self.options.misfire_grace_s:
-            log.warning(
-                "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
-                routine.name,
-                firing.occurrence.start.isoformat(timespec="seconds"),
-                late,
-                self.options.misfire_grace_s,
-            )
+        decision = startpolicy.firing(
+            routine,
+            firing.occurrence,
+            is_window=firing.is_window,
+            wall=wall,
+            grace_s=self.options.misfire_grace_s,
+        )
+        return self._prepared(self.site, decision, wall)
+
+    def _prepared(self, site: Site, decision: Join | Skip, wall: datetime) -> _Prepared | None:
+        """A start policy's decision carried out: logged, and compiled if it runs."""
+        if isinstance(decision, Skip):
+            log.log(logging.WARNING if decision.loud else logging.INFO, "%s", decision.why)
             return None
-        prepared = _prepare(site, routine, firing.occurrence)
-        if late > _ON_TIME_S:
-            log.warning("%s fired %.1f s late: running it once now", routine.name, late)
-            return replace(prepared, now=True)
-        return prepared
+        if decision.why:
+            log.warning("%s", decision.why)
+        at = None if decision.now else wall
+        prepared = _prepare(site, decision.routine, decision.occurrence, plan=decision.plan, at=at)
+        return replace(prepared, now=True) if decision.now else prepared
 
     def replan(self) -> None:
         """Extend the trigger plan over the horizon (hourly, and after every change)."""
@@ -458,41 +456,17 @@ class Engine:
     def _plan_joins(
         self, bundle: Bundle, wall: datetime, only: set[str] | None = None
     ) -> list[_Prepared]:
-        """What the calendar says runs at ``wall``, compiled (see the module docstring);
-        no lock held. ``only``: just these routines."""
-        site = bundle.site
-        out: list[_Prepared] = []
-        for routine in bundle.routines():
-            if only is not None and routine.name not in only:
-                continue
-            schedule = routine.schedule
-            if schedule.kind == "window":
-                occ = active_at(schedule, site.place, wall)
-                if occ is not None:
-                    out.append(_prepare(site, routine, occ, at=wall))
-                continue
-            prev = previous_occurrence(schedule, site.place, wall)
-            if prev is None:
-                continue
-            plan = compile_occurrence(site, routine, prev)
-            missed_by = (wall - prev.start).total_seconds()
-            ran = self.records.ran_since(routine.name, prev.start)
-            if not ran and missed_by <= self.options.misfire_grace_s and plan.end <= wall:
-                log.warning(
-                    "%s was missed %.0f s ago: running it once now", routine.name, missed_by
-                )
-                out.append(replace(_prepare(site, routine, prev, plan=plan), now=True))
-            elif plan.end > wall:
-                out.append(_prepare(site, routine, prev, plan=plan))
-            elif not ran and missed_by <= 86400:
-                log.info(
-                    "skipped %s due at %s: missed by %.0f s, more than the misfire grace of %g s",
-                    routine.name,
-                    prev.start.isoformat(timespec="seconds"),
-                    missed_by,
-                    self.options.misfire_grace_s,
-                )
-        return out
+        """What the calendar says runs at ``wall`` (:func:`startpolicy.joins`),
+        compiled; no lock held. ``only``: just these routines."""
+        decisions = startpolicy.joins(
+            bundle,
+            wall,
+            ran_since=self.records.ran_since,
+            grace_s=self.options.misfire_grace_s,
+            only=only,
+        )
+        made = (self._prepared(bundle.site, decision, wall) for decision in decisions)
+        return [prepared for prepared in made if prepared is not None]
 
     def _install(self, prepared: _Prepared) -> list[Runner]:
         """Runners for a prepared occurrence (lock held): a pass over its cameras, no
@@ -609,7 +583,7 @@ class Engine:
     def _play(self, runner: Runner, now: float) -> None:
         first = runner.first_due
         fresh = runner.resumed == 0 and runner.run is None
-        if fresh and (first is None or now <= first + _ON_TIME_S):
+        if fresh and (first is None or now <= first + startpolicy.ON_TIME_S):
             runner.start()
         else:
             step = runner.resume(now)
