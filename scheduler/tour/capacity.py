@@ -125,7 +125,9 @@ def camera_rate(site: Site, routine: Routine, camera: str, window_ms: int = WIND
     plain = _ms_up(address_spacing(bus, GotoPreset(1)))
     stop = _ms_up(address_spacing(bus, Stop()))
     if isinstance(routine, RelayJob):
-        return Rate(body=2, tail=1, tail_ms=0, total=2)  # one ON, one OFF
+        # One ON, one OFF; after a trigger, the OFF may wait out a spacing.
+        held = routine.schedule.kind != "trigger"
+        return Rate(body=2, tail=1, tail_ms=0 if held else plain, total=2)
     end = 0 if routine.end == "stay" else 1
     # Per step: (shortest length ms, start frames, start spacing ms, close frames,
     # close spacing ms).
