@@ -1,8 +1,10 @@
 """What an arbiter tells its listeners: frames sent, frames dropped, the port's state.
 
-Listeners are plain callables taking one :data:`BusEvent`. They run on the arbiter's
-thread (or inside ``pump()`` when a test drives the arbiter by hand), one at a time, in
-the order things happened; a listener that raises is logged and ignored.
+Listeners are plain callables taking one :data:`BusEvent`. They run on the thread that
+writes the line: the arbiter's own, or the shared pacer's for a software-paced local
+port, where a slow listener holds up every line that pacer steps (or inside ``pump()``
+when a test drives the arbiter by hand); one at a time, in the order things happened;
+a listener that raises is logged and ignored.
 """
 
 from __future__ import annotations
