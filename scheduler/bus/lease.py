@@ -45,14 +45,12 @@ import os
 import re
 import socket
 import threading
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
-from scheduler.clock import Clock
+from scheduler.clock import Clock, SystemClock
 from scheduler.errors import DatabaseUnavailableError, LeaseHeldError
 
 log = logging.getLogger(__name__)
@@ -140,8 +138,9 @@ def _slug(text: str) -> str:
 class FileLease:
     """An exclusive ``flock`` on ``<directory>/bbv-bus-<bus>-<hash of port>.lock``."""
 
-    def __init__(self, directory: Path, *, bus: str, port: str) -> None:
+    def __init__(self, directory: Path, *, bus: str, port: str, clock: Clock | None = None) -> None:
         self.bus, self.port = bus, port
+        self._clock: Clock = clock or SystemClock()
         digest = hashlib.blake2b(port.encode(), digest_size=6).hexdigest()
         self.path = directory / f"bbv-bus-{_slug(bus)}-{digest}.lock"
         self._fd: int | None = None
@@ -168,7 +167,7 @@ class FileLease:
             "host": me.host,
             "bus": self.bus,
             "port": self.port,
-            "since": datetime.now(UTC).isoformat(timespec="seconds"),
+            "since": self._clock.now().isoformat(timespec="seconds"),
         }
         # Written under the lock so a refused engine can name who holds it.
         os.ftruncate(fd, 0)
@@ -251,8 +250,18 @@ class PgLease:
     lock, so that the holder sees it waiting (:meth:`check`).
     """
 
-    def __init__(self, url: str, *, site: str, bus: str, port: str, standby: bool = False) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        site: str,
+        bus: str,
+        port: str,
+        standby: bool = False,
+        clock: Clock | None = None,
+    ) -> None:
         self.bus, self.port = bus, port
+        self._clock: Clock = clock or SystemClock()
         self.key = advisory_key(site, bus)
         self._conninfo = libpq_conninfo(url)
         self._conn: Any = None
@@ -371,7 +380,7 @@ class PgLease:
                     self._held = False
                     return LeaseState.CONTESTED
             else:
-                self._last_ok = time.monotonic()
+                self._last_ok = self._clock.monotonic()
                 if row and row[0]:
                     self._standby_seen = self._last_ok
                 return LeaseState.HELD
@@ -382,7 +391,7 @@ class PgLease:
         except DatabaseUnavailableError:
             return LeaseState.CONTESTED if self.standby_seen else LeaseState.UNCERTAIN
         if self._held:
-            self._last_ok = time.monotonic()
+            self._last_ok = self._clock.monotonic()
         return LeaseState.HELD if self._held else LeaseState.LOST
 
     def _drop(self) -> None:
@@ -411,6 +420,7 @@ def open_lease(
     port: str,
     data_dir: Path,
     standby: bool = False,
+    clock: Clock | None = None,
 ) -> FileLease | PgLease:
     """The lease kind that fits the database: advisory lock on PostgreSQL, else a file lock.
 
@@ -418,7 +428,7 @@ def open_lease(
     ``standby`` marks a PostgreSQL session as a waiting standby until it takes the lock.
     """
     if db_url and db_url.startswith("postgresql"):
-        return PgLease(db_url, site=site, bus=bus, port=port, standby=standby)
+        return PgLease(db_url, site=site, bus=bus, port=port, standby=standby, clock=clock)
     directory = data_dir
     if db_url and db_url.startswith("sqlite"):
         from sqlalchemy.engine import make_url
@@ -426,7 +436,7 @@ def open_lease(
         database = make_url(db_url).database
         if database and database != ":memory:" and not database.startswith("file::memory"):
             directory = Path(database).expanduser().resolve().parent
-    return FileLease(directory, bus=bus, port=port)
+    return FileLease(directory, bus=bus, port=port, clock=clock)
 
 
 def takeover_grace(leases: Iterable[Lease]) -> float:

@@ -171,6 +171,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 port=bus.port,
                 data_dir=data_dir,
                 standby=options.standby,
+                clock=clock,
             )
             if options.standby:
                 log.info("standby: waiting for the lease of bus %s (%s)", name, bus.port)
