@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from scheduler.errors import LineFormatError
@@ -117,6 +117,37 @@ def slot_time(fmt: LineFormat, extra_gap: float = 0.0, length: int = FRAME_LEN) 
     if extra_gap < 0 or not math.isfinite(extra_gap):
         raise LineFormatError(f"extra inter-frame gap must be 0 or more seconds, got {extra_gap}")
     return fmt.frame_time(length) + extra_gap
+
+
+@dataclass(frozen=True)
+class LineTiming:
+    """How one line keeps frames apart: the one policy the arbiter paces by and the
+    compiler plans by, so a plan and the wire cannot disagree.
+
+    Frames are a slot apart on the line (the frame time and ``extra_gap``); frames to
+    one address ``address_gap`` apart and at least a slot; a command of a kind in
+    ``redundancy`` is sent that many times, each copy ``repeat_gap`` (and at least the
+    address spacing) after the last.
+    """
+
+    fmt: LineFormat = LineFormat()
+    extra_gap: float = 0.0
+    address_gap: float = 0.0
+    repeat_gap: float = DEFAULT_REPEAT_GAP
+    redundancy: Mapping[str, int] = field(default_factory=lambda: DEFAULT_REDUNDANCY)
+
+    @property
+    def slot(self) -> float:
+        return slot_time(self.fmt, self.extra_gap)
+
+    def copies(self, kind: str) -> int:
+        return self.redundancy.get(kind, 1)
+
+    def spacing(self, copies: int = 1) -> float:
+        """Seconds from a command's first frame to the soonest the next frame to the
+        same address may start, on an idle line, for a command sent ``copies`` times."""
+        after = max(self.address_gap, self.slot)
+        return (copies - 1) * max(self.repeat_gap, after) + after
 
 
 @dataclass(frozen=True, slots=True)

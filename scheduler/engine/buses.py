@@ -36,10 +36,12 @@ from scheduler.bus.events import (
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
 from scheduler.bus.stats import LATENESS_SAMPLES, percentile
+from scheduler.bus.transport import TransportFactory
 from scheduler.clock import Clock
 from scheduler.engine.safety import BusGuard, RelayJournal, WatchdogThread
 from scheduler.errors import BbvError
 from scheduler.protocol import AuxOff, Stop, describe
+from scheduler.tour.compiler import line_timing
 from scheduler.tour.model import Bus, Camera, Site
 
 log = logging.getLogger(__name__)
@@ -51,12 +53,25 @@ ArbiterFactory = Callable[[str, Bus, Clock], BusArbiter]
 
 
 def default_arbiter(name: str, bus: Bus, clock: Clock) -> BusArbiter:
+    return arbiter_for(bus, clock)
+
+
+def arbiter_for(
+    bus: Bus, clock: Clock, *, port: str | TransportFactory | None = None, name: str | None = None
+) -> BusArbiter:
+    """The arbiter the engine drives ``bus`` with (``port``: another transport, for tests),
+    paced by the very timing the compiler spaces plans by
+    (:func:`scheduler.tour.compiler.line_timing`)."""
+    timing = line_timing(bus)
     return BusArbiter(
-        bus.port,
-        bus.line_format,
+        bus.port if port is None else port,
+        timing.fmt,
         clock,
-        extra_gap=bus.gap.total_seconds(),
-        address_gap=bus.address_gap.total_seconds(),
+        name=name,
+        extra_gap=timing.extra_gap,
+        address_gap=timing.address_gap,
+        repeat_gap=timing.repeat_gap,
+        redundancy=timing.redundancy,
     )
 
 

@@ -54,7 +54,7 @@ from operator import add, itemgetter, le, mul, sub
 from typing import Literal, NamedTuple
 
 from scheduler.bus.lanes import Lane
-from scheduler.bus.pacing import DEFAULT_REDUNDANCY, DEFAULT_REPEAT_GAP, LineFormat, slot_time
+from scheduler.bus.pacing import LineTiming
 from scheduler.errors import TourError
 from scheduler.protocol import (
     Autopan,
@@ -313,14 +313,23 @@ def address_spacing(bus: Bus | None, command: Command) -> float:
     copies first, each the repeat gap after the last, and no sooner than that spacing.
     The copies and the repeat gap are the arbiter's own defaults, which the engine runs.
     """
-    return _spacing_s(bus, DEFAULT_REDUNDANCY.get(command.kind, 1))
+    return _spacing_s(bus, line_timing(bus).copies(command.kind))
+
+
+def line_timing(bus: Bus | None) -> LineTiming:
+    """The timing of ``bus``'s line (None: a 9600 8N1 line with no gaps), with the
+    arbiter's own stop copies and repeat gap: what the engine's arbiter is built with."""
+    if bus is None:
+        return LineTiming()
+    return LineTiming(
+        bus.line_format,
+        extra_gap=bus.gap.total_seconds(),
+        address_gap=bus.address_gap.total_seconds(),
+    )
 
 
 def _spacing_s(bus: Bus | None, copies: int) -> float:
-    fmt = bus.line_format if bus is not None else LineFormat()
-    extra = bus.gap.total_seconds() if bus is not None else 0.0
-    after = max(bus.address_gap.total_seconds() if bus is not None else 0.0, slot_time(fmt, extra))
-    return (copies - 1) * max(DEFAULT_REPEAT_GAP, after) + after
+    return line_timing(bus).spacing(copies)
 
 
 def shortest_timed_step(bus: Bus | None) -> timedelta:
@@ -333,7 +342,7 @@ def _widest_spacing(site: Site, camera: str) -> timedelta:
     """The largest :func:`address_spacing` of any command on ``camera``'s bus."""
     name = site.cameras[camera].bus
     bus = site.buses.get(name) if name is not None else None
-    copies = max(1, *DEFAULT_REDUNDANCY.values())
+    copies = max(1, *line_timing(bus).redundancy.values())
     return timedelta(milliseconds=_ms_up(_spacing_s(bus, copies)))
 
 

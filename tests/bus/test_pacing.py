@@ -191,3 +191,19 @@ def test_planned_start_carries_up_to_a_slot_of_lateness(
     *, due: float, ready: float, now: float, carry: float, expected: float, why: str
 ) -> None:
     assert pacing.planned_start(due, ready, now, TOL, carry) == pytest.approx(expected), why
+
+
+@pytest.mark.parametrize(
+    ("timing", "copies", "expected", "why"),
+    [
+        (pacing.LineTiming(), 1, 1 / 120, "9600 8N1: a frame time"),
+        (pacing.LineTiming(), 2, 0.1 + 1 / 120, "a stop's copy a repeat gap later, then a slot"),
+        (pacing.LineTiming(address_gap=0.08), 1, 0.08, "the address gap, over a slot"),
+        (pacing.LineTiming(address_gap=0.15), 2, 0.3, "the copy after the address gap too"),
+        (pacing.LineTiming(extra_gap=0.01), 1, 1 / 120 + 0.01, "a line gap lengthens the slot"),
+    ],
+)
+def test_line_timing_spacing(
+    timing: pacing.LineTiming, copies: int, expected: float, why: str
+) -> None:
+    assert timing.spacing(copies) == pytest.approx(expected), why

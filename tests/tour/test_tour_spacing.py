@@ -16,10 +16,10 @@ from test_tour_compiler import T0, tours, window
 from tourkit import NIGHT
 from tourkit import SITE as SITE_TEXT
 
-from scheduler.bus.arbiter import BusArbiter
 from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.transport import Transport
+from scheduler.engine.buses import arbiter_for
 from scheduler.protocol import Command, GotoPreset, Stop, describe
 from scheduler.testing import FakeClock
 from scheduler.tour.calendar import Occurrence
@@ -223,14 +223,8 @@ def _lateness(site: Site, due: Sequence[tuple[float, Command]]) -> list[float]:
     clock = FakeClock(T0)
     bus = site.buses["main"]
     port: Transport = _Port()
-    arbiter = BusArbiter(
-        lambda: port,
-        bus.line_format,
-        clock,
-        name=f"test://{id(due)}",
-        extra_gap=bus.gap.total_seconds(),
-        address_gap=bus.address_gap.total_seconds(),
-    )
+    # The arbiter the engine builds for the bus, on a port of the test's own.
+    arbiter = arbiter_for(bus, clock, port=lambda: port, name=f"test://{id(due)}")
     seen: list[BusEvent] = []
     arbiter.add_listener(seen.append)
     arbiter.open()
