@@ -30,7 +30,6 @@ clock (:mod:`scheduler.engine.testing`): ``start(threads=False)``, then
 
 from __future__ import annotations
 
-import heapq
 import logging
 import os
 import socket
@@ -44,6 +43,7 @@ from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease, LeaseState
 from scheduler.clock import Clock
 from scheduler.engine import startpolicy
+from scheduler.engine.agenda import Agenda
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
 from scheduler.engine.control import EngineStoppingError
 from scheduler.engine.manual import MANUAL, ManualDesk
@@ -178,8 +178,7 @@ class Engine:
         self.ownership = Ownership()
         self.buses: dict[str, BusUnit] = {}
         self._runners: dict[tuple[str, str], Runner] = {}
-        self._agenda: list[tuple[float, int, Runner]] = []
-        self._agenda_seq = 0
+        self._agenda: Agenda[Runner] = Agenda()
         self._next_id = 1
         self.desk = ManualDesk(self)
         self._loaded: Loaded | None = None
@@ -392,10 +391,7 @@ class Engine:
             if u.watchdog is None and u.name not in self._fenced
         ]
         times.append(self.desk.next_timer())
-        while self._agenda and self._agenda[0][2].agenda_seq != self._agenda[0][1]:
-            heapq.heappop(self._agenda)  # superseded by a later entry of the same runner
-        if self._agenda:
-            times.append(self._agenda[0][0])
+        times.append(self._agenda.next_at())
         assert self._triggers is not None
         due = self._triggers.next_due()
         if due is not None:
@@ -515,27 +511,21 @@ class Engine:
 
     def _reschedule(self, runner: Runner) -> None:
         """Put ``runner`` on the agenda at its next action (ticks look at no other runner)."""
-        self._agenda_seq += 1
-        runner.agenda_seq = self._agenda_seq
-        at = runner.next_action(self.options.lookahead_s)
-        if at is not None:
-            heapq.heappush(self._agenda, (at, self._agenda_seq, runner))
+        self._agenda.put(runner, runner.next_action(self.options.lookahead_s))
 
     def _drive_runners(self, now: float, wall: datetime) -> None:
         opts = self.options
         # Runners that will want feeding within the batch time are fed now as well, so
         # one wake-up serves many cameras (a staggered 96-camera walk would otherwise
         # wake the engine once per frame); claims and ends happen on time.
-        early: list[tuple[float, int, Runner]] = []
-        while self._agenda and self._agenda[0][0] <= now + opts.batch_s:
-            entry = heapq.heappop(self._agenda)
-            at, seq, runner = entry
-            if seq != runner.agenda_seq or runner.state is RunnerState.DONE:
+        early: list[tuple[float, Runner]] = []
+        for at, runner in self._agenda.due(now + opts.batch_s):
+            if runner.state is RunnerState.DONE:
                 continue
             if runner.bus in self._fenced:
                 continue  # back on the agenda when the fence lifts
             if at > now and runner.state is not RunnerState.PLAYING:
-                early.append(entry)
+                early.append((at, runner))
                 continue
             if runner.state is RunnerState.WAITING:
                 self._claim(runner, now)
@@ -558,8 +548,8 @@ class Engine:
                 self._end_runner(runner, "preempted", "its time ran out under a higher owner", wall)
             if not runner.done:
                 self._reschedule(runner)
-        for entry in early:
-            heapq.heappush(self._agenda, entry)
+        for at, runner in early:
+            self._agenda.put_back(runner, at)
 
     def _claim(self, runner: Runner, now: float) -> None:
         if runner.kind == "relay":
