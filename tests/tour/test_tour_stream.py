@@ -14,7 +14,7 @@ from scheduler.errors import TourError
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import compile_occurrence
 from scheduler.tour.model import RelayJob, Site, Tour
-from scheduler.tour.stream import drain, stream_occurrence, streams
+from scheduler.tour.stream import StreamTooDense, drain, stream_occurrence, streams
 
 PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -44,7 +44,13 @@ def test_a_stream_yields_the_whole_plans_rows(
     case: tuple[Tour, Occurrence], site: Site, horizon_s: float
 ) -> None:
     routine, occurrence = case
-    same_as_whole(site, routine, occurrence, horizon_s)
+    try:
+        same_as_whole(site, routine, occurrence, horizon_s)
+    except StreamTooDense:
+        # Steps this short against the spacing may pile up past what the stream holds
+        # back; it says so rather than hand out other rows, and the engine compiles
+        # such a routine whole. One the engine streams never gets here.
+        assert not streams(site, routine)
 
 
 def test_a_long_window_comes_in_chunks_of_the_horizon() -> None:
