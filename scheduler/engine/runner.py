@@ -154,6 +154,7 @@ class Runner:
         self._next = 0
         self._span_from = 0
         self._running = _Running()
+        self._cut = False  # a broken stream's running steps were stopped
         self.resumed = 0
         self.agenda_seq = 0  # the engine's agenda entry that is current for this runner
         self.blocked_until = float("-inf")  # the arbiter's queue was full: not before
@@ -294,7 +295,24 @@ class Runner:
                 self._running.fed(kind, command, offset)
             self._next += 1
             count += 1
+        if track.broken is not None and not self._cut:
+            self._cut_short(sink, now)
         return count
+
+    def _cut_short(self, sink: FrameSink, now: float) -> None:
+        # A plan that could not be streamed to its end: what it has running is stopped
+        # now rather than left to the watchdog (a relay) or never (a movement).
+        self._cut = True
+        cleanup = self._running.cleanup(round(self.offset(now) * 1000))
+        for command in cleanup:
+            sink.submit(self.address, command, lane=Lane.SAFETY, tag=f"{self.prefix}cut")
+        log.error(
+            "%s on %s ends early: %s; stopped what it had running (%s)",
+            self.routine.name,
+            self.camera,
+            self.track.broken,
+            ", ".join(map(str, cleanup)) or "nothing",
+        )
 
     def skip_one(self) -> None:
         """Give up the row due next (its ON could not be journaled)."""

@@ -37,7 +37,7 @@ from scheduler.tour.compiler import (
     Tag,
     TimedCommand,
 )
-from scheduler.tour.stream import Chunk, PlanStream
+from scheduler.tour.stream import Chunk, PlanStream, StreamTooDense
 
 __all__ = ["Kind", "Position", "Track", "kinds_of", "position", "split", "stream_tracks"]
 
@@ -94,6 +94,8 @@ class Track:
     last_time: int | None = field(default=None, init=False)
     #: the offset of the track's very first row (kept when it is dropped)
     first_time: int | None = field(default=None, init=False)
+    #: why a streamed track ended before its plan did (None: it did not)
+    broken: str | None = field(default=None, init=False)
     _span_of: dict[tuple[int, int], int] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -113,7 +115,16 @@ class Track:
         """Append the next chunk with anything in it; False when there is none."""
         if self.source is None:
             return False
-        for events, spans in self.source:
+        try:
+            return self._next_chunk(self.source)
+        except StreamTooDense as err:
+            # The rest of the plan cannot be given without moving rows handed out
+            # already: the track ends here, and says why (the runner makes it safe).
+            self.source, self.broken = None, str(err)
+            return False
+
+    def _next_chunk(self, source: Iterator[Chunk]) -> bool:
+        for events, spans in source:
             if not events and not spans:
                 continue
             self.events.extend(events)

@@ -3,6 +3,7 @@ resuming at the next step; and the track's resume algorithm against a linear sca
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 
@@ -19,7 +20,8 @@ from scheduler.tour.compiler import StepSpan, TimedCommand, compile_occurrence
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle
 from scheduler.tour.resume import resume
-from scheduler.tour.track import kinds_of, position, split
+from scheduler.tour.stream import Chunk, StreamTooDense, stream_occurrence
+from scheduler.tour.track import Track, kinds_of, position, split
 
 SITE = """\
 site:
@@ -246,3 +248,27 @@ def test_resume_continues_at_the_next_step_without_replay(bundle: Bundle) -> Non
     assert sink.frames, "the next step went out"
     assert all(nb is None or nb >= later - 1e-6 for _, _, _, nb, _, _ in sink.frames)
     assert sink.frames[0][3] == pytest.approx(1000.0 + step.start_s)
+
+
+def test_a_stream_that_breaks_stops_what_it_had_running(bundle: Bundle) -> None:
+    tour = bundle.tours["t"]
+    header = stream_occurrence(bundle.site, tour, OCC).plan
+    on = header.command_table.index(AuxOn(3))
+
+    def chunks() -> Iterator[Chunk]:
+        yield [(0, 0, on, 2, 0)], [(0, 5000, 0, 2, 0)]  # a wash switched on...
+        raise StreamTooDense("t: a's plan is too dense to stream")  # ...and no more
+
+    track = Track(header, "a", 0, 1, [], [], kinds_of(header.command_table), chunks())
+    track.more()
+    runner = Runner(1, tour, OCC, track, bus="main", base=1000.0)
+    runner.start()
+    sink = Sink()
+    runner.feed(sink, 1000.0, lookahead=0.5, stale=2.0)
+    assert track.exhausted and track.broken is not None
+    assert [(c, lane) for _, c, lane, *_ in sink.frames] == [
+        (AuxOn(3), Lane.SCHEDULED),
+        (AuxOff(3), Lane.SAFETY),
+    ], "the wash it had switched on is switched off at once"
+    runner.feed(sink, 1001.0, lookahead=0.5, stale=2.0)
+    assert len(sink.frames) == 2, "once"
