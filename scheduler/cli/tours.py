@@ -305,6 +305,12 @@ def _preview_with(args: argparse.Namespace) -> int:
             f"nothing runs from {_clock(start, zone)} to {_clock(end, zone)}"
             + (f" on {', '.join(cameras)}" if cameras else "")
         )
+    _preview_footer(bundle, held, loads)
+    return 0
+
+
+def _preview_footer(bundle: Bundle, held: int, loads: Sequence[BusLoad]) -> None:
+    """What a preview ends with: the commands held back, then each bus's load."""
     emit("")
     if held:
         emit(
@@ -313,7 +319,6 @@ def _preview_with(args: argparse.Namespace) -> int:
         )
     for load in loads:
         emit(_load_text(bundle, load))
-    return 0
 
 
 def _preview_summary(
@@ -358,14 +363,7 @@ def _preview_summary(
             f"  {found.source:<{width}}  {found.kind:<4}  {_n(found.runs, 'run'):>9} on "
             f"{_n(found.cameras, 'camera'):<11}  {found.sent:>9,} sent{back}"
         )
-    emit("")
-    if held:
-        emit(
-            f"held back: {_n(held, 'command')} of tours and jobs while a higher one drove "
-            "the camera (maintenance over tours, then priority)"
-        )
-    for load in loads:
-        emit(_load_text(bundle, load))
+    _preview_footer(bundle, held, loads)
     return 0
 
 

@@ -379,6 +379,35 @@ def compile_occurrence(
     # order.
     events.sort(key=_first)
     spans.sort(key=_first)
+    duration = window if window is not None else finish
+    return _schedule(
+        site,
+        routine,
+        occurrence,
+        seed=seed,
+        names=names,
+        duration_ms=duration,
+        end_labels=end_labels,
+        rows=rows,
+        events=events,
+        spans=spans,
+    )
+
+
+def _schedule(
+    site: Site,
+    routine: Routine,
+    occurrence: Occurrence,
+    *,
+    seed: int,
+    names: list[str],
+    duration_ms: int,
+    end_labels: list[str],
+    rows: _Rows,
+    events: list[Event],
+    spans: list[SpanRow],
+) -> FrameSchedule:
+    """The :class:`FrameSchedule` of a compile (or, with no rows, a stream's header)."""
     labels: tuple[str, ...]
     verbs: tuple[str, ...]
     if isinstance(routine, RelayJob):
@@ -391,14 +420,14 @@ def compile_occurrence(
         kind=routine.kind,
         priority=routine.priority,
         start=occurrence.start.astimezone(UTC),
-        duration_s=(window if window is not None else finish) / 1000,
+        duration_s=duration_ms / 1000,
         seed=seed,
         camera_names=tuple(names),
         addresses=tuple(site.cameras[n].address for n in names),
         labels=labels,
         verbs=verbs,
         end_labels=tuple(end_labels),
-        command_table=tuple(table),
+        command_table=tuple(rows.table),
         events=tuple(events),
         span_rows=tuple(spans),
     )

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from datetime import UTC
 
 from scheduler.errors import TourError
 from scheduler.tour.calendar import Occurrence
@@ -35,6 +34,7 @@ from scheduler.tour.compiler import (
     _camera_rng,
     _CameraPlan,
     _Rows,
+    _schedule,
     _setup,
     _widest_spacing,
     resolve_cameras,
@@ -143,28 +143,17 @@ def stream_occurrence(
                     routine, lead, window, rng, end=end, horizon=horizon
                 )
         end_labels.append(plan.end_label)
-    labels: tuple[str, ...]
-    verbs: tuple[str, ...]
-    if isinstance(routine, RelayJob):
-        labels, verbs = (routine.label(),), ("relay",)
-    else:
-        labels = tuple(step.label() for step in routine.steps)
-        verbs = tuple(step.verb for step in routine.steps)
-    header = FrameSchedule(
-        source=routine.name,
-        kind=routine.kind,
-        priority=routine.priority,
-        start=occurrence.start.astimezone(UTC),
-        duration_s=window / 1000,
+    header = _schedule(
+        site,
+        routine,
+        occurrence,
         seed=seed,
-        camera_names=tuple(names),
-        addresses=tuple(site.cameras[n].address for n in names),
-        labels=labels,
-        verbs=verbs,
-        end_labels=tuple(end_labels),
-        command_table=tuple(rows.table),
-        events=(),
-        span_rows=(),
+        names=names,
+        duration_ms=window,
+        end_labels=end_labels,
+        rows=rows,
+        events=[],
+        spans=[],
     )
     return PlanStream(header, cameras)
 
