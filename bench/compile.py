@@ -10,6 +10,8 @@ Run:  .venv/bin/python bench/compile.py [--tours N] [--validate-tours N ...] [--
        and from 13:17 (the close falls inside it, where the bound cannot decide and
        the frames around it are counted);
      - compiling the day's occurrence (one plan of ~460,000 commands);
+     - what the engine does instead before it plays the day: stream it and load each
+       camera's first chunk, at midnight and moved on to 13:17 (a restart mid-day);
      - ``bbv tour preview --for 24h`` of the site, in-process (its summary: the
        listing of every command is behind ``--list``).
 2. Validates ``--validate-tours`` tours (default 5,000 and 10,000; each on one camera,
@@ -46,6 +48,8 @@ from scheduler.tour.checks import check_calendar
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle, Tour
+from scheduler.tour.stream import stream_occurrence
+from scheduler.tour.track import stream_tracks
 
 T = TypeVar("T")
 NOW = datetime(2026, 3, 2, tzinfo=UTC)  # a Monday in winter time, Europe/London
@@ -237,6 +241,30 @@ def main() -> None:
     print(
         f"  peak memory: validate {peak_mib(lambda: load_texts(files, now=NOW)):.1f} MiB, "
         f"compile a day {peak_mib(lambda: compile_occurrence(bundle.site, tour, day)):.1f} MiB"
+    )
+
+    def ready(at: datetime) -> int:
+        # What the engine compiles before it plays: the stream's first chunk of every
+        # camera, moved on to ``at`` (a restart in the middle of the day).
+        tracks = stream_tracks(stream_occurrence(bundle.site, tour, day))
+        offset = round((at - day.start).total_seconds() * 1000)
+        for track in tracks.values():
+            track.cover(offset)
+        return sum(len(t.events) for t in tracks.values())
+
+    ready_s, held = best(args.repeat, lambda: ready(NOW))
+    midday_ready_s, _ = best(args.repeat, lambda: ready(midday))
+    print(
+        f"  the engine ready to play it (streamed: first chunks):                 "
+        f"{ready_s * 1000:8.1f} ms  ({held:,} commands held)"
+    )
+    print(
+        f"  validate + ready:                                                     "
+        f"{(validate_s + ready_s) * 1000:8.1f} ms"
+    )
+    print(
+        f"  the engine ready after a restart at 13:17 (streamed to there):        "
+        f"{midday_ready_s * 1000:8.1f} ms"
     )
     span = ("--from", "2026-03-02", "--for", "24h")
     preview_s, text = best(args.repeat, lambda: preview(files, *span))
