@@ -6,7 +6,11 @@ from __future__ import annotations
 
 import threading
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
+from pytest import MonkeyPatch
+
+from scheduler.engine import runtime
 from scheduler.engine.testing import SITE, Rig
 from scheduler.protocol import AuxOff, AuxOn, Command, Stop
 from scheduler.tour.calendar import Occurrence
@@ -142,3 +146,45 @@ def _stop(r: Rig) -> None:
     while stopper.is_alive():
         r.clock.advance(0.05)
         stopper.join(0.005)
+
+
+def test_status_and_the_bus_go_on_while_a_reload_compiles(monkeypatch: MonkeyPatch) -> None:
+    # The reload's compile (a job missed 30 s ago, to run once) is held up on purpose:
+    # meanwhile the engine's lock is free, so status answers and ticks keep feeding
+    # the tour already running.
+    r = rig(OPEN)
+    r.run(30)
+    compiling, release = threading.Event(), threading.Event()
+    real = runtime._prepare
+
+    def slow_prepare(*args: Any, **kwargs: Any) -> Any:
+        compiling.set()
+        assert release.wait(10), "the test let the compile go"
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runtime, "_prepare", slow_prepare)
+    r.source.change("extra.yaml", EXTRA)
+    reload = threading.Thread(target=r.engine.reload, daemon=True)
+    reload.start()
+    try:
+        assert compiling.wait(10), "the reload reached its compile"
+        before = len(r.commands(1))
+        status = r.engine.status()  # would wait on the lock if the compile held it
+        assert {c["camera"]: c["run"] for c in status["cameras"]}["gate"] == "night"
+        r.run(30)
+        assert len(r.commands(1)) > before, "the night tour played on meanwhile"
+    finally:
+        release.set()
+        reload.join(10)
+    assert not reload.is_alive()
+    assert "extra" in r.engine.bundle.jobs
+
+
+EXTRA = """\
+jobs:
+  extra:
+    cameras: [quay]
+    schedule: {at: "22:00"}
+    end: stay
+    steps: [{goto: 3, dwell: 2s}]
+"""
