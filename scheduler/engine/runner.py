@@ -53,6 +53,8 @@ _RECENT_S = 1.0
 _RECENT_MS = round(_RECENT_S * 1000)
 #: rows and spans of a streamed track over by more than this are forgotten (ms)
 _KEEP_MS = 5_000
+#: how often a paused runner moves its streamed track on (a chunk is 10 minutes)
+KEEP_UP_S = 300.0
 
 
 class RunnerState(enum.Enum):
@@ -155,6 +157,7 @@ class Runner:
         self._span_from = 0
         self._running = _Running()
         self._cut = False  # a broken stream's running steps were stopped
+        self._kept_up_at = base  # when a paused streamed track was last moved on
         self.resumed = 0
         self.agenda_seq = 0  # the engine's agenda entry that is current for this runner
         self.blocked_until = float("-inf")  # the arbiter's queue was full: not before
@@ -200,6 +203,16 @@ class Runner:
             return None
         return self.base + self._rows[self._next][0] / 1000 - lookahead
 
+    def keep_up(self, now: float) -> None:
+        """Move a paused runner's streamed track on to ``now``, forgetting what is over
+        (a resume after a long hold then builds one chunk, not the hours missed)."""
+        self._kept_up_at = now
+        if self.state is not RunnerState.PAUSED or self._rows is not self.track.events:
+            return
+        rows, spans = self.track.cover(round(self.offset(now) * 1000) - _KEEP_MS)
+        self._next = max(0, self._next - rows)
+        self._span_from = max(0, self._span_from - spans)
+
     def _refill(self, now: float | None) -> bool:
         """Load the next chunk of a streamed track once every held row is handed over;
         with ``now``, first forget what has been over for a while (a resume only ever
@@ -236,7 +249,10 @@ class Runner:
             feed = self.next_feed(lookahead)
             return max(feed, self.blocked_until) if feed is not None else self.last_due
         if self.state is RunnerState.PAUSED:
-            return self.end_at
+            if self.track.exhausted:
+                return self.end_at
+            # A streamed track keeps up while paused, so the resume has little to do.
+            return min(self.end_at, self._kept_up_at + KEEP_UP_S)
         return None
 
     def finished(self, now: float) -> bool:
@@ -333,6 +349,7 @@ class Runner:
             sink.submit(self.address, command, lane=Lane.SAFETY, tag=f"{self.prefix}pause")
         self._running = _Running()
         self.state = RunnerState.PAUSED
+        self._kept_up_at = now
         log.debug("%r paused: %d queued frame(s) cancelled, cleanup %s", self, cancelled, cleanup)
         return cleanup
 

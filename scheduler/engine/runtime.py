@@ -546,6 +546,8 @@ class Engine:
                     self._end_runner(runner, "completed", None, wall)
             elif runner.state is RunnerState.PAUSED and now >= runner.end_at:
                 self._end_runner(runner, "preempted", "its time ran out under a higher owner", wall)
+            elif runner.state is RunnerState.PAUSED:
+                runner.keep_up(now)
             if not runner.done:
                 self._reschedule(runner)
         for at, runner in early:

@@ -112,7 +112,8 @@ class Track:
         return self.source is None
 
     def more(self) -> bool:
-        """Append the next chunk with anything in it; False when there is none."""
+        """Append the next chunk with rows in it (and the spans of any chunk before it
+        that had none: a stretch of waits); False when there is none."""
         if self.source is None:
             return False
         try:
@@ -125,16 +126,17 @@ class Track:
 
     def _next_chunk(self, source: Iterator[Chunk]) -> bool:
         for events, spans in source:
-            if not events and not spans:
+            if spans:
+                self.spans.extend(spans)
+                self.span_starts.extend(s[0] for s in spans)
+                self._span_of = None
+            if not events:
                 continue
             self.events.extend(events)
-            self.spans.extend(spans)
             self.times.extend(e[0] for e in events)
-            self.span_starts.extend(s[0] for s in spans)
-            if events:
-                if self.first_time is None:
-                    self.first_time = events[0][0]
-                self.last_time = events[-1][0]
+            if self.first_time is None:
+                self.first_time = events[0][0]
+            self.last_time = events[-1][0]
             self._span_of = None
             return True
         self.source = None
@@ -148,17 +150,22 @@ class Track:
             del self.spans[:spans], self.span_starts[:spans]
             self._span_of = None
 
-    def cover(self, offset_ms: int) -> None:
+    def cover(self, offset_ms: int) -> tuple[int, int]:
         """Hold the span running at ``offset_ms`` and the one after it (if the plan has
-        them), forgetting rows and spans over before it on the way."""
+        them), forgetting rows and spans over before it on the way; how many rows and
+        spans were forgotten."""
+        dropped_events = dropped_spans = 0
         while self.source is not None and (not self.spans or self.spans[-1][0] <= offset_ms):
             over_events = bisect_left(self.times, offset_ms)
             over_spans = 0
             while over_spans < len(self.spans) and self.spans[over_spans][1] <= offset_ms:
                 over_spans += 1
             self.drop(over_events, over_spans)
+            dropped_events += over_events
+            dropped_spans += over_spans
             if not self.more():
                 break
+        return dropped_events, dropped_spans
 
     # rows as values ---------------------------------------------------------------
 
@@ -242,7 +249,7 @@ def stream_tracks(stream: PlanStream) -> dict[str, Track]:
     for name, chunks in stream.cameras.items():
         i = header.camera_names.index(name)
         track = Track(header, name, i, header.addresses[i], [], [], kinds, chunks)
-        track.more()
+        track.more()  # past any stretch of waits to the first row (a tour of waits: its end)
         if track.events:
             out[name] = track
     return out

@@ -11,8 +11,9 @@ from typing import Any
 from pytest import MonkeyPatch
 
 from scheduler.engine import runtime
+from scheduler.engine.runner import KEEP_UP_S
 from scheduler.engine.testing import SITE, Rig
-from scheduler.protocol import AuxOff, AuxOn, Command, Stop
+from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Stop
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import compile_occurrence
 from scheduler.tour.stream import DEFAULT_HORIZON_S
@@ -188,3 +189,41 @@ jobs:
     end: stay
     steps: [{goto: 3, dwell: 2s}]
 """
+
+
+def test_a_paused_runner_keeps_up_and_resumes_on_the_plan() -> None:
+    r = rig(OPEN)
+    r.run(60)
+    r.engine.hold("gate", None)  # a manual hold for two hours of the night
+    r.run(2 * 3600)
+    runner = next(x for x in r.engine.runners() if x.camera == "gate")
+    assert len(runner.track.events) <= 4 * 200, "a few chunks held"
+    now_s = runner.offset(r.clock.monotonic())
+    # Moved on while paused: it holds the last few chunks, not the rows of the pause.
+    assert runner.track.times[0] / 1000 >= now_s - KEEP_UP_S - 3 * DEFAULT_HORIZON_S
+    released = r.clock.monotonic() - r.mono0
+    r.engine.release("gate")
+    r.run(300)
+    got = stopped_copies(played(r, 1, released))
+    # After the hand-back: the whole plan's next step and everything after it, on time.
+    first_step = next(t for t, _ in planned(r, 1, released, released + 290) if t >= got[0][0] - 0.1)
+    want = planned(r, 1, first_step, released + 290)
+    same_on_time(got[: len(want)], want)
+
+
+WAITS = """\
+tours:
+  idle:
+    cameras: [gate]
+    schedule: {window: {from: "22:00", to: "02:00"}}
+    end: home
+    steps: [{wait: 5m}]
+"""
+
+
+def test_a_tour_of_waits_still_sends_the_camera_home_at_the_close() -> None:
+    r = Rig({"site.yaml": SITE, "idle.yaml": WAITS}, OPEN - timedelta(seconds=5))
+    # Four hours of waits: many chunks with spans and no row before the one with the end.
+    r.run(5 + 4 * 3600 + 5)
+    homes = [t for t, c in r.commands(1) if c == GotoPreset(1)]
+    assert homes and abs(homes[0] - (5 + 4 * 3600)) < 0.1, "home at the window's close"
