@@ -46,6 +46,7 @@ from scheduler.engine import startpolicy
 from scheduler.engine.agenda import Agenda
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
 from scheduler.engine.control import EngineStoppingError
+from scheduler.engine.fencing import LeaseAction, lease_action
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
 from scheduler.engine.recorder import Records
@@ -820,35 +821,29 @@ class Engine:
 
     def _lease_checked(self, unit: BusUnit, state: LeaseState) -> bool:
         """Act on one bus's lease state (lock held); True if the engine must halt."""
-        fenced = unit.name in self._fenced
         was = unit.lease_state
-        if state is LeaseState.LOST:
+        action = lease_action(state, fenced=unit.name in self._fenced)
+        if action is LeaseAction.HALT:
             unit.lease_state = state.value
             self.lost_lease = unit.name
             message = f"bus {unit.name} ({unit.port}) was taken over by another engine"
             log.error("%s: stopping without sending anything more", message)
             self.on_halt(message)
             return True
-        if state is LeaseState.HELD:
-            if fenced:
-                self._lift_fence(unit)
-            else:
-                unit.lease_state = state.value
-                if was != state.value:
-                    log.info("bus %s: lease checked again: still this engine's", unit.name)
-            return False
-        if fenced:
-            return False  # fenced until the lease is checked again
-        if state is LeaseState.CONTESTED:
+        if action is LeaseAction.LIFT:
+            self._lift_fence(unit)
+        elif action is LeaseAction.FENCE:
             self._fence(unit)
-            return False
-        unit.lease_state = state.value
-        if was != state.value:
-            log.warning(
-                "bus %s: cannot check its lease (the database is unreachable): "
-                "driving on while it is away",
-                unit.name,
-            )
+        elif action is LeaseAction.NOTE:
+            unit.lease_state = state.value
+            if was != state.value and state is LeaseState.HELD:
+                log.info("bus %s: lease checked again: still this engine's", unit.name)
+            elif was != state.value:
+                log.warning(
+                    "bus %s: cannot check its lease (the database is unreachable): "
+                    "driving on while it is away",
+                    unit.name,
+                )
         return False
 
     def _fence(self, unit: BusUnit) -> None:
