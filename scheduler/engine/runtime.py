@@ -75,7 +75,7 @@ _MAX_SLEEP_S = 5.0
 _FENCE_DRAIN_S = 1.0
 _FENCE_TAG = "fence"
 #: a window joined in the middle keeps the rows of the last minute before the join
-_JOIN_MARGIN_MS = 60_000
+_JOIN_MARGIN_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -134,14 +134,14 @@ def _prepare(
     to about ``at``, so a join in the middle of a night holds no more than a start),
     anything else compiled whole."""
     if plan is None and occ.end is not None and streams(site, routine):
-        stream = stream_occurrence(site, routine, occ)
+        # A minute short of ``at``: a camera that starts within it starts from the top,
+        # and only rows over long before are passed by (and forgotten).
+        offset = None if at is None else (at - occ.start).total_seconds() - _JOIN_MARGIN_S
+        stream = stream_occurrence(site, routine, occ, skip_to_s=offset)
         tracks = stream_tracks(stream)
-        if at is not None:
-            # A minute short of ``at``: a camera that starts within it starts from the
-            # top, and only rows over long before are passed by (and forgotten).
-            offset = round((at - stream.plan.start).total_seconds() * 1000) - _JOIN_MARGIN_MS
+        if offset is not None:
             for track in tracks.values():
-                track.cover(offset)
+                track.cover(round(offset * 1000))
         return _Prepared(routine, occ, stream.plan, tracks)
     plan = plan if plan is not None else compile_occurrence(site, routine, occ)
     return _Prepared(routine, occ, plan, split(plan))

@@ -723,8 +723,13 @@ class _CameraPlan:
         *,
         end: int | None,
         horizon: int,
+        skip_to: int | None = None,
     ) -> Iterator[tuple[list[Event], list[SpanRow]]]:
         """:meth:`steps` a chunk of about ``horizon`` ms at a time: the same rows.
+
+        ``skip_to``: chunks that end before it and whose one-command steps need no
+        spacing are not built at all (the address's state after them is worked out from
+        their times): a join in the middle of a night moves on at the timeline's cost.
 
         ``end`` is the end position (from :meth:`_end`, called beforehand so that the
         command table is complete before the first chunk). Each chunk is spaced from
@@ -742,7 +747,7 @@ class _CameraPlan:
         firsts = [p[0] for p in prepared]
         single = all(p[0] >= 0 and not p[1] and p[2] < 0 for p in prepared)
         free = -_NEVER
-        held: list[tuple[list[Event], list[SpanRow]]] = []
+        held_raw: list[tuple[list[int], list[int], list[int], list[int]]] = []
         self.t = lead
         chunks = _timeline_chunks(
             routine,
@@ -753,24 +758,47 @@ class _CameraPlan:
             rng=rng,
             horizon=horizon,
         )
-        for order, rounds_of, starts, ends in chunks:
-            if not starts:
-                continue
-            self.t = ends[-1]
+        Raw = tuple[list[int], list[int], list[int], list[int]]
+
+        def built(raw: Raw) -> tuple[list[Event], list[SpanRow]]:
+            order, rounds_of, starts, ends = raw
             if single:
                 which = map(firsts.__getitem__, order)
                 rows = list(zip(starts, repeat(self.index), which, order, rounds_of, strict=False))
             else:
                 rows = self._rows(prepared, order, rounds_of, starts, ends)
-            spans = list(zip(starts, ends, repeat(self.index), order, rounds_of, strict=False))
-            held.append((rows, spans))
-            if len(held) > 2:
-                out, moved = self._spaced(*held.pop(0), _NEVER, free)
+            return rows, list(zip(starts, ends, repeat(self.index), order, rounds_of, strict=False))
+
+        def passed(raw: Raw, free: int) -> int | None:
+            """Where a skipped chunk leaves the address free (None: build it)."""
+            order, _, starts, ends = raw
+            if skip_to is None or not single or ends[-1] >= skip_to or starts[0] < free:
+                return None
+            which = list(map(firsts.__getitem__, order))
+            if not all(map(le, map(gaps.__getitem__, which), map(sub, starts[1:], starts))):
+                return None
+            return starts[-1] + gaps[which[-1]]
+
+        for raw in chunks:
+            if not raw[2]:
+                continue
+            self.t = raw[3][-1]
+            held_raw.append(raw)
+            if len(held_raw) > 2:
+                oldest = held_raw.pop(0)
+                after = passed(oldest, free)
+                if after is not None:
+                    free = after
+                    continue
+                out, moved = self._spaced(*built(oldest), _NEVER, free)
                 if out:
                     free = out[-1][0] + gaps[out[-1][2]]
                 yield out, moved
-        rows = [row for chunk in held for row in chunk[0]]
-        spans = [span for chunk in held for span in chunk[1]]  # the last, with the close
+        rows, spans = [], []
+        for raw in held_raw:
+            chunk_rows, chunk_spans = built(raw)
+            rows.extend(chunk_rows)
+            spans.extend(chunk_spans)  # the last, with the close
         if end is not None:
             rows.append((self.t, self.index, end, END_STEP, 0))
             spans.append((self.t, self.t, self.index, END_STEP, 0))

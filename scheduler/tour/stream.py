@@ -116,8 +116,13 @@ def stream_occurrence(
     *,
     seed: int | None = None,
     horizon_s: float = DEFAULT_HORIZON_S,
+    skip_to_s: float | None = None,
 ) -> PlanStream:
-    """The plan of ``routine`` for one window occurrence, a chunk at a time."""
+    """The plan of ``routine`` for one window occurrence, a chunk at a time.
+
+    ``skip_to_s`` (seconds from the start): chunks wholly before it may be left out
+    (a join in the middle of the window needs nothing before it); every row from the
+    first chunk given on is the whole compile's."""
     if occurrence.end is None:
         raise TourError(f"{routine.name}: only a window occurrence streams; compile a job whole")
     seed, window, names, stagger = _setup(site, routine, occurrence, seed)
@@ -139,8 +144,9 @@ def stream_occurrence(
                 plan.prepared_steps(routine)
                 end = plan._end(routine)
                 rng = _camera_rng(seed, name, routine)
+                skip = None if skip_to_s is None else round(skip_to_s * 1000)
                 cameras[name] = plan.step_chunks(
-                    routine, lead, window, rng, end=end, horizon=horizon
+                    routine, lead, window, rng, end=end, horizon=horizon, skip_to=skip
                 )
         end_labels.append(plan.end_label)
     header = _schedule(

@@ -132,3 +132,45 @@ def test_a_relay_hold_is_compiled_whole() -> None:
         }
     )
     assert not streams(SITE, job)
+
+
+@PROPERTY
+@given(tours(), st.sampled_from([PLAIN, GAPPED]), st.floats(0.0, 1.0), st.sampled_from([1.0, 60.0]))
+def test_a_stream_that_skips_gives_the_whole_plans_rows_from_where_it_starts(
+    case: tuple[Tour, Occurrence], site: Site, where: float, horizon_s: float
+) -> None:
+    routine, occurrence = case
+    if not streams(site, routine):
+        return
+    assert occurrence.end is not None
+    skip_to = where * (occurrence.end - occurrence.start).total_seconds()
+    whole = compile_occurrence(site, routine, occurrence)
+    stream = stream_occurrence(site, routine, occurrence, horizon_s=horizon_s, skip_to_s=skip_to)
+    rows = drain(stream)
+    for index, name in enumerate(whole.camera_names):
+        events = [e for e in whole.events if e[1] == index]
+        spans = [s for s in whole.span_rows if s[2] == index]
+        got_events, got_spans = rows.get(name, ([], []))
+        # A suffix of the whole plan's rows and spans...
+        assert got_events == events[len(events) - len(got_events) :]
+        assert got_spans == spans[len(spans) - len(got_spans) :]
+        # ...holding at least everything from the skip point on.
+        assert len(got_events) >= sum(1 for e in events if e[0] >= skip_to * 1000)
+        assert len(got_spans) >= sum(1 for s in spans if s[1] > skip_to * 1000)
+
+
+def test_a_preset_walk_joined_mid_night_builds_nothing_before_the_join() -> None:
+    tour = Tour.model_validate(
+        {
+            "name": "t",
+            "cameras": ["gate", "yard"],
+            "schedule": {"window": {"from": "22:00", "to": "06:00"}},
+            "dwell": "10s",
+            "steps": [{"goto": 2}, {"goto": 3}],
+        }
+    )
+    occ = window(8 * 3600)
+    rows = drain(stream_occurrence(SITE, tour, occ, skip_to_s=4 * 3600))
+    for events, _ in rows.values():
+        assert events[0][0] >= 4 * 3600 * 1000 - 2 * 600 * 1000, "at most a chunk or two before"
+    same_as_whole(SITE, tour, occ, 600)
