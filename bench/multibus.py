@@ -31,12 +31,14 @@ import time
 from contextlib import ExitStack
 from typing import Any
 
+from bus import _busy, _traffic  # the single-bus bench beside this one
+
 from scheduler.bus.arbiter import BusArbiter
 from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.errors import QueueFullError
-from scheduler.protocol import Command, FrameReader, Garbage, GotoPreset, ZoomLensSpeed
+from scheduler.protocol import FrameReader, Garbage
 
 TARGET_THROUGHPUT = 0.99
 TARGET_CPU_16 = 0.25  # share of one core for 16 buses
@@ -75,22 +77,6 @@ def _reader(
                     stamps[index].append(now)
     conn.send((stamps, garbage))
     conn.close()
-
-
-def _busy() -> None:
-    """Child process: keep a core busy until killed."""
-    while True:
-        pass
-
-
-def _traffic(addresses: int) -> list[tuple[int, Command]]:
-    out: list[tuple[int, Command]] = []
-    for address in range(1, addresses + 1):
-        command: Command = (
-            GotoPreset(1 + address % 32) if address % 3 else ZoomLensSpeed(address % 4)
-        )
-        out.append((address, command))
-    return out
 
 
 def _produce(buses: list[BusArbiter], until: float, halt: threading.Event) -> None:
