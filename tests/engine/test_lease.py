@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from scheduler.bus.lease import (
     LeaseState,
     PgLease,
     advisory_key,
+    advisory_scope,
     open_lease,
     wait_for,
 )
@@ -57,22 +59,32 @@ def test_leases_of_different_ports_do_not_conflict(tmp_path: Path) -> None:
     b.release()
 
 
+@pytest.fixture
+def host_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("BBV_LOCK_DIR", str(tmp_path / "host"))
+    return tmp_path / "host"
+
+
 @pytest.mark.parametrize(
-    ("url", "where"),
+    ("url", "port", "where"),
     [
-        ("sqlite:///{tmp}/db/site.db", "db"),  # next to the database file
-        ("sqlite://", "data"),  # in-memory database: the data directory
-        (None, "data"),  # no database at all
+        pytest.param("sqlite:///{tmp}/db/site.db", "sim://main", "db", id="sim-next-to-the-db"),
+        pytest.param("sqlite://", "sim://main", "data", id="sim-in-memory-db-data-dir"),
+        pytest.param(None, "sim://main", "data", id="sim-no-database-data-dir"),
+        pytest.param("sqlite:///{tmp}/db/site.db", "/dev/ttyUSB0", "host", id="device-host-dir"),
+        pytest.param(None, "socket://10.0.0.5:4001", "host", id="device-server-host-dir"),
     ],
 )
-def test_the_lock_file_lives_next_to_the_sqlite_database(
-    tmp_path: Path, url: str | None, where: str
+def test_where_the_lock_file_lives(
+    tmp_path: Path, host_dir: Path, url: str | None, port: str, where: str
 ) -> None:
+    """A sim line's lock sits by its database (the wire is in the process); any other
+    line's in the host's one directory."""
     lease = open_lease(
         url.format(tmp=tmp_path) if url else None,
         site="s",
         bus="main",
-        port="sim://main",
+        port=port,
         data_dir=tmp_path / "data",
     )
     assert isinstance(lease, FileLease)
@@ -81,17 +93,18 @@ def test_the_lock_file_lives_next_to_the_sqlite_database(
 
 def test_postgres_urls_get_an_advisory_lease(tmp_path: Path) -> None:
     lease = open_lease(
-        "postgresql+psycopg://u@h/db", site="s", bus="b", port="socket://h:1", data_dir=tmp_path
+        "postgresql+psycopg://u@h/db", site="s", bus="b", port="sim://b", data_dir=tmp_path
     )
     assert isinstance(lease, PgLease)
-    assert lease.key == advisory_key("s", "b")
+    assert lease.key == advisory_key(advisory_scope("sim://b", site="s"))
 
 
 def test_advisory_keys_are_stable_signed_64_bit_and_distinct() -> None:
-    keys = {advisory_key(site, bus) for site in ("a", "b") for bus in ("main", "north")}
+    scopes = ["tcp://10.0.0.5:4001", "tcp://10.0.0.5:4002", "/dev/ttyUSB0", "site s sim://a"]
+    keys = {advisory_key(scope) for scope in scopes}
     assert len(keys) == 4
     assert all(-(2**63) <= k < 2**63 for k in keys)
-    assert advisory_key("a", "main") == advisory_key("a", "main")
+    assert advisory_key("/dev/ttyUSB0") == advisory_key("/dev/ttyUSB0")
 
 
 class FlakyLease:
@@ -174,8 +187,13 @@ def pg_url() -> Iterator[str]:
 
 
 def _site(request: pytest.FixtureRequest) -> str:
-    # A site name per test so parallel runs and reruns never share a key.
+    # A site name per test, and the line named after it (the line is the key), so
+    # parallel runs and reruns never share a key.
     return f"test-{request.node.name}-{os.getpid()}"
+
+
+def _port(site: str) -> str:
+    return f"socket://{re.sub(r'[^a-z0-9]+', '-', site.lower()).strip('-')}.test:4001"
 
 
 @pytest.mark.pg
@@ -183,14 +201,14 @@ def test_a_second_advisory_lease_is_refused_naming_the_holder(
     pg_url: str, request: pytest.FixtureRequest
 ) -> None:
     site = _site(request)
-    first = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
-    second = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
+    first = PgLease(pg_url, site=site, bus="main", port=_port(site))
+    second = PgLease(pg_url, site=site, bus="main", port=_port(site))
     first.acquire()
     try:
         with pytest.raises(LeaseHeldError) as err:
             second.acquire()
         assert str(err.value) == (
-            "bus main (socket://dev:4001) is driven by another engine "
+            f"bus main ({_port(site)}) is driven by another engine "
             f"(pid {os.getpid()} on host {socket.gethostname()})"
         )
         assert first.check() is LeaseState.HELD
@@ -209,8 +227,8 @@ def test_a_standby_takes_over_when_the_holders_session_ends(
     from scheduler.bus.lease import libpq_conninfo
 
     site = _site(request)
-    active = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
-    standby = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
+    active = PgLease(pg_url, site=site, bus="main", port=_port(site))
+    standby = PgLease(pg_url, site=site, bus="main", port=_port(site))
     active.acquire()
     try:
         with pytest.raises(LeaseHeldError):
@@ -233,7 +251,8 @@ def test_a_holder_whose_session_dropped_takes_its_lease_back(
 
     from scheduler.bus.lease import libpq_conninfo
 
-    lease = PgLease(pg_url, site=_site(request), bus="main", port="socket://dev:4001")
+    site = _site(request)
+    lease = PgLease(pg_url, site=site, bus="main", port=_port(site))
     lease.acquire()
     try:
         with psycopg.connect(libpq_conninfo(pg_url), autocommit=True) as admin:
@@ -302,8 +321,8 @@ def test_a_holder_cut_off_while_a_standby_waits_is_contested_at_once(
 ) -> None:
     site = _site(request)
     link = Link(pg_url)
-    active = PgLease(link.url, site=site, bus="main", port="socket://dev:4001")
-    standby = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001", standby=True)
+    active = PgLease(link.url, site=site, bus="main", port=_port(site))
+    standby = PgLease(pg_url, site=site, bus="main", port=_port(site), standby=True)
     active.acquire()
     try:
         assert active.check() is LeaseState.HELD and not active.standby_seen
@@ -317,7 +336,7 @@ def test_a_holder_cut_off_while_a_standby_waits_is_contested_at_once(
         assert time.monotonic() - t0 < 1.0, "said at once, without waiting on a reconnect"
         assert active.check() is LeaseState.CONTESTED, "and so while the link is down"
         # The standby holds the bus now, and is named as its holder, not as a standby.
-        other = PgLease(pg_url, site=site, bus="main", port="socket://dev:4001")
+        other = PgLease(pg_url, site=site, bus="main", port=_port(site))
         with pytest.raises(LeaseHeldError, match=f"pid {os.getpid()} on host"):
             other.acquire()
         assert standby.check() is LeaseState.HELD and not standby.standby_seen
@@ -331,8 +350,9 @@ def test_a_holder_cut_off_while_a_standby_waits_is_contested_at_once(
 def test_a_holder_cut_off_with_no_standby_is_only_uncertain(
     pg_url: str, request: pytest.FixtureRequest
 ) -> None:
+    site = _site(request)
     link = Link(pg_url)
-    active = PgLease(link.url, site=_site(request), bus="main", port="socket://dev:4001")
+    active = PgLease(link.url, site=site, bus="main", port=_port(site))
     active.acquire()
     try:
         assert active.check() is LeaseState.HELD and not active.standby_seen
