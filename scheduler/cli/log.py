@@ -4,6 +4,10 @@ Three journals, newest first: ``runs`` (which tour or job ran on which camera, f
 when to when, how it ended), ``audit`` (every manual command and override, who sent it)
 and ``relays`` (every relay ON the engine journaled, and when and why it went OFF).
 Times print in the site's zone; ``--json`` prints one JSON object per line.
+
+What a client wrote (an actor above all) may hold control characters, stored before
+the API refused them: lines print them escaped (``\\n``, ``\\x1b``), so an entry is one
+line and drives no terminal. JSON lines escape them by JSON's own rules.
 """
 
 from __future__ import annotations
@@ -100,8 +104,15 @@ def _log(args: argparse.Namespace) -> int:
         emit(f"no {args.journal} recorded{' that match' if _filtered(args) else ' yet'}")
     else:
         for entry in entries:
-            emit(_LINES[args.journal](entry, zone))
+            emit(_printable(_LINES[args.journal](entry, zone)))
     return 0
+
+
+def _printable(text: str) -> str:
+    """``text`` with every character that is not printable as its escape (``\\x1b``)."""
+    if text.isprintable():
+        return text
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in text)
 
 
 def _filtered(args: argparse.Namespace) -> bool:

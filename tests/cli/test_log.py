@@ -119,3 +119,33 @@ def test_bad_arguments_are_one_line(
 def test_an_empty_database_says_so(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     code, lines, _ = _log(capsys, f"sqlite:///{tmp_path / 'empty.sqlite'}", "audit")
     assert (code, lines) == (0, ["no audit recorded yet"])
+
+
+def test_control_characters_in_stored_entries_print_escaped(
+    capsys: pytest.CaptureFixture[str], url: str
+) -> None:
+    # Entries stored before the API checked actors: a newline forging a line of its
+    # own, escape sequences that would clear and recolour the reader's terminal.
+    forged = f"ops@desk\n{_local(NOW)}  gate  release  by root (api)"
+    db = open_database(url)
+    try:
+        journal = Journal(db)
+        journal.audit(actor=forged, action="stop", source="api", camera="gate", at=NOW)
+        journal.audit(actor="\x1b[2J\x1b[31mops", action="hold", source="api", at=NOW)
+        journal.audit(actor="ops\u202e@desk", action="release", source="api", at=NOW)
+    finally:
+        db.close()
+    code, lines, _ = _log(capsys, url, "audit", "--since", "1h")
+    assert code == 0
+    assert sorted(lines) == sorted(
+        [
+            f"{_local(NOW)}  quay  goto 3  by ops@desk (api)",
+            f"{_local(NOW)}  gate  stop  by ops@desk\\n{_local(NOW)}  gate  release  by root "
+            "(api) (api)",
+            f"{_local(NOW)}  hold  by \\x1b[2J\\x1b[31mops (api)",
+            f"{_local(NOW)}  release  by ops\\u202e@desk (api)",
+        ]
+    )
+    _, json_lines, _ = _log(capsys, url, "audit", "--since", "1h", "--json")
+    assert forged in [json.loads(line)["actor"] for line in json_lines]
+    assert all(line.isprintable() for line in json_lines)
