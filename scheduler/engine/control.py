@@ -69,6 +69,7 @@ MAX_CONNECTIONS = 256
 # default of 5 left 5-61 of 200 concurrent status requests unanswered after 10 s
 # (their connection attempts dropped and retried).
 LISTEN_BACKLOG = 512
+STATUS_MAX_AGE_S = 0.2  # how long one status build serves (see _StatusShare)
 TOKEN_ENV = "BBV_API_TOKEN"
 API_ENV = "BBV_API"
 
@@ -174,7 +175,7 @@ def _control(target: ControlTarget, body: dict[str, Any], actor: str) -> dict[st
 
 # path -> (its one method, what it does)
 _ROUTES: dict[str, tuple[str, Route]] = {
-    "/status": ("GET", lambda t, b, a: t.status()),
+    "/status": ("GET", lambda t, b, a: t.status()),  # served through _StatusShare
     "/control": ("POST", _control),
     "/hold": ("POST", lambda t, b, a: t.hold(_camera_of(b), _optional_seconds(b), a)),
     "/release": ("POST", lambda t, b, a: t.release(_camera_of(b), a)),
@@ -364,9 +365,9 @@ class _Handler(BaseHTTPRequestHandler):
         self._reply(code, {"error": text})
 
     def _reply(
-        self, code: int, body: dict[str, Any], headers: Mapping[str, str] | None = None
+        self, code: int, body: dict[str, Any] | bytes, headers: Mapping[str, str] | None = None
     ) -> None:
-        data = _encode(body)
+        data = body if isinstance(body, bytes) else _encode(body)
         # The reads may have left the socket's timeout at the few ms the request had left.
         self.connection.settimeout(self.server.request_timeout)
         self._responded = True
@@ -466,8 +467,15 @@ class _Handler(BaseHTTPRequestHandler):
         except BbvError as err:
             self._reply(_status_of(err), {"error": str(err)})
             return
+        answer: dict[str, Any] | bytes
         try:
-            answer = route(self.server.target, body, actor)
+            if path == "/status":
+                answer = self.server.status.get()
+            else:
+                try:
+                    answer = route(self.server.target, body, actor)
+                finally:  # a refused command may still have changed something
+                    self.server.status.invalidate()
         except BbvError as err:
             self._reply(_status_of(err), {"error": str(err)})
             return
@@ -476,6 +484,39 @@ class _Handler(BaseHTTPRequestHandler):
             self._reply(500, {"error": f"internal error: {type(err).__name__}: {err}"})
             return
         self._reply(200, answer)
+
+
+class _StatusShare:
+    """``GET /status`` answers, one build shared by every request while it is fresh.
+
+    A build holds the engine's lock (4.3 ms for 96 cameras); 200 clients asking back
+    to back held it most of the time and left tour frames 1.5 s late at p99
+    (bench/api.py). So requests arriving while a build runs wait for it and share it,
+    and a snapshot serves for ``max_age`` seconds from when its build began. Any
+    command through the API makes the next answer a fresh build, so a client sees
+    the effect of its own command.
+    """
+
+    def __init__(self, target: ControlTarget, clock: Clock, max_age: float) -> None:
+        self._target, self._clock, self._max_age = target, clock, max_age
+        self._lock = threading.Lock()
+        self._data: bytes | None = None
+        self._began = -math.inf
+        self._built_for = self._generation = 0
+
+    def get(self) -> bytes:
+        with self._lock:
+            fresh = self._clock.monotonic() - self._began <= self._max_age
+            if self._data is None or not fresh or self._built_for != self._generation:
+                generation, began = self._generation, self._clock.monotonic()
+                self._data = _encode(self._target.status())
+                self._began, self._built_for = began, generation
+            return self._data
+
+    def invalidate(self) -> None:
+        # Not under the lock: a command must not wait for a build. A build that began
+        # before this carries the old generation and is not shared after it.
+        self._generation += 1
 
 
 class _Server(ThreadingHTTPServer):
@@ -496,6 +537,7 @@ class _Server(ThreadingHTTPServer):
         self.target, self.token, self.clock = target, token, clock
         self.max_connections, self.request_timeout = max_connections, request_timeout
         self.refused = 0
+        self.status = _StatusShare(target, clock, STATUS_MAX_AGE_S)
         self._slots = threading.BoundedSemaphore(max_connections)
         self._warned_at = -math.inf
         super().__init__(address, _Handler)

@@ -21,6 +21,7 @@ from scheduler.engine.control import (
     MAX_ACTOR,
     MAX_BODY,
     MAX_HEAD,
+    STATUS_MAX_AGE_S,
     CameraBusyError,
     ControlClient,
     ControlServer,
@@ -29,6 +30,7 @@ from scheduler.engine.control import (
 )
 from scheduler.errors import ControlError, NotFoundError
 from scheduler.protocol import AuxOn, Command, Move, Pan
+from scheduler.testing import FakeClock
 
 
 class FakeEngine:
@@ -550,3 +552,31 @@ def test_a_client_that_goes_away_is_one_debug_line() -> None:
     gone = [r for r in seen.records if "went away" in r.getMessage()]
     assert [(r.levelno, r.exc_info) for r in gone] == [(logging.DEBUG, None)]
     assert [r for r in seen.records if r.levelno >= logging.WARNING] == []
+
+
+class _CountingStatus(FakeEngine):
+    def __init__(self) -> None:
+        super().__init__()
+        self.builds = 0
+
+    def status(self) -> dict[str, Any]:
+        self.builds += 1
+        return {"build": self.builds}
+
+
+def test_status_answers_share_a_build_until_it_ages_or_a_command_comes(
+    clock: FakeClock,
+) -> None:
+    engine = _CountingStatus()
+    with serving(engine, clock=clock) as server:
+        client = client_of(server)
+        assert [client.status(), client.status()] == [{"build": 1}, {"build": 1}]
+        clock.advance(STATUS_MAX_AGE_S / 2)
+        assert client.status() == {"build": 1}
+        clock.advance(STATUS_MAX_AGE_S)
+        assert client.status() == {"build": 2}, "aged out"
+        client.hold("gate")
+        assert client.status() == {"build": 3}, "a client sees its own command's effect"
+        with pytest.raises(ControlError, match="did you mean"):
+            client.control("ghost", ["stop"])
+        assert client.status() == {"build": 4}, "refused commands count too"
