@@ -20,7 +20,7 @@ load). All problems of all files come back at once in one
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from pydantic import ValidationError as PydanticValidationError
 
 from scheduler.errors import ValidationError
 from scheduler.tour import checks
+from scheduler.tour.collector import collector_paused
 from scheduler.tour.documents import definitions, to_yaml
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import (
@@ -84,6 +85,9 @@ class _Collected:
     origins: dict[tuple[str, str], Origin]
     file_problems: list[tuple[str, Mark | None, str]]
     problems: list[Problem]
+    # The first tour, job or relay of each name (a scan of ``entries`` for each new
+    # name took 1.7 s of 5,000 tours' 14 s under cProfile).
+    routines: dict[str, _Entry] = field(default_factory=dict)
 
 
 def load_paths(
@@ -143,6 +147,16 @@ def bundle_from_documents(
     The same checks run as for files; messages name the definition and field
     (``tours.night.steps[2].dwell: ...``) since there is no file to point at.
     """
+    with collector_paused():
+        return _from_documents(documents, now=now, horizon=horizon)
+
+
+def _from_documents(
+    documents: Iterable[tuple[DefinitionKind, Mapping[str, Any]] | Definition],
+    *,
+    now: datetime | None,
+    horizon: timedelta,
+) -> Bundle:
     problems: list[Problem] = []
     sites: list[Site] = []
     tours: dict[str, Tour] = {}
@@ -252,6 +266,21 @@ def _load(
     horizon: timedelta,
     where: str,
     site_fallback: Callable[[], tuple[str, str] | None] | None = None,
+) -> Bundle:
+    with collector_paused():
+        return _load_all(
+            texts, file_problems, now=now, horizon=horizon, where=where, site_fallback=site_fallback
+        )
+
+
+def _load_all(
+    texts: dict[str, str],
+    file_problems: list[tuple[str, Mark | None, str]],
+    *,
+    now: datetime | None,
+    horizon: timedelta,
+    where: str,
+    site_fallback: Callable[[], tuple[str, str] | None] | None,
 ) -> Bundle:
     collected = _Collected([], {}, list(file_problems), [])
     for file, text in texts.items():
@@ -363,7 +392,7 @@ def _collect_routine(
     file: str, section: str, name: str, *, body: Any, parsed: Parsed, out: _Collected
 ) -> None:
     key_mark = parsed.keys.get((section, name))
-    clash = next((e for e in out.entries if e.section != "site" and e.name == name), None)
+    clash = out.routines.get(name)
     if clash is not None:
         where = f"{clash.file}:{clash.key_mark.line}" if clash.key_mark else clash.file
         word = _SECTION_WORDS[clash.section]
@@ -371,7 +400,8 @@ def _collect_routine(
             (file, key_mark, f"name {name!r} is taken by {word} {name} at {where}")
         )
         return
-    out.entries.append(_Entry(section, name, body, file, key_mark))
+    out.routines[name] = _Entry(section, name, body, file, key_mark)
+    out.entries.append(out.routines[name])
     out.origins[(section, name)] = _origin(file, parsed)
 
 

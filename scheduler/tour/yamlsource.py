@@ -37,6 +37,7 @@ from yaml.parser import Parser
 from yaml.reader import Reader
 from yaml.scanner import Scanner
 
+from scheduler.tour.collector import collector_paused
 from scheduler.tour.model import Mark
 
 __all__ = ["MAX_ALIAS_VALUES", "RESOLVERS", "Parsed", "YamlSyntaxError", "parse_yaml"]
@@ -128,6 +129,7 @@ _TIMESTAMP_PARTS = re.compile(
 )
 _BOOLS = {"true": True, "false": False, "yes": True, "no": False, "on": True, "off": False}
 _BOOLS |= {"y": True, "n": False}
+_UNREAD = object()
 _KIND = {ScalarNode: "scalar", SequenceNode: "sequence", MappingNode: "mapping"}
 
 
@@ -228,13 +230,19 @@ def _compose(text: str) -> tuple[Node | None, tuple[int, int]]:
 
 def parse_yaml(text: str) -> Parsed:
     """Parse one document; YamlSyntaxError with a mark for text that is not YAML."""
+    with collector_paused():
+        return _parse(text)
+
+
+def _parse(text: str) -> Parsed:
     try:
         node, version = _compose(text)
         if node is None:
             return Parsed(data=None, values={(): Mark(1, 1)})
         reader = _Reader(version)
         root = _mark(node)
-        reader.refuse_alias_bombs(node, root)
+        if "&" in text:  # no anchor, no alias
+            reader.refuse_alias_bombs(node, root)
         parsed = Parsed(data=None)
         parsed.values[()] = root
         parsed.data = reader.plain(node, (), parsed)
@@ -291,6 +299,7 @@ class _Reader:
         self.entries: dict[int, list[_Entry]] = {}
         self.inside: set[int] = set()  # the collections around the one being read
         self.visited: set[int] = set()  # sequences whose mappings are worked out
+        self.scalars: dict[tuple[str, str], Any] = {}
 
     def tag(self, node: ScalarNode) -> str:
         if node.tag != _PLAIN:
@@ -303,12 +312,16 @@ class _Reader:
                 return tag
         return _STR
 
-    def scalar(self, node: Node) -> Any:
-        tag = node.tag if not isinstance(node, ScalarNode) else self.tag(node)
-        if not isinstance(node, ScalarNode):
-            if tag in (_STR, _INT, _FLOAT, _BOOL, _NULL, _TIMESTAMP):
-                raise _refused(None, f"expected a scalar node, but found {_KIND[type(node)]}", node)
-            raise AssertionError(node)  # collections are walked, not read as scalars
+    def scalar(self, node: ScalarNode) -> Any:
+        # Read once for each tag and text: 5,000 tours hold 160,000 scalars but
+        # fewer than 300 different ones (keys, presets, dwells).
+        known = self.scalars.get((node.tag, node.value), _UNREAD)
+        if known is _UNREAD:
+            known = self.scalars[(node.tag, node.value)] = self.construct(node)
+        return known
+
+    def construct(self, node: ScalarNode) -> Any:
+        tag = self.tag(node)
         value: str = node.value
         if tag in (_STR, _MERGE, _VALUE, _PLAIN):
             return value
@@ -368,17 +381,14 @@ class _Reader:
         return sign * float(digits)
 
     def key(self, node: Node) -> Any:
-        if isinstance(node, ScalarNode):
+        if type(node) is ScalarNode:
             return self.scalar(node)
-        if isinstance(node, SequenceNode):
+        if node.tag not in (_MAP, _SEQ):
+            self.check_collection(node)
+        if type(node) is SequenceNode:
             return tuple(self.key(item) for item in node.value)
         # A mapping as a key: its keys and values as read, as a hashable value.
         return tuple((self.key(k), self.key(v)) for k, v in node.value)
-
-    def is_merge(self, node: Node) -> bool:
-        return isinstance(node, ScalarNode) and (
-            node.tag == _MERGE or (node.tag == _PLAIN and node.value == "<<")
-        )
 
     def mapping(self, node: MappingNode) -> list[_Entry]:
         """The entries of ``node``: its own, then those merge keys bring in that it
@@ -393,16 +403,22 @@ class _Reader:
         self.entries[id(node)] = []  # a map that merges itself brings nothing more
         # In ruamel.yaml's order, so that of two mistakes the same one is reported:
         # the merges first, then each key after what its value holds.
-        merges = [(k, v) for k, v in node.value if self.is_merge(k)]
+        merges = [
+            (k, v)
+            for k, v in node.value
+            if (k.value == "<<" and k.tag == _PLAIN) or (k.tag == _MERGE and type(k) is ScalarNode)
+        ]
         for index, (key_node, value_node) in enumerate(merges):
             if index:
                 raise _Duplicate("<<", key_node)
             merged = self.merged(node, value_node)
+        scalar = self.scalar
         for key_node, value_node in node.value:
-            if merges and self.is_merge(key_node):
+            if merges and any(key_node is k for k, _ in merges):
                 continue
-            key = self.key(key_node)
-            self.visit(value_node)
+            key = scalar(key_node) if type(key_node) is ScalarNode else self.key(key_node)
+            if type(value_node) is not ScalarNode:
+                self.visit(value_node)
             if key in own:
                 raise _Duplicate(key, key_node)
             own[key] = (key, _mark(key_node), _mark(value_node), value_node)
@@ -416,12 +432,13 @@ class _Reader:
 
     def visit(self, node: Node) -> None:
         """Work out the entries of every mapping inside ``node``."""
-        if isinstance(node, MappingNode):
+        if type(node) is MappingNode:
             self.mapping(node)
-        elif isinstance(node, SequenceNode) and id(node) not in self.visited:
+        elif type(node) is SequenceNode and id(node) not in self.visited:
             self.visited.add(id(node))
             for item in node.value:
-                self.visit(item)
+                if type(item) is not ScalarNode:
+                    self.visit(item)
 
     def merged(self, node: MappingNode, value: Node) -> list[_Entry]:
         if isinstance(value, MappingNode):
@@ -445,13 +462,13 @@ class _Reader:
         return out
 
     def check_collection(self, node: Node) -> None:
-        tag = str(node.tag)
+        tag, kind = str(node.tag), _KIND[type(node)]
         if tag in (_STR, _INT, _FLOAT, _BOOL, _NULL, _TIMESTAMP):
-            self.scalar(node)
-        if tag == _MAP and not isinstance(node, MappingNode):
-            raise _refused(None, f"expected a mapping node, but found {_KIND[type(node)]}", node)
-        if tag == _SEQ and not isinstance(node, SequenceNode):
-            raise _refused(None, f"expected a sequence node, but found {_KIND[type(node)]}", node)
+            raise _refused(None, f"expected a scalar node, but found {kind}", node)
+        if tag == _MAP and type(node) is not MappingNode:
+            raise _refused(None, f"expected a mapping node, but found {kind}", node)
+        if tag == _SEQ and type(node) is not SequenceNode:
+            raise _refused(None, f"expected a sequence node, but found {kind}", node)
         if tag in (f"{_Y}set", f"{_Y}omap", f"{_Y}pairs"):
             raise _refused(None, f"tag {tag} is not one a tour file can use; remove it", node)
 
@@ -497,7 +514,7 @@ class _Reader:
             )
 
     def plain(self, node: Node, path: Path, out: Parsed) -> Any:
-        if isinstance(node, ScalarNode):
+        if type(node) is ScalarNode:
             return self.scalar(node)
         if id(node) in self.inside:
             raise YamlSyntaxError(
@@ -505,21 +522,27 @@ class _Reader:
                 out.values[path],
             )
         self.inside.add(id(node))
-        if isinstance(node, MappingNode):
+        keys, values, scalar = out.keys, out.values, self.scalar
+        if type(node) is MappingNode:
             result: dict[str, Any] = {}
             for key, key_mark, value_mark, value in self.mapping(node):
-                name = key if isinstance(key, str) else str(key)
+                name = key if type(key) is str else str(key)
                 here = (*path, name)
-                out.keys[here], out.values[here] = key_mark, value_mark
-                result[name] = self.plain(value, here, out)
+                keys[here] = key_mark
+                values[here] = value_mark
+                if type(value) is ScalarNode:
+                    result[name] = scalar(value)
+                else:
+                    result[name] = self.plain(value, here, out)
             self.inside.discard(id(node))
             return result
         if node.tag != _SEQ:
             self.check_collection(node)
         items: list[Any] = []
         for index, item in enumerate(node.value):
-            out.values[(*path, index)] = _mark(item)
-            items.append(self.plain(item, (*path, index), out))
+            here = (*path, index)
+            values[here] = _mark(item)
+            items.append(scalar(item) if type(item) is ScalarNode else self.plain(item, here, out))
         self.inside.discard(id(node))
         return items
 
