@@ -16,7 +16,8 @@ Run:  .venv/bin/python bench/compile.py [--tours N] [--validate-tours N ...] [--
        listing of every command is behind ``--list``).
 2. Validates ``--validate-tours`` tours (default 5,000 and 10,000; each on one camera,
    2-8 presets, in one of the day's windows, none overlapping): the whole load from
-   YAML, and the calendar checks alone.
+   YAML, reading the YAML alone (with libyaml, and with PyYAML's Python parser, what
+   a machine without libyaml uses), and the calendar checks alone.
 3. Refuses an over-committed bus written dusk to dawn (16 cameras jogging 100 ms
    moves on one 9600 8N1 line), and prints the problem.
 4. Compiles ``--tours`` different tours (each one camera, 2-32 presets, random
@@ -36,13 +37,14 @@ import random
 import tempfile
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import TypeVar
 
 from scheduler.cli import main as bbv
 from scheduler.errors import ValidationError
+from scheduler.tour import yamlsource
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.checks import check_calendar
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
@@ -50,6 +52,7 @@ from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle, Tour
 from scheduler.tour.stream import stream_occurrence
 from scheduler.tour.track import stream_tracks
+from scheduler.tour.yamlsource import parse_yaml
 
 T = TypeVar("T")
 NOW = datetime(2026, 3, 2, tzinfo=UTC)  # a Monday in winter time, Europe/London
@@ -206,6 +209,16 @@ def preview(files: dict[str, str], *argv: str) -> str:
         return out.getvalue()
 
 
+@contextlib.contextmanager
+def _without_libyaml() -> Iterator[None]:
+    fast = yamlsource._compose_c
+    yamlsource._compose_c = None
+    try:
+        yield
+    finally:
+        yamlsource._compose_c = fast
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--tours", type=int, default=10_000)
@@ -281,8 +294,14 @@ def main() -> None:
         whole_s = time.perf_counter() - began
         checks_s, found = best(args.repeat, lambda: check_calendar(loaded, NOW))  # noqa: B023
         assert not found, found[:3]
+        text = many["tours.yaml"]
+        read_s, _ = best(args.repeat, lambda: parse_yaml(text))  # noqa: B023
+        with _without_libyaml():
+            python_s, _ = best(1, lambda: parse_yaml(text))  # noqa: B023
         print(f"{count:,} tours (one camera each, 2-8 presets, windows that do not overlap):")
-        print(f"  validate from YAML (once; YAML parsing is most of it):  {whole_s:8.2f} s")
+        print(f"  validate from YAML (once):                              {whole_s:8.2f} s")
+        print(f"  read the YAML alone, libyaml:                           {read_s:8.2f} s")
+        print(f"  read the YAML alone, Python parser (once):              {python_s:8.2f} s")
         print(f"  the calendar checks alone (overlaps, relays, bus load): {checks_s:8.2f} s")
 
     over = {"site.yaml": site_yaml(16), "tours.yaml": over_commit_yaml(16)}
