@@ -3,11 +3,11 @@
 PyYAML composes the text into nodes, each with its start mark; this module gives
 them their values and records, for each path (``("tours", "night", "steps", 2,
 "dwell")``), where its key and its value are written. libyaml composes (through
-PyYAML's C parser) when it is there, about ten times faster than a Python parser:
-5,000 tours (50,000 lines) took 22 s to read with ruamel.yaml's round-trip loader
-and 1.5 s with libyaml, and they are read on every ``bbv tour validate``. Without
-libyaml, or when it refuses a text, PyYAML's own Python parser reads the text: it
-decides what a text means and what a syntax error says, libyaml only goes faster.
+PyYAML's C parser) when it is there: 5,000 tours (50,000 lines) took 22 s to read
+with ruamel.yaml's round-trip loader, and take 0.9 s of CPU with libyaml, 6 s with
+PyYAML's Python parser. That parser reads a text when libyaml is missing or refuses
+it, so it is the one that says what a syntax error is; on texts both accept they
+give the same nodes (the tests read each of theirs with both).
 
 Values follow YAML 1.2 as ruamel.yaml reads it (:data:`RESOLVERS`): ``22:00`` and
 ``yes`` are text, ``0x20`` is 32, ``0o17`` is 15, ``017`` is 17, ``1_000`` is 1000

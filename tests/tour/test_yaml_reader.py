@@ -145,6 +145,8 @@ SNIPPETS: list[tuple[str, str]] = [
     ("a: 'it''s'\nb: \"\\t\\u00e9\\x41\"\nc: café\n", "quoting and escapes"),
     ('a: "multi\n  line"\n', "a quoted scalar over two lines"),
     ("\ufeffa: 1\n", "a byte-order mark"),
+    ("a: [café, x]\nb: [\U0001f600\U0001f600, x]\nc: {ü: 1, é: 2}\n", "columns past non-ASCII"),
+    ("ä: [x, y\n", "an error's mark past non-ASCII"),
     ("a: 1\r\nb: 2\r\n", "Windows line ends"),
     ("a: 1 # comment\n# c\nb: 2\n", "comments"),
     ("---\na: 1\n...\n", "document markers"),
