@@ -540,8 +540,8 @@ class BusArbiter:
             with self._lock:
                 self._core.stats.reopen_attempts += 1
                 self._retry_delay = min(self._retry_delay * 2, self._retry_max)
-                self._retry_at = now + self._retry_delay
-                self._plan(self._retry_at)
+                # From the failure's end: an open that timed out may have taken seconds.
+                self._retry_at = self._clock.monotonic() + self._retry_delay
                 self._core.note(
                     PortEvent(
                         now,
@@ -554,7 +554,9 @@ class BusArbiter:
                     )
                 )
             self._finish_step()
-            return self._retry_at
+            # Not straight to sleep until the retry: a frame's deadline may come first
+            # (a manual command is dropped at its deadline, not held for the port).
+            return self._while_lost(self._clock.monotonic())
         with self._lock:
             self._core.stats.reopen_attempts += 1
             self._attach(transport)

@@ -121,3 +121,22 @@ def test_submitting_while_lost_queues(
     drive(bus, clock, t0 + 1.0)
     assert stop.state is TicketState.SENT
     assert [a for a, _ in line.commands()] == [2, 1]  # the stop (safety) first
+
+
+def test_a_frame_is_dropped_at_its_deadline_between_two_failed_reopens(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock, events: list[BusEvent]
+) -> None:
+    # A manual go-to asked for while the port is away must be answered "dropped" at its
+    # deadline, not at the next reopen attempt seconds later (nor sent then).
+    bus = make_bus(retry_initial=0.5, retry_max=8.0)
+    bus.add_listener(events.append)
+    t0 = clock.monotonic()
+    line.fail_writes = 1
+    line.refuse = 10
+    bus.submit(1, Stop(), lane=Lane.SAFETY, copies=1)
+    drive(bus, clock, t0 + 3.4)  # failed reopens at 0.5 and 1.5; the next at 3.5
+    goto = bus.submit(3, GotoPreset(7), lane=Lane.MANUAL, latest=t0 + 4.6)
+    drive(bus, clock, t0 + 4.7)  # the reopen at 3.5 fails too: the next is at 7.5
+    assert goto.state is TicketState.DROPPED and goto.reason is DropReason.LATE
+    dropped = [e for e in events if getattr(e, "reason", None) is DropReason.LATE]
+    assert len(dropped) == 1 and dropped[0].at_monotonic < t0 + 4.7
