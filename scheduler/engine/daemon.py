@@ -203,6 +203,13 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         records = Records(store, recorder, engine=EngineOptions().engine_id)
 
         def faults() -> list[str]:
+            stalled = recorder.stalled_s()
+            if recorder.fault is None and stalled is not None:
+                # A frozen server raises nothing: the write in hand is what shows it.
+                return [
+                    f"database: not answering for {stalled:.0f} s "
+                    f"({recorder.backlog} record(s) waiting; relay ONs are not sent meanwhile)"
+                ]
             if recorder.fault is None:
                 return []
             since = (

@@ -3,15 +3,19 @@
 Runs, audit entries and relay OFFs are written by one background thread, in the
 order they happened, so a slow or absent database never holds up a frame. A write
 that fails because the database is unavailable is retried (with back-off) until it
-lands; the fault shows in ``bbv status`` meanwhile. Relay ONs are the exception:
-they must be on disk *before* the frame is sent, so :meth:`Recorder.call` waits for
-them (behind any earlier OFF of the same relay, which keeps the journal in order)
-and fails at once while the database is known to be down, which keeps the ON off
-the wire: with no journal, no relay is switched on. Failing at once matters: the
-caller is the engine's thread, and a wait there holds up every camera's frames.
-While the database is known down and nothing is queued, the writer asks it with
-``probe`` (a cheap read) every few seconds, so relay ONs work again within
-:data:`RETRY_MAX_S` of its return.
+lands; the fault shows in ``bbv status`` meanwhile, and so does a write the database
+has not answered for :data:`STALL_S` (a frozen server raises nothing).
+
+Relay ONs are the exception: they must be on disk *before* the frame is sent. Nobody
+waits for them: :meth:`Recorder.write_then` queues the ON (behind any earlier OFF of
+the same relay, which keeps the journal in order) and calls back from the writer's
+thread once it is written or has failed, and the caller sends the frame from that
+callback, or not at all (see ``scheduler.engine.safety``). An ON still queued when
+its deadline passes is not written: it will not be sent either. While the database
+is known to be down the ON is refused at once, which keeps it off the wire: with no
+journal, no relay is switched on. While the database is known down and nothing is
+queued, the writer asks it with ``probe`` (a cheap read) every few seconds, so relay
+ONs work again within :data:`RETRY_MAX_S` of its return.
 
 ``Recorder(inline=True)`` does everything at once on the caller's thread (tests).
 """
@@ -37,9 +41,15 @@ T = TypeVar("T")
 RETRY_INITIAL_S = 1.0
 #: the longest back-off: also how long relay ONs stay refused after the database returns
 RETRY_MAX_S = 5.0
-#: how long a relay ON may wait for the journal before it is refused
+#: how long a read the caller waits for (the relay journal at start) may take
 CALL_TIMEOUT_S = 5.0
+#: a write in hand this long shows as a database fault, though nothing failed yet
+STALL_S = 2.0
 MAX_BACKLOG = 100_000
+
+
+class DeadlinePassedError(DatabaseUnavailableError):
+    """A write waited in the queue past its deadline and was not made."""
 
 
 @dataclass
@@ -49,6 +59,9 @@ class _Item:
     done: threading.Event | None = None
     result: Any = None
     error: BaseException | None = None
+    #: called on the writer's thread with the error (None: written); never retried
+    then: Callable[[BaseException | None], None] | None = None
+    deadline: float | None = None  # monotonic: not written at all once past it
 
 
 class Recorder:
@@ -69,6 +82,7 @@ class Recorder:
         self._stop = threading.Event()
         self._poke = threading.Event()  # set on every put: ends the writer's idle probing
         self._in_hand = 0
+        self._in_hand_since: float | None = None
         self._lock = threading.Lock()
         self.fault: str | None = None
         self.fault_since: datetime | None = None
@@ -98,6 +112,14 @@ class Recorder:
     def backlog(self) -> int:
         return self._queue.qsize() + self._in_hand
 
+    def stalled_s(self) -> float | None:
+        """How long the write in hand has waited for the database, past :data:`STALL_S`."""
+        since = self._in_hand_since
+        if since is None:
+            return None
+        waited = self._clock.monotonic() - since
+        return waited if waited >= STALL_S else None
+
     def _put(self, item: _Item | None, *, block: bool = True) -> None:
         self._queue.put(item, block=block)
         self._poke.set()
@@ -115,18 +137,46 @@ class Recorder:
             self.lost += 1
             log.error("record dropped, backlog full: %s", what)
 
-    def call(self, fn: Callable[[], T], what: str, timeout: float = CALL_TIMEOUT_S) -> T:
-        """Write now (after everything queued before); raise if it cannot be done."""
+    def write_then(
+        self,
+        fn: Callable[[], object],
+        what: str,
+        *,
+        deadline: float,
+        then: Callable[[BaseException | None], None],
+    ) -> None:
+        """Write after everything queued before, once, then call ``then`` (writer's thread).
+
+        Raises at once, calling nothing, while the database is known down. ``then`` gets
+        :class:`DeadlinePassedError` if the write was still queued at ``deadline``.
+        """
         if self._inline or self._thread is None:
-            return self._direct(fn, what)
+            try:
+                self._direct(fn, what)
+            except BaseException as err:
+                then(err)
+                return
+            then(None)
+            return
+        self._refuse_if_down(what)
+        self._put(_Item(fn, what, then=then, deadline=deadline))
+
+    def _refuse_if_down(self, what: str) -> None:
         now = self._clock.monotonic()
         if self.fault is not None and (
             self._probe is not None or now - self._last_call_attempt < RETRY_INITIAL_S
         ):
-            # Known down: refuse at once instead of stalling the caller (the writer
-            # notices the database's return); without a probe, try once a second.
+            # Known down: refuse at once instead of queueing what cannot be written in
+            # time (the writer notices the database's return); without a probe, let one
+            # attempt a second through.
             raise DatabaseUnavailableError(f"{what}: the database is unavailable ({self.fault})")
         self._last_call_attempt = now
+
+    def call(self, fn: Callable[[], T], what: str, timeout: float = CALL_TIMEOUT_S) -> T:
+        """Write or read now (after everything queued before); raise if it cannot be done."""
+        if self._inline or self._thread is None:
+            return self._direct(fn, what)
+        self._refuse_if_down(what)
         item = _Item(fn, what, done=threading.Event())
         self._put(item)
         assert item.done is not None
@@ -182,9 +232,13 @@ class Recorder:
             item = self._next()
             if item is None:
                 return
+            if item.deadline is not None and self._clock.monotonic() > item.deadline:
+                self._call_back(item, DeadlinePassedError(f"{item.what}: queued past its time"))
+                continue
             # Counted from the moment it leaves the queue: a record being written, or
             # waiting out its back-off, is still not in the database.
             self._in_hand = 1
+            self._in_hand_since = self._clock.monotonic()
             delay = RETRY_INITIAL_S
             while True:
                 try:
@@ -192,7 +246,7 @@ class Recorder:
                     self._clear_fault()
                     break
                 except (DatabaseUnavailableError, OSError) as err:
-                    if item.done is not None:
+                    if item.done is not None or item.then is not None:
                         item.error = err
                         self._set_fault(str(err))
                         break
@@ -211,8 +265,18 @@ class Recorder:
                     log.error("could not record %s: %s", item.what, err)
                     break
             self._in_hand = 0
+            self._in_hand_since = None
             if item.done is not None:
                 item.done.set()
+            self._call_back(item, item.error)
+
+    def _call_back(self, item: _Item, error: BaseException | None) -> None:
+        if item.then is None:
+            return
+        try:
+            item.then(error)
+        except Exception:
+            log.exception("after %s", item.what)
 
     def _set_fault(self, message: str) -> None:
         with self._lock:
@@ -281,7 +345,11 @@ class StoreJournalLike(RelayJournal, Protocol):
 
 
 class RecordedJournal:
-    """The relay journal through the recorder: ON written before sending, OFF later."""
+    """The relay journal through the recorder: ON written before sending, OFF after.
+
+    A :class:`~scheduler.engine.safety.DeferredJournal`: the guard hands it an ON and
+    sends the frame from :meth:`record_on_then`'s callback, so nobody waits for it.
+    """
 
     def __init__(self, journal: RelayJournal, recorder: Recorder) -> None:
         self._journal = journal
@@ -309,6 +377,34 @@ class RecordedJournal:
                 expected_off_by=expected_off_by,
             ),
             f"relay ON of aux {aux} on {bus}:{address}",
+        )
+
+    def record_on_then(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+        deadline: float,
+        then: Callable[[BaseException | None], None],
+    ) -> None:
+        self._recorder.write_then(
+            lambda: self._journal.record_on(
+                bus,
+                address,
+                aux,
+                since=since,
+                tag=tag,
+                camera=camera,
+                expected_off_by=expected_off_by,
+            ),
+            f"relay ON of aux {aux} on {bus}:{address}",
+            deadline=deadline,
+            then=then,
         )
 
     def record_off(

@@ -5,7 +5,12 @@ which keeps four promises:
 
 * an aux ON is written to the :class:`RelayJournal` *before* it is handed to the
   arbiter (if the journal cannot record it, the ON is not sent), so a process that
-  dies with a relay on leaves a trace the next start can act on;
+  dies with a relay on leaves a trace the next start can act on. Nobody waits for
+  that write: with a :class:`DeferredJournal` the ON is queued to the database's
+  writer and handed to the arbiter from its callback; an ON whose entry is not on disk
+  :data:`ON_JOURNAL_BOUND_S` after it was due is not sent at all (its answer says
+  so), nor one whose OFF has left meanwhile, so a relay never switches on late or
+  out of order, whatever the database does;
 * every ON has a maximum on-time; the :class:`RelayWatchdog` sends the OFF in the
   SAFETY lane when it runs out, whoever forgot it, from a thread of its own
   (:class:`WatchdogThread`), so that a stalled engine still has its relays cut on time;
@@ -27,9 +32,10 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from scheduler.bus.lanes import Lane
+from scheduler.bus.ticket import Ticket, TicketState
 from scheduler.clock import Clock
 from scheduler.errors import BbvError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Stop
@@ -113,6 +119,31 @@ class RelayJournal(Protocol):
         ...
 
 
+@runtime_checkable
+class DeferredJournal(RelayJournal, Protocol):
+    """A relay journal whose ON is written by another thread, which calls back."""
+
+    def record_on_then(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+        deadline: float,
+        then: Callable[[BaseException | None], None],
+    ) -> None:
+        """Queue the ON's entry; ``then(None)`` once on disk, ``then(error)`` if not.
+
+        Raises at once (and calls nothing) when it is known that it cannot be written.
+        ``deadline`` (monotonic): past it, the entry need not be written at all.
+        """
+        ...
+
+
 class MemoryJournal:
     """A :class:`RelayJournal` in memory (tests, and runs without a database)."""
 
@@ -170,6 +201,11 @@ class FrameSink(Protocol):
     ) -> object: ...
 
 
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 class RelayWatchdog:
     """Deadlines (monotonic seconds) by which each ON relay must be OFF."""
 
@@ -216,6 +252,67 @@ _OFF_REASONS = frozenset({"watchdog", "startup", "shutdown"})
 #: how long a watchdog OFF is re-sent if it does not show up as sent (arbiter dropped it)
 WATCHDOG_RETRY_S = 1.0
 
+#: an ON whose journal entry is not on disk this long after the ON was due is not sent
+ON_JOURNAL_BOUND_S = 0.25
+
+
+@dataclass(slots=True)
+class _PendingOn:
+    """An ON waiting for its journal entry, with what its frame needs."""
+
+    key: RelayKey
+    command: AuxOn
+    outcome: JournaledOn
+    offs: int  # OFFs of the relay seen sent when the ON was asked for
+    due: float
+    lane: Lane
+    not_before: float | None
+    latest: float | None
+    tag: str
+
+
+class JournaledOn:
+    """What became of one relay ON: handed to the arbiter once journaled, or refused.
+
+    Waited on like the arbiter's :class:`~scheduler.bus.ticket.Ticket` (``wait``,
+    ``state``); ``why`` says in words why it did not go out.
+    """
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._decided = threading.Event()
+        self.ticket: object = None
+        self.refused: str | None = None
+
+    def _decide(self, ticket: object, refused: str | None) -> None:
+        self.ticket, self.refused = ticket, refused
+        self._decided.set()
+
+    @property
+    def state(self) -> TicketState:
+        if not self._decided.is_set():
+            return TicketState.PENDING
+        if self.refused is not None:
+            return TicketState.DROPPED
+        return self.ticket.state if isinstance(self.ticket, Ticket) else TicketState.SENT
+
+    @property
+    def why(self) -> str | None:
+        if self.refused is not None:
+            return self.refused
+        if isinstance(self.ticket, Ticket) and self.ticket.reason is not None:
+            return self.ticket.reason.value
+        return None
+
+    def wait(self, timeout: float | None = None) -> TicketState:
+        start = self._clock.monotonic()
+        if not self._clock.wait(self._decided, timeout):
+            return TicketState.PENDING
+        if isinstance(self.ticket, Ticket):
+            left = None if timeout is None else timeout - (self._clock.monotonic() - start)
+            return self.ticket.wait(left)
+        return self.state
+
 
 class BusGuard:
     """The one path from the engine to one bus: journal, watchdog, wire state."""
@@ -243,6 +340,8 @@ class BusGuard:
         self.watchdog = RelayWatchdog()
         self._wire: dict[int, CameraWire] = {a: CameraWire(a) for a in addresses or []}
         self._fired: dict[RelayKey, float] = {}  # watchdog OFFs in flight: when re-sent
+        #: OFFs seen sent per relay: an ON journaled after one of them left is not sent
+        self._offs_sent: dict[RelayKey, int] = {}
         self.on_change: Callable[[], None] = lambda: None
         #: called when a deadline is armed (wakes the :class:`WatchdogThread`)
         self.on_armed: Callable[[], None] = lambda: None
@@ -260,31 +359,129 @@ class BusGuard:
         tag: str = "",
         block: bool = True,
     ) -> object:
-        """Hand ``command`` to the arbiter; an ON is journaled first (or not sent)."""
-        if isinstance(command, AuxOn):
-            key = RelayKey(self.bus, address, int(command.aux))
-            now = self._clock.monotonic()
-            lead = max(0.0, (not_before if not_before is not None else now) - now)
-            limit = self._limit(key)
-            wall = self._clock.now()
-            # The journal write may raise (database down): then the ON is not sent,
-            # which is the safe side of the failure.
+        """Hand ``command`` to the arbiter; an ON is journaled first (or not sent).
+
+        Returns the arbiter's ticket, or for an ON a :class:`JournaledOn`. Raises if
+        the ON cannot be journaled and that is known at once (then nothing is sent).
+        """
+        if not isinstance(command, AuxOn):
+            return self._sink.submit(
+                address,
+                command,
+                lane=lane,
+                not_before=not_before,
+                latest=latest,
+                tag=tag,
+                block=block,
+            )
+        key = RelayKey(self.bus, address, int(command.aux))
+        now = self._clock.monotonic()
+        due = not_before if not_before is not None and not_before > now else now
+        limit = self._limit(key)
+        wall = self._clock.now()
+        since = wall + timedelta(seconds=due - now)
+        with self._lock:
+            offs = self._offs_sent.get(key, 0)
+        on = _PendingOn(
+            key, command, JournaledOn(self._clock), offs, due, lane, not_before, latest, tag
+        )
+        camera, until = self._camera_of(address), since + timedelta(seconds=limit)
+        if isinstance(self._journal, DeferredJournal):
+            self._journal.record_on_then(
+                self.bus,
+                address,
+                key.aux,
+                camera=camera,
+                since=since,
+                expected_off_by=until,
+                tag=tag,
+                deadline=due + ON_JOURNAL_BOUND_S,
+                then=lambda error: self._after_journal(on, error),
+            )
+        else:
+            # A journal that writes on the caller's thread (tests, tools): its errors,
+            # and the arbiter's, are the caller's, and then nothing is sent.
             self._journal.record_on(
                 self.bus,
                 address,
-                int(command.aux),
-                camera=self._camera_of(address),
-                since=wall + timedelta(seconds=lead),
-                expected_off_by=wall + timedelta(seconds=lead + limit),
+                key.aux,
+                camera=camera,
+                since=since,
+                expected_off_by=until,
                 tag=tag,
             )
-            with self._lock:
-                # Armed from the planned send time, tightened when the frame is seen sent.
-                self.watchdog.arm(key, now + lead + limit)
-            self.on_armed()
+            self._arm_planned(on)
+            on.outcome._decide(self._submit_on(on), None)
+        return on.outcome
+
+    def _arm_planned(self, on: _PendingOn) -> None:
+        with self._lock:
+            # Armed from the planned send time, tightened when the frame is seen sent.
+            self.watchdog.arm(on.key, on.due + self._limit(on.key))
+        self.on_armed()
+
+    def _submit_on(self, on: _PendingOn) -> object:
         return self._sink.submit(
-            address, command, lane=lane, not_before=not_before, latest=latest, tag=tag, block=block
+            on.key.address,
+            on.command,
+            lane=on.lane,
+            not_before=on.not_before,
+            latest=on.latest,
+            tag=on.tag,
+            block=False,
         )
+
+    def _after_journal(self, on: _PendingOn, error: BaseException | None) -> None:
+        """The ON's entry is written (or not), on the writer's thread: send it, or say why not."""
+        late = self._clock.monotonic() - on.due
+        refused: str | None = None
+        with self._lock:
+            off_left = self._offs_sent.get(on.key, 0) != on.offs
+        if error is not None:
+            refused = f"the relay journal could not record it ({_first_line(error)})"
+        elif late > ON_JOURNAL_BOUND_S:
+            refused = (
+                f"the relay journal took {late:.2f} s to record it "
+                f"(an ON is sent within {ON_JOURNAL_BOUND_S:g} s of its time or not at all)"
+            )
+        elif off_left:
+            refused = "its OFF has been sent meanwhile"
+        else:
+            self._arm_planned(on)
+            try:
+                ticket = self._submit_on(on)
+            except BbvError as err:
+                refused = f"the bus did not take it ({_first_line(err)})"
+            else:
+                on.outcome._decide(ticket, None)
+                return
+        key = on.key
+        log.error(
+            "bus %s: aux %d ON of camera %s not sent: %s",
+            self.bus,
+            key.aux,
+            self._camera_of(key.address),
+            refused,
+        )
+        self._close_unsent(key)
+        on.outcome._decide(None, refused)
+
+    def _close_unsent(self, key: RelayKey) -> None:
+        """Close the entry of an ON that was not sent, unless the relay is on anyway."""
+        with self._lock:
+            wire = self._wire.get(key.address)
+            on = wire is not None and key.aux in wire.relays_on
+            if on or self.watchdog.deadline(key) is not None:
+                return  # on from an earlier ON, or one still queued: that entry stands
+        # Whether or not the entry reached the disk: closing a closed one is harmless.
+        try:
+            self._journal.record_off(
+                self.bus, key.address, key.aux, at=self._clock.now(), reason="not sent"
+            )
+        except Exception:
+            log.warning(
+                "bus %s: could not close the entry of an unsent ON", self.bus, exc_info=True
+            )
 
     def _limit(self, key: RelayKey) -> float:
         return float(self._max_on_s(key.address, key.aux))
@@ -310,6 +507,7 @@ class BusGuard:
                 wire.relays_on.discard(int(command.aux))
                 self.watchdog.disarm(key)
                 self._fired.pop(key, None)
+                self._offs_sent[key] = self._offs_sent.get(key, 0) + 1
             elif isinstance(command, Stop):
                 wire.moving = False
             elif command.latches_motion:

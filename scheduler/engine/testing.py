@@ -16,7 +16,7 @@ site's own, can play tours against simulated receivers without a wall clock::
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -26,6 +26,7 @@ from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
 from scheduler.engine.sources import Loaded, example_dir
 from scheduler.engine.triggers import ClockTriggers
+from scheduler.errors import DatabaseUnavailableError
 from scheduler.protocol import Command, SavePreset
 from scheduler.sim.line import Reception, SimLine
 from scheduler.testing import FakeClock
@@ -176,6 +177,51 @@ class Rig:
 
     def status(self) -> dict[str, Any]:
         return self.engine.status()
+
+
+class HeldJournal(MemoryJournal):
+    """A :class:`DeferredJournal` whose writes land when the test says (a slow database)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waiting: list[tuple[Callable[[], None], Callable[[BaseException | None], None]]] = []
+        self.down = False
+
+    def record_on_then(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+        deadline: float,
+        then: Callable[[BaseException | None], None],
+    ) -> None:
+        if self.down:
+            raise DatabaseUnavailableError("the database is unavailable (test)")
+
+        def write() -> None:
+            self.record_on(
+                bus,
+                address,
+                aux,
+                since=since,
+                tag=tag,
+                camera=camera,
+                expected_off_by=expected_off_by,
+            )
+
+        self.waiting.append((write, then))
+
+    def land(self, error: BaseException | None = None) -> None:
+        """The database answers the oldest write (or fails it with ``error``)."""
+        write, then = self.waiting.pop(0)
+        if error is None:
+            write()
+        then(error)
 
 
 class ScriptedLease:

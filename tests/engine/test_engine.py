@@ -13,7 +13,7 @@ from scheduler.engine.control import CameraBusyError, EngineStoppingError
 from scheduler.engine.ownership import Rank
 from scheduler.engine.runtime import EngineOptions
 from scheduler.engine.safety import MemoryJournal
-from scheduler.engine.testing import SITE, Rig, ScriptedLease, example_texts
+from scheduler.engine.testing import SITE, HeldJournal, Rig, ScriptedLease, example_texts
 from scheduler.errors import ControlError, DatabaseUnavailableError, NotFoundError
 from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop
 
@@ -525,3 +525,55 @@ def test_the_example_night_tour_on_an_idle_bus_is_played_on_time() -> None:
     assert bus["scheduled_lateness_n"] > 100
     assert bus["scheduled_lateness_p99_ms"] == 0.0
     assert bus["scheduled_lateness_max_ms"] < 1000 * FRAME
+
+
+QUAY_WALK = """\
+tours:
+  quay-walk:
+    cameras: [quay]
+    schedule: {window: {from: "10:00", to: "11:00"}}
+    dwell: 1s
+    steps: [{goto: 2}, {goto: 3}]
+"""
+
+
+def test_a_database_that_stops_answering_holds_up_no_camera_and_the_on_is_not_sent_late(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    journal = HeldJournal()
+    r = rig(WALK, QUAY_WALK, journal=journal)
+    r.run_until(T0.replace(hour=10, minute=0, second=40))
+    start = at(r, 10, 0)
+    assert len(journal.waiting) == 1, "the wash's ON waits for its journal entry"
+    assert sent(r, 1, AuxOn) == [], "and is not on the wire meanwhile"
+    # Everything else went out on time while the write hung: the quay's walk (a step
+    # every 3 s) and the gate's own next step after the wash (within a frame or two: the
+    # two cameras share the line, and the OFF of the wash goes before the goto at 29 s).
+    quay = [t - start for t in sent(r, 2, GotoPreset)]
+    assert len(quay) >= 13
+    assert all(abs(t - 3.0 * i) <= FRAME for i, t in enumerate(quay)), quay
+    gate = [t - start for t in sent(r, 1, GotoPreset)][:3]
+    assert all(abs(t - want) <= 2 * FRAME for t, want in zip(gate, [0.0, 12.0, 29.0], strict=True))
+    with caplog.at_level("ERROR", logger="scheduler.engine.safety"):
+        journal.land()  # the database answers, 16 s after the ON was due
+    r.run(5)
+    assert sent(r, 1, AuxOn) == [], "an ON is never sent late"
+    assert not r.line.state(1).relay_on(3)
+    assert journal.open_entries() == [], "its entry is closed as not sent"
+    assert any(
+        "aux 3 ON of camera gate not sent: the relay journal took 16.00 s" in m
+        for m in caplog.messages
+    )
+
+
+def test_a_journal_that_answers_within_the_bound_has_the_wash_on_as_planned() -> None:
+    journal = HeldJournal()
+    r = rig(WALK, journal=journal)
+    r.run_until(T0.replace(hour=10, minute=0, second=24, microsecond=100_000))
+    journal.land()
+    r.run(1)
+    start = at(r, 10, 0)
+    assert [round(t - start, 3) for t in sent(r, 1, AuxOn)] == [24.1], "sent once written"
+    assert r.line.state(1).relay_on(3)
+    r.run(5)
+    assert [round(t - start, 3) for t in sent(r, 1, AuxOff)] == [29.0]

@@ -9,7 +9,14 @@ from datetime import UTC, datetime
 
 import pytest
 
-from scheduler.engine.recorder import RETRY_MAX_S, RecordedJournal, Recorder, Records
+from scheduler.engine.recorder import (
+    RETRY_MAX_S,
+    STALL_S,
+    DeadlinePassedError,
+    RecordedJournal,
+    Recorder,
+    Records,
+)
 from scheduler.engine.safety import MemoryJournal
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.testing import FakeClock
@@ -217,3 +224,81 @@ def test_the_probe_notices_the_database_is_back_with_nothing_queued() -> None:
         assert [e.aux for e in store.open_entries()] == [3]
     finally:
         recorder.stop(timeout=2)
+
+
+class FrozenStore(FlakyStore):
+    """A journal whose writes hang while ``frozen`` is set (a server that stopped answering)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.frozen = threading.Event()
+        self.thaw = threading.Event()
+        self.entered = threading.Event()
+
+    def record_off(self, *args: object, **kw: object) -> None:  # type: ignore[override]
+        if self.frozen.is_set():
+            self.entered.set()
+            self.thaw.wait(10)  # a bound only so a broken test ends
+        super().record_off(*args, **kw)
+
+
+def test_an_on_written_later_calls_back_on_the_writers_thread_behind_an_earlier_off() -> None:
+    store = FlakyStore()
+    clock = FakeClock()
+    recorder = Recorder(clock)
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    answered = threading.Event()
+    seen: list[tuple[BaseException | None, list[str], str]] = []
+
+    def then(error: BaseException | None) -> None:
+        tags = [e.tag for e in store.open_entries()]
+        seen.append((error, tags, threading.current_thread().name))
+        answered.set()
+
+    try:
+        journal.record_on("main", 1, 2, since=AT, tag="wipe")
+        journal.record_off("main", 1, 2, at=AT)
+        journal.record_on_then(
+            "main", 1, 2, since=AT, tag="again", deadline=clock.monotonic() + 1, then=then
+        )
+        assert answered.wait(5)
+    finally:
+        recorder.stop(timeout=2)
+    assert seen == [(None, ["again"], "bbv-recorder")], "written after the OFF, then called"
+
+
+def test_an_on_still_queued_at_its_deadline_is_not_written_and_the_stall_shows() -> None:
+    store = FrozenStore()
+    clock = FakeClock()
+    recorder = Recorder(clock)
+    journal = RecordedJournal(store, recorder)
+    recorder.start()
+    answers: list[BaseException | None] = []
+    answered = threading.Event()
+
+    def then(error: BaseException | None) -> None:
+        answers.append(error)
+        answered.set()
+
+    try:
+        store.frozen.set()
+        journal.record_off("main", 1, 2, at=AT)  # the write the server hangs on
+        assert store.entered.wait(5)
+        journal.record_on_then(
+            "main", 1, 3, since=AT, tag="wash", deadline=clock.monotonic() + 0.25, then=then
+        )
+        assert recorder.stalled_s() is None, "a write in hand is not a stall at once"
+        clock.advance(STALL_S)
+        stalled = recorder.stalled_s()
+        assert stalled is not None and stalled >= STALL_S
+        store.thaw.set()
+        assert answered.wait(5)
+    finally:
+        store.frozen.clear()
+        store.thaw.set()
+        recorder.stop(timeout=2)
+    (error,) = answers
+    assert isinstance(error, DeadlinePassedError)
+    assert store.open_entries() == [], "an ON that cannot be sent in time is not written"
+    assert recorder.stalled_s() is None

@@ -10,8 +10,19 @@ from typing import Any
 import pytest
 
 from scheduler.bus.lanes import Lane
+from scheduler.bus.ticket import TicketState
 from scheduler.engine.buses import ScheduledLateness
-from scheduler.engine.safety import BusGuard, MemoryJournal, OpenRelay, RelayKey, WatchdogThread
+from scheduler.engine.safety import (
+    ON_JOURNAL_BOUND_S,
+    BusGuard,
+    DeferredJournal,
+    JournaledOn,
+    MemoryJournal,
+    OpenRelay,
+    RelayKey,
+    WatchdogThread,
+)
+from scheduler.engine.testing import HeldJournal
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
 from scheduler.testing import FakeClock
@@ -306,3 +317,88 @@ def test_the_watchdog_thread_ends_with_its_bus(clock: FakeClock) -> None:
     clock.advance(2.0)  # past its idle look
     dog.join(timeout=10)
     assert not dog.running, "ended by itself once its bus closed"
+
+
+def held(clock: FakeClock) -> tuple[BusGuard, Sink, HeldJournal]:
+    journal = HeldJournal()
+    guard, sink, _ = make(clock, journal)
+    assert isinstance(journal, DeferredJournal)
+    return guard, sink, journal
+
+
+def test_with_a_deferred_journal_the_on_waits_for_its_entry_not_the_caller(
+    clock: FakeClock,
+) -> None:
+    guard, sink, journal = held(clock)
+    outcome = guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, tag="wash")
+    assert isinstance(outcome, JournaledOn) and outcome.state is TicketState.PENDING
+    assert sink.frames == [], "not handed to the bus before the entry is on disk"
+    clock.advance(0.2)
+    journal.land()
+    (frame,) = sink.frames
+    assert frame.command == AuxOn(3) and frame.journal_open
+    assert outcome.state is TicketState.SENT
+    assert guard.watchdog.deadline(RelayKey("main", 1, 3)) is not None
+
+
+@pytest.mark.parametrize(
+    ("answered_after", "sent"),
+    [
+        (ON_JOURNAL_BOUND_S, True),  # at the bound: still in time
+        (ON_JOURNAL_BOUND_S + 0.01, False),  # past it: never sent late
+        (5.0, False),  # a frozen database that came back
+    ],
+)
+def test_an_on_is_sent_within_the_bound_of_its_time_or_not_at_all(
+    clock: FakeClock, answered_after: float, sent: bool
+) -> None:
+    guard, sink, journal = held(clock)
+    due = clock.monotonic() + 0.5
+    outcome = guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, not_before=due, tag="wash")
+    clock.advance_to(due + answered_after)
+    journal.land()
+    assert [f.command for f in sink.frames] == ([AuxOn(3)] if sent else [])
+    assert isinstance(outcome, JournaledOn)
+    if not sent:
+        assert outcome.state is TicketState.DROPPED
+        assert outcome.why is not None and "to record it" in outcome.why
+        assert journal.open_entries() == [], "the entry of the unsent ON is closed"
+        assert journal.history[-1][3] == "not sent"
+        assert guard.watchdog.armed() == []
+
+
+def test_an_on_whose_off_left_while_it_was_journaled_is_not_sent(clock: FakeClock) -> None:
+    guard, sink, journal = held(clock)
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)
+    guard.submit(1, AuxOff(3), lane=Lane.SAFETY)
+    guard.on_sent(1, AuxOff(3))
+    journal.land()
+    assert [f.command for f in sink.frames] == [AuxOff(3)], "never an ON after its OFF"
+
+
+def test_a_failed_entry_keeps_the_on_off_the_wire(clock: FakeClock) -> None:
+    guard, sink, journal = held(clock)
+    outcome = guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)
+    journal.land(DatabaseUnavailableError("database at db:5432 is unavailable: timeout"))
+    assert sink.frames == []
+    assert isinstance(outcome, JournaledOn) and outcome.state is TicketState.DROPPED
+    assert (
+        outcome.why
+        == "the relay journal could not record it (database at db:5432 is unavailable: timeout)"
+    )
+    journal.down = True
+    with pytest.raises(DatabaseUnavailableError):
+        guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)  # known down: refused at once
+    assert sink.frames == []
+
+
+def test_an_unsent_on_leaves_the_entry_of_a_relay_that_is_on_anyway(clock: FakeClock) -> None:
+    guard, sink, journal = held(clock)
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)
+    journal.land()
+    guard.on_sent(1, AuxOn(3))
+    guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED)  # a repeat, say a manual one
+    clock.advance(1.0)
+    journal.land()
+    assert [f.command for f in sink.frames] == [AuxOn(3)], "the late repeat was not sent"
+    assert [e.aux for e in journal.open_entries()] == [3], "the relay is on: its entry stays"
