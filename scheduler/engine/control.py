@@ -82,6 +82,10 @@ class EngineStoppingError(ControlError):
     """The engine is shutting down and takes no more commands."""
 
 
+class NotDeliveredError(ControlError):
+    """A manual command did not reach the wire in time and was dropped (never sent late)."""
+
+
 class ControlTarget(Protocol):
     """What the API asks of the engine; each returns a JSON-able dict.
 
@@ -160,7 +164,7 @@ def _status_of(err: BbvError) -> int:
         return 404
     if isinstance(err, CameraBusyError):
         return 409
-    if isinstance(err, EngineStoppingError):
+    if isinstance(err, EngineStoppingError | NotDeliveredError):
         return 503
     return 400
 

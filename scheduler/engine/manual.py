@@ -2,10 +2,17 @@
 
 A command from the control API takes the camera for manual control (a claim that
 lapses after the site's ``resume_after`` with no commands) and is sent in the MANUAL
-lane (a stop in the SAFETY lane). ``for`` turns into a timer: the Stop of a movement,
-the OFF of a relay. A hold is a manual claim with no lapse (until released, or until
-its end). When a session ends, whatever manual control left moving is stopped and
-whatever relay it switched on is switched off, before the camera goes back to its tour.
+lane (a stop in the SAFETY lane). A manual frame that cannot reach the wire within
+:data:`MANUAL_DELIVERY_S` (the port is gone, the bus is fenced, the relay journal
+did not answer) is dropped, never sent late: an operator who pressed "goto 7" seconds
+ago does not want it to happen now. The engine waits for that outcome, off its lock,
+and the answer says "sent" or why not (:class:`NotDeliveredError`); a camera taken
+for a command that did not go out is handed straight back.
+
+``for`` turns into a timer: the Stop of a movement, the OFF of a relay. A hold is a
+manual claim with no lapse (until released, or until its end). When a session ends,
+whatever manual control left moving is stopped and whatever relay it switched on is
+switched off, before the camera goes back to its tour.
 
 :class:`ManualDesk` is part of the engine: it runs under the engine's lock and reaches
 ownership, the buses and the records through it.
@@ -19,8 +26,10 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from scheduler.bus.lanes import Lane
-from scheduler.engine.control import CameraBusyError
+from scheduler.bus.ticket import Ticket, TicketState
+from scheduler.engine.control import CameraBusyError, NotDeliveredError
 from scheduler.engine.ownership import Rank
+from scheduler.engine.safety import JournaledOn
 from scheduler.errors import BbvError, ControlError
 from scheduler.protocol import AuxOff, AuxOn, Command, Stop, describe
 
@@ -30,6 +39,25 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 MANUAL = "manual"
+
+#: a manual command not on the wire this long after it was asked for is dropped
+MANUAL_DELIVERY_S = 1.0
+
+
+@dataclass
+class Asked:
+    """A manual command handed to the bus, whose fate the caller waits for off the lock."""
+
+    reply: dict[str, Any]
+    delivery: object
+    camera: str
+    command: Command
+    was_manual: bool
+
+    @property
+    def must_go(self) -> bool:
+        """A stop has no deadline: late is better than never for it."""
+        return isinstance(self.command, Stop)
 
 
 @dataclass
@@ -64,10 +92,12 @@ class ManualDesk:
         if owner is not None and owner.rank is Rank.SAFETY:
             raise CameraBusyError(f"camera {camera} is under safety control")
 
-    def manual(
-        self, camera: str, command: Command, duration_s: float | None, actor: str
-    ) -> dict[str, Any]:
-        """A manual command: take the camera, send it, stop or switch off after ``duration_s``."""
+    def manual(self, camera: str, command: Command, duration_s: float | None, actor: str) -> Asked:
+        """A manual command: take the camera, send it, stop or switch off after ``duration_s``.
+
+        Returns at once; :meth:`delivered` (called without the engine's lock) waits
+        for the frame and gives the answer.
+        """
         name = self._engine.resolve_camera(camera)
         self._check_allowed(name)
         on = isinstance(command, AuxOn)
@@ -82,18 +112,19 @@ class ManualDesk:
         self._take(name, now, lapse=True)
         busy_until = now + (duration_s or 0.0)
         self._engine.ownership.touch(name, MANUAL, busy_until)
-        lane = Lane.SAFETY if isinstance(command, Stop) else Lane.MANUAL
+        # A stop goes whenever it can; the rest goes within the bound or not at all.
+        safe = isinstance(command, Stop)
         try:
-            unit.guard.submit(cam.address, command, lane=lane, tag=f"{MANUAL}:{name}:")
+            delivery = unit.guard.submit(
+                cam.address,
+                command,
+                lane=Lane.SAFETY if safe else Lane.MANUAL,
+                latest=None if safe else now + MANUAL_DELIVERY_S,
+                tag=f"{MANUAL}:{name}:",
+            )
         except BbvError as err:
-            if not was_manual:
-                # Nothing was sent: hand the camera straight back to its tour rather
-                # than leave it idle under manual control until the session lapses.
-                change = self._engine.ownership.release(name, MANUAL)
-                if change is not None:
-                    self._engine.apply(change, now)
-                self.sessions.pop(name, None)
-            raise ControlError(f"{name}: {describe(command)} not sent: {err}") from err
+            self._hand_back(name, was_manual, now)
+            raise NotDeliveredError(f"{name}: {describe(command)} not sent: {err}") from err
         self._cancel_superseded_timers(name, command)
         session = self.sessions.setdefault(name, ManualSession())
         if isinstance(command, AuxOn):
@@ -132,7 +163,7 @@ class ManualDesk:
                     "the watchdog switches it off then)"
                 )
         self._engine.wake()
-        return {
+        reply = {
             "camera": name,
             "bus": cam.bus,
             "address": cam.address,
@@ -142,6 +173,59 @@ class ManualDesk:
             "lapses_at": ends.isoformat() if ends else None,
             "message": f"{name}: {text}{timed} sent{until}",
         }
+        return Asked(reply, delivery, name, command, was_manual)
+
+    def still_queued(self, asked: Asked) -> dict[str, Any]:
+        """The answer for a stop the bus has not sent yet: it goes when the line takes it."""
+        fault = self._engine.unit_of(asked.camera).fault
+        reply = dict(asked.reply)
+        reply["message"] = (
+            f"{asked.camera}: {describe(asked.command)} queued, not sent yet "
+            f"({fault or 'the bus has not sent it'}): it goes as soon as the line takes it"
+        )
+        return reply
+
+    def _hand_back(self, name: str, was_manual: bool, now: float) -> None:
+        if was_manual:
+            return
+        # Nothing was sent: hand the camera straight back to its tour rather than
+        # leave it idle under manual control until the session lapses.
+        change = self._engine.ownership.release(name, MANUAL)
+        if change is not None:
+            self._engine.apply(change, now)
+        self.sessions.pop(name, None)
+        self._timers = [t for t in self._timers if t[2] != name]
+        heapq.heapify(self._timers)
+
+    @staticmethod
+    def wait_for(asked: Asked) -> TicketState:
+        """Wait (without the engine's lock) until the command left or was dropped."""
+        delivery = asked.delivery
+        if not isinstance(delivery, Ticket | JournaledOn):
+            return TicketState.SENT  # a sink without tickets (tests)
+        # The arbiter drops the frame at its deadline; the margin covers its last write.
+        return delivery.wait(MANUAL_DELIVERY_S + 0.5)
+
+    def not_delivered(self, asked: Asked, state: TicketState) -> NotDeliveredError:
+        """The camera handed back (if taken for this), and the error to answer with."""
+        name = asked.camera
+        self._hand_back(name, asked.was_manual, self._engine.clock.monotonic())
+        delivery = asked.delivery
+        why: str | None = None
+        if isinstance(delivery, JournaledOn):
+            why = delivery.why
+        elif isinstance(delivery, Ticket) and delivery.reason is not None:
+            why = delivery.reason.value
+        fault = self._engine.unit_of(name).fault
+        if state is TicketState.PENDING:
+            why = "the bus did not say it left"
+        elif why in (None, "late", "closed"):
+            why = f"not on the wire within {MANUAL_DELIVERY_S:g} s"
+        detail = f" ({fault})" if fault else ""
+        self._engine.wake()
+        return NotDeliveredError(
+            f"{name}: {describe(asked.command)} dropped, not sent: {why}{detail}"
+        )
 
     def _take(self, name: str, now: float, *, lapse: bool, until: float | None = None) -> None:
         existing = self._engine.ownership.claim_of(name, MANUAL)

@@ -41,6 +41,7 @@ from typing import Any
 
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease, LeaseState
+from scheduler.bus.ticket import TicketState
 from scheduler.clock import Clock
 from scheduler.engine import startpolicy
 from scheduler.engine.agenda import Agenda
@@ -677,10 +678,23 @@ class Engine:
     def manual(
         self, camera: str, command: Command, duration_s: float | None, actor: str = "api"
     ) -> dict[str, Any]:
-        """A manual command (see :mod:`scheduler.engine.manual`)."""
+        """A manual command (see :mod:`scheduler.engine.manual`).
+
+        With threads, the answer waits (without the lock) for the frame to leave or be
+        dropped; single-threaded (tests) nobody sends until the next tick.
+        """
         with self._lock:
             self._check_running()
-            return self.desk.manual(camera, command, duration_s, actor)
+            asked = self.desk.manual(camera, command, duration_s, actor)
+        if not self._threads:
+            return asked.reply
+        state = self.desk.wait_for(asked)
+        if state is TicketState.SENT:
+            return asked.reply
+        with self._lock:
+            if state is TicketState.PENDING and asked.must_go:
+                return self.desk.still_queued(asked)
+            raise self.desk.not_delivered(asked, state)
 
     def hold(self, camera: str, duration_s: float | None, actor: str = "api") -> dict[str, Any]:
         """Keep tours and jobs off a camera for ``duration_s`` (None: until release)."""

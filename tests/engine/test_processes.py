@@ -405,6 +405,54 @@ def test_the_port_vanishing_and_coming_back_needs_no_restart(
     assert client.status()["faults"] == []
 
 
+def test_a_manual_goto_while_the_port_is_gone_is_dropped_not_sent_when_it_returns(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    first = Sim("tcp://127.0.0.1:0")  # a serial device server that will go away
+    children.append(first.child)
+    port = int(first.url.rsplit(":", 1)[1])
+    folder = write_site(tmp_path / "site", first.url, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    first.wait_command(1, "goto 2", 5)
+    first.child.proc.kill()
+    first.child.proc.wait(timeout=5)
+    engine.wait_line(lambda line: "reopening with back-off" in line, 10)
+    asked = time.monotonic()
+    control = subprocess.run(
+        [*BBV, "control", "quay", "goto", "7", "--api", f"127.0.0.1:{api}"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=15,
+    )
+    answered = time.monotonic() - asked
+    assert control.returncode != 0, control.stdout
+    (line,) = control.stderr.strip().splitlines()
+    assert "quay: goto 7 dropped, not sent: not on the wire within 1 s" in line, line
+    assert answered < 5, f"answered in {answered:.1f} s"
+    stop = subprocess.run(
+        [*BBV, "control", "quay", "stop", "--api", f"127.0.0.1:{api}"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=15,
+    )
+    assert stop.returncode == 0, stop.stderr
+    assert "quay: stop queued, not sent yet" in stop.stdout, "a stop is kept for the line"
+    second = Sim(f"tcp://127.0.0.1:{port}")  # the same address comes back
+    children.append(second.child)
+    back = second.wait_command(1, "goto 2", 15)
+    # The walk's next steps arrive, the stop too, and the goto asked for while the port
+    # was gone never does: it was dropped, not kept for later.
+    second.wait_command(2, "stop", 5)
+    second.wait_command(1, "goto 3", 5, after=back)
+    second.wait_command(1, "goto 2", 5, after=back + 0.5)
+    assert [e for _, e in second.events() if e.get("address") == 2 and "goto" in e["command"]] == []
+    assert engine.proc.poll() is None
+
+
 @pytest.mark.pg
 def test_an_engine_cut_off_from_the_database_fences_before_the_standby_drives(
     tmp_path: Path, children: list[Child], pg_engine_url: str

@@ -115,8 +115,16 @@ def test_a_stalled_engine_still_has_its_relay_cut_at_the_limit() -> None:
     r = Rig(files, OPEN, start_engine=False)
     r.engine.start(threads=True)
     try:
-        r.engine.manual("gate", AuxOn(3), None)
+        # With threads, a manual command answers once its frame has left: ask from a
+        # thread of its own while this one moves the clock on.
+        answers: list[dict[str, object]] = []
+        asking = threading.Thread(
+            target=lambda: answers.append(r.engine.manual("gate", AuxOn(3), None))
+        )
+        asking.start()
         on_at = _run_until_seen(r, AuxOn(3))
+        asking.join(5)
+        assert answers and "sent" in str(answers[0]["message"])
         with r.engine._lock:
             r.clock.advance(9.9)
             off_at = _run_until_seen(r, AuxOff(3))
