@@ -23,6 +23,7 @@ from __future__ import annotations
 import heapq
 import logging
 from dataclasses import dataclass, field
+from datetime import timedelta
 from typing import TYPE_CHECKING, Any
 
 from scheduler.bus.lanes import Lane
@@ -31,10 +32,12 @@ from scheduler.engine.control import CameraBusyError, NotDeliveredError
 from scheduler.engine.ownership import Rank
 from scheduler.engine.safety import JournaledOn
 from scheduler.errors import BbvError, ControlError
-from scheduler.protocol import AuxOff, AuxOn, Command, Stop, describe
+from scheduler.protocol import Aux, AuxOff, AuxOn, Command, Stop, describe
+from scheduler.tour.fields import format_duration
 
 if TYPE_CHECKING:
     from scheduler.engine.runtime import Engine
+    from scheduler.tour.model import Camera
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +45,10 @@ MANUAL = "manual"
 
 #: a manual command not on the wire this long after it was asked for is dropped
 MANUAL_DELIVERY_S = 1.0
+
+
+def _by_number(item: tuple[str, int]) -> int:
+    return item[1]
 
 
 @dataclass
@@ -107,6 +114,8 @@ class ManualDesk:
             )
         now = self._engine.clock.monotonic()
         cam = self._engine.site.cameras[name]
+        if isinstance(command, AuxOn):
+            self._check_output(name, cam, int(command.aux), duration_s)
         unit = self._engine.unit_of(name)
         was_manual = self._engine.ownership.claim_of(name, MANUAL) is not None
         self._take(name, now, lapse=True)
@@ -154,14 +163,10 @@ class ManualDesk:
             else ""
         )
         timed = f" for {duration_s:g} s" if duration_s is not None else ""
-        if isinstance(command, AuxOn):
+        if isinstance(command, AuxOn) and duration_s is None:
             output = cam.aux_name(int(command.aux))
-            limit = self._engine.site.relay_limit(output).total_seconds()
-            if duration_s is None or duration_s > limit:
-                timed += (
-                    f" (the {output or f'aux {int(command.aux)}'} limit is {limit:g} s: "
-                    "the watchdog switches it off then)"
-                )
+            limit = self._engine.site.relay_limit(output)
+            timed += f" (until OFF, or the {output} limit of {format_duration(limit)})"
         self._engine.wake()
         reply = {
             "camera": name,
@@ -184,6 +189,26 @@ class ManualDesk:
             f"({fault or 'the bus has not sent it'}): it goes as soon as the line takes it"
         )
         return reply
+
+    def _check_output(self, name: str, cam: Camera, aux: int, duration_s: float | None) -> None:
+        """An ON only for an output the site declares on the camera, within its limit."""
+        output = cam.aux_name(aux)
+        if output is None:
+            declared = ", ".join(
+                f"{n} (aux {a})" for n, a in sorted(cam.aux.items(), key=_by_number)
+            )
+            spec = Aux(aux).name.lower() if aux in set(Aux) else None
+            what = f"{spec} output (aux {aux})" if spec else f"aux {aux}"
+            raise ControlError(
+                f"{name} has no {what} in the site file; its outputs: {declared or 'none'}"
+            )
+        limit = self._engine.site.relay_limit(output)
+        if duration_s is not None and duration_s > limit.total_seconds():
+            raise ControlError(
+                f"{name}: {output} on for {format_duration(timedelta(seconds=duration_s))} "
+                f"refused: the site's {output} limit is {format_duration(limit)} "
+                f"(ask for --for {format_duration(limit)} or less)"
+            )
 
     def _hand_back(self, name: str, was_manual: bool, now: float) -> None:
         if was_manual:
@@ -302,15 +327,16 @@ class ManualDesk:
         cleanup.extend(AuxOff(aux) for aux in sorted(session.relays_on))
         for command in cleanup:
             unit.guard.submit(address, command, lane=Lane.SAFETY, tag=f"{MANUAL}-end:{name}")
-        if reason == "lapsed":
-            log.info(
-                "%s: manual control lapsed after %s without commands",
-                name,
-                self._engine.site.defaults.resume_after,
-            )
+        resume_after = format_duration(self._engine.site.defaults.resume_after)
+        said = {
+            "ran out": ("the manual hold ran out", "hold ran out"),
+            "lapsed": (f"manual control lapsed: {resume_after} without commands", "manual lapsed"),
+        }.get(reason)
+        if said is not None:
+            log.info("%s: %s", name, said[0])
             self._engine.records.audit(
                 actor="engine",
-                action="manual lapsed",
+                action=said[1],
                 camera=name,
                 detail=None,
                 at=self._engine.clock.now(),

@@ -196,9 +196,13 @@ class Ownership:
                 continue
             self._expiry_known = False
             before = self.owner(camera)
+            # A claim whose own end came (a hold "for 10m") ran out; one silent for its
+            # lapse time (a manual session nobody used) lapsed.
+            ran_out = before is not None and before.holder in ended and before.until is not None
+            ran_out = ran_out and before is not None and before.expires_at == before.until
             for holder in ended:
                 del claims[holder]
-            change = self._handover(camera, before, "lapsed")
+            change = self._handover(camera, before, "ran out" if ran_out else "lapsed")
             if change is not None:
                 changes.append(change)
         return changes

@@ -503,12 +503,68 @@ def test_a_refused_manual_on_hands_the_camera_back_to_its_tour() -> None:
     assert GotoPreset(3) in [c for _, c in r.commands(1)], "the walk went on at its next step"
 
 
-def test_a_manual_on_longer_than_its_limit_says_when_the_watchdog_ends_it() -> None:
+def test_a_manual_on_for_longer_than_its_limit_is_refused_with_the_limit() -> None:
     r = rig(WALK)
     r.run(1)
-    reply = r.engine.manual("gate", AuxOn(3), 20.0, actor="ops")
-    assert "the wash limit is 10 s: the watchdog switches it off then" in reply["message"]
-    assert "limit" not in r.engine.manual("gate", AuxOn(2), 20.0, actor="ops")["message"]
+    with pytest.raises(
+        ControlError,
+        match=r"^gate: wash on for 20s refused: the site's wash limit is 10s "
+        r"\(ask for --for 10s or less\)$",
+    ):
+        r.engine.manual("gate", AuxOn(3), 20.0, actor="ops")
+    assert r.status()["cameras"][0]["owner"] is None, "refused before the camera was taken"
+    assert "limit" not in r.engine.manual("gate", AuxOn(3), 10.0, actor="ops")["message"]
+    reply = r.engine.manual("gate", AuxOn(2), None, actor="ops")
+    assert reply["message"].startswith("gate: aux wiper on (until OFF, or the wiper limit of 1m)")
+
+
+NO_WASHER = SITE.replace(
+    "quay: {address: 2, home: 1, wash_preset: 20}", "quay: {address: 2, home: 1, aux: [lights]}"
+)
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (AuxOn(3), "quay has no wash output (aux 3) in the site file; its outputs: lights (aux 1)"),
+        (AuxOn(5), "quay has no aux 5 in the site file; its outputs: lights (aux 1)"),
+    ],
+)
+def test_a_manual_on_of_an_output_the_camera_does_not_declare_is_refused(
+    command: AuxOn, message: str
+) -> None:
+    r = Rig({"site.yaml": NO_WASHER}, T0)
+    r.run(1)
+    with pytest.raises(ControlError) as refused:
+        r.engine.manual("quay", command, None, actor="ops")
+    assert str(refused.value) == message
+    r.run(1)
+    assert sent(r, 2, AuxOn) == []
+    r.engine.manual("quay", AuxOff(3), None, actor="ops")  # an OFF is always allowed
+    r.engine.manual("quay", AuxOn(1), None, actor="ops")
+    r.run(1)
+    assert sent(r, 2, AuxOn) != []
+
+
+def test_a_hold_that_runs_out_says_so(caplog: pytest.LogCaptureFixture) -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.hold("gate", 20.0)
+    with caplog.at_level("INFO", logger="scheduler.engine.manual"):
+        r.run(21)
+    assert "gate: the manual hold ran out" in caplog.messages
+    assert [e["action"] for e in r.records.audited][-1] == "hold ran out"
+
+
+def test_a_manual_session_nobody_uses_lapses_and_says_after_how_long(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.manual("gate", GotoPreset(4), None, actor="ops")
+    with caplog.at_level("INFO", logger="scheduler.engine.manual"):
+        r.run(31)
+    assert "gate: manual control lapsed: 30s without commands" in caplog.messages
 
 
 def test_the_example_night_tour_on_an_idle_bus_is_played_on_time() -> None:
