@@ -61,7 +61,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "words", nargs="+", metavar="ACTION", help="move/goto/aux/stop/... words, hold or release"
     )
-    p.add_argument("--speed", help="pan and tilt speed for move (0x00-0x40 / 0x3F)")
+    p.add_argument(
+        "--speed",
+        help="speed for move, as its speed= word: pan 0x00-0x40, tilt 0x00-0x3F "
+        "(0x40 pans at full speed; with tilt moving it is refused)",
+    )
     p.add_argument(
         "--for",
         dest="duration",

@@ -6,7 +6,9 @@ back (``parse_command(describe(c).split()) == c`` for every command but one, bel
     stop                                   goto 3 | save 3 | erase 3
     move left up pan-speed=0x20 tilt-speed=0x10
                                            (left right up down in out near far open close;
-                                            speed=N sets both; numbers decimal or 0x hex)
+                                            speed=N sets both: pan 0x00-0x40, tilt 0x00-0x3F,
+                                            tilt taking 0x3F for 0x40 when it does not move;
+                                            numbers decimal or 0x hex, 010 is ten)
     aux 5 on | aux wash off | wash on      (lights = 1, wiper = 2, wash = 3)
     zoom-speed 0-3    autopan    patrol 1|2    menu    tx1500 2|3|4 (or 2#)    report-position
     unknown B3 B4 B5 B6                    (a lawful additional command the spec does not name;
@@ -29,7 +31,9 @@ from scheduler.protocol.commands import (
     OP_ERASE,
     OP_GOTO,
     OP_SAVE,
+    PAN_SPEED_MAX,
     SPECIAL_PRESETS,
+    TILT_SPEED_MAX,
     Autopan,
     Aux,
     AuxOff,
@@ -69,15 +73,20 @@ _WORD_OF = {value: word for word, (_, value) in _DIRECTIONS.items()}
 _AUX_NAMES = {a.name.lower(): int(a) for a in Aux}
 
 
-# Plain decimal or 0x hex only: int(text, 0) would also take "1_0", "0b11" and "0o7".
-_NUMBER = re.compile(r"-?(?:0[xX][0-9a-fA-F]+|[0-9]+)")
+# Plain decimal or 0x hex only: int(text, 0) would also take "1_0", "0b11" and "0o7",
+# and it refuses "010" (C's octal, which Python 3 dropped), where an operator means ten.
+_NUMBER = re.compile(r"-?(?:0[xX](?P<hex>[0-9a-fA-F]+)|[0-9]+)")
 
 
 def number(text: str, field: str) -> int:
-    """A decimal or 0x-hex integer, or a ProtocolError naming the field."""
-    if not _NUMBER.fullmatch(text):
+    """A decimal or 0x-hex integer, or a ProtocolError naming the field.
+
+    Leading zeros are decimal: ``010`` is ten, ``0x10`` sixteen.
+    """
+    match = _NUMBER.fullmatch(text)
+    if match is None:
         raise ProtocolError(f"{field} must be a decimal or 0x-hex number, got {text!r}")
-    return int(text, 0)
+    return int(text, 16 if match["hex"] is not None else 10)
 
 
 def describe(command: Command) -> str:
@@ -134,6 +143,7 @@ def _expect(verb: str, args: list[str], count: int, usage: str) -> None:
 def _parse_move(args: list[str]) -> Move:
     axes: dict[str, Pan | Tilt | Zoom | Focus | Iris] = {}
     speeds = {"pan-speed": DEFAULT_SPEED, "tilt-speed": DEFAULT_SPEED}
+    tilt_from_speed = False  # the tilt byte was last set by speed=, not tilt-speed=
     for word in args:
         if "=" in word:
             key, _, text = word.partition("=")
@@ -142,6 +152,8 @@ def _parse_move(args: list[str]) -> Move:
                 raise ProtocolError(f"move knows pan-speed=, tilt-speed= and speed=, not {key}=")
             for k in keys:
                 speeds[k] = number(text, k)
+            if "tilt-speed" in keys:
+                tilt_from_speed = key == "speed"
             continue
         if word not in _DIRECTIONS:
             hint = difflib.get_close_matches(word, list(_DIRECTIONS), n=1)
@@ -153,6 +165,12 @@ def _parse_move(args: list[str]) -> Move:
         axes[axis] = value
     if not axes:
         raise ProtocolError("move needs a direction: " + " ".join(_DIRECTIONS))
+    # The spec gives pan 0x00-0x40 but tilt 0x00-0x3F: "move left speed=0x40" is pan at
+    # full speed, and must not fail on the tilt byte, which a receiver ignores while tilt
+    # does not move; that byte then takes tilt's top. A moving axis is checked as typed.
+    tilt_speed = speeds["tilt-speed"]
+    if tilt_from_speed and "tilt" not in axes and TILT_SPEED_MAX < tilt_speed <= PAN_SPEED_MAX:
+        speeds["tilt-speed"] = TILT_SPEED_MAX
     return Move(
         pan=axes.get("pan"),  # type: ignore[arg-type]
         tilt=axes.get("tilt"),  # type: ignore[arg-type]

@@ -146,6 +146,13 @@ def test_send_prints_what_went_out(bbv: Cli) -> None:
 
 
 @pytest.mark.slow
+def test_send_takes_an_address_with_a_leading_zero(bbv: Cli) -> None:
+    code, out, err = bbv("send", "--port", "loop://", "01", "goto", "03")
+    assert (code, err) == (0, "")
+    assert out.splitlines()[0].split("  ", 1)[1] == f"{GOTO_3}  address 1: goto 3"
+
+
+@pytest.mark.slow
 def test_send_stop_waits_for_both_copies(bbv: Cli) -> None:
     code, out, _ = bbv("send", "--port", "loop://", "--json", "1", "stop")
     assert code == 0

@@ -68,6 +68,46 @@ def test_control_sends_a_timed_move(
     assert (2.0, Stop()) in after
 
 
+def test_control_speed_0x40_pans_at_full_speed(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig, api = served
+    code = main(["control", "gate", "move", "left", "--speed", "0x40", "--api", api])
+    assert code == 0, capsys.readouterr().err
+    rig.run(1)
+    moves = [c for _, c in rig.commands(1) if isinstance(c, Move)]
+    assert moves == [Move(pan=Pan.LEFT, pan_speed=0x40, tilt_speed=0x3F)]
+
+
+def test_control_speed_0x40_is_refused_when_tilt_moves(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig, api = served
+    code = main(["control", "gate", "move", "left", "up", "--speed", "0x40", "--api", api])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.startswith("bbv: error: ") and err.count("\n") == 1, err
+    assert "tilt speed must be 0-63, got 64" in err
+    rig.run(1)
+    assert not [c for _, c in rig.commands(1) if isinstance(c, Move)]
+
+
+def test_control_speed_help_gives_both_ranges(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["control", "--help"]) == 0
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "pan 0x00-0x40, tilt 0x00-0x3F" in help_text
+
+
+def test_control_takes_numbers_with_leading_zeros(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig, api = served
+    code = main(["control", "01", "goto", "03", "--api", api])
+    assert code == 0, capsys.readouterr().err
+    rig.run(1)
+    assert GotoPreset(3) in [c for _, c in rig.commands(1)]
+
+
 def test_control_aux_for_a_duration(
     served: tuple[Rig, str], capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -48,6 +48,18 @@ FRAMES = [
     (["1", "MOVE", "LEFT", "speed=0x10"], "B0 00 00 04 10 10 BF 0B", "case-blind; speed= both"),
     (["1", "tx1500", "4#"], "B0 00 00 0F 00 00 BF 00", "a keypad key as printed"),
     (["0x05", "stop"], "B0 04 00 00 00 00 BF 0B", "an address in hex"),
+    (["01", "goto", "3"], GOTO_3, "an address with a leading zero is decimal"),
+    (["010", "stop"], "B0 09 00 00 00 00 BF 06", "010 is address ten, not octal eight"),
+    (["1", "goto", "03"], GOTO_3, "a preset with a leading zero"),
+    (["1", "move", "left", "speed=010"], "B0 00 00 04 0A 0A BF 0B", "a speed with a leading zero"),
+    (["1", "aux", "01", "on"], "B0 00 00 09 00 01 BF 07", "an aux number with a leading zero"),
+    (["1", "patrol", "01"], "B0 00 00 07 00 61 BF 69", "a patrol with a leading zero"),
+    (["1", "tx1500", "02#"], "B0 00 00 07 00 21 BF 29", "a keypad key with a leading zero"),
+    (
+        ["1", "move", "left", "speed=0x40"],
+        "B0 00 00 04 40 3F BF 74",
+        "pan at full speed: a still tilt's byte takes tilt's top 0x3F",
+    ),
 ]
 
 
@@ -88,6 +100,11 @@ ERRORS = [
     (["frame", "1", "goto", "33"], "reserved by the spec for tx1500 2", "a special preset"),
     (["frame", "1", "goto", "1_0"], "preset must be a decimal or 0x-hex number", "no underscores"),
     (["frame", "1", "move", "left", "right"], "cannot be combined", "contradiction"),
+    (
+        ["frame", "1", "move", "left", "up", "speed=0x40"],
+        "tilt speed must be 0-63, got 64",
+        "0x40 is above tilt's range when tilt moves",
+    ),
     (["frame", "1", "aux", "wash", "maybe"], "on or off", "aux state"),
     (["decode", "B0", "ZZ"], "not hex: 'ZZ'", "bad hex"),
     (["decode", "B0", "0", "0", "07"], "odd number of digits", "one-digit bytes are not guessed"),
