@@ -13,7 +13,9 @@ Run:  .venv/bin/python bench/compile.py [--tours N] [--validate-tours N ...] [--
      - what the engine does instead before it plays the day: stream it and load each
        camera's first chunk, at midnight and moved on to 13:17 (a restart mid-day);
      - ``bbv tour preview --for 24h`` of the site, in-process (its summary: the
-       listing of every command is behind ``--list``).
+       listing of every command is behind ``--list``), and as a user runs it: the
+       ``bbv`` command next to this interpreter in a new process, so its start and
+       its imports count (wall clock, from start to exit).
 2. Validates ``--validate-tours`` tours (default 5,000 and 10,000; each on one camera,
    2-8 presets, in one of the day's windows, none overlapping): the whole load from
    YAML, reading the YAML alone (with libyaml, and with PyYAML's Python parser, what
@@ -34,6 +36,9 @@ import argparse
 import contextlib
 import io
 import random
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -209,6 +214,25 @@ def preview(files: dict[str, str], *argv: str) -> str:
         return out.getvalue()
 
 
+def preview_from_shell(files: dict[str, str], *argv: str) -> str:
+    """``bbv tour preview`` in a process of its own, as typed at a shell."""
+    # The console script installed beside this interpreter, else the one on PATH.
+    beside = Path(sys.executable).with_name("bbv")
+    command = str(beside) if beside.exists() else shutil.which("bbv")
+    assert command is not None, "no bbv command: install the project (pip install -e .)"
+    with tempfile.TemporaryDirectory() as where:
+        for name, text in files.items():
+            (Path(where) / name).write_text(text, encoding="utf-8")
+        done = subprocess.run(
+            [command, "tour", "preview", where, *argv],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
 @contextlib.contextmanager
 def _without_libyaml() -> Iterator[None]:
     fast = yamlsource._compose_c
@@ -286,6 +310,12 @@ def main() -> None:
         f"{preview_s * 1000:8.1f} ms"
     )
     print("    " + text.splitlines()[0])
+    shell_s, shell_text = best(args.repeat, lambda: preview_from_shell(files, *span))
+    assert shell_text == text, "the preview differs from the shell"
+    print(
+        f"  bbv tour preview --for 24h (from the shell: a new process, wall time): "
+        f"{shell_s * 1000:8.1f} ms"
+    )
 
     for count in args.validate_tours:
         many = {"site.yaml": site_yaml(96), "tours.yaml": many_tours_yaml(count)}
