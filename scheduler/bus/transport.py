@@ -23,6 +23,7 @@ import contextlib
 import errno
 import os
 import re
+import socket
 import stat
 import sys
 import urllib.parse
@@ -30,6 +31,7 @@ from collections.abc import Callable
 from typing import Protocol
 
 import serial
+import serial.rfc2217
 
 if sys.platform != "win32":
     from serial.serialposix import Serial as PosixSerial
@@ -45,6 +47,10 @@ if SIM_HANDLER_PACKAGE not in serial.protocol_handler_packages:
     serial.protocol_handler_packages.append(SIM_HANDLER_PACKAGE)
 
 DEFAULT_WRITE_TIMEOUT = 2.0
+# pyserial's rfc2217:// client refuses any write_timeout (NotImplementedError from
+# rfc2217.Serial._reconfigure_port, pyserial 3.5): such ports open without one, and
+# their writes are bounded by a timeout on the socket instead (see _bound_writes).
+_NO_WRITE_TIMEOUT = frozenset({"rfc2217"})
 _PYSERIAL_PREFIX = re.compile(r"^(?:\[Errno \d+\] )?could not open port \S+: ", re.IGNORECASE)
 _REASONS = {
     errno.ENOENT: "no such device",
@@ -162,6 +168,11 @@ class SerialTransport:
         self._port = port
         self._url = url
         self._timeout: float | None = port.timeout
+        # pyserial's RFC 2217 client renegotiates the line settings with the device
+        # server each time its timeout is set (SerialBase.timeout calls
+        # _reconfigure_port: about 100 ms, and the server may reprogram its UART), yet
+        # its read timeout only bounds a wait on its own queue: that one is set alone.
+        self._local_timeout = isinstance(port, serial.rfc2217.Serial)
         # A POSIX serial port's descriptor (non-blocking, as pyserial opens it): a frame
         # goes out in one os.write, with pyserial's loop (a Timeout and a select per
         # call, ~40% of a write's 40 us on a pty) only for a write the driver cuts short.
@@ -216,7 +227,10 @@ class SerialTransport:
         try:
             if timeout != self._timeout:
                 # Setting the timeout reconfigures the port on some platforms: only on change.
-                self._port.timeout = timeout
+                if self._local_timeout:
+                    setattr(self._port, "_timeout", timeout)  # noqa: B010 - not public
+                else:
+                    self._port.timeout = timeout
                 self._timeout = timeout
             return bytes(self._port.read(size))
         except (serial.SerialException, OSError, ValueError, TypeError) as err:
@@ -241,6 +255,8 @@ def open_transport(
         raise TransportError("no port given (a device path such as /dev/ttyUSB0, or a URL)")
     _check_network_url(text)
     stop_bits = int(fmt.stop_bits) if fmt.stop_bits.is_integer() else fmt.stop_bits
+    scheme = "" if is_device_path(text) else text.partition("://")[0].lower()
+    own_timeout = scheme not in _NO_WRITE_TIMEOUT
     try:
         port = serial.serial_for_url(
             text,
@@ -249,10 +265,25 @@ def open_transport(
             parity=fmt.parity,
             stopbits=stop_bits,
             timeout=None,
-            write_timeout=write_timeout,
+            write_timeout=write_timeout if own_timeout else None,
             # flock on POSIX device paths; URL handlers have no such thing (None).
             exclusive=True if is_device_path(text) else None,
         )
-    except (serial.SerialException, OSError, ValueError) as err:
+    except (serial.SerialException, OSError, ValueError, NotImplementedError) as err:
         raise TransportError(f"cannot open port {text}: {_reason(err)}") from err
+    if not own_timeout:
+        _bound_writes(port, write_timeout)
     return SerialTransport(port, text)
+
+
+def _bound_writes(port: serial.SerialBase, write_timeout: float) -> None:
+    """Bound a network port's writes by a timeout on its socket.
+
+    pyserial's RFC 2217 client writes with ``socket.sendall`` on the socket it
+    connected with a 5 s timeout; a timeout ends the send (pyserial raises
+    SerialException, a lost port here). Its reader thread takes a timeout on ``recv``
+    as a cue to look again, so the shorter timeout costs nothing there.
+    """
+    sock = getattr(port, "_socket", None)
+    if isinstance(sock, socket.socket):
+        sock.settimeout(write_timeout)

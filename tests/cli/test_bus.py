@@ -18,8 +18,12 @@ from pathlib import Path
 import pytest
 
 from scheduler.cli import main
+from scheduler.protocol import GotoPreset
 from scheduler.protocol.position import PositionReport
-from scheduler.sim.line import SimLine
+from scheduler.sim.line import SimLine, TraceEvent, reset_lines
+from scheduler.sim.protocol_sim import Serial as SimSerial
+from scheduler.sim.protocol_sim import install
+from scheduler.sim.rfc2217 import Rfc2217Server
 
 GOTO_3 = "B0 00 00 07 00 03 BF 0B"  # bbv frame 1 goto 3
 STOP_1 = "B0 00 00 00 00 00 BF 0F"  # address 1, stop: 0x0F ^ 0x00
@@ -365,6 +369,58 @@ def test_send_report_position_answered_by_the_simulator(bbv: Cli) -> None:
         f"address 4: position pan {report.pan} tilt {report.tilt} zoom {report.zoom} "
         f"focus {report.focus}"
     )
+
+
+@pytest.fixture
+def rfc2217_line() -> Iterator[tuple[str, SimLine]]:
+    """An RFC 2217 device server in front of a simulated line: (URL, line)."""
+    install()
+    port = SimSerial("sim://cli-rfc2217?addresses=1-4")
+    server = Rfc2217Server(port)
+    try:
+        assert port.line is not None
+        yield server.url, port.line
+    finally:
+        server.close()
+        port.close()
+        reset_lines()
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:set(Daemon|Name).. is deprecated:DeprecationWarning")
+def test_send_through_an_rfc2217_server(bbv: Cli, rfc2217_line: tuple[str, SimLine]) -> None:
+    url, line = rfc2217_line
+    heard: list[TraceEvent] = []
+    news = threading.Condition()
+
+    def trace(event: TraceEvent) -> None:
+        # Called under the line's lock: only the list is touched here.
+        with news:
+            heard.append(event)
+            news.notify_all()
+
+    line.trace = trace
+    code, out, err = bbv("send", "--port", url, "1", "goto", "3")
+    assert (code, err) == (0, "")
+    assert out.splitlines()[0].endswith(f"{GOTO_3}  address 1: goto 3")
+    # bbv is done once the frame is on the socket; the server hands it on after that.
+    with news:
+        assert news.wait_for(lambda: bool(heard), 5.0)
+    assert [(e.address, e.command) for e in heard] == [(1, GotoPreset(3))]
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:set(Daemon|Name).. is deprecated:DeprecationWarning")
+def test_send_report_position_through_an_rfc2217_server(
+    bbv: Cli, rfc2217_line: tuple[str, SimLine]
+) -> None:
+    url, line = rfc2217_line
+    code, out, err = bbv("send", "--port", url, "3", "report-position")
+    assert (code, err) == (0, "")
+    _, answer_hex, words = out.splitlines()[1].split("  ")
+    assert PositionReport.from_bytes(bytes.fromhex(answer_hex)).address == 3
+    assert words.startswith("address 3: position pan ")
+    assert line.stats().reports == 1
 
 
 @pytest.mark.slow
