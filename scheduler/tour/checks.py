@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from bisect import bisect_left
 from collections import defaultdict
+from collections.abc import Collection
 from datetime import UTC, datetime, timedelta
 from itertools import compress, islice, repeat
 from operator import eq, itemgetter, lt
@@ -78,12 +79,17 @@ def check_bundle(
     now: datetime | None = None,
     horizon: timedelta = DEFAULT_HORIZON,
     load_horizon: timedelta = DEFAULT_LOAD_HORIZON,
+    elsewhere: Collection[str] = frozenset(),
 ) -> list[Problem]:
     """Every problem of a bundle; the calendar checks only with ``now`` and only when
-    the static checks pass (a plan cannot be compiled against a missing camera)."""
+    the static checks pass (a plan cannot be compiled against a missing camera).
+
+    ``elsewhere`` are camera names a second, refused site defines: that site is the
+    one error, so routines naming its cameras are not also reported for each.
+    """
     problems = check_site(bundle.site)
     for routine in bundle.routines():
-        problems.extend(check_routine(bundle.site, routine))
+        problems.extend(check_routine(bundle.site, routine, elsewhere=elsewhere))
     if now is not None and not problems:
         problems.extend(
             check_calendar(bundle, now, horizon=horizon, load_horizon=min(load_horizon, horizon))
@@ -162,8 +168,21 @@ def _outputs(camera: Camera) -> str:
     return ", ".join(f"{name} {number}" for name, number in camera.aux.items())
 
 
+def _no_output(ref: int | str, camera: Camera) -> str:
+    """A template for a camera without output ``ref``: what it has, the nearest name."""
+    # Output names are short words that share letters: at difflib's usual 0.6,
+    # "floodlight" would suggest "lights" (0.62); "floodlite" (0.84) and "lites" (0.73)
+    # are the misspellings worth a suggestion.
+    tip = suggest(ref, list(camera.aux), cutoff=0.7) if isinstance(ref, str) else ""
+    return f"{{who}} {{has}} no {ref!r} output; {{they}} {{has}} {_outputs(camera)}{tip}"
+
+
 class _Grouped:
-    """Problems that differ only by camera, gathered into one line per path."""
+    """Problems that differ only by camera, gathered into one line per path.
+
+    Templates name the cameras ``{who}``, with ``{has}`` and ``{they}`` agreeing
+    ("camera gate has", "cameras gate and yard have ... they have").
+    """
 
     def __init__(self) -> None:
         self._rows: dict[tuple[Path, str], list[str]] = {}
@@ -174,18 +193,21 @@ class _Grouped:
     def problems(self) -> list[Problem]:
         out: list[Problem] = []
         for (path, template), cameras in self._rows.items():
-            who = (
-                f"camera {cameras[0]}"
-                if len(cameras) == 1
-                else f"cameras {', '.join(cameras[:-1])} and {cameras[-1]}"
-            )
-            out.append(Problem(path, template.format(who=who)))
+            if len(cameras) == 1:
+                words = {"who": f"camera {cameras[0]}", "has": "has", "they": "it"}
+            else:
+                who = f"cameras {', '.join(cameras[:-1])} and {cameras[-1]}"
+                words = {"who": who, "has": "have", "they": "they"}
+            out.append(Problem(path, template.format(**words)))
         return out
 
 
-def check_camera_names(site: Site, base: Path, cameras: object) -> tuple[list[str], list[Problem]]:
+def check_camera_names(
+    site: Site, base: Path, cameras: object, *, elsewhere: Collection[str] = frozenset()
+) -> tuple[list[str], list[Problem]]:
     """The cameras of ``cameras`` (a CameraSet, or raw YAML data) that the site has, and
-    a problem for each it lacks, with the nearest name suggested."""
+    a problem for each it lacks, with the nearest name suggested; names in
+    ``elsewhere`` (a refused second site's cameras) are left out without a problem."""
     if cameras == "all":
         return list(site.cameras), []
     listed = [cameras] if isinstance(cameras, str) else cameras
@@ -199,6 +221,8 @@ def check_camera_names(site: Site, base: Path, cameras: object) -> tuple[list[st
         if name in site.cameras:
             names.append(name)
             continue
+        if name in elsewhere:
+            continue
         problems.append(
             Problem(
                 (*base, "cameras", index),
@@ -208,10 +232,12 @@ def check_camera_names(site: Site, base: Path, cameras: object) -> tuple[list[st
     return names, problems
 
 
-def check_routine(site: Site, routine: Routine) -> list[Problem]:
+def check_routine(
+    site: Site, routine: Routine, *, elsewhere: Collection[str] = frozenset()
+) -> list[Problem]:
     section = section_of(routine)
     base: Path = (section, routine.name)
-    names, problems = check_camera_names(site, base, routine.cameras)
+    names, problems = check_camera_names(site, base, routine.cameras, elsewhere=elsewhere)
     grouped = _Grouped()
     if isinstance(routine, RelayJob):
         _check_relay_job(site, routine, names, base=base, grouped=grouped, problems=problems)
@@ -233,7 +259,7 @@ def _check_relay_job(
         camera = site.cameras[name]
         number = camera.aux_number(job.aux)
         if number is None:
-            grouped.add((*base, "aux"), f"{{who}} has no {job.aux!r} output", name)
+            grouped.add((*base, "aux"), _no_output(job.aux, camera), name)
             continue
         if job.for_ is not None:
             _check_length(site, camera, job.for_, path=(*base, "for"), who=name, grouped=grouped)
@@ -272,21 +298,22 @@ def _check_steps(
                 key, length = timed
                 _check_length(site, camera, length, path=(*here, key), who=name, grouped=grouped)
             if isinstance(step, GotoStep) and step.goto == "home" and camera.home is None:
-                grouped.add((*here, "goto"), "{who} has no home preset (home: in the site)", name)
+                grouped.add((*here, "goto"), "{who} {has} no home preset (home: in the site)", name)
             if isinstance(step, GotoStep) and step.goto == "wash" and camera.wash_preset is None:
                 grouped.add(
-                    (*here, "goto"), "{who} has no wash preset (wash_preset: in the site)", name
+                    (*here, "goto"), "{who} {has} no wash preset (wash_preset: in the site)", name
                 )
             if isinstance(step, WashStep | WiperStep | LightsStep | AuxStep):
                 key = step.verb
                 number = camera.aux_number(step.output)
                 if number is None:
                     need = (
-                        "a wash step needs a camera with a wash output; {who} has "
+                        "a wash step needs a camera with a wash output; {who} {has} "
+                        + _outputs(camera)
                         if isinstance(step, WashStep)
-                        else f"{{who}} has no {step.output!r} output; it has "
+                        else _no_output(step.output, camera)
                     )
-                    grouped.add((*here, key), need + _outputs(camera), name)
+                    grouped.add((*here, key), need, name)
                     continue
                 limit = site.relay_limit(camera.aux_name(number))
                 if step.duration > limit and (*here, key) not in over:
@@ -301,7 +328,7 @@ def _check_steps(
         if routine.end == "home" and camera.home is None:
             grouped.add(
                 (*base, "end"),
-                "{who} has no home preset for end: home (the default for tours); "
+                "{who} {has} no home preset for end: home (the default for tours); "
                 "give the camera home: or set end: stay",
                 name,
             )

@@ -8,7 +8,8 @@ Durations are written with units and have millisecond resolution::
 
     10s   2m   1h30m   1.5s   250ms   1d
 
-A bare number is refused (is ``10`` seconds or minutes?), as in schedules.
+A bare number is refused (is ``10`` seconds or minutes?), as in schedules, and so is a
+minus sign: no length in a file counts backwards.
 """
 
 from __future__ import annotations
@@ -77,9 +78,12 @@ def bbv_error(message: str) -> PydanticCustomError:
     return PydanticCustomError("bbv", "{message}", {"message": message})
 
 
-def suggest(word: str, choices: list[str] | tuple[str, ...]) -> str:
-    """``"; did you mean 'x'?"`` for the nearest of ``choices``, or an empty string."""
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+def suggest(word: str, choices: list[str] | tuple[str, ...], *, cutoff: float = 0.6) -> str:
+    """``"; did you mean 'x'?"`` for the nearest of ``choices``, or an empty string.
+
+    ``cutoff`` is difflib's similarity ratio a choice needs (0-1).
+    """
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=cutoff)
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
@@ -123,11 +127,16 @@ def parse_duration(
             raise bbv_error(f"{what} must not be negative")
         return timedelta(milliseconds=ms(value))
     if not isinstance(value, str):
-        shown = f"{value}s" if _is_int(value) or isinstance(value, float) else "10s"
+        number = _is_int(value) or isinstance(value, float)
+        if number and value < 0:  # type: ignore[operator]
+            raise bbv_error(f"{what} {value!r} must not be negative, and has no unit")
+        shown = f"{value}s" if number else "10s"
         raise bbv_error(f"{what} {value!r} has no unit; write {shown}, or {_DURATION_HELP}")
     text = value.strip().lower().replace(" ", "")
     match = _DURATION_RE.fullmatch(text)
     if not text or match is None or not any(match.groups()):
+        if _is_negative(text):
+            raise bbv_error(f"{what} {value!r} must not be negative")
         raise bbv_error(f"{what} {value!r} is not a duration; {_DURATION_HELP}")
     days, hours, minutes, seconds, millis = match.groups()
     total = timedelta(
@@ -139,6 +148,12 @@ def parse_duration(
     if most is not None and total > most:
         raise bbv_error(f"{what} {value!r} is longer than {format_duration(most)}")
     return total
+
+
+def _is_negative(text: str) -> bool:
+    """Whether ``text`` (lower case, no spaces) is a duration with a minus sign before it."""
+    match = _DURATION_RE.fullmatch(text[1:]) if text.startswith("-") else None
+    return match is not None and any(match.groups())
 
 
 def format_duration(value: timedelta) -> str:
@@ -328,7 +343,8 @@ def _repeat(value: object) -> int | str | timedelta:
         try:
             return _positive_duration(value)
         except PydanticCustomError:
-            pass
+            if isinstance(value, timedelta) or _is_negative(value.strip().lower().replace(" ", "")):
+                raise bbv_error(f"repeat {shown(value)} must not be negative") from None
     raise bbv_error(
         f"repeat {value!r} must be forever, once, a number of rounds (3) or a duration (2h)"
     )

@@ -88,6 +88,8 @@ class _Collected:
     # The first tour, job or relay of each name (a scan of ``entries`` for each new
     # name took 1.7 s of 5,000 tours' 14 s under cProfile).
     routines: dict[str, _Entry] = field(default_factory=dict)
+    # Cameras of a second site: (refused): routines naming them are not reported too.
+    elsewhere: set[str] = field(default_factory=set)
 
 
 def load_paths(
@@ -311,7 +313,12 @@ def _load_all(
         bundle = Bundle(site=site, tours=tours, jobs=jobs, origins=dict(collected.origins))
         clean = not collected.problems and not collected.file_problems
         collected.problems.extend(
-            checks.check_bundle(bundle, now=now if clean else None, horizon=horizon)
+            checks.check_bundle(
+                bundle,
+                now=now if clean else None,
+                horizon=horizon,
+                elsewhere=collected.elsewhere,
+            )
         )
     if collected.problems or collected.file_problems or bundle is None:
         lines = format_problems(
@@ -330,8 +337,14 @@ def _collect_file(file: str, text: str, out: _Collected) -> None:
     data = parsed.data
     root = parsed.values.get(()) or Mark(1, 1)
     if data is None:
+        if not text.strip():
+            what = "the file is empty"
+        elif _only_comments(text):
+            what = "the file holds only comments"
+        else:
+            what = "the file's document is empty (null)"
         out.file_problems.append(
-            (file, None, "empty file; expected top-level site:, tours:, jobs: or relays:")
+            (file, root, f"{what}; expected top-level site:, tours:, jobs: or relays:")
         )
         return
     if not isinstance(data, dict):
@@ -365,6 +378,10 @@ def _collect_file(file: str, text: str, out: _Collected) -> None:
             _collect_routine(file, key, name, body=body, parsed=parsed, out=out)
 
 
+def _only_comments(text: str) -> bool:
+    return all(not line.strip() or line.lstrip().startswith("#") for line in text.splitlines())
+
+
 def _tip(word: str, choices: Sequence[str]) -> str:
     hint = suggest(word, list(choices))
     return hint or f"; expected {', '.join(choices)}"
@@ -383,6 +400,9 @@ def _collect_site(
         out.file_problems.append(
             (file, key_mark, f"a second site: (the first is at {where}); give one site only")
         )
+        cameras = body.get("cameras") if isinstance(body, dict) else None
+        if isinstance(cameras, dict):
+            out.elsewhere.update(str(name) for name in cameras)
         return
     out.entries.append(_Entry("site", "", body, file, key_mark))
     out.origins[("site", "")] = _origin(file, parsed)
@@ -445,5 +465,8 @@ def _validate_routine(entry: _Entry, out: _Collected, site: Site | None) -> Base
         if site is not None:
             # The rest of this definition is unusable, but its camera names can still
             # be checked, so one run shows every mistake.
-            out.problems.extend(checks.check_camera_names(site, prefix, body.get("cameras"))[1])
+            found_names = checks.check_camera_names(
+                site, prefix, body.get("cameras"), elsewhere=out.elsewhere
+            )
+            out.problems.extend(found_names[1])
         return None

@@ -45,6 +45,7 @@ from pydantic import (
     ConfigDict,
     Field,
     PlainSerializer,
+    ValidationInfo,
     WithJsonSchema,
     field_validator,
     model_validator,
@@ -122,12 +123,17 @@ _DURATION_RE = re.compile(r"(?:(\d+)d)?(?:(\d+)h)?(?:(\d+)m)?(?:(\d+)s)?")
 def parse_duration(text: object, what: str = "duration") -> timedelta:
     """``"1h30m"`` -> ``timedelta(hours=1, minutes=30)``; units d, h, m, s, in that order."""
     if isinstance(text, timedelta):
+        if text < timedelta(0):
+            raise ValueError(f"{what} must not be negative")
         return text
     if isinstance(text, bool) or not isinstance(text, str):
         raise ValueError(f"{what} {text!r} has no unit; {_DURATION_HELP}")
     cleaned = text.strip().lower().replace(" ", "")
     match = _DURATION_RE.fullmatch(cleaned)
     if not cleaned or match is None or not any(match.groups()):
+        unsigned = _DURATION_RE.fullmatch(cleaned[1:]) if cleaned.startswith("-") else None
+        if unsigned is not None and any(unsigned.groups()):
+            raise ValueError(f"{what} {text!r} must not be negative")
         raise ValueError(f"{what} {text!r} is not a duration; {_DURATION_HELP}")
     days, hours, minutes, seconds = (int(g or 0) for g in match.groups())
     return timedelta(days=days, hours=hours, minutes=minutes, seconds=seconds)
@@ -298,14 +304,29 @@ class Window(BaseModel):
     """A daily window ``from`` -> ``to`` in local time; it may cross midnight.
 
     The window that starts on local date D starts at ``from`` on D and ends at the first
-    ``to`` after that start (on D or D+1), so ``22:00 -> 06:00`` ends the next morning
-    and ``from == to`` is a whole day.
+    ``to`` after that start (on D or D+1), so ``22:00 -> 06:00`` ends the next morning.
+    A whole day is written ``00:00 -> 00:00``, midnight to midnight; any other window
+    whose ends are the same is refused, since ``18:00 -> 18:00`` reads as no time at all
+    as readily as a day.
     """
 
     model_config = _FROZEN
 
     start: _TimeOfDay = Field(alias="from", description="when the window opens")
     end: _TimeOfDay = Field(alias="to", description="when the window closes")
+
+    @field_validator("end")
+    @classmethod
+    def _not_empty(cls, value: DayTime, info: ValidationInfo) -> DayTime:
+        if value == info.data.get("start") and value != _MIDNIGHT:
+            raise ValueError(
+                f"from and to are both {value}: a window must end after it starts; "
+                "for a whole day write window: {from: '00:00', to: '00:00'}"
+            )
+        return value
+
+
+_MIDNIGHT = DayTime(clock=time(0, 0))
 
 
 # Dates a schedule may name. The calendar looks days either side of each one and up to

@@ -92,6 +92,54 @@ def test_validate_problems_as_json(capsys: pytest.CaptureFixture[str], tmp_path:
     assert len(document["problems"]) == 2
 
 
+def test_validate_names_each_mistake_once_with_its_place(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    (tmp_path / "site.yaml").write_text(
+        SITE.replace("{address: 1, home: 1}", "{address: 1, home: 1, aux: {floodlight: 4}}")
+    )
+    (tmp_path / "empty.yaml").write_text("")
+    # A copy of another site with a tour on its own camera: the copy is the mistake.
+    (tmp_path / "spare.yaml").write_text(
+        SITE.replace("cli-site", "old-site").replace("gate:", "tower:")
+        + (
+            "tours:\n"
+            "  tower-watch:\n"
+            "    cameras: [tower]\n"
+            "    schedule: {window: {from: dusk, to: dawn}}\n"
+            "    steps: [{goto: 3}]\n"
+        )
+    )
+    (tmp_path / "tours.yaml").write_text(
+        "tours:\n"
+        "  walk:\n"
+        "    cameras: [gate]\n"
+        '    schedule: {window: {from: "18:00", to: "18:00"}}\n'
+        "    dwell: -12s\n"
+        "    steps: [{goto: 3}]\n"
+        "relays:\n"
+        "  flood:\n"
+        "    cameras: [gate]\n"
+        "    aux: floodlite\n"
+        "    schedule: {window: {from: dusk, to: dawn}}\n"
+    )
+    code, out, err = run(capsys, "tour", "validate", str(tmp_path))
+    assert (code, out) == (1, "")
+    assert err.splitlines() == [
+        f"{tmp_path}/empty.yaml:1:1: the file is empty; expected top-level site:, tours:, "
+        "jobs: or relays:",
+        f"{tmp_path}/spare.yaml:1:1: a second site: (the first is at {tmp_path}/site.yaml:1); "
+        "give one site only",
+        f"{tmp_path}/tours.yaml:4:44: tours.walk.schedule.window.to: from and to are both "
+        "18:00: a window must end after it starts; for a whole day write "
+        "window: {from: '00:00', to: '00:00'}",
+        f"{tmp_path}/tours.yaml:5:12: tours.walk.dwell: duration '-12s' must not be negative",
+        f"{tmp_path}/tours.yaml:10:10: relays.flood.aux: camera gate has no 'floodlite' output; "
+        "it has floodlight 4; did you mean 'floodlight'?",
+        "bbv: error: 5 problems found",
+    ]
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

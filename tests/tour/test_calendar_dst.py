@@ -4,7 +4,8 @@ Expected values are local ISO times with their offsets, worked out by hand from 
 zones' rules: Europe/London 2026-03-29 01:00 GMT -> 02:00 BST and 2026-10-25
 02:00 BST -> 01:00 GMT; America/New_York 2026-03-08 02:00 EST -> 03:00 EDT and
 2026-11-01 02:00 EDT -> 01:00 EST; Australia/Sydney 2026-04-05 03:00 AEDT -> 02:00
-AEST and 2026-10-04 02:00 AEST -> 03:00 AEDT.
+AEST and 2026-10-04 02:00 AEST -> 03:00 AEDT; America/Santiago 2026-09-06 00:00 -04
+-> 01:00 -03.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from scheduler.tour.schedule import Place, Schedule
 LONDON = Place(timezone="Europe/London", latitude=51.5074, longitude=-0.1278)
 NEW_YORK = Place(timezone="America/New_York", latitude=40.7128, longitude=-74.006)
 SYDNEY = Place(timezone="Australia/Sydney", latitude=-33.8688, longitude=151.2093)
+# Chile moves its clocks at midnight: 2026-09-06 00:00 -04 -> 01:00 -03.
+SANTIAGO = Place(timezone="America/Santiago", latitude=-33.45, longitude=-70.67)
 KOLKATA = Place(timezone="Asia/Kolkata", latitude=22.57, longitude=88.36)
 
 
@@ -368,15 +371,15 @@ WINDOWS: list[tuple[dict[str, Any], Place, str, str, list[tuple[str, str]], str]
         "New York's gap is 02:00-03:00: a Sunday window inside it waits a week",
     ),
     (
-        {"window": {"from": "01:30", "to": "01:30"}},
-        LONDON,
-        "2026-03-29T00:30Z",
-        "2026-03-29T02:00Z",
+        {"window": {"from": "00:00", "to": "00:00"}},
+        SANTIAGO,
+        "2026-09-06T03:30Z",
+        "2026-09-06T05:00Z",
         [
-            ("2026-03-28T01:30+00:00", "2026-03-29T02:00+01:00"),
-            ("2026-03-29T02:00+01:00", "2026-03-30T01:30+01:00"),
+            ("2026-09-05T00:00-04:00", "2026-09-06T01:00-03:00"),
+            ("2026-09-06T01:00-03:00", "2026-09-07T00:00-03:00"),
         ],
-        "from == to inside the gap: the day's window opens at the transition, whole days abut",
+        "a whole day when midnight is in the gap: the day opens at the transition, days abut",
     ),
     (
         {"window": {"from": "01:30", "to": "03:00"}},
@@ -414,15 +417,15 @@ WINDOWS: list[tuple[dict[str, Any], Place, str, str, list[tuple[str, str]], str]
         "an excluded date drops the window starting that date, not the one ending it",
     ),
     (
-        {"window": {"from": "09:00", "to": "09:00"}},
+        {"window": {"from": "00:00", "to": "00:00"}},
         LONDON,
         "2026-03-28T12:00Z",
         "2026-03-29T12:00Z",
         [
-            ("2026-03-28T09:00+00:00", "2026-03-29T09:00+01:00"),
-            ("2026-03-29T09:00+01:00", "2026-03-30T09:00+01:00"),
+            ("2026-03-28T00:00+00:00", "2026-03-29T00:00+00:00"),
+            ("2026-03-29T00:00+00:00", "2026-03-30T00:00+01:00"),
         ],
-        "from == to is a whole day (23 h on the spring day); windows abut, not overlap",
+        "00:00 to 00:00 is a whole day (23 h on the spring day); days abut, not overlap",
     ),
     (
         {"window": {"from": "07:00", "to": "19:00"}},

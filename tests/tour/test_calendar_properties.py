@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from scheduler.tour.calendar import active_at, next_occurrences, occurrences
-from scheduler.tour.schedule import Place, Schedule
+from scheduler.tour.schedule import Place, Schedule, parse_day_time
 
 PLACES = [
     Place(timezone="Europe/London", latitude=51.5074, longitude=-0.1278),
@@ -42,7 +42,18 @@ sun_times = st.builds(
     st.integers(-180, 180),
 )
 day_times = st.one_of(clock_times, sun_times)
-windows = st.fixed_dictionaries({"from": day_times, "to": day_times})
+
+
+def _has_length(window: dict[str, str]) -> bool:
+    """Ends that differ, or 00:00 to 00:00 (a whole day): the windows a file may hold."""
+    start, end = parse_day_time(window["from"]), parse_day_time(window["to"])
+    return start != end or start == parse_day_time("00:00")
+
+
+windows = st.one_of(
+    st.fixed_dictionaries({"from": day_times, "to": day_times}).filter(_has_length),
+    st.just({"from": "00:00", "to": "00:00"}),
+)
 dates_2026 = st.dates(min_value=date(2026, 1, 1), max_value=date(2026, 12, 31))
 
 

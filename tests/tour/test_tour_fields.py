@@ -43,6 +43,11 @@ def test_durations_people_write(text: str, expected: timedelta, why: str) -> Non
         ("", "duration '' is not a duration", "nothing"),
         ("8d", "duration '8d' is longer than 7d", "longer than any step needs"),
         (timedelta(seconds=-1), "duration must not be negative", "negative"),
+        ("-12s", "duration '-12s' must not be negative$", "a minus sign before a duration"),
+        ("- 1m30s", "duration '- 1m30s' must not be negative$", "a spaced minus sign"),
+        ("-0s", "duration '-0s' must not be negative$", "a signed zero is still a sign"),
+        ("-x", "duration '-x' is not a duration", "a minus sign before no duration"),
+        (-12, "duration -12 must not be negative, and has no unit$", "a negative number"),
     ],
 )
 def test_durations_refused(value: object, message: str, why: str) -> None:

@@ -182,11 +182,27 @@ def test_nesting_deeper_than_the_stack_is_one_line() -> None:
 @pytest.mark.parametrize(
     ("text", "expected", "why"),
     [
-        ("", "t.yaml: empty file; expected top-level site:, tours:, jobs: or relays:", "empty"),
+        (
+            "",
+            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs: or relays:",
+            "empty",
+        ),
+        (
+            "\n  \n",
+            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs: or relays:",
+            "blank lines are empty too",
+        ),
         (
             "# only a comment\n",
-            "t.yaml: empty file; expected top-level site:, tours:, jobs: or relays:",
+            "t.yaml:1:1: the file holds only comments; expected top-level site:, tours:, jobs: "
+            "or relays:",
             "comment only",
+        ),
+        (
+            "# a comment\n~\n",
+            "t.yaml:2:1: the file's document is empty (null); expected top-level site:, tours:, "
+            "jobs: or relays:",
+            "a null document is placed where it is written",
         ),
         (
             "- a\n- b\n",
@@ -238,6 +254,23 @@ def test_a_name_is_used_once_across_tours_jobs_and_relays() -> None:
     )
     # (JSON text: the name is on line 3 of each file.)
     assert found == ["b.yaml:3:5: name 'same' is taken by tour same at a.yaml:3"]
+
+
+def test_a_second_site_is_one_problem_not_one_per_camera_it_brings() -> None:
+    # A copy of another site's file dropped in beside this one: its tours name cameras
+    # only the refused site has. The duplicate is the one mistake; a name that neither
+    # site has is a mistake of its own and is still reported.
+    other = SITE.replace("name: test-site", "name: other").replace("gate:", "tower:")
+    tours = {
+        "watch": {"cameras": ["tower", "yard"], "schedule": NIGHT, "steps": [{"goto": 3}]},
+        "typo": {"cameras": ["towr"], "schedule": NIGHT, "steps": [{"goto": 3}]},
+    }
+    found = problems({"other/site.yaml": other, "other/tours.yaml": tours_text(tours)})
+    assert found == [
+        "other/site.yaml:1:1: a second site: (the first is at site.yaml:1); give one site only",
+        "other/tours.yaml:22:9: tours.typo.cameras[0]: no camera 'towr' on site test-site; "
+        "the site has gate, yard, dock",
+    ]
 
 
 def test_the_name_comes_from_the_key() -> None:

@@ -254,6 +254,54 @@ TOUR_ROWS = [
         "named outputs must exist on the camera",
     ),
     (
+        _tour(cameras=["gate", "yard"], steps=[{"aux": "lites", "for": "5s"}]),
+        "tours.t.steps[0].aux: cameras gate and yard have no 'lites' output; they have lights 1, "
+        "wiper 2, wash 3; did you mean 'lights'?",
+        "cameras with the same outputs share one line, in the plural",
+    ),
+    (
+        _tour(schedule={"window": {"from": "18:00", "to": "18:00"}}),
+        "tours.t.schedule.window.to: from and to are both 18:00: a window must end after it "
+        "starts; for a whole day write window: {from: '00:00', to: '00:00'}",
+        "equal ends read as no time as readily as a day",
+    ),
+    (
+        _tour(schedule={"window": {"from": "dusk", "to": "dusk+0m"}}),
+        "tours.t.schedule.window.to: from and to are both dusk: a window must end after it "
+        "starts; for a whole day write window: {from: '00:00', to: '00:00'}",
+        "sun events too, however the same time is written",
+    ),
+    (
+        _tour(dwell="-12s"),
+        "tours.t.dwell: duration '-12s' must not be negative",
+        "a negative duration is not a typo of the text",
+    ),
+    (
+        _tour(steps=[{"wait": "-5s"}]),
+        "tours.t.steps[0].wait: duration '-5s' must not be negative",
+        "steps' durations too",
+    ),
+    (
+        _tour(steps=[{"move": "left", "for": "- 3s"}]),
+        "tours.t.steps[0].for: duration '- 3s' must not be negative",
+        "a spaced sign on a positive-only duration",
+    ),
+    (
+        _tour(jitter=-2),
+        "tours.t.jitter: duration -2 must not be negative, and has no unit",
+        "a negative number is told both",
+    ),
+    (
+        _tour(repeat="-2h"),
+        "tours.t.repeat: repeat '-2h' must not be negative",
+        "repeat takes a duration",
+    ),
+    (
+        _tour(schedule={"every": "-15m", "window": NIGHT["window"]}),
+        "tours.t.schedule.every: duration '-15m' must not be negative",
+        "schedule durations too",
+    ),
+    (
         _tour(steps=[{"goto": 3, "dwell": "0s", "transit": "0s"}]),
         "tours.t.steps: a round of steps takes no time on camera gate; give a dwell",
         "a round of nothing would loop forever",
@@ -298,8 +346,8 @@ RELAY_ROWS = [
     ),
     (
         {"cameras": ["dock"], "aux": "wash", "schedule": NIGHT},
-        "relays.r.aux: camera dock has no 'wash' output",
-        "the output must exist",
+        "relays.r.aux: camera dock has no 'wash' output; it has lights 1, wiper 2",
+        "the output must exist; the camera's outputs are listed, as for a step",
     ),
     (
         {"cameras": ["gate"], "aux": "lights", "schedule": {"at": "03:00"}, "for": "1ms"},
@@ -320,6 +368,45 @@ RELAY_ROWS = [
 def test_relay_rule(body: dict[str, Any], expected: str, why: str) -> None:
     found = [without_place(p) for p in problems({"r.yaml": tours_text({"r": body}, "relays")})]
     assert expected in found, f"{why}: {found}"
+
+
+FLOODLIT_SITE = """\
+site:
+  name: s
+  timezone: Europe/London
+  location: {latitude: 51.5, longitude: -0.12}
+  buses: {main: {port: "loop://"}}
+  cameras:
+    gate: {address: 1, home: 1, aux: {lights: 1, wiper: 2, wash: 3, floodlight: 4}}
+"""
+
+
+@pytest.mark.parametrize(
+    ("aux", "tail"),
+    [
+        (
+            "floodlite",
+            "; it has lights 1, wiper 2, wash 3, floodlight 4; did you mean 'floodlight'?",
+        ),
+        ("sprinkler", "; it has lights 1, wiper 2, wash 3, floodlight 4"),
+    ],
+    ids=["misspelt", "not fitted"],
+)
+def test_a_missing_output_reads_the_same_in_a_relay_and_a_step(aux: str, tail: str) -> None:
+    relay = (
+        "relays:\n  r:\n    cameras: [gate]\n"
+        f"    aux: {aux}\n    schedule: {{at: dusk}}\n    for: 10m\n"
+    )
+    tour = (
+        "tours:\n  t:\n    cameras: [gate]\n    schedule: {window: {from: dusk, to: dawn}}\n"
+        f"    end: stay\n    steps:\n      - aux: {aux}\n        for: 5s\n"
+    )
+    with pytest.raises(ValidationError) as caught:
+        load_texts({"site.yaml": FLOODLIT_SITE, "r.yaml": relay, "t.yaml": tour})
+    assert caught.value.problems == [
+        f"r.yaml:4:10: relays.r.aux: camera gate has no {aux!r} output{tail}",
+        f"t.yaml:7:14: tours.t.steps[0].aux: camera gate has no {aux!r} output{tail}",
+    ]
 
 
 def _site(**cameras: Any) -> dict[str, Any]:
