@@ -183,7 +183,7 @@ class Bus(_Model):
 
     @property
     def line_format(self) -> LineFormat:
-        return LineFormat.parse(self.format, baud=self.baud)
+        return _line_format(self.format, self.baud)
 
     @property
     def slot_s(self) -> float:
@@ -194,6 +194,14 @@ class Bus(_Model):
     def capacity_fps(self) -> float:
         """Frames per second the line carries back to back: 120 at 9600 8N1."""
         return 1.0 / self.slot_s
+
+
+@lru_cache(maxsize=64)
+def _line_format(text: str, baud: int) -> LineFormat:
+    # Parsed once per format and baud (a LineFormat is immutable): the calendar checks
+    # of 5,000 tours parsed one bus's format ~75,000 times, 0.6 s of their 4.3 s under
+    # cProfile. Not cached on the model: model_copy(update=...) would keep a stale one.
+    return LineFormat.parse(text, baud=baud)
 
 
 def _aux_map(value: object) -> object:
