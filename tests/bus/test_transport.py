@@ -15,6 +15,9 @@ from scheduler.bus import transport as transport_module
 from scheduler.bus.pacing import LineFormat
 from scheduler.bus.transport import SerialTransport, is_pty, normalise_url, open_transport
 from scheduler.errors import PortLostError, TransportError
+from scheduler.protocol import GotoPreset, PositionReport, ReportPosition, encode
+from scheduler.sim import protocol_sim
+from scheduler.sim.line import get_line, reset_lines
 
 GOTO_3 = bytes.fromhex("B0 00 00 07 00 03 BF 0B")
 
@@ -100,12 +103,22 @@ def test_sim_handler_package_is_registered_once() -> None:
 
 
 def test_sim_url_opens_through_pyserial() -> None:
-    pytest.importorskip("scheduler.sim.protocol_sim")
+    reset_lines()
     port = open_transport("sim://transport-test?addresses=1-2")
     try:
+        raw = port._port
+        # pyserial found the handler by the URL's scheme: no special case in open_transport.
+        assert isinstance(raw, protocol_sim.Serial)
+        assert raw.line is get_line("transport-test")
+        assert raw.line.addresses == (1, 2)
         port.write(GOTO_3)
+        assert raw.line.commands(1) == [GotoPreset(3)]
+        port.write(encode(2, ReportPosition()).to_bytes())
+        answer = PositionReport.from_bytes(port.read(12, timeout=1.0))
+        assert answer.address == 2
     finally:
         port.close()
+        reset_lines()
 
 
 def test_normalise_url() -> None:

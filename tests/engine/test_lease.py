@@ -53,9 +53,15 @@ def test_a_second_file_lease_is_refused_naming_the_holder(tmp_path: Path) -> Non
 def test_leases_of_different_ports_do_not_conflict(tmp_path: Path) -> None:
     a = FileLease(tmp_path, bus="main", port="/dev/ttyUSB0")
     b = FileLease(tmp_path, bus="main", port="/dev/ttyUSB1")
+    assert a.path != b.path, "a lock file per line, whatever the buses are called"
     a.acquire()
-    b.acquire()
+    b.acquire()  # would raise LeaseHeldError if the two shared a lock
+    assert (a.check(), b.check()) == (LeaseState.HELD, LeaseState.HELD)
     a.release()
+    assert b.check() is LeaseState.HELD, "releasing one leaves the other held"
+    # The same port under the same name is refused while b holds it: the locks are real.
+    with pytest.raises(LeaseHeldError):
+        FileLease(tmp_path, bus="main", port="/dev/ttyUSB1").acquire()
     b.release()
 
 

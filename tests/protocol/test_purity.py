@@ -150,8 +150,7 @@ def violations(module: str) -> list[str]:
 
 @pytest.mark.parametrize("module", PURE_MODULES)
 def test_pure_module_imports_no_io(module: str) -> None:
-    if source_of(module) is None:
-        pytest.skip(f"{module} does not exist yet")
+    assert source_of(module) is not None, f"{module} is listed as pure but is not there"
     assert violations(module) == []
 
 

@@ -27,8 +27,7 @@ def repo(db: Database) -> TourRepository:
 
 @pytest.fixture(scope="module")
 def example() -> list[Definition]:
-    if not any(TOURS.glob("*.yaml")):
-        pytest.skip("tours/ holds no example files")
+    assert any(TOURS.glob("*.yaml")), "tours/ holds no example files"
     return load_paths([TOURS], now=NOW).definitions()
 
 

@@ -207,9 +207,6 @@ def test_help_teaches(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_site_and_tour_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    pytest.importorskip(
-        "scheduler.tour.loader", reason="the tour loader is not importable", exc_type=ImportError
-    )
     site = """\
 site:
   name: harbour
