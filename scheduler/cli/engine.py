@@ -316,7 +316,12 @@ def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--poll", metavar="S", default="5s", help="how often to look for changed tours (5s)"
     )
     p.add_argument("--no-home", action="store_true", help="do not send cameras home on stop")
-    p.add_argument("-v", "--verbose", action="store_true", help="log every frame sent")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="log every frame sent, one DEBUG line each (and the engine's other DEBUG lines)",
+    )
     p.set_defaults(handler=_run)
 
 

@@ -202,11 +202,18 @@ def open_bus(
 
 
 def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], None]:
-    """What the engine does with its arbiter's events (runs on the arbiter's thread)."""
+    """What the engine does with its arbiter's events (runs on the arbiter's thread).
+
+    With DEBUG on for this module's logger (``bbv run -v``) when the bus opens, every
+    frame sent is logged, one line each (:func:`frame_line`)."""
+    # Asked once, not per frame: the arbiter's thread pays nothing for the log when quiet.
+    log_frames = log.isEnabledFor(logging.DEBUG)
 
     def listen(event: BusEvent) -> None:
         if isinstance(event, SentFrame):
             unit.guard.on_sent(event.address, event.command, event.tag or "")
+            if log_frames:
+                log.debug("bus %s: %s", unit.name, frame_line(event))
             if event.copy != 1:
                 pass  # a stop's redundant repeat: its original was counted
             elif event.tag == STARTUP_TAG:
@@ -238,6 +245,18 @@ def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], No
             )
 
     return listen
+
+
+def frame_line(event: SentFrame) -> str:
+    """``B0 00 00 07 00 03 BF 0B  address 1: goto 3 (scheduled, tag walk, +0.4 ms)``."""
+    notes = [event.lane.name.lower()]
+    if event.tag:
+        notes.append(f"tag {event.tag}")
+    if event.copy != 1:
+        notes.append(f"copy {event.copy}")
+    notes.append(f"{event.lateness * 1000:+.1f} ms" + (", past its deadline" if event.late else ""))
+    text = f"{event.frame.hex()}  address {event.address}: {describe(event.command)}"
+    return f"{text} ({', '.join(notes)})"
 
 
 def make_safe(unit: BusUnit, site: Site) -> None:

@@ -223,6 +223,24 @@ def test_run_for_a_duration_stops_cleanly(
     assert "stopping (duration over)" in out and "engine stopped" in out
 
 
+@pytest.mark.slow
+def test_run_verbose_logs_every_frame_sent(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = _tour_files(tmp_path)
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    argv = ["run", "--tours", str(folder), "--db", db, "--no-api", "--no-live", "--duration", "2s"]
+    level = logging.getLogger("scheduler").level
+    try:
+        assert main([*argv, "-v"]) == 0
+    finally:
+        logging.getLogger("scheduler").setLevel(level)
+    lines = capsys.readouterr().out.splitlines()
+    sent = [line for line in lines if " DEBUG scheduler.engine.buses: bus main: " in line]
+    assert any("address 1: stop (safety, tag startup" in line for line in sent)
+    assert any("B0 00 00 07 00 02 BF 0A  address 1: goto 2 (scheduled" in line for line in sent)
+
+
 def test_run_refuses_a_bad_tours_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
     assert main(["run", "--tours", str(tmp_path / "nowhere"), "--db", db, "--no-api"]) == 1
