@@ -59,8 +59,14 @@ def test_other_lanes_are_not_blocked_by_a_full_one(
     bus = make_bus(capacity=4)
     fill(bus, Lane.BACKGROUND, 4)
     stop = bus.submit(7, Stop(), lane=Lane.SAFETY, block=False)
-    drive(bus, clock, clock.monotonic() + 0.01)
-    assert stop.sent_at  # went first, the background flood notwithstanding
+    assert bus.stats().queue_depth[Lane.BACKGROUND] == 4, "admitted while background is full"
+    # Short of the stop's repeat, a repeat gap (100 ms) after it.
+    drive(bus, clock, clock.monotonic() + 0.05)
+    assert stop.sent_at is not None  # its first copy; the ticket waits for the repeat
+    sent = line.commands()
+    # First on the wire, the background flood notwithstanding; the flood follows.
+    assert sent[0] == (7, Stop())
+    assert [address for address, _ in sent[1:]] == [1, 2, 3, 4]
 
 
 def test_replacing_submission_is_admitted_when_full(make_bus: Callable[..., BusArbiter]) -> None:
