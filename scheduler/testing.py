@@ -1,8 +1,13 @@
 """Test doubles that ship with the package, so any test (ours or a user's) can use them.
 
 :class:`FakeClock` is a clock that never sleeps: time moves only when a test calls
-:meth:`FakeClock.advance`, or, with ``autojump=True``, when code waits and nothing
-else can happen (the wait jumps straight to its deadline).
+:meth:`FakeClock.advance` or :meth:`FakeClock.advance_to`, or, with ``autojump=True``,
+whenever code waits with a timeout: the wait moves the clock forward by its whole
+timeout at once, without looking at what other threads could still do first (it does
+not detect idleness, as trio's autojump clock does), and then says whether the event
+was set. Two threads waiting at once each add their own timeout. So autojump suits
+code with one thread that waits on the clock (an arbiter's own thread, a retry loop);
+tests with several threads advance the clock themselves.
 """
 
 from __future__ import annotations
@@ -54,6 +59,11 @@ class FakeClock:
                 self._lock.notify_all()
 
     def wait(self, event: threading.Event, timeout: float | None) -> bool:
+        """Wait for ``event`` until ``timeout`` seconds of this clock pass; whether it is set.
+
+        Without a timeout the wait blocks on the event for real. With ``autojump`` the
+        clock jumps forward by ``timeout`` at once (see the module docstring).
+        """
         if event.is_set():
             return True
         if timeout is None:
