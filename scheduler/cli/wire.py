@@ -10,8 +10,9 @@ from scheduler.cli.output import emit, emit_json, warn
 from scheduler.errors import FrameError, ProtocolError
 from scheduler.protocol import (
     Frame,
-    FrameReader,
     Garbage,
+    PositionReport,
+    WireReader,
     decode,
     describe,
     encode,
@@ -35,13 +36,15 @@ examples:
 
 _DECODE_EPILOG = """
 Hex may be spaced or not ("B0 00 ..", "B000..", "0xB0,0x00"); every token must hold
-whole bytes. Bytes that are no lawful frame are reported as skipped.
+whole bytes. 8-byte command frames and 12-byte REPORT POSITION answers are decoded;
+bytes that are neither are reported as skipped.
 
-exit status: 0 when every byte was a lawful frame, 1 when anything was skipped or
-unlawful (after printing what was found) or the input is not hex.
+exit status: 0 when every byte was a lawful frame or answer, 1 when anything was
+skipped or unlawful (after printing what was found) or the input is not hex.
 
 examples:
   bbv decode B0 00 00 07 00 03 BF 0B
+  bbv decode B0 02 05 58 05 7F 00 00 04 00 BF 2E      (an answer from address 3)
   echo B00000070003BF0B | bbv decode --json
 """
 
@@ -62,10 +65,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser(
         "decode",
-        help="decode hex bytes (arguments or stdin) into commands",
+        help="decode hex bytes (arguments or stdin) into commands and position answers",
         description=(
-            "Decode frames from hex bytes given as arguments or on stdin. "
-            "Prints one frame per line and says what it skipped."
+            "Decode frames and REPORT POSITION answers from hex bytes given as arguments "
+            "or on stdin. Prints one per line and says what it skipped."
         ),
         epilog=_DECODE_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -108,11 +111,35 @@ def _frame(args: argparse.Namespace) -> int:
     return 0
 
 
+def report_json(report: PositionReport) -> dict[str, Any]:
+    return {
+        "address": report.address,
+        "hex": report.to_bytes().hex(" ").upper(),
+        "kind": "position",
+        **report_values(report),
+    }
+
+
+def report_values(report: PositionReport) -> dict[str, int]:
+    return {name: getattr(report, name) for name in ("pan", "tilt", "zoom", "focus")}
+
+
+def report_text(report: PositionReport) -> str:
+    words = " ".join(f"{name} {value}" for name, value in report_values(report).items())
+    return f"{report.to_bytes().hex(' ').upper()}  address {report.address}: position {words}"
+
+
 def _decode(args: argparse.Namespace) -> int:
     data = parse_hex(" ".join(args.hex) if args.hex else sys.stdin.read())
-    reader = FrameReader()
+    reader = WireReader()
     unlawful = 0
     for item in [*reader.feed(data), *reader.flush()]:
+        if isinstance(item, PositionReport):
+            if args.json:
+                emit_json(report_json(item))
+            else:
+                emit(report_text(item))
+            continue
         if isinstance(item, Garbage):
             why = explain(item.data)
             if args.json:
@@ -138,10 +165,14 @@ def _decode(args: argparse.Namespace) -> int:
             emit(f"{item.hex()}  address {item.address}: unlawful: {error}")
     if not data:
         raise ProtocolError("no hex bytes given (as arguments or on stdin)")
-    if not reader.frames:
-        raise ProtocolError(f"no frame found in the input ({reader.skipped} byte(s) skipped)")
-    if reader.skipped or unlawful:
+    if not reader.frames and not reader.reports:
         raise ProtocolError(
-            f"{reader.frames} frame(s) found, {unlawful} unlawful, {reader.skipped} byte(s) skipped"
+            f"no frame or position answer found in the input ({reader.skipped} byte(s) skipped)"
+        )
+    if reader.skipped or unlawful:
+        answers = f" and {reader.reports} position answer(s)" if reader.reports else ""
+        raise ProtocolError(
+            f"{reader.frames} frame(s){answers} found, {unlawful} unlawful, "
+            f"{reader.skipped} byte(s) skipped"
         )
     return 0

@@ -32,7 +32,7 @@ from scheduler.protocol.commands import (
 )
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN, ETX, FRAME_LEN, STX, Frame
 from scheduler.protocol.position import PositionReport
-from scheduler.protocol.stream import FrameReader, Garbage, PositionReader, explain
+from scheduler.protocol.stream import FrameReader, Garbage, PositionReader, WireReader, explain
 from scheduler.protocol.text import describe, parse_command, parse_hex
 
 __all__ = [
@@ -65,6 +65,7 @@ __all__ = [
     "Tilt",
     "Tx1500Key",
     "UnknownAdditional",
+    "WireReader",
     "Zoom",
     "ZoomLensSpeed",
     "decode",

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from scheduler.errors import FrameError
-from scheduler.protocol.frame import FRAME_LEN, STX, Frame
+from scheduler.protocol.frame import ADDRESS_MAX, ETX, FRAME_LEN, STX, Frame
 from scheduler.protocol.position import REPORT_LEN, PositionReport
 
 T = TypeVar("T")
@@ -103,6 +103,71 @@ class PositionReader(_Hunter[PositionReport]):
         super().__init__(REPORT_LEN, PositionReport.from_bytes)
 
 
+class WireReader(_Hunter[Frame | PositionReport]):
+    """Hunts both: 8-byte command frames and 12-byte REPORT POSITION answers, for bytes
+    that may come from either pair (hex pasted into ``bbv decode``).
+
+    The two cannot be mistaken for each other: a frame has ETX at offset 6, where an
+    answer has a high byte (0-7), and an answer has bit 7 clear at offsets 2-9. A
+    candidate that fails as a frame is held for an answer only while its bytes so far
+    could begin one (no STX can sit inside such a prefix), else the reader slides on.
+    ``frames`` counts the frames, ``reports`` the answers.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(REPORT_LEN, PositionReport.from_bytes)
+        self.reports = 0
+
+    def feed(self, data: bytes) -> list[Frame | PositionReport | Garbage]:
+        self._buf.extend(data)
+        out: list[Frame | PositionReport | Garbage] = []
+        while self._buf:
+            start = self._buf.find(STX)
+            if start < 0:
+                self._skip(len(self._buf))
+                break
+            if start:
+                self._skip(start)
+            if len(self._buf) < FRAME_LEN:
+                break
+            item: Frame | PositionReport
+            try:
+                item = Frame.from_bytes(bytes(self._buf[:FRAME_LEN]))
+            except FrameError:
+                if not _may_be_report(self._buf):
+                    self._skip(1)
+                    continue
+                if len(self._buf) < REPORT_LEN:
+                    break
+                try:
+                    item = PositionReport.from_bytes(bytes(self._buf[:REPORT_LEN]))
+                except FrameError:
+                    self._skip(1)
+                    continue
+            self._emit_junk(out)
+            if isinstance(item, Frame):
+                del self._buf[:FRAME_LEN]
+                self.frames += 1
+            else:
+                del self._buf[:REPORT_LEN]
+                self.reports += 1
+            out.append(item)
+        self._emit_junk(out)
+        return out
+
+
+def _may_be_report(buf: bytearray) -> bool:
+    """Whether the bytes so far (STX first) could begin a 12-byte position answer."""
+    head = buf[:REPORT_LEN]
+    if len(head) > 1 and head[1] > ADDRESS_MAX - 1:
+        return False
+    for i in range(2, min(len(head), 10)):
+        # Low bytes hold 7 value bits, high bytes 3 (offsets 2, 4, 6, 8).
+        if head[i] & (0xF8 if i % 2 == 0 else 0x80):
+            return False
+    return len(head) <= 10 or head[10] == ETX
+
+
 def explain(data: bytes) -> str | None:
     """Why skipped bytes that start like a frame (with STX) are none, for people: the
     first check the candidate fails, a frame cut short, or a REPORT POSITION answer
@@ -112,8 +177,9 @@ def explain(data: bytes) -> str | None:
     if len(data) == REPORT_LEN:
         try:
             report = PositionReport.from_bytes(data)
-        except FrameError:
-            pass
+        except FrameError as err:
+            if _may_be_report(bytearray(data)):
+                return f"a REPORT POSITION answer, but {err}"
         else:
             return (
                 f"a REPORT POSITION answer from address {report.address}: pan {report.pan} "

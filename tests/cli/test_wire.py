@@ -108,7 +108,11 @@ ERRORS = [
     (["frame", "1", "aux", "wash", "maybe"], "on or off", "aux state"),
     (["decode", "B0", "ZZ"], "not hex: 'ZZ'", "bad hex"),
     (["decode", "B0", "0", "0", "07"], "odd number of digits", "one-digit bytes are not guessed"),
-    (["decode", "00", "01"], "no frame found in the input (2 byte(s) skipped)", "no frame"),
+    (
+        ["decode", "00", "01"],
+        "no frame or position answer found in the input (2 byte(s) skipped)",
+        "no frame",
+    ),
 ]
 
 
@@ -185,6 +189,52 @@ def test_decode_json_lines(bbv: Cli) -> None:
         },
     ]
     assert code == 1
+
+
+ANSWER_3 = "B0 02 05 58 05 7F 00 00 04 00 BF 2E"  # address 3: pan 728 tilt 767 zoom 0 focus 512
+ANSWER_3_TEXT = f"{ANSWER_3}  address 3: position pan 728 tilt 767 zoom 0 focus 512"
+
+
+def test_decode_a_position_answer(bbv: Cli) -> None:
+    assert bbv("decode", *ANSWER_3.split()) == (0, ANSWER_3_TEXT + "\n", "")
+
+
+def test_decode_a_position_answer_between_frames_and_garbage(bbv: Cli) -> None:
+    code, out, err = bbv("decode", stdin=f"{GOTO_3} {ANSWER_3.replace(' ', '')} 42")
+    assert out.splitlines() == [
+        f"{GOTO_3}  address 1: goto 3",
+        ANSWER_3_TEXT,
+        "skipped 1 byte(s): 42",
+    ]
+    assert code == 1
+    assert err == (
+        "bbv: error: 1 frame(s) and 1 position answer(s) found, 0 unlawful, 1 byte(s) skipped\n"
+    )
+
+
+def test_decode_a_position_answer_json(bbv: Cli) -> None:
+    code, out, _ = bbv("decode", "--json", ANSWER_3)
+    assert code == 0
+    assert json.loads(out) == {
+        "address": 3,
+        "hex": ANSWER_3,
+        "kind": "position",
+        "pan": 728,
+        "tilt": 767,
+        "zoom": 0,
+        "focus": 512,
+    }
+
+
+def test_decode_a_position_answer_with_a_bad_checksum_says_so(bbv: Cli) -> None:
+    bad = ANSWER_3[:-2] + "2F"
+    code, out, err = bbv("decode", bad)
+    assert code == 1
+    assert out == (
+        f"skipped 12 byte(s): {bad} (a REPORT POSITION answer, but checksum is 0x2F, "
+        "expected 0x2E)\n"
+    )
+    assert "no frame or position answer found" in err
 
 
 def test_decode_empty_stdin(bbv: Cli) -> None:
