@@ -344,12 +344,15 @@ def site_zone(infos: Sequence[Any]) -> ZoneInfo:
 
 
 def _when(instant: datetime | None, zone: ZoneInfo, now: datetime) -> str:
-    """A next run in the site's zone; a window already open says since when."""
+    """A next run in the site's zone; a window already open says since when.
+
+    This is the schedule alone: whether an engine runs the tour now (none may be
+    alive) is for ``bbv status`` to say, so an open window is not called a run."""
     if instant is None:
         return "-"
     local = instant.astimezone(zone)
     if instant <= now:
-        return f"running since {local:%H:%M %Z}"
+        return f"window open since {local:%H:%M %Z}"
     return f"{local:%a %d %b %H:%M %Z}"
 
 
