@@ -1,4 +1,5 @@
-"""What the engine writes as it works: runs, the audit log, the relay journal, leases.
+"""What the engine writes as it works: runs, the audit log, the relay journal, leases,
+and the line each bus is driven on.
 
 Every method is its own committed transaction, so a record exists on disk before the
 method returns: the engine journals a relay ON *before* it sends the frame, and a
@@ -20,7 +21,7 @@ from sqlalchemy import exc as sa_exc
 
 from scheduler.clock import Clock, SystemClock
 from scheduler.store.db import Database
-from scheduler.store.models import OUTCOMES, AuditRow, LeaseRow, RelayRow, RunRow
+from scheduler.store.models import OUTCOMES, AuditRow, BusLineRow, LeaseRow, RelayRow, RunRow
 from scheduler.store.records import AuditEntry, LeaseRecord, RelayRecord, RunRecord
 
 
@@ -243,6 +244,38 @@ class Journal:
             query = query.where(RelayRow.off_at.is_(None))
         with self._db.transaction() as session:
             return [_relay(row) for row in session.scalars(query.limit(limit))]
+
+    # --- bus lines ---------------------------------------------------------------------
+
+    def record_line(
+        self,
+        bus: str,
+        *,
+        port: str,
+        baud: int,
+        format: str,
+        gap_s: float,
+        address_gap_s: float,
+        engine: str,
+        at: datetime | None = None,
+    ) -> None:
+        """Note the line ``bus`` is driven on, replacing what an earlier engine noted.
+
+        Written once the bus's lease is held and before any relay on it goes ON, so a
+        relay the journal shows ON was switched on over the line noted here.
+        """
+        values = {
+            "port": port,
+            "baud": baud,
+            "format": format,
+            "gap_s": gap_s,
+            "address_gap_s": address_gap_s,
+            "engine": engine,
+            "since": at or self._clock.now(),
+        }
+        with self._db.transaction(write=True) as session:
+            session.execute(delete(BusLineRow).where(BusLineRow.bus == bus))
+            session.execute(insert(BusLineRow).values(bus=bus, **values))
 
     # --- leases ------------------------------------------------------------------------
 

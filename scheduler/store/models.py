@@ -7,6 +7,7 @@
         └─< sites ─< buses ─< cameras                          derived from the site document
 
     runs · audit_log · relay_journal · engine_leases          written by the engine
+    bus_lines                                                 the line each bus was driven on
 
 ``definitions`` holds what a site runs now (sites, tours and jobs, each with its full
 JSON document and an optimistic ``revision``). ``definition_revisions`` is keyed by
@@ -246,3 +247,25 @@ class LeaseRow(Base):
     acquired_at: Mapped[datetime] = mapped_column(UTCDateTime)
     heartbeat_at: Mapped[datetime] = mapped_column(UTCDateTime)
     expires_at: Mapped[datetime] = mapped_column(UTCDateTime)
+
+
+class BusLineRow(Base):
+    """The line a bus was last driven on: its port and framing, as the engine that took
+    the bus's lease had them.
+
+    Keyed by the bus's name, as the relay journal is: a new process reads it with the
+    journal's open entries to switch those relays OFF before it has loaded its site
+    (``scheduler.engine.earlyoff``). Rows of buses no longer driven stay: a relay the
+    journal still shows ON on one is switched OFF on that line at every start.
+    """
+
+    __tablename__ = "bus_lines"
+
+    bus: Mapped[str] = mapped_column(String(NAME), primary_key=True)
+    port: Mapped[str] = mapped_column(String(500))
+    baud: Mapped[int] = mapped_column(Integer)
+    format: Mapped[str] = mapped_column(String(8))
+    gap_s: Mapped[float] = mapped_column(Float)
+    address_gap_s: Mapped[float] = mapped_column(Float)
+    engine: Mapped[str] = mapped_column(String(WHO))
+    since: Mapped[datetime] = mapped_column(UTCDateTime)

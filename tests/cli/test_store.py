@@ -55,14 +55,14 @@ def _revisions(bbv: Run) -> dict[str, int]:
 
 def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "current")
-    assert (code, out) == (0, f"sqlite:///{db_file}: revision none (empty; head 0001)\n")
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0001\n"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0001\n"
+    assert (code, out) == (0, f"sqlite:///{db_file}: revision none (empty; head 0002)\n")
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0002\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0002\n"
     code, out, _ = bbv("db", "current", "--json")
     assert json.loads(out) == {
         "url": f"sqlite:///{db_file}",
-        "current": "0001",
-        "head": "0001",
+        "current": "0002",
+        "head": "0002",
         "status": "up to date",
     }
     code, _, err = bbv("db", "downgrade", "base")
@@ -73,7 +73,7 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "downgrade", "base", "--yes")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: downgraded from revision 0001 to none (empty)\n",
+        f"sqlite:///{db_file}: downgraded from revision 0002 to none (empty)\n",
     )
 
 
@@ -83,17 +83,17 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     cases = [
         (
             ("db", "downgrade", "0005", "--yes"),
-            "bbv: error: no schema revision '0005': this bbv knows 0001; give one of them, "
+            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002; give one of them, "
             "-1 (one down) or base (empty)\n",
         ),
         (
             ("db", "upgrade", "0007"),
-            "bbv: error: no schema revision '0007': this bbv knows 0001; give one of them, "
+            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002; give one of them, "
             "+1 (one up) or head (the newest)\n",
         ),
         (
-            ("db", "downgrade", "-2", "--yes"),
-            f"bbv: error: database {url}: cannot move -2 revisions from where it stands "
+            ("db", "downgrade", "-3", "--yes"),
+            f"bbv: error: database {url}: cannot move -3 revisions from where it stands "
             "(`bbv db current` shows it)\n",
         ),
         (
@@ -104,12 +104,12 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     ]
     for args, message in cases:
         assert bbv(*args) == (1, "", message), args
-    assert bbv("db", "downgrade", "0001", "--yes") == (
+    assert bbv("db", "downgrade", "0002", "--yes") == (
         0,
-        f"{url}: already at revision 0001\n",
+        f"{url}: already at revision 0002\n",
         "",
     )
-    assert bbv("db", "current")[1] == f"{url}: revision 0001 (up to date; head 0001)\n"
+    assert bbv("db", "current")[1] == f"{url}: revision 0002 (up to date; head 0002)\n"
 
 
 def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:

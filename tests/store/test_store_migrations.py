@@ -27,6 +27,7 @@ TABLES = {
     "audit_log",
     "relay_journal",
     "engine_leases",
+    "bus_lines",
 }
 
 
@@ -111,11 +112,12 @@ def test_a_database_newer_than_the_code_is_refused(db: Database) -> None:
 def test_a_database_behind_the_code_is_not_upgraded_silently(
     db: Database, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # Only one migration exists yet: pretend the code has a newer one.
+    # Pretend the code has a migration newer than the newest there is.
     current = schema.head_revision()
-    monkeypatch.setattr(schema, "head_revision", lambda: "0002")
-    monkeypatch.setattr(schema, "HEAD_REVISION", "0002")
-    with pytest.raises(SchemaTooOldError, match=rf"{current}.*needs 0002.*bbv db upgrade"):
+    newer = f"{int(current) + 1:04}"
+    monkeypatch.setattr(schema, "head_revision", lambda: newer)
+    monkeypatch.setattr(schema, "HEAD_REVISION", newer)
+    with pytest.raises(SchemaTooOldError, match=rf"{current}.*needs {newer}.*bbv db upgrade"):
         schema.ensure_schema(db)
 
 
