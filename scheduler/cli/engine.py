@@ -10,18 +10,23 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from scheduler.cli.output import emit, emit_json
-from scheduler.engine.control import (
+
+# Not the control module itself: `bbv run` switches relays off before it imports the
+# HTTP server and client (see scheduler.engine.controlargs).
+from scheduler.engine.controlargs import (
     API_ENV,
     DEFAULT_HOST,
     DEFAULT_PORT,
     TOKEN_ENV,
-    ControlClient,
     parse_hostport,
     parse_seconds,
 )
+
+if TYPE_CHECKING:
+    from scheduler.engine.control import ControlClient
 
 _API_HELP = f"engine API address HOST:PORT (default ${API_ENV} or {DEFAULT_HOST}:{DEFAULT_PORT})"
 
@@ -98,6 +103,8 @@ def _api_options(p: argparse.ArgumentParser) -> None:
 
 
 def client_of(args: argparse.Namespace) -> ControlClient:
+    from scheduler.engine.control import ControlClient
+
     text = args.api or os.environ.get(API_ENV) or f"{DEFAULT_HOST}:{DEFAULT_PORT}"
     host, port = parse_hostport(text)
     token = args.api_token or os.environ.get(TOKEN_ENV) or None

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hmac
 import io
-import ipaddress
 import json
 import logging
 import math
@@ -47,6 +46,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import TYPE_CHECKING, Any, Protocol
 
 from scheduler.clock import Clock, SystemClock
+from scheduler.engine.controlargs import DEFAULT_HOST, DEFAULT_PORT, parse_seconds, require_token
 from scheduler.errors import BbvError, ControlError, NotFoundError
 from scheduler.protocol import Command, parse_command
 
@@ -55,8 +55,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 7457
 MAX_BODY = 64 * 1024
 MAX_HEAD = 32 * 1024  # request line and headers; a bearer token and a few headers need ~1 KiB
 MAX_REQUEST_LINE = 8 * 1024
@@ -70,8 +68,6 @@ MAX_CONNECTIONS = 256
 # (their connection attempts dropped and retried).
 LISTEN_BACKLOG = 512
 STATUS_MAX_AGE_S = 0.2  # how long one status build serves (see _StatusShare)
-TOKEN_ENV = "BBV_API_TOKEN"
-API_ENV = "BBV_API"
 
 
 class CameraBusyError(ControlError):
@@ -104,35 +100,6 @@ class ControlTarget(Protocol):
     def release(self, camera: str, actor: str) -> dict[str, Any]: ...
 
     def reload(self) -> dict[str, Any]: ...
-
-
-_DURATION = re.compile(r"(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m(?!s))?(?:(\d+(?:\.\d+)?)s)?")
-_MS = re.compile(r"(\d+(?:\.\d+)?)ms")
-
-
-def parse_seconds(value: object, field: str = "for") -> float:
-    """A positive duration: a number of seconds, or text like ``10s``, ``1m30s``, ``500ms``."""
-    seconds: float | None = None
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        seconds = float(value)
-    elif isinstance(value, str):
-        text = value.strip().lower().replace(" ", "")
-        if (ms := _MS.fullmatch(text)) is not None:
-            seconds = float(ms.group(1)) / 1000
-        elif (match := _DURATION.fullmatch(text)) is not None and any(match.groups()):
-            h, m, s = (float(g or 0) for g in match.groups())
-            seconds = h * 3600 + m * 60 + s
-        else:
-            try:
-                seconds = float(text)
-            except ValueError:
-                seconds = None
-    if seconds is None or not 0 < seconds <= 7 * 86400:
-        raise ControlError(
-            f"{field} must be a duration above 0 and at most 7 days, such as 10s, 1m30s or "
-            f"500ms; got {value!r}"
-        )
-    return seconds
 
 
 def _command_of(value: object) -> Command:
@@ -206,28 +173,6 @@ def _actor_of(body: dict[str, Any], peer: str) -> str:
 def _own_actor(text: str) -> str:
     """What a client sends as its actor: its name, cut to what the server accepts."""
     return "".join(ch for ch in text if ch.isprintable()).strip()[:MAX_ACTOR]
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def parse_hostport(text: str, default_host: str = DEFAULT_HOST) -> tuple[str, int]:
-    """``HOST:PORT``, ``:PORT`` or ``PORT`` (port 0 picks a free one)."""
-    host, _, port = text.rpartition(":")
-    host = host.strip("[]") or default_host
-    try:
-        number = int(port)
-    except ValueError:
-        raise ControlError(f"API address must be HOST:PORT, got {text!r}") from None
-    if not 0 <= number <= 65535:
-        raise ControlError(f"API port must be 0-65535, got {number}")
-    return host, number
 
 
 class _HeadTooLarge(Exception):
@@ -614,15 +559,6 @@ class _Server(ThreadingHTTPServer):
             log.debug("control API: %s went away (%s)", peer, type(err).__name__)
         else:
             log.error("control API: the connection from %s failed", peer, exc_info=True)
-
-
-def require_token(host: str, token: str | None) -> None:
-    """Refuse an API bound beyond loopback without a token."""
-    if not is_loopback(host) and not token:
-        raise ControlError(
-            f"the control API on {host} would be reachable from the network: give a token "
-            f"(--api-token or {TOKEN_ENV}) or bind 127.0.0.1"
-        )
 
 
 class ControlServer:

@@ -25,9 +25,8 @@ from scheduler.engine.control import (
     CameraBusyError,
     ControlClient,
     ControlServer,
-    parse_hostport,
-    parse_seconds,
 )
+from scheduler.engine.controlargs import parse_hostport, parse_seconds
 from scheduler.errors import ControlError, NotFoundError
 from scheduler.protocol import AuxOn, Command, Move, Pan
 from scheduler.testing import FakeClock
