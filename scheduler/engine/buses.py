@@ -173,6 +173,7 @@ def open_bus(
         return found[0] if found else f"{name}:{address}"
 
     arbiter = factory(name, bus, clock)
+    timing = line_timing(bus)
     addresses = sorted(c.address for c in site().cameras.values() if c.bus == name)
     guard = BusGuard(
         name,
@@ -183,6 +184,8 @@ def open_bus(
         home_preset=home,
         camera_of=camera_of,
         addresses=addresses,
+        stop_settle_s=timing.spacing(timing.copies("stop")),
+        slot_s=timing.slot,
     )
     unit = BusUnit(name, bus.port, arbiter, guard, addresses)
     arbiter.add_listener(listener(unit, wake))

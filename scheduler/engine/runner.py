@@ -47,14 +47,26 @@ log = logging.getLogger(__name__)
 #: how long a runner waits before it tries a full arbiter queue again
 QUEUE_FULL_RETRY_S = 0.05
 
-#: a relay or movement whose scheduled end lies within this of "now" counts as running
-#: at a pause (its OFF or Stop may be in flight, or queued and just cancelled)
+#: a relay whose scheduled end lies within this of "now" counts as on at a pause (its
+#: OFF may be in flight, or queued and just cancelled; a second OFF is harmless)
 _RECENT_S = 1.0
 _RECENT_MS = round(_RECENT_S * 1000)
+#: steps that switch an output: run only straight after the step that positions the head
+RELAY_VERBS = frozenset({"wash", "wiper", "lights", "aux"})
+#: the receiver's own movements, sent again on resume for what is left of their step
+_NATIVE_VERBS = frozenset({"patrol", "autopan"})
+#: a native step with less than this left is not sent again
+_REISSUE_MIN_MS = 1_000
+#: a latch due this close to a pause may be in flight: the pause stops it all the same
+_IN_FLIGHT_MS = 100
 #: rows and spans of a streamed track over by more than this are forgotten (ms)
 _KEEP_MS = 5_000
 #: how often a paused runner moves its streamed track on (a chunk is 10 minutes)
 KEEP_UP_S = 300.0
+
+
+def _never() -> bool:
+    return False
 
 
 class RunnerState(enum.Enum):
@@ -108,15 +120,27 @@ class _Running:
         while closes and closes[0][0] < offset - 10 * _RECENT_MS:
             closes.popleft()  # a bounded memory: only the last few seconds matter
 
-    def cleanup(self, offset_ms: int) -> list[Command]:
-        """Stops and OFFs for what is running, or ended within ``_RECENT_S``."""
+    def cleanup(self, offset_ms: int, moving: bool | None = None) -> list[Command]:
+        """Stops and OFFs for what is running, or ended within ``_RECENT_S``.
+
+        ``moving`` is what the wire says of the head (frames actually sent): then only a
+        movement in progress gets a stop. A stop sent to a head that is not moving is
+        not harmless: it cuts the preset slew the next owner starts at once.
+        """
         out: list[Command] = []
         recent = [aux for end, aux in self.closes if end >= offset_ms - _RECENT_MS]
         for aux in [*self.relays, *recent]:
-            command: Command = Stop() if aux is None else AuxOff(aux)
+            if aux is None:
+                continue
+            command = AuxOff(aux)
             if command not in out:
                 out.append(command)
-        if self.moving is not None and Stop() not in out:
+        latch = self.moving
+        if moving is None:
+            moving = latch is not None or any(aux is None for aux in recent)
+        elif latch is not None and -_IN_FLIGHT_MS <= latch - offset_ms <= _IN_FLIGHT_MS:
+            moving = True  # its latch may be on the wire this instant, not yet seen sent
+        if moving:
             out.insert(0, Stop())
         return out
 
@@ -155,10 +179,15 @@ class Runner:
         self._rows: Sequence[Event] = track.events
         self._next = 0
         self._span_from = 0
+        #: rows before this index are sent now if their time has passed (a re-issue)
+        self._catch_up = 0
         self._running = _Running()
         self._cut = False  # a broken stream's running steps were stopped
         self._kept_up_at = base  # when a paused streamed track was last moved on
         self.resumed = 0
+        #: whether the end position may be left out (the engine sets it for jobs whose
+        #: end is "return": true while a lower owner waits to take the camera back)
+        self.hand_back: Callable[[], bool] = _never
         self.agenda_seq = 0  # the engine's agenda entry that is current for this runner
         self.blocked_until = float("-inf")  # the arbiter's queue was full: not before
         first = track.first_time
@@ -211,6 +240,7 @@ class Runner:
             return
         rows, spans = self.track.cover(round(self.offset(now) * 1000) - _KEEP_MS)
         self._next = max(0, self._next - rows)
+        self._catch_up = max(0, self._catch_up - rows)
         self._span_from = max(0, self._span_from - spans)
 
     def _refill(self, now: float | None) -> bool:
@@ -228,6 +258,7 @@ class Runner:
                 spans += 1
             track.drop(rows, spans)
             self._next -= rows
+            self._catch_up = max(0, self._catch_up - rows)
             self._span_from = max(0, self._span_from - spans)
         return track.more()
 
@@ -287,6 +318,13 @@ class Runner:
             not_before = base + offset / 1000
             if not_before > horizon:
                 break
+            if self._next < self._catch_up and not_before < now:
+                not_before = now
+            if row[3] == END_STEP and self.hand_back():
+                # A job ending in "return" with a lower owner waiting: no go-to home
+                # for the tour to undo a moment later; the tour's own step comes next.
+                self._next += 1
+                continue
             which = row[2]
             kind = kinds[which]
             command = table[which]
@@ -341,10 +379,21 @@ class Runner:
 
     # pause and resume ----------------------------------------------------------------
 
-    def pause(self, sink: FrameSink, cancel: Callable[[str], int], now: float) -> list[Command]:
-        """Cancel what is queued and stop what this runner's schedule has running."""
+    def pause(
+        self,
+        sink: FrameSink,
+        cancel: Callable[[str], int],
+        now: float,
+        *,
+        moving: Callable[[], bool] | None = None,
+    ) -> list[Command]:
+        """Cancel what is queued and stop what this runner's schedule has running.
+
+        ``moving()`` (asked after the cancel) says whether the head is moving by the
+        frames that reached the wire; without it, what this runner fed decides."""
         cancelled = cancel(self.prefix)
-        cleanup = self._running.cleanup(round(self.offset(now) * 1000))
+        offset = round(self.offset(now) * 1000)
+        cleanup = self._running.cleanup(offset, None if moving is None else moving())
         for command in cleanup:
             sink.submit(self.address, command, lane=Lane.SAFETY, tag=f"{self.prefix}pause")
         self._running = _Running()
@@ -361,18 +410,86 @@ class Runner:
             return self.last_due
         return max(self.last_due, self.base + self.duration_s)
 
-    def resume(self, now: float) -> StepSpan | None:
-        """Continue at the next step after ``now``; the step it will start with (or None)."""
+    def resume(self, now: float, *, grace_s: float = 0.0) -> StepSpan | None:
+        """Continue at the next step after ``now``; the step it will start with (or None).
+
+        Never a relay step out of order: a tour that would resume at a relay step
+        (a wash, say, whose go-to it missed) skips to the step after it; a job that
+        would resume inside a round starts the round again from its first step when
+        that round began no more than ``grace_s`` ago, else goes to its end position.
+        A patrol or autopan that was running is sent again for what is left of it.
+        """
         self.resumed += 1
         self._running = _Running()
         self.state = RunnerState.PLAYING
         if isinstance(self.routine, RelayJob):
             return self._resume_relay(now)
-        at = position(self.track, now - self.base)
-        self._rows = self.track.events
-        self._next = at.event
-        self._span_from = len(self.track.spans) if at.next is None else at.next
-        return None if at.next is None else self.track.span(at.next)
+        track = self.track
+        offset = round(self.offset(now) * 1000)
+        at = position(track, offset / 1000)
+        self._rows = track.events
+        nxt = at.next
+        if nxt is not None and self.kind == "maintenance":
+            nxt = self._job_resume_at(nxt, offset, round(grace_s * 1000))
+        elif nxt is not None:
+            while nxt < len(track.spans) and track.spans[nxt][3] != END_STEP:
+                if self.track.plan.verbs[track.spans[nxt][3]] not in RELAY_VERBS:
+                    break
+                nxt += 1
+        if nxt is None or nxt >= len(track.spans):
+            self._next, self._span_from = len(track.events), len(track.spans)
+            return None
+        self._next, self._span_from = track.first_event_of(nxt), nxt
+        running = at.running
+        if (
+            running is not None
+            and nxt == at.next  # going on as planned: no round restarted, no step skipped
+            and track.spans[running][3] != END_STEP
+            and track.plan.verbs[track.spans[running][3]] in _NATIVE_VERBS
+            and track.spans[running][1] - offset >= _REISSUE_MIN_MS
+        ):
+            # The receiver's own patrol or autopan: start it again now for the rest of
+            # its step (its stop stays at the step's end), rather than idle until then.
+            self._next = track.first_event_of(running)
+            self._span_from = running
+            self._catch_up = self._next + 1
+        return track.span(self._span_from)
+
+    def _job_resume_at(self, nxt: int, offset: int, grace_ms: int) -> int | None:
+        """Where a maintenance job picks up: ``nxt`` at a round's start or its end; inside
+        a round, that round's first step (``base`` moved so it starts now) within the
+        grace, else the end position (None: the job has none)."""
+        track = self.track
+        spans = track.spans
+        step, rnd = spans[nxt][3], spans[nxt][4]
+        if step in (0, END_STEP):
+            return nxt
+        first = nxt
+        while first > 0 and spans[first - 1][4] == rnd and spans[first - 1][3] != END_STEP:
+            first -= 1
+        began = spans[first][0]
+        if spans[first][3] == 0 and offset - began <= grace_ms:
+            log.info(
+                "%s on %s: round %d started %.0f s ago: starting it again from its first step",
+                self.routine.name,
+                self.camera,
+                rnd + 1,
+                (offset - began) / 1000,
+            )
+            self.base += (offset - began) / 1000
+            return first
+        end = next((i for i in range(nxt, len(spans)) if spans[i][3] == END_STEP), None)
+        log.info(
+            "%s on %s: not resumed in the middle of round %d (it began %.0f s ago, past the "
+            "grace of %.0f s): %s",
+            self.routine.name,
+            self.camera,
+            rnd + 1,
+            (offset - began) / 1000,
+            grace_ms / 1000,
+            "going to its end position" if end is not None else "it ends here",
+        )
+        return end
 
     def _resume_relay(self, now: float) -> StepSpan | None:
         # A relay hold has one step for the whole window: put its ON back now and keep

@@ -37,6 +37,7 @@ import threading
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
+from functools import partial
 from typing import Any
 
 from scheduler.bus.lanes import Lane
@@ -62,7 +63,7 @@ from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
-from scheduler.tour.model import Bundle, Routine, Site
+from scheduler.tour.model import Bundle, MaintenanceJob, Routine, Site
 from scheduler.tour.stream import stream_occurrence, streams
 from scheduler.tour.track import Track, split, stream_tracks
 
@@ -495,6 +496,8 @@ class Engine:
                 revision=revision,
             )
             self._next_id += 1
+            if isinstance(routine, MaintenanceJob) and routine.end == "return":
+                runner.hand_back = partial(self._lower_waits, camera, holder)
             self._runners[(camera, holder)] = runner
             self._reschedule(runner)
             made.append(runner)
@@ -580,7 +583,7 @@ class Engine:
         if fresh and (first is None or now <= first + startpolicy.ON_TIME_S):
             runner.start()
         else:
-            step = runner.resume(now)
+            step = runner.resume(now, grace_s=self.options.misfire_grace_s)
             log.info(
                 "%s on %s resumes at %s",
                 runner.routine.name,
@@ -621,7 +624,7 @@ class Engine:
             runner = self._runners.get((camera, before.holder))
             if runner is not None and runner.state is RunnerState.PLAYING and still:
                 unit = self.unit_of(camera)
-                runner.pause(unit.guard, unit.arbiter.cancel, now)
+                self._pause(runner, unit, now)
                 self._reschedule(runner)
                 log.info(
                     "%s on %s paused: %s takes over",
@@ -635,6 +638,25 @@ class Engine:
             runner = self._runners.get((camera, after.holder))
             if runner is not None and runner.state in (RunnerState.WAITING, RunnerState.PAUSED):
                 self._play(runner, now)
+
+    def _lower_waits(self, camera: str, holder: str) -> bool:
+        """Whether another runner has a claim on ``camera``: it takes the camera back
+        when ``holder`` (the owner, feeding its end) lets it go."""
+        return any(
+            c.holder != holder and (camera, c.holder) in self._runners
+            for c in self.ownership.claims(camera)
+        )
+
+    @staticmethod
+    def _pause(runner: Runner, unit: BusUnit, now: float) -> None:
+        # Whether a stop is needed is the wire's to say: a move whose stop went out a
+        # moment ago is over, and a stop now would cut the next owner's first slew.
+        runner.pause(
+            unit.guard,
+            unit.arbiter.cancel,
+            now,
+            moving=lambda: unit.guard.wire(runner.address).moving,
+        )
 
     def holder_text(self, claim: Claim | None) -> str:
         if claim is None:
@@ -761,7 +783,7 @@ class Engine:
             if runner.state is not RunnerState.DONE and fresh != runner.routine:
                 unit = self.unit_of(runner.camera)
                 if runner.state is RunnerState.PLAYING:
-                    runner.pause(unit.guard, unit.arbiter.cancel, self.clock.monotonic())
+                    self._pause(runner, unit, self.clock.monotonic())
                 self._end_runner(runner, "stopped", "its definition changed or was disabled", wall)
                 stopped += 1
         self._loaded = loaded
@@ -880,7 +902,7 @@ class Engine:
                 self.apply(change, now)
         for runner in self._runners.values():
             if runner.bus == unit.name and runner.state is RunnerState.PLAYING:
-                runner.pause(unit.guard, unit.arbiter.cancel, now)  # relay holds
+                self._pause(runner, unit, now)  # relay holds
         for address in unit.addresses:
             wire = unit.guard.wire(address)
             commands: list[Command] = [Stop()] if wire.moving else []

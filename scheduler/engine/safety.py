@@ -328,8 +328,15 @@ class BusGuard:
         home_preset: Callable[[int], int | None] = lambda _address: None,
         camera_of: Callable[[int], str] = str,
         addresses: list[int] | None = None,
+        stop_settle_s: float = 0.0,
+        slot_s: float = 0.0,
     ) -> None:
         self.bus = bus
+        # A stop's repeat goes ``stop_settle_s`` after it; a go-to to the address before
+        # then would make the repeat moot (see scheduler.bus.queue), so a shutdown's
+        # go-to home waits for the repeats of every stop ahead of it (a slot each).
+        self._stop_settle_s = stop_settle_s
+        self._slot_s = slot_s
         self._sink = sink
         self._journal = journal
         self._clock = clock
@@ -632,12 +639,22 @@ class BusGuard:
         for address in sorted(a for a, w in wires.items() if w.moving or w.moved):
             frames.append((address, Stop()))
         frames.extend((address, AuxOff(aux)) for address, aux in sorted(relays))
-        for address in sorted(wires):
-            home = self._home_preset(address)
-            if home is not None:
-                frames.append((address, GotoPreset(home)))
         for address, command in frames:
             self._sink.submit(address, command, lane=Lane.SAFETY, tag="shutdown")
+        # The homes after every stop and its repeat: each stop goes out twice, like
+        # every other stop, rather than once with its repeat cancelled by the go-to.
+        homes_at = self._clock.monotonic() + self._stop_settle_s + len(frames) * self._slot_s
+        homes = [(a, self._home_preset(a)) for a in sorted(wires)]
+        for address, home in homes:
+            if home is not None:
+                frames.append((address, GotoPreset(home)))
+                self._sink.submit(
+                    address,
+                    GotoPreset(home),
+                    lane=Lane.SAFETY,
+                    not_before=homes_at,
+                    tag="shutdown",
+                )
         return frames
 
 

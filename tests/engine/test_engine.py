@@ -15,7 +15,7 @@ from scheduler.engine.runtime import EngineOptions
 from scheduler.engine.safety import MemoryJournal
 from scheduler.engine.testing import SITE, HeldJournal, Rig, ScriptedLease, example_texts
 from scheduler.errors import ControlError, DatabaseUnavailableError, NotFoundError
-from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop
+from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, RunPatrol, Stop
 
 # Monday 2 March 2026; the site's zone is UTC, so wall times read as written.
 T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)
@@ -633,3 +633,103 @@ def test_a_journal_that_answers_within_the_bound_has_the_wash_on_as_planned() ->
     assert r.line.state(1).relay_on(3)
     r.run(5)
     assert [round(t - start, 3) for t in sent(r, 1, AuxOff)] == [29.0]
+
+
+SWEEP = """\
+tours:
+  sweep:
+    cameras: [gate]
+    schedule: {window: {from: "10:00", to: "11:00"}}
+    steps:
+      - move: left
+        for: 2s
+      - patrol: 1
+        for: 20s
+      - goto: 3
+"""
+# Steps of sweep on gate from 10:00: move left 0-2 s (stop at 2.0 and 2.1), patrol 1
+# 2.109-22.0 (stop at 22.0 and 22.1), goto 3 at 22.109, round two at 29 s.
+
+
+def test_an_engine_started_inside_a_patrol_step_runs_the_patrol_for_what_is_left() -> None:
+    r = rig(SWEEP, start=T0.replace(hour=10, minute=0, second=10))
+    r.run(15)
+    patrols = sent(r, 1, RunPatrol)
+    assert patrols and patrols[0] < 0.2, "sent again straight after the start-up stops"
+    stops = [t for t in sent(r, 1, Stop) if t > 1]
+    assert stops and stops[0] == pytest.approx(12.0, abs=FRAME), "and stopped at its end"
+
+
+def test_a_tour_handed_back_inside_a_patrol_step_runs_the_patrol_for_what_is_left() -> None:
+    r = rig(SWEEP)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.hold("gate", None)
+    r.run(5)
+    r.engine.release("gate")
+    released = r.clock.monotonic() - r.mono0
+    r.run(1)
+    again = [t for t in sent(r, 1, RunPatrol) if t >= released]
+    assert again and again[0] - released < 0.1
+
+
+def test_a_camera_taken_just_after_a_move_ended_gets_no_stop_into_its_next_slew() -> None:
+    r = rig(SWEEP)
+    r.run_until(T0.replace(hour=10, minute=0, second=22, microsecond=400_000))
+    taken = r.clock.monotonic() - r.mono0
+    r.engine.manual("gate", GotoPreset(4), None, actor="ops")
+    r.run(2)
+    assert [t for t in sent(r, 1, Stop) if t > taken - 0.001] == [], "the patrol had stopped"
+    assert GotoPreset(4) in [c for t, c in r.commands(1) if t > taken - 0.001]
+
+
+def test_a_camera_taken_during_a_move_gets_its_stop() -> None:
+    r = rig(SWEEP)
+    r.run_until(T0.replace(hour=10, minute=0, second=1))
+    taken = r.clock.monotonic() - r.mono0
+    r.engine.manual("gate", GotoPreset(4), None, actor="ops")
+    r.run(1)
+    after = [c for t, c in r.commands(1) if t >= taken]
+    assert after[:1] == [Stop()] and GotoPreset(4) in after
+
+
+def test_a_wash_job_joined_mid_way_starts_its_round_again_from_the_wash_preset() -> None:
+    r = rig(WASH_JOB, start=T0.replace(hour=10, minute=5, second=2))  # inside its wash step
+    r.run(12)
+    after = [c for t, c in r.commands(1) if not isinstance(c, Stop)]
+    assert after[:3] == [GotoPreset(20), AuxOn(3), AuxOff(3)], "the go-to first, never the ON"
+    (on,) = sent(r, 1, AuxOn)
+    (goto,) = sent(r, 1, GotoPreset)
+    # After the transit and the dwell (the go-to itself left behind the start-up stops).
+    assert on - goto == pytest.approx(3.0, abs=3 * FRAME)
+
+
+def test_a_job_joined_mid_way_past_the_grace_goes_to_its_end_position() -> None:
+    job = WASH_JOB.replace("end: stay", "end: return")
+    options = EngineOptions(engine_id="rig", misfire_grace_s=1.0)
+    r = rig(job, start=T0.replace(hour=10, minute=5, second=2), options=options)
+    r.run(12)
+    assert sent(r, 1, AuxOn) == [], "no relay step out of order"
+    assert [c for _, c in r.commands(1) if isinstance(c, GotoPreset)] == [GotoPreset(1)]
+
+
+def test_a_job_ending_in_return_hands_the_camera_straight_to_its_tour() -> None:
+    job = WASH_JOB.replace("end: stay", "end: return")
+    r = rig(WALK, job)
+    r.run_until(T0.replace(hour=10, minute=6))
+    job_end = at(r, 10, 5, 7.0)  # goto wash, 2 s transit, 1 s dwell, 4 s wash
+    after = [(round(t - job_end, 2), c) for t, c in r.commands(1) if t >= job_end - 0.1]
+    assert GotoPreset(1) not in [c for _, c in after], "no go-to home for the tour to undo"
+    assert after[0][1] == AuxOff(3)
+    assert any(isinstance(c, GotoPreset) for _, c in after), "the tour went on"
+
+
+def test_at_shutdown_every_stop_goes_out_twice_before_the_camera_goes_home() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=30))
+    stopped = r.clock.monotonic() - r.mono0
+    r.stop()
+    tail = [(t, c) for t, c in r.commands(1) if t >= stopped]
+    stops = [t for t, c in tail if c == Stop()]
+    homes = [t for t, c in tail if c == GotoPreset(1)]
+    assert len(stops) == 2 and stops[1] - stops[0] >= 0.1 - 1e-6
+    assert homes and homes[0] > stops[1], "home after the stop's repeat"

@@ -240,14 +240,19 @@ def test_resume_continues_at_the_next_step_without_replay(bundle: Bundle) -> Non
     runner.feed(sink, 1000.0, lookahead=0.5, stale=2.0)
     runner.pause(sink, lambda prefix: 0, 1000.0 + 1)
     sink.frames.clear()
-    later = 1000.0 + 100.0
+    spans = map(runner.track.span, range(len(runner.track.spans)))
+    goto = next(s for s in spans if s.verb == "goto" and s.start_s > 60)
+    at = (goto.start_s + goto.end_s) / 2  # mid-dwell: the go-to is not sent again
+    later = 1000.0 + at
     step = runner.resume(later)
-    assert step is not None and step.start_s >= 100.0
+    assert step is not None and step.start_s >= at
     runner.feed(sink, later, lookahead=0.5, stale=2.0)
-    runner.feed(sink, later + step.start_s - 100.0, lookahead=0.5, stale=2.0)
+    assert sink.frames == [], "nothing of the step in progress"
+    first = next(r[0] / 1000 for r in runner.track.events if r[0] / 1000 >= step.start_s)
+    runner.feed(sink, 1000.0 + first, lookahead=0.5, stale=2.0)
     assert sink.frames, "the next step went out"
     assert all(nb is None or nb >= later - 1e-6 for _, _, _, nb, _, _ in sink.frames)
-    assert sink.frames[0][3] == pytest.approx(1000.0 + step.start_s)
+    assert sink.frames[0][3] == pytest.approx(1000.0 + first)
 
 
 def test_a_stream_that_breaks_stops_what_it_had_running(bundle: Bundle) -> None:

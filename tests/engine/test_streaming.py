@@ -99,6 +99,8 @@ def test_a_join_in_the_middle_of_the_night_plays_the_rest_of_the_plan() -> None:
         assert got[0][1] == Stop() and got[0][0] < 0.1, "the start-up stop"
         first_step = next(t for t, _ in planned(r, address, 0.0, 118) if t >= got[1][0] - 0.1)
         want = planned(r, address, first_step, 118)
+        while want and isinstance(want[0][1], AuxOff):
+            want.pop(0)  # the close of a wash skipped at the join: its ON never went
         same_on_time(got[1 : 1 + len(want)], want)
         ons = [c for _, c in got if isinstance(c, AuxOn)]
         offs = [c for _, c in got if isinstance(c, AuxOff)]
@@ -216,6 +218,8 @@ def test_a_paused_runner_keeps_up_and_resumes_on_the_plan() -> None:
     # After the hand-back: the whole plan's next step and everything after it, on time.
     first_step = next(t for t, _ in planned(r, 1, released, released + 290) if t >= got[0][0] - 0.1)
     want = planned(r, 1, first_step, released + 290)
+    while want and isinstance(want[0][1], AuxOff):
+        want.pop(0)  # the close of a wash skipped at the resume: its ON never went
     same_on_time(got[: len(want)], want)
 
 
