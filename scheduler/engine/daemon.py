@@ -1,13 +1,16 @@
 """``bbv run`` behind the CLI: wire the database, leases, engine, API and signals together.
 
-Order matters and is the fail-safe order: open the database (its schema upgraded on
-first use), load the definitions, take every bus's lease (or wait for it with
-``--standby``, then give the engine it replaces the takeover grace to fence), bind
-the control API, start the engine (relays OFF, stops, then what should run now), and
-wait for SIGTERM / SIGINT / ``--duration``. Stopping runs
-the same list backwards: the engine's shutdown frames (stops, OFFs, home presets)
-leave before the buses close, then the API stops, the records are flushed and the
-leases released.
+Order matters and is the fail-safe order. The relays the journal shows ON go OFF
+first, each under its line's lease, before anything else is imported or loaded
+(:mod:`scheduler.engine.earlyoff`; not for a standby). Then: open the database (its
+schema upgraded on first use), load the definitions, take every bus's lease (keeping
+those the OFFs went out under; or wait for it with ``--standby``, then give the engine
+it replaces the takeover grace to fence), note each bus's line for the next start's
+first OFFs, bind the control API, start the engine (relays OFF, stops, then what
+should run now), and wait for SIGTERM / SIGINT / ``--duration``. Stopping runs the
+same list backwards: the engine's shutdown frames (stops, OFFs, home presets) leave
+before the buses close, then the API stops, the records are flushed and the leases
+released.
 """
 
 from __future__ import annotations
@@ -16,14 +19,20 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from scheduler.clock import SystemClock
+
+if TYPE_CHECKING:
+    from scheduler.bus.lease import Lease
+    from scheduler.engine.earlyoff import EarlyLeases
+    from scheduler.store import Journal
+    from scheduler.tour.model import Bus
 
 log = logging.getLogger("scheduler.engine")
 
@@ -101,12 +110,64 @@ def _signals(stop: threading.Event) -> Iterator[list[str]]:
             signal.signal(sig, old)
 
 
+class _Held(logging.Handler):
+    """Log records kept until the engine's handler is set up."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+def _switch_off_first(
+    options: RunOptions, clock: SystemClock
+) -> tuple[EarlyLeases, list[logging.LogRecord]]:
+    """The journal's relays OFF before anything else loads (:mod:`scheduler.engine.earlyoff`);
+    the leases they went out under, and what was logged meanwhile."""
+    from scheduler.engine.earlyoff import EarlyLeases, resolve_url, switch_off
+
+    if options.standby:
+        # A standby drives nothing before it holds the lease and the grace has passed.
+        return EarlyLeases(), []
+    import platformdirs
+
+    scheduler_log = logging.getLogger("scheduler")
+    held = _Held()
+    scheduler_log.addHandler(held)
+    level = scheduler_log.level
+    scheduler_log.setLevel(logging.DEBUG if options.verbose else logging.INFO)
+    try:
+        early = switch_off(
+            resolve_url(options.db),
+            data_dir=Path(platformdirs.user_data_dir("bbv-scheduler")),
+            clock=clock,
+        )
+    finally:
+        scheduler_log.removeHandler(held)
+        scheduler_log.setLevel(level)
+    return early, held.records
+
+
 def run_engine(options: RunOptions, render: Render | None = None) -> int:
     """Run until a signal, ``duration_s`` or a take-over; the exit code."""
+    from scheduler.engine.controlargs import parse_hostport, require_token
+
+    # A bad API address is a usage error: say so before touching the database or a bus.
+    api_at = None
+    if options.api is not None:
+        api_at = parse_hostport(options.api)
+        require_token(api_at[0], options.api_token)
+    clock = SystemClock()
+    # The OFFs go out first, and only then is the rest imported and the site loaded:
+    # imports and loading were most of the time a relay left ON by a crash stayed on.
+    early, early_records = _switch_off_first(options, clock)
+
     import platformdirs
 
     from scheduler.bus.lease import open_lease, takeover_grace, wait_for
-    from scheduler.engine.control import ControlServer, parse_hostport, require_token
+    from scheduler.engine.control import ControlServer
     from scheduler.engine.recorder import RecordedJournal, Recorder, Records
     from scheduler.engine.runtime import Engine, EngineOptions
     from scheduler.engine.sources import (
@@ -119,21 +180,18 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
     from scheduler.store import Journal, TourRepository, open_database
     from scheduler.store.db import redact, resolve_url
 
-    # A bad API address is a usage error: say so before touching the database or a bus.
-    api_at = None
-    if options.api is not None:
-        api_at = parse_hostport(options.api)
-        require_token(api_at[0], options.api_token)
     console = None
     if options.live:
         from rich.console import Console
 
         console = Console()
     handler = _setup_logging(console, options.verbose)
-    clock = SystemClock()
+    for record in early_records:
+        handler.handle(record)
     stop = threading.Event()
-    cleanups: list[Callable[[], None]] = []
+    cleanups: list[Callable[[], None]] = [early.release]
     exit_code = EXIT_OK
+    engine_id = EngineOptions().engine_id
     try:
         url = resolve_url(options.db)
         db = open_database(url)
@@ -163,8 +221,11 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         bundle = loaded.bundle
         data_dir = Path(platformdirs.user_data_dir("bbv-scheduler"))
         leases = {}
+        # The leases the OFFs went out under are kept for the same buses on the same
+        # lines; the others go first, so that this engine can take their lines anew.
+        early.keep({name: bus.port for name, bus in bundle.site.buses.items()})
         for name, bus in bundle.site.buses.items():
-            lease = open_lease(
+            lease = early.take(name, bus.port) or open_lease(
                 url,
                 site=bundle.site.name,
                 bus=name,
@@ -196,11 +257,12 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                     return EXIT_OK
         if options.standby:
             loaded = source.load()  # what was read before the wait may be stale by now
+        _note_lines(store, bundle.site.buses, leases, engine_id)
         # The probe is a cheap read that tells the recorder when the database is back.
         recorder = Recorder(clock, probe=store.open_entries)
         recorder.start()
         cleanups.append(recorder.stop)
-        records = Records(store, recorder, engine=EngineOptions().engine_id)
+        records = Records(store, recorder, engine=engine_id)
 
         def faults() -> list[str]:
             stalled = recorder.stalled_s()
@@ -264,6 +326,32 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 log.exception("cleanup failed")
         logging.getLogger("scheduler").removeHandler(handler)
     return exit_code
+
+
+def _note_lines(
+    store: Journal, buses: Mapping[str, Bus], leases: Mapping[str, Lease], engine: str
+) -> None:
+    """Note the line of every bus this engine holds, for the next start's first OFFs."""
+    from scheduler.errors import BbvError
+
+    try:
+        for name in leases:
+            bus = buses[name]
+            store.record_line(
+                name,
+                port=bus.port,
+                baud=bus.baud,
+                format=bus.format,
+                gap_s=bus.gap.total_seconds(),
+                address_gap_s=bus.address_gap.total_seconds(),
+                engine=engine,
+            )
+    except BbvError as err:
+        log.warning(
+            "the buses' lines are not noted (%s): after a crash, relays left ON go OFF "
+            "only once the site is loaded",
+            err,
+        )
 
 
 def _wait(

@@ -492,3 +492,61 @@ def test_an_engine_cut_off_from_the_database_fences_before_the_standby_drives(
     assert active.proc.wait(timeout=10) == 3
     assert "was taken over by another engine" in active.text()
     assert standby.proc.poll() is None
+
+
+# --- relays OFF first, before the site loads --------------------------------------------
+
+
+def _logged_at(line: str) -> datetime:
+    """The stamp an engine log line carries (local time, to the millisecond)."""
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").astimezone()
+
+
+def test_after_kill_9_the_wash_goes_off_before_the_site_is_loaded(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    at = (datetime.now(UTC) - timedelta(minutes=1)).strftime("%H:%M")
+    folder = write_site(tmp_path / "site", sim.url, WASH_NOW.format(at=at))
+    first = run_engine(tmp_path, folder, children)
+    on = sim.wait_command(1, "aux wash on", 15)
+    os.kill(first.proc.pid, signal.SIGKILL)
+    first.proc.wait(timeout=5)
+    second = run_engine(tmp_path, folder, children)
+    off = sim.wait_command(1, "aux wash off", 5, after=on)
+    second.wait_line(lambda line: "running site proc-site" in line, 15)
+    # The engine looks at the journal itself once it has loaded the site, and says so:
+    # by the stamp of that line the OFF had already reached the line.
+    _, safe = second.wait_line(lambda line: "journal shows aux 3 of camera 1 ON" in line, 5)
+    reached = next(
+        e["time"] for t, e in sim.events() if t == off and e["command"] == "aux wash off"
+    )
+    assert datetime.fromisoformat(reached) < _logged_at(safe)
+    lines = second.text().splitlines()
+    early = next(i for i, line in enumerate(lines) if "switched OFF before the site loaded" in line)
+    assert "bus main: 1 of 1 relay(s)" in lines[early]
+    assert early < next(i for i, line in enumerate(lines) if "journal shows aux 3" in line)
+    second.proc.send_signal(signal.SIGTERM)
+    assert second.proc.wait(timeout=10) == 0
+
+
+def test_a_second_engine_refused_the_line_leaves_the_first_s_relay_on(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    at = (datetime.now(UTC) - timedelta(minutes=1)).strftime("%H:%M")
+    folder = write_site(tmp_path / "site", sim.url, WASH_NOW.format(at=at))
+    first = run_engine(tmp_path, folder, children)
+    on = sim.wait_command(1, "aux wash on", 15)
+    # The journal shows the wash ON, as after a crash: but its engine runs and holds the
+    # line, so the second process must neither send the OFF nor start.
+    second = run_engine(tmp_path, folder, children)
+    assert second.proc.wait(timeout=15) == 1
+    second.wait_eof()
+    (line,) = second.text().splitlines()
+    assert line.startswith("bbv: error: bus main (") and "is driven by another engine" in line
+    stopping = time.monotonic()
+    first.proc.send_signal(signal.SIGTERM)
+    assert first.proc.wait(timeout=10) == 0
+    # The camera goes home last on the way out: everything sent before is in by then.
+    sim.wait_command(1, "goto 1", 5, after=on)
+    offs = [t for t, e in sim.events() if e["command"] == "aux wash off" and t > on]
+    assert offs and min(offs) > stopping, "the wash went OFF only when its engine stopped"

@@ -1,0 +1,313 @@
+"""Relays left ON by a process that died, switched OFF before anything else loads.
+
+A ``kill -9`` mid-wash leaves the wash relay ON until the next engine sends its OFF.
+The engine's own start does (:func:`scheduler.engine.buses.make_safe`), but only once
+the database is open through SQLAlchemy, its schema checked and the site with every
+tour loaded, checked and compiled: 0.93-1.05 s after the process started on an idle
+machine with 100 tours, 0.87-1.0 s with the other core busy (``bench/startup.py``,
+10 runs each), most of it imports. :func:`switch_off` does only the OFFs, with what
+they need, and they leave 0.15-0.35 s after the process started (idle), 0.16-0.40 s
+(loaded):
+
+1. the relay journal's open entries, joined to ``bus_lines`` (the port and framing
+   each bus was last driven on, noted by its engine once it held the bus's lease),
+   read with the bare driver: ``sqlite3``, or psycopg for PostgreSQL;
+2. the lease of each such line, as the engine takes it (:mod:`scheduler.bus.lease`):
+   every lease before any frame, so a line another engine drives refuses this process
+   here with the engine's own one-line error and nothing is written to any line;
+3. per line, a :class:`~scheduler.bus.arbiter.BusArbiter` (the one writer: the line's
+   pacing and address gaps) sends the OFFs in the safety lane; once they have left,
+   and the address gap after the last has passed, the port is closed for the
+   engine's own arbiter.
+
+The leases are handed to the engine (:class:`EarlyLeases`), which keeps those of its
+site's buses on the same lines and lets the others go, so that no other engine can
+take a line between the OFFs and the engine's start.
+
+Not done here, and left to the engine's start as before: a standby (it must wait for
+the lease and then the take-over grace), a line inside one process (``sim://``,
+``loop://``: no frame sent here would reach anything the engine drives), entries of a
+bus with no ``bus_lines`` row (written by an older version), the stops (which cameras
+a bus has is in the site), and closing the journal entries: the engine's start sends
+these OFFs once more and closes the entries when its OFFs have left, a repeat a
+receiver ignores.
+
+What it imports: the arbiter, the lease, the protocol codec, pyserial and the bare
+database driver; not SQLAlchemy, pydantic, APScheduler, rich, the tour loader or the
+control API's HTTP server (a test holds the CLI's path to the OFFs to that).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import urllib.parse
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from scheduler.clock import Clock, SystemClock
+from scheduler.errors import BbvError
+
+if TYPE_CHECKING:
+    from scheduler.bus.arbiter import BusArbiter
+    from scheduler.bus.lease import Lease
+    from scheduler.bus.ticket import Ticket
+
+log = logging.getLogger(__name__)
+
+# As scheduler.store.db resolves a database URL (a test holds the two to one answer);
+# importing that module would import SQLAlchemy, a third of a second.
+ENV_VAR = "BBV_DB"
+APP_NAME = "bbv-scheduler"
+DEFAULT_FILE = "bbv.sqlite"
+#: how long the OFFs of one line may take to leave, beyond their time on the line,
+#: before the port is closed anyway (the engine's start sends what is left)
+DRAIN_S = 2.0
+_CONNECT_TIMEOUT_S = 3
+_SQLITE_SCHEMES = frozenset({"sqlite", "sqlite+pysqlite"})
+_QUERY = (
+    "SELECT l.bus, l.port, l.baud, l.format, l.gap_s, l.address_gap_s, r.address, r.aux"
+    " FROM relay_journal r JOIN bus_lines l ON l.bus = r.bus"
+    " WHERE r.off_at IS NULL ORDER BY l.bus, r.address, r.aux"
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Line:
+    """The line a bus was last driven on, as ``bus_lines`` holds it."""
+
+    bus: str
+    port: str
+    baud: int
+    format: str
+    gap_s: float
+    address_gap_s: float
+
+
+@dataclass
+class EarlyLeases:
+    """The leases the OFFs were sent under, by bus, until the engine takes them."""
+
+    leases: dict[str, Lease] = field(default_factory=dict)
+    #: relays switched OFF, by bus: (address, aux)
+    sent: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+
+    def take(self, bus: str, port: str) -> Lease | None:
+        """The lease held for ``bus`` if it is of ``port``'s line; the caller owns it then."""
+        lease = self.leases.get(bus)
+        if lease is None:
+            return None
+        from scheduler.bus.lease import line_key
+
+        if line_key(lease.port) != line_key(port):
+            return None
+        return self.leases.pop(bus)
+
+    def keep(self, ports: Mapping[str, str]) -> None:
+        """Let go of the leases of buses not in ``ports`` (bus -> port) or on another line."""
+        from scheduler.bus.lease import line_key
+
+        for bus, lease in list(self.leases.items()):
+            port = ports.get(bus)
+            if port is None or line_key(port) != line_key(lease.port):
+                del self.leases[bus]
+                _release(lease)
+
+    def release(self) -> None:
+        """Let go of every lease not taken."""
+        leases, self.leases = self.leases, {}
+        for lease in leases.values():
+            _release(lease)
+
+
+def _release(lease: Lease) -> None:
+    try:
+        lease.release()
+    except Exception:
+        log.exception("releasing the lease of bus %s failed", lease.bus)
+
+
+def resolve_url(url: str | None = None) -> str | None:
+    """The database URL the engine will open: ``url``, ``$BBV_DB``, or the default file
+    (None when that file does not exist: nothing to read)."""
+    given = url or os.environ.get(ENV_VAR)
+    if given:
+        return given
+    import platformdirs
+
+    path = Path(platformdirs.user_data_dir(APP_NAME)) / DEFAULT_FILE
+    return f"sqlite:///{path}" if path.exists() else None
+
+
+def sqlite_path(url: str) -> str | None:
+    """The file of a ``sqlite:///PATH`` URL (SQLAlchemy's reading), None if not one."""
+    scheme, sep, rest = url.partition("://")
+    if scheme.lower() not in _SQLITE_SCHEMES or not sep or not rest.startswith("/"):
+        return None
+    path = urllib.parse.unquote(rest[1:].partition("?")[0])
+    if not path or path == ":memory:" or path.startswith("file:"):
+        return None
+    return path
+
+
+def left_on(url: str) -> dict[Line, list[tuple[int, int]]]:
+    """Relays the journal shows ON, (address, aux), by the line of their bus.
+
+    Empty when the database cannot tell yet: no file, no ``bus_lines`` table (a schema
+    the engine upgrades or refuses), a server that does not answer. The engine's start
+    then opens it and says what is wrong, and switches the relays off itself.
+    """
+    try:
+        rows = _rows(url)
+    except Exception as err:  # the engine's own open reports it properly
+        log.debug("relay journal not read before start: %s", err)
+        return {}
+    out: dict[Line, list[tuple[int, int]]] = {}
+    for bus, port, baud, fmt, gap, address_gap, address, aux in rows:
+        line = Line(str(bus), str(port), int(baud), str(fmt), float(gap), float(address_gap))
+        out.setdefault(line, []).append((int(address), int(aux)))
+    return out
+
+
+def _rows(url: str) -> list[Any]:
+    if url.startswith("postgresql"):
+        import psycopg
+
+        from scheduler.bus.lease import libpq_conninfo
+
+        with psycopg.connect(
+            libpq_conninfo(url), autocommit=True, connect_timeout=_CONNECT_TIMEOUT_S
+        ) as conn:
+            return list(conn.execute(_QUERY).fetchall())
+    path = sqlite_path(url)
+    if path is None or not os.path.isfile(path):
+        return []
+    import sqlite3
+
+    # Read-only: this must never create a file or change one the engine will open.
+    uri = f"{Path(path).resolve().as_uri()}?mode=ro"
+    connection = sqlite3.connect(uri, uri=True, timeout=1.0)
+    try:
+        return list(connection.execute(_QUERY).fetchall())
+    finally:
+        connection.close()
+
+
+def switch_off(
+    url: str | None, *, data_dir: Path, clock: Clock | None = None, drain_s: float = DRAIN_S
+) -> EarlyLeases:
+    """Send the OFFs of the relays the journal shows ON, each under its line's lease.
+
+    Raises :class:`~scheduler.errors.LeaseHeldError` (nothing sent, nothing held) if
+    another engine holds one of the lines. A port that does not open is left to the
+    engine (a warning says so).
+    """
+    early = EarlyLeases()
+    found = left_on(url) if url else {}
+    if not found:
+        return early
+    from scheduler.bus.lease import in_process, line_key, open_lease
+
+    clock = clock or SystemClock()
+    todo: list[tuple[Line, list[tuple[int, int]]]] = []
+    try:
+        for line, relays in found.items():
+            if in_process(line_key(line.port)):
+                continue
+            # ``site`` keys only the lease of a line inside one process, skipped above.
+            lease = open_lease(
+                url, site="", bus=line.bus, port=line.port, data_dir=data_dir, clock=clock
+            )
+            lease.acquire()
+            early.leases[line.bus] = lease
+            todo.append((line, relays))
+    except BaseException:
+        early.release()
+        raise
+    try:
+        early.sent = _send(todo, clock, drain_s)
+    except BaseException:
+        early.release()
+        raise
+    return early
+
+
+def _send(
+    todo: Iterable[tuple[Line, list[tuple[int, int]]]], clock: Clock, drain_s: float
+) -> dict[str, list[tuple[int, int]]]:
+    from scheduler.bus.arbiter import BusArbiter
+    from scheduler.bus.lanes import Lane
+    from scheduler.bus.pacing import LineFormat, LineTiming
+    from scheduler.protocol import AuxOff
+
+    going: list[tuple[Line, BusArbiter, float, list[tuple[int, int]], list[Ticket]]] = []
+    try:
+        for line, relays in todo:
+            try:
+                fmt = LineFormat.parse(line.format, baud=line.baud)
+                timing = LineTiming(fmt, extra_gap=line.gap_s, address_gap=line.address_gap_s)
+                arbiter = BusArbiter(
+                    line.port,
+                    fmt,
+                    clock,
+                    extra_gap=timing.extra_gap,
+                    address_gap=timing.address_gap,
+                    repeat_gap=timing.repeat_gap,
+                    redundancy=timing.redundancy,
+                )
+            except BbvError as err:
+                log.warning("bus %s: %s: its relays go OFF once the site is loaded", line.bus, err)
+                continue
+            try:
+                arbiter.start()
+            except BbvError as err:
+                arbiter.close(drain=False)
+                log.warning(
+                    "bus %s: port %s did not open (%s): its relays go OFF once the engine "
+                    "has the port",
+                    line.bus,
+                    line.port,
+                    err,
+                )
+                continue
+            tickets = [
+                arbiter.submit(address, AuxOff(aux), lane=Lane.SAFETY, tag="startup")
+                for address, aux in relays
+            ]
+            going.append((line, arbiter, timing.spacing(), relays, tickets))
+        return _finish(going, clock, drain_s)
+    finally:
+        for _, arbiter, *_rest in going:
+            arbiter.close(drain=False)
+
+
+def _finish(
+    going: Iterable[tuple[Line, BusArbiter, float, list[tuple[int, int]], list[Ticket]]],
+    clock: Clock,
+    drain_s: float,
+) -> dict[str, list[tuple[int, int]]]:
+    sent: dict[str, list[tuple[int, int]]] = {}
+    start = clock.monotonic()
+    for line, arbiter, spacing, relays, tickets in going:
+        end = start + drain_s + len(tickets) * spacing
+        for ticket in tickets:
+            ticket.wait(max(0.0, end - clock.monotonic()))
+        starts = [at for ticket in tickets for at in ticket.sent_at]
+        if starts:
+            # The engine's arbiter knows nothing of these frames: the address gap after
+            # the last one passes before it may open the port and send again.
+            clock.sleep(max(0.0, max(starts) + spacing - clock.monotonic()))
+        arbiter.close(drain=False)
+        done = [r for r, t in zip(relays, tickets, strict=True) if t.sent_at]
+        sent[line.bus] = done
+        log.warning(
+            "bus %s: %d of %d relay(s) the journal shows ON switched OFF before the site "
+            "loaded (%s)",
+            line.bus,
+            len(done),
+            len(relays),
+            ", ".join(f"camera {address} aux {aux}" for address, aux in relays),
+        )
+    return sent
