@@ -270,7 +270,8 @@ def _limits(value: object) -> object:
 
 
 class Defaults(_Model):
-    """Site-wide defaults: how long manual control holds a camera, relay on-time limits."""
+    """Site-wide defaults: how long manual control holds a camera, relay on-time limits,
+    which outputs may switch on while the relay journal is unavailable."""
 
     resume_after: PositiveDuration = Field(
         default=timedelta(minutes=2), description="manual control lapses after this idle time"
@@ -281,6 +282,15 @@ class Defaults(_Model):
     relay_limits: Annotated[dict[Name, PositiveDuration], Field(validate_default=True)] = Field(
         default_factory=lambda: dict(DEFAULT_RELAY_LIMITS),
         description="longest time an output may stay on, by output name; 'default' for others",
+    )
+
+    relays_without_journal: list[Name] = Field(
+        default_factory=lambda: ["lights"],
+        description=(
+            "outputs switched on at their time even while the relay journal cannot record "
+            "them (the entry follows once the database answers); any other output is then "
+            "not switched on"
+        ),
     )
 
     @field_validator("relay_limits", mode="before")
