@@ -164,6 +164,11 @@ def open_bus(
         output = found[1].aux_name(aux) if found else None
         return site().relay_limit(output).total_seconds()
 
+    def unjournaled(address: int, aux: int) -> bool:
+        found = _camera_at(site(), name, address)
+        output = found[1].aux_name(aux) if found else None
+        return output is not None and output in site().defaults.relays_without_journal
+
     def home(address: int) -> int | None:
         found = _camera_at(site(), name, address)
         return found[1].home if found and home_on_stop else None
@@ -186,6 +191,7 @@ def open_bus(
         addresses=addresses,
         stop_settle_s=timing.spacing(timing.copies("stop")),
         slot_s=timing.slot,
+        unjournaled=unjournaled,
     )
     unit = BusUnit(name, bus.port, arbiter, guard, addresses)
     arbiter.add_listener(listener(unit, wake))

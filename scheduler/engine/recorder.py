@@ -407,6 +407,30 @@ class RecordedJournal:
             then=then,
         )
 
+    def record_on_later(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        self._recorder.submit(
+            lambda: self._journal.record_on(
+                bus,
+                address,
+                aux,
+                since=since,
+                tag=tag,
+                camera=camera,
+                expected_off_by=expected_off_by,
+            ),
+            f"relay ON of aux {aux} on {bus}:{address} (sent unjournaled)",
+        )
+
     def record_off(
         self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
     ) -> None:

@@ -10,7 +10,9 @@ which keeps four promises:
   writer and handed to the arbiter from its callback; an ON whose entry is not on disk
   :data:`ON_JOURNAL_BOUND_S` after it was due is not sent at all (its answer says
   so), nor one whose OFF has left meanwhile, so a relay never switches on late or
-  out of order, whatever the database does;
+  out of order, whatever the database does. The outputs the site names in
+  ``defaults.relays_without_journal`` (lights, by default) are the exception: they
+  switch on at their time and their entry follows when the database answers;
 * every ON has a maximum on-time; the :class:`RelayWatchdog` sends the OFF in the
   SAFETY lane when it runs out, whoever forgot it, from a thread of its own
   (:class:`WatchdogThread`), so that a stalled engine still has its relays cut on time;
@@ -141,6 +143,20 @@ class DeferredJournal(RelayJournal, Protocol):
         Raises at once (and calls nothing) when it is known that it cannot be written.
         ``deadline`` (monotonic): past it, the entry need not be written at all.
         """
+        ...
+
+    def record_on_later(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        """Queue the ON's entry, in order with the rest, retried until it lands."""
         ...
 
 
@@ -330,8 +346,10 @@ class BusGuard:
         addresses: list[int] | None = None,
         stop_settle_s: float = 0.0,
         slot_s: float = 0.0,
+        unjournaled: Callable[[int, int], bool] = lambda _address, _aux: False,
     ) -> None:
         self.bus = bus
+        self._unjournaled = unjournaled  # (address, aux): may switch on unjournaled
         # A stop's repeat goes ``stop_settle_s`` after it; a go-to to the address before
         # then would make the repeat moot (see scheduler.bus.queue), so a shutdown's
         # go-to home waits for the repeats of every stop ahead of it (a slot each).
@@ -393,6 +411,42 @@ class BusGuard:
             key, command, JournaledOn(self._clock), offs, due, lane, not_before, latest, tag
         )
         camera, until = self._camera_of(address), since + timedelta(seconds=limit)
+        if self._unjournaled(address, key.aux):
+            # An output the site lets switch on without the journal (lights: a light
+            # left on is the benign failure, a dark site is not): it goes at its time,
+            # and its entry follows, in order with the OFF, once the database answers.
+            if isinstance(self._journal, DeferredJournal):
+                self._journal.record_on_later(
+                    self.bus,
+                    address,
+                    key.aux,
+                    camera=camera,
+                    since=since,
+                    expected_off_by=until,
+                    tag=tag,
+                )
+            else:
+                try:
+                    self._journal.record_on(
+                        self.bus,
+                        address,
+                        key.aux,
+                        camera=camera,
+                        since=since,
+                        expected_off_by=until,
+                        tag=tag,
+                    )
+                except BbvError as err:
+                    log.warning(
+                        "bus %s: aux %d ON of camera %s sent unjournaled: %s",
+                        self.bus,
+                        key.aux,
+                        camera,
+                        _first_line(err),
+                    )
+            self._arm_planned(on)
+            on.outcome._decide(self._submit_on(on), None)
+            return on.outcome
         if isinstance(self._journal, DeferredJournal):
             self._journal.record_on_then(
                 self.bus,

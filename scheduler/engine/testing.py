@@ -216,6 +216,30 @@ class HeldJournal(MemoryJournal):
 
         self.waiting.append((write, then))
 
+    def record_on_later(
+        self,
+        bus: str,
+        address: int,
+        aux: int,
+        *,
+        since: datetime,
+        tag: str,
+        camera: str | None = None,
+        expected_off_by: datetime | None = None,
+    ) -> None:
+        def write() -> None:
+            self.record_on(
+                bus,
+                address,
+                aux,
+                since=since,
+                tag=tag,
+                camera=camera,
+                expected_off_by=expected_off_by,
+            )
+
+        self.waiting.append((write, lambda _error: None))
+
     def land(self, error: BaseException | None = None) -> None:
         """The database answers the oldest write (or fails it with ``error``)."""
         write, then = self.waiting.pop(0)

@@ -733,3 +733,25 @@ def test_at_shutdown_every_stop_goes_out_twice_before_the_camera_goes_home() -> 
     homes = [t for t, c in tail if c == GotoPreset(1)]
     assert len(stops) == 2 and stops[1] - stops[0] >= 0.1 - 1e-6
     assert homes and homes[0] > stops[1], "home after the stop's repeat"
+
+
+def test_lights_switch_on_at_their_time_while_the_journal_cannot_record_them() -> None:
+    journal = HeldJournal()  # the database has stopped answering
+    r = rig(LAMPS, journal=journal)
+    r.run(2)
+    assert r.line.state(1).relay_on(1) and r.line.state(2).relay_on(1), "the site is lit"
+    assert journal.open_entries() == [], "not on disk yet"
+    while journal.waiting:
+        journal.land()  # the database answers
+    assert sorted(e.address for e in journal.open_entries()) == [1, 2], "the entries followed"
+
+
+def test_a_site_can_keep_every_output_off_while_the_journal_cannot_record_it() -> None:
+    journal = HeldJournal()
+    site = SITE.replace(
+        "relay_limits: {wash: 10s, wiper: 1m, lights: 18h}",
+        "relay_limits: {wash: 10s, wiper: 1m, lights: 18h}\n    relays_without_journal: []",
+    )
+    r = Rig({"site.yaml": site, "t.yaml": LAMPS}, T0, journal=journal)
+    r.run(2)
+    assert not r.line.state(1).relay_on(1), "waits for its entry"
