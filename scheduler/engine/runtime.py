@@ -42,6 +42,7 @@ from typing import Any
 
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease, LeaseState
+from scheduler.bus.report import Answer, await_report
 from scheduler.bus.ticket import TicketState
 from scheduler.clock import Clock
 from scheduler.engine import startpolicy
@@ -58,7 +59,7 @@ from scheduler.engine.sources import DefinitionSource, Loaded
 from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
-from scheduler.protocol import AuxOff, Command, Stop
+from scheduler.protocol import AuxOff, Command, ReportPosition, Stop
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
@@ -73,6 +74,8 @@ SAFETY = "safety"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
+#: how long a REPORT POSITION sent from the control API waits for the receiver's answer
+REPORT_WAIT_S = 1.0
 #: a fenced bus's port closes once its safety frames left, or after this at the latest
 _FENCE_DRAIN_S = 1.0
 _FENCE_TAG = "fence"
@@ -711,6 +714,8 @@ class Engine:
         if not self._threads:
             return asked.reply
         state = self.desk.wait_for(asked)
+        if state is TicketState.SENT and isinstance(command, ReportPosition):
+            return self._with_position(asked.reply)
         if state is TicketState.SENT:
             return asked.reply
         with self._lock:
@@ -729,6 +734,32 @@ class Engine:
         with self._lock:
             self._check_running()
             return self.desk.release(camera, actor)
+
+    def _with_position(self, reply: dict[str, Any]) -> dict[str, Any]:
+        """The reply to a REPORT POSITION, with the receiver's answer (read off the lock)."""
+        camera, address = str(reply["camera"]), int(reply["address"])
+        receive = self.unit_of(camera).arbiter.receive
+        try:
+            answer = await_report(receive, address, REPORT_WAIT_S, self.clock)
+        except BbvError as err:
+            answer, heard = Answer(), f"the port could not be read: {err}"
+        else:
+            heard = answer.heard()
+        report = answer.report
+        out = dict(reply)
+        if report is None:
+            out["position"] = None
+            out["message"] = (
+                f"{reply['message']}; no answer within {REPORT_WAIT_S:g} s"
+                f"{f' ({heard})' if heard else ''}: the spec marks REPORT POSITION as "
+                "proposed, so receivers may not answer"
+            )
+            return out
+        values = {name: getattr(report, name) for name in ("pan", "tilt", "zoom", "focus")}
+        out["position"] = values
+        words = " ".join(f"{k} {v}" for k, v in values.items())
+        out["message"] = f"{camera}: position {words}"
+        return out
 
     # --- definitions changing ---------------------------------------------------------------
 

@@ -258,6 +258,29 @@ def test_control_reaches_the_wire_while_it_runs(
     assert cams["quay"]["owner"] == "manual" and cams["gate"]["owner"] == "tour"
 
 
+def test_report_position_through_the_engine_returns_the_receivers_answer(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    asked = subprocess.run(
+        [*BBV, "control", "quay", "report-position", "--json", "--api", f"127.0.0.1:{api}"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=15,
+    )
+    assert asked.returncode == 0, asked.stderr
+    reply = json.loads(asked.stdout)
+    sim.wait_command(2, "report-position", 5)
+    position = reply["position"]
+    assert set(position) == {"pan", "tilt", "zoom", "focus"}
+    assert all(isinstance(v, int) and 0 <= v <= 1023 for v in position.values())
+    assert reply["message"].startswith("quay: position pan ")
+
+
 def test_a_second_engine_on_the_bus_is_refused(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
