@@ -10,9 +10,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import TYPE_CHECKING, Any
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any, Literal
 
-from scheduler.cli.output import emit, emit_json
+from scheduler.cli.output import display_zone, emit, emit_json, format_time
 
 # Not the control module itself: `bbv run` switches relays off before it imports the
 # HTTP server and client (see scheduler.engine.controlargs).
@@ -89,11 +92,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "Per camera: owner, tour and step, next step, relays, last frame. Per bus: "
             "frames/s, utilisation, queue, lateness, drops, port state."
         ),
-        epilog="examples:\n  bbv status\n  bbv status --json | jq '.cameras[] | .owner'",
+        epilog=(
+            "Columns that do not fit the terminal are cut with an ellipsis or left out\n"
+            "(a line under the table names them); --json has everything.\n\n"
+            "examples:\n  bbv status\n  bbv status --utc\n"
+            "  bbv status --json | jq '.cameras[] | .owner'"
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _api_options(p)
     p.add_argument("--json", action="store_true", help="print the status as one JSON object")
+    p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.set_defaults(handler=_status)
 
 
@@ -152,27 +161,15 @@ def _status(args: argparse.Namespace) -> int:
         return 0
     from rich.console import Console
 
-    # Piped output gets the full width, not a truncated 80-column table.
-    console = Console(file=sys.stdout, width=None if sys.stdout.isatty() else 160)
-    for renderable in status_tables(status):
+    # Piped output gets a wide table, not an 80-column one, unless $COLUMNS says.
+    wide = sys.stdout.isatty() or os.environ.get("COLUMNS", "").isdigit()
+    console = Console(file=sys.stdout, width=None if wide else 160)
+    for renderable in status_tables(status, utc=args.utc):
         console.print(renderable)
     return 0
 
 
 # --- rendering (shared with the live view of `bbv run`) -------------------------------
-
-
-def _local_time(value: object, zone: Any) -> str:
-    """HH:MM:SS in the site's zone for an ISO instant from the engine ("-" if none)."""
-    if not isinstance(value, str) or not value:
-        return "-"
-    from datetime import datetime
-
-    try:
-        instant = datetime.fromisoformat(value)
-    except ValueError:
-        return value
-    return instant.astimezone(zone).strftime("%H:%M:%S") if zone else f"{instant:%H:%M:%S}"
 
 
 def _zone(status: dict[str, Any]) -> Any:
@@ -184,64 +181,218 @@ def _zone(status: dict[str, Any]) -> Any:
         return None
 
 
+def _instant(value: object) -> datetime | None:
+    if not isinstance(value, str) or not value:
+        return None
+    try:
+        return datetime.fromisoformat(value)
+    except ValueError:
+        return None
+
+
 def _fmt_ms(value: object) -> str:
     # Two decimals: the scheduled lane's lateness is a fraction of a millisecond.
     return f"{value:.2f}" if isinstance(value, int | float) else "-"
 
 
-def status_tables(status: dict[str, Any]) -> list[Any]:
-    """Rich tables for a status dict: the cameras, then the buses, then any faults."""
-    from rich.table import Table
+@dataclass(frozen=True)
+class FitColumn:
+    """A column of a :class:`FittedTable`.
 
-    zone = _zone(status)
+    ``drop`` orders what goes when the width is short: 0 never, higher first.
+    ``shrink``: the cells may be cut with an ellipsis, down to ``least`` cells or the
+    header's width, whichever is more (names and times are never cut: a cut name or
+    time reads as another one).
+    """
+
+    header: str
+    drop: int = 0
+    shrink: bool = False
+    least: int = 0
+    justify: Literal["left", "right"] = "left"
+
+
+class FittedTable:
+    """A table that fits the width it is drawn at, decided at each drawing (so the
+    live view follows a resized terminal).
+
+    Every column gets its cells' width when that fits. Short of it, the cells of
+    ``shrink`` columns are cut with an ellipsis, widest first, never below the
+    header; still short, columns are left out, highest ``drop`` first, and a line
+    under the table names them. A kept column is never narrower than its header.
+    """
+
+    def __init__(
+        self, columns: Sequence[FitColumn], rows: Sequence[Sequence[str]], title: str = ""
+    ) -> None:
+        self.columns = list(columns)
+        self.rows = [list(row) for row in rows]
+        self.title = title
+
+    def widths(self, width: int) -> dict[int, int]:
+        """The kept columns (by index) and their widths, for ``width`` cells."""
+        from rich.cells import cell_len
+
+        def natural(i: int) -> int:
+            lines = [*self.columns[i].header.splitlines(), *(row[i] for row in self.rows)]
+            return max(map(cell_len, lines))
+
+        def least(i: int) -> int:
+            column = self.columns[i]
+            if not column.shrink:
+                return natural(i)
+            header = max(map(cell_len, column.header.splitlines()))
+            return min(natural(i), max(header, column.least))
+
+        kept = list(range(len(self.columns)))
+        while _overhead(len(kept)) + sum(map(least, kept)) > width:
+            droppable = [i for i in kept if self.columns[i].drop > 0]
+            if not droppable:
+                break
+            kept.remove(max(droppable, key=lambda i: (self.columns[i].drop, i)))
+        out = {i: natural(i) for i in kept}
+        excess = _overhead(len(kept)) + sum(out.values()) - width
+        while excess > 0:
+            cuttable = [i for i in kept if out[i] > least(i)]
+            if not cuttable:
+                break
+            widest = max(cuttable, key=lambda i: (out[i] - least(i), i))
+            out[widest] -= 1
+            excess -= 1
+        return out
+
+    def table(self, width: int) -> Any:
+        from rich import box
+        from rich.table import Table
+
+        widths = self.widths(width)
+        hidden = [
+            c.header.replace("\n", " ") for i, c in enumerate(self.columns) if i not in widths
+        ]
+        caption = (
+            f"not shown at this width: {', '.join(hidden)} (a wider terminal, or --json)"
+            if hidden
+            else None
+        )
+        table = Table(
+            title=self.title or None,
+            title_justify="left",
+            caption=caption,
+            caption_justify="left",
+            box=box.SIMPLE_HEAD,
+            show_edge=False,
+            pad_edge=False,
+        )
+        for i, width_ in widths.items():
+            column = self.columns[i]
+            table.add_column(
+                column.header,
+                width=width_,
+                no_wrap=True,
+                overflow="ellipsis",
+                justify=column.justify,
+            )
+        for row in self.rows:
+            table.add_row(*(row[i] for i in widths))
+        return table
+
+    def __rich_console__(self, console: Any, options: Any) -> Iterator[Any]:
+        yield self.table(options.max_width)
+
+
+def _overhead(columns: int) -> int:
+    """Cells a FittedTable adds to its columns' widths: a divider and two pads
+    between columns, none at the edges (``box.SIMPLE_HEAD``, no edge, no edge pad)."""
+    return max(0, 3 * columns - 3)
+
+
+_CAMERA_COLUMNS = (
+    FitColumn("camera"),
+    FitColumn("addr"),
+    FitColumn("owner", drop=1),
+    FitColumn("tour/job", drop=1, shrink=True, least=12),
+    # What is switched ON outlasts the step in importance: relays go after the step.
+    FitColumn("step", drop=3, shrink=True, least=12),
+    FitColumn("next", drop=4),
+    FitColumn("relays", drop=2, shrink=True, least=6),
+    FitColumn("last frame", drop=5, shrink=True, least=16),
+)
+
+# Lateness of the tours' and jobs' frames: what their timing depends on (the all-lanes
+# figure counts the start-up burst of stops; it is in --json).
+_BUS_COLUMNS = (
+    FitColumn("bus"),
+    FitColumn("port", drop=1, shrink=True, least=16),
+    FitColumn("state"),
+    FitColumn("pacing", drop=3),
+    FitColumn("frames/s", drop=1, justify="right"),
+    FitColumn("util", drop=1, justify="right"),
+    FitColumn("queue", drop=2, justify="right"),
+    FitColumn("sched late\np50/p99 ms", drop=2),
+    FitColumn("drops", justify="right"),
+)
+
+
+def status_tables(status: dict[str, Any], *, utc: bool = False) -> list[Any]:
+    """Renderables for a status dict: the cameras, then the buses, then any faults;
+    each table fits the width it is drawn at. Times are in the site's zone (``utc``:
+    in UTC), today's as of the engine's own clock."""
+    zone = display_zone(_zone(status), utc)
     engine = status.get("engine", {})
+    now = _instant(engine.get("now")) or datetime.now(UTC)
+
+    def at(value: object) -> str:
+        instant = _instant(value)
+        if instant is None:
+            return "-" if not value else str(value)
+        return format_time(instant, zone, now=now, precision="seconds")
+
     cameras = status.get("cameras", [])
     several = len({c.get("bus") for c in cameras}) > 1
     title = (
-        f"{engine.get('site', '?')} · engine {engine.get('state', '?')} · "
-        f"{_local_time(engine.get('now'), zone)}"
+        f"{engine.get('site', '?')} · engine {engine.get('state', '?')} · {at(engine.get('now'))}"
     )
-    cams = Table(title=title, title_justify="left")
-    for column in ("camera", "addr", "owner", "tour/job", "step", "next", "relays", "last frame"):
-        cams.add_column(column, no_wrap=True)
+    rows = []
     for cam in cameras:
         last = cam.get("last_frame") or {}
         step = cam.get("step_text") or "-"
         if cam.get("step"):
             step = f"{cam['step']}: {step}"
         address = f"{cam.get('bus')}:{cam.get('address')}" if several else str(cam.get("address"))
-        cams.add_row(
-            str(cam.get("camera", "")),
-            address,
-            str(cam.get("owner") or "idle"),
-            str(cam.get("run") or "-"),
-            step,
-            _local_time(cam.get("next_step_at"), zone),
-            ", ".join(cam.get("relays") or []) or "-",
-            f"{_local_time(last.get('at'), zone)} {last.get('command', '')}" if last else "-",
+        rows.append(
+            [
+                str(cam.get("camera", "")),
+                address,
+                str(cam.get("owner") or "idle"),
+                str(cam.get("run") or "-"),
+                step,
+                at(cam.get("next_step_at")),
+                ", ".join(cam.get("relays") or []) or "-",
+                f"{at(last.get('at'))} {last.get('command', '')}" if last else "-",
+            ]
         )
-    buses = Table()
-    # Lateness of the tours' and jobs' frames: what their timing depends on (the
-    # all-lanes figure counts the start-up burst of stops; it is in --json).
-    late = "sched late p50/p99 ms"
-    columns = ("bus", "port", "state", "pacing", "frames/s", "util", "queue", late, "drops")
-    for column in columns:
-        buses.add_column(column, no_wrap=True)
+    bus_rows = []
     for bus in status.get("buses", []):
         util = bus.get("utilisation")
-        buses.add_row(
-            str(bus.get("bus", "")),
-            str(bus.get("port", "")),
-            str(bus.get("port_state", "")),
-            str(bus.get("pacing") or "-"),
-            f"{bus.get('frames_per_s', 0):.1f}",
-            f"{util * 100:.0f}%" if isinstance(util, int | float) else "-",
-            str(bus.get("queue", "-")),
-            f"{_fmt_ms(bus.get('scheduled_lateness_p50_ms'))} / "
-            f"{_fmt_ms(bus.get('scheduled_lateness_p99_ms'))}",
-            str(bus.get("drops", "-")),
+        bus_rows.append(
+            [
+                str(bus.get("bus", "")),
+                str(bus.get("port", "")),
+                str(bus.get("port_state", "")),
+                str(bus.get("pacing") or "-"),
+                f"{bus.get('frames_per_s', 0):.1f}",
+                f"{util * 100:.0f}%" if isinstance(util, int | float) else "-",
+                str(bus.get("queue", "-")),
+                f"{_fmt_ms(bus.get('scheduled_lateness_p50_ms'))} / "
+                f"{_fmt_ms(bus.get('scheduled_lateness_p99_ms'))}",
+                str(bus.get("drops", "-")),
+            ]
         )
-    out: list[Any] = [cams, buses]
+    out: list[Any] = [
+        FittedTable(_CAMERA_COLUMNS, rows, title=title),
+        "",
+        FittedTable(_BUS_COLUMNS, bus_rows),
+    ]
     faults: list[str] = status.get("faults") or []
     out.extend(f"fault: {fault}" for fault in faults)
     return out

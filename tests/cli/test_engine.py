@@ -148,7 +148,23 @@ def test_status_json_and_table(served: tuple[Rig, str], capsys: pytest.CaptureFi
     assert main(["status", "--api", api]) == 0
     table = capsys.readouterr().out
     assert "gate" in table and "walk" in table and "goto 2" in table
-    assert "sched late p50/p99 ms" in table, "the lateness shown is the scheduled lane's"
+    assert "sched late" in table and "p50/p99 ms" in table, "the scheduled lane's lateness"
+
+
+def test_status_at_80_columns_from_the_environment(
+    served: tuple[Rig, str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rig, api = served
+    rig.run(11)
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main(["status", "--api", api]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert max(map(len, lines)) <= 80
+    assert [line.split()[0] for line in lines if line.startswith(("gate ", "quay "))] == [
+        "gate",
+        "quay",
+    ]
+    assert lines[0].startswith("test-site · engine running · 10:00:01 UTC")
 
 
 @pytest.mark.parametrize(
