@@ -3,7 +3,8 @@
 Three journals, newest first: ``runs`` (which tour or job ran on which camera, from
 when to when, how it ended), ``audit`` (every manual command and override, who sent it)
 and ``relays`` (every relay ON the engine journaled, and when and why it went OFF).
-Times print in the site's zone; ``--json`` prints one JSON object per line.
+Times print in the site's zone with its abbreviation, the date only where it is not
+today (``--utc``: in UTC); ``--json`` prints one JSON object per line.
 
 What a client wrote (an actor above all) may hold control characters, stored before
 the API refused them: lines print them escaped (``\\n``, ``\\x1b``), so an entry is one
@@ -14,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta, tzinfo
 from typing import TYPE_CHECKING, Any
-from zoneinfo import ZoneInfo
 
-from scheduler.cli.output import emit, emit_json
+from scheduler.cli.output import display_zone, emit, emit_json, format_time
 from scheduler.cli.store import DB_HELP, site_zone
 from scheduler.errors import UsageError
 
@@ -58,6 +58,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--open", action="store_true", help="runs still running, relays still ON")
     p.add_argument("--limit", metavar="N", default="50", help="at most N entries (50)")
     p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.add_argument("--db", metavar="URL", help=DB_HELP)
     p.set_defaults(handler=_log)
 
@@ -85,15 +86,17 @@ def _since(text: str | None, now: datetime) -> datetime | None:
 
 
 def _log(args: argparse.Namespace) -> int:
+    from scheduler.clock import SystemClock
     from scheduler.store import Journal, TourRepository, open_database
 
     limit = _limit(args.limit)
-    since = _since(args.since, datetime.now(UTC))
+    now = SystemClock().now()
+    since = _since(args.since, now)
     if args.open and args.journal == "audit":
         raise UsageError("--open goes with runs or relays: the audit log has nothing open")
     db = open_database(args.db)
     try:
-        zone = site_zone(TourRepository(db).definitions())
+        zone = display_zone(site_zone(TourRepository(db).definitions()), args.utc)
         entries = _READERS[args.journal](Journal(db), args, since, limit)
     finally:
         db.close()
@@ -103,8 +106,9 @@ def _log(args: argparse.Namespace) -> int:
     elif not entries:
         emit(f"no {args.journal} recorded{' that match' if _filtered(args) else ' yet'}")
     else:
+        at = _times(zone, now)
         for entry in entries:
-            emit(_printable(_LINES[args.journal](entry, zone)))
+            emit(_printable(_LINES[args.journal](entry, at)))
     return 0
 
 
@@ -141,37 +145,45 @@ _READERS: dict[str, Callable[[Journal, argparse.Namespace, _Since, int], list[An
 }
 
 
-def _at(instant: datetime | None, zone: ZoneInfo) -> str:
-    return "-" if instant is None else f"{instant.astimezone(zone):%Y-%m-%d %H:%M:%S %Z}"
+_At = Callable[[datetime | None], str]
 
 
-def _run_line(run: RunRecord, zone: ZoneInfo) -> str:
-    ended = "running" if run.ended_at is None else f"until {_at(run.ended_at, zone)}"
+def _times(zone: tzinfo, now: datetime) -> _At:
+    """How the lines write a time: :func:`format_time` to the second, "-" for none."""
+
+    def at(instant: datetime | None) -> str:
+        return "-" if instant is None else format_time(instant, zone, now=now, precision="seconds")
+
+    return at
+
+
+def _run_line(run: RunRecord, at: _At) -> str:
+    ended = "running" if run.ended_at is None else f"until {at(run.ended_at)}"
     outcome = f" {run.outcome}" if run.outcome else ""
     detail = f" ({run.detail})" if run.detail else ""
     revision = f" rev {run.revision}" if run.revision is not None else ""
     return (
-        f"{_at(run.started_at, zone)}  {run.kind} {run.name}{revision} on {run.camera}  "
+        f"{at(run.started_at)}  {run.kind} {run.name}{revision} on {run.camera}  "
         f"{ended}{outcome}{detail}"
     )
 
 
-def _audit_line(entry: AuditEntry, zone: ZoneInfo) -> str:
+def _audit_line(entry: AuditEntry, at: _At) -> str:
     camera = f"{entry.camera}  " if entry.camera else ""
-    return f"{_at(entry.at, zone)}  {camera}{entry.action}  by {entry.actor} ({entry.source})"
+    return f"{at(entry.at)}  {camera}{entry.action}  by {entry.actor} ({entry.source})"
 
 
-def _relay_line(entry: RelayRecord, zone: ZoneInfo) -> str:
+def _relay_line(entry: RelayRecord, at: _At) -> str:
     who = entry.camera or f"{entry.bus}:{entry.address}"
     off = (
         "still ON"
         if entry.off_at is None
-        else f"OFF {_at(entry.off_at, zone)} ({entry.off_reason or 'off'})"
+        else f"OFF {at(entry.off_at)} ({entry.off_reason or 'off'})"
     )
-    return f"{_at(entry.since, zone)}  {who} aux {entry.aux} ON ({entry.tag})  {off}"
+    return f"{at(entry.since)}  {who} aux {entry.aux} ON ({entry.tag})  {off}"
 
 
-_LINES: dict[str, Callable[[Any, ZoneInfo], str]] = {
+_LINES: dict[str, Callable[[Any, _At], str]] = {
     "runs": _run_line,
     "audit": _audit_line,
     "relays": _relay_line,

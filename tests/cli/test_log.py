@@ -44,11 +44,14 @@ def _log(capsys: pytest.CaptureFixture[str], url: str, *args: str) -> tuple[int,
     return code, out.splitlines(), err
 
 
-def _local(instant: datetime) -> str:
-    # The example site keeps London time.
+def _local(instant: datetime, zone: str = "Europe/London") -> str:
+    # The example site keeps London time; a date only for another day than today.
     from zoneinfo import ZoneInfo
 
-    return f"{instant.astimezone(ZoneInfo('Europe/London')):%Y-%m-%d %H:%M:%S %Z}"
+    local = instant.astimezone(ZoneInfo(zone))
+    today = datetime.now(UTC).astimezone(ZoneInfo(zone)).date()
+    day = "" if local.date() == today else f"{local:%Y-%m-%d} "
+    return f"{day}{local:%H:%M:%S %Z}"
 
 
 def test_runs_newest_first_in_the_sites_zone(capsys: pytest.CaptureFixture[str], url: str) -> None:
@@ -81,6 +84,17 @@ def test_filters_narrow_each_journal(capsys: pytest.CaptureFixture[str], url: st
         "no relays recorded that match"
     ]
     assert len(_log(capsys, url, "relays", "--limit", "1")[1]) == 1
+
+
+def test_utc_swaps_the_sites_zone_for_utc(capsys: pytest.CaptureFixture[str], url: str) -> None:
+    code, lines, _ = _log(capsys, url, "audit", "--utc")
+    assert code == 0
+    assert lines == [
+        f"{_local(NOW, 'UTC')}  quay  goto 3  by ops@desk (api)",
+        f"{_local(NOW - timedelta(days=2), 'UTC')}  gate  hold  by ops@desk (api)",
+    ]
+    assert lines[1].startswith(f"{NOW - timedelta(days=2):%Y-%m-%d} "), "another day: dated"
+    assert lines[0].split("  ")[0].endswith(" UTC")
 
 
 def test_json_lines_carry_every_field(capsys: pytest.CaptureFixture[str], url: str) -> None:
