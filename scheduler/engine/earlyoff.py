@@ -6,8 +6,8 @@ the database is open through SQLAlchemy, its schema checked and the site with ev
 tour loaded, checked and compiled: 0.93-1.05 s after the process started on an idle
 machine with 100 tours, 0.87-1.0 s with the other core busy (``bench/startup.py``,
 10 runs each), most of it imports. :func:`switch_off` does only the OFFs, with what
-they need, and they leave 0.15-0.35 s after the process started (idle), 0.16-0.40 s
-(loaded):
+they need, and they leave 0.17-0.39 s after the process started (idle), 0.17-0.68 s
+with the other core busy (the same bench and site):
 
 1. the relay journal's open entries, joined to ``bus_lines`` (the port and framing
    each bus was last driven on, noted by its engine once it held the bus's lease),
@@ -17,8 +17,9 @@ they need, and they leave 0.15-0.35 s after the process started (idle), 0.16-0.4
    here with the engine's own one-line error and nothing is written to any line;
 3. per line, a :class:`~scheduler.bus.arbiter.BusArbiter` (the one writer: the line's
    pacing and address gaps) sends the OFFs in the safety lane; once they have left,
-   and the address gap after the last has passed, the port is closed for the
-   engine's own arbiter.
+   and the address gap after the last has passed, the port is closed (on a thread:
+   pyserial's ``socket://`` close sleeps 0.3 s) for the engine's own arbiter, which
+   opens it only once that is done.
 
 The leases are handed to the engine (:class:`EarlyLeases`), which keeps those of its
 site's buses on the same lines and lets the others go, so that no other engine can
@@ -41,6 +42,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import urllib.parse
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -93,6 +95,15 @@ class EarlyLeases:
     leases: dict[str, Lease] = field(default_factory=dict)
     #: relays switched OFF, by bus: (address, aux)
     sent: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    #: the ports still closing (pyserial's socket:// close sleeps 0.3 s once the socket
+    #: is shut: the site loads meanwhile)
+    closing: list[threading.Thread] = field(default_factory=list)
+
+    def settle(self) -> None:
+        """Wait until every port these OFFs went out on is closed, free for the engine."""
+        closing, self.closing = self.closing, []
+        for thread in closing:
+            thread.join()
 
     def take(self, bus: str, port: str) -> Lease | None:
         """The lease held for ``bus`` if it is of ``port``'s line; the caller owns it then."""
@@ -109,6 +120,7 @@ class EarlyLeases:
         """Let go of the leases of buses not in ``ports`` (bus -> port) or on another line."""
         from scheduler.bus.lease import line_key
 
+        self.settle()
         for bus, lease in list(self.leases.items()):
             port = ports.get(bus)
             if port is None or line_key(port) != line_key(lease.port):
@@ -117,6 +129,7 @@ class EarlyLeases:
 
     def release(self) -> None:
         """Let go of every lease not taken."""
+        self.settle()
         leases, self.leases = self.leases, {}
         for lease in leases.values():
             _release(lease)
@@ -227,7 +240,7 @@ def switch_off(
         early.release()
         raise
     try:
-        early.sent = _send(todo, clock, drain_s)
+        early.sent = _send(todo, clock, drain_s, early.closing)
     except BaseException:
         early.release()
         raise
@@ -235,7 +248,10 @@ def switch_off(
 
 
 def _send(
-    todo: Iterable[tuple[Line, list[tuple[int, int]]]], clock: Clock, drain_s: float
+    todo: Iterable[tuple[Line, list[tuple[int, int]]]],
+    clock: Clock,
+    drain_s: float,
+    closing: list[threading.Thread],
 ) -> dict[str, list[tuple[int, int]]]:
     from scheduler.bus.arbiter import BusArbiter
     from scheduler.bus.lanes import Lane
@@ -277,16 +293,18 @@ def _send(
                 for address, aux in relays
             ]
             going.append((line, arbiter, timing.spacing(), relays, tickets))
-        return _finish(going, clock, drain_s)
-    finally:
+        return _finish(going, clock, drain_s, closing)
+    except BaseException:
         for _, arbiter, *_rest in going:
             arbiter.close(drain=False)
+        raise
 
 
 def _finish(
     going: Iterable[tuple[Line, BusArbiter, float, list[tuple[int, int]], list[Ticket]]],
     clock: Clock,
     drain_s: float,
+    closing: list[threading.Thread],
 ) -> dict[str, list[tuple[int, int]]]:
     sent: dict[str, list[tuple[int, int]]] = {}
     start = clock.monotonic()
@@ -299,7 +317,11 @@ def _finish(
             # The engine's arbiter knows nothing of these frames: the address gap after
             # the last one passes before it may open the port and send again.
             clock.sleep(max(0.0, max(starts) + spacing - clock.monotonic()))
-        arbiter.close(drain=False)
+        thread = threading.Thread(
+            target=arbiter.close, kwargs={"drain": False}, name=f"bbv-early-close {line.bus}"
+        )
+        thread.start()
+        closing.append(thread)
         done = [r for r, t in zip(relays, tickets, strict=True) if t.sent_at]
         sent[line.bus] = done
         log.warning(
