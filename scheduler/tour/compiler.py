@@ -44,11 +44,11 @@ import hashlib
 import math
 import random
 from bisect import bisect_left
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
-from functools import cached_property
-from itertools import accumulate, compress, repeat, starmap
+from functools import cached_property, lru_cache
+from itertools import accumulate, chain, compress, repeat, starmap
 from math import floor
 from operator import add, itemgetter, le, mul, sub
 from typing import Literal, NamedTuple
@@ -316,6 +316,10 @@ def address_spacing(bus: Bus | None, command: Command) -> float:
     return _spacing_s(bus, line_timing(bus).copies(command.kind))
 
 
+# Cached by the bus's value (a bus is a frozen model, a LineTiming immutable): the
+# calendar checks of 5,000 tours asked ~75,000 times for one bus's timing, 0.34 s of
+# their 3.7 s under cProfile.
+@lru_cache(maxsize=64)
 def line_timing(bus: Bus | None) -> LineTiming:
     """The timing of ``bus``'s line (None: a 9600 8N1 line with no gaps), with the
     arbiter's own stop copies and repeat gap: what the engine's arbiter is built with."""
@@ -328,6 +332,7 @@ def line_timing(bus: Bus | None) -> LineTiming:
     )
 
 
+@lru_cache(maxsize=256)
 def _spacing_s(bus: Bus | None, copies: int) -> float:
     return line_timing(bus).spacing(copies)
 
@@ -654,7 +659,7 @@ class _CameraPlan:
         self.t = ends[-1] if ends else lead
         end = self._end(routine)
         camera_index = repeat(self.index)
-        if self._plain_and_spaced(prepared, starts, end):
+        if self._plain_and_spaced(routine, prepared, starts, end):
             # The usual tour: one go-to a step, nothing closer than the spacing. The rows
             # are already in order, and nothing moves.
             if self.times is not None:
@@ -808,14 +813,19 @@ class _CameraPlan:
         yield out, moved
 
     def _plain_and_spaced(
-        self, prepared: list[_Prepared], starts: list[int], end: int | None
+        self, routine: StepRoutine, prepared: list[_Prepared], starts: list[int], end: int | None
     ) -> bool:
         """Whether every step is one command and no two are closer than the spacing."""
         if not all(p[0] >= 0 and not p[1] and p[2] < 0 for p in prepared):
             return False
         gaps = self.rows.gaps_on(self.site, self.camera.bus)
         gap = max(gaps[p[0]] for p in prepared)
-        if min(map(sub, starts[1:], starts), default=gap) < gap:
+        # Two starts in a row are a whole step apart, at least its shortest (its dwell
+        # less the jitter): when no step is shorter than the spacing, no pair is
+        # closer either, and the 460,000 starts of the bench day need no look (0.025 s).
+        jitter = ms(routine.jitter)
+        least = min((p[3] + (max(0, p[4] - jitter) if p[5] else p[4]) for p in prepared), default=0)
+        if least < gap and min(map(sub, starts[1:], starts), default=gap) < gap:
             return False
         return end is None or not starts or self.t - starts[-1] >= gap
 
@@ -1067,13 +1077,12 @@ def _timeline(
 ) -> tuple[list[int], list[int], list[int], list[int]]:
     """Which step runs in which round, and when each starts and ends (ms): the whole
     of :func:`_timeline_chunks`."""
-    order: list[int] = []
-    rounds_of: list[int] = []
-    starts: list[int] = []
-    ends: list[int] = []
-    for chunk in _timeline_chunks(
+    chunks = _timeline_chunks(
         routine, prepared, lead=lead, stop_at=stop_at, last_round=last_round, rng=rng
-    ):
+    )
+    # Most windows are one chunk (50,000 steps): that one is the whole, as it is.
+    order, rounds_of, starts, ends = next(chunks, ([], [], [], []))
+    for chunk in chunks:
         order.extend(chunk[0])
         rounds_of.extend(chunk[1])
         starts.extend(chunk[2])
@@ -1123,6 +1132,14 @@ def _timeline_chunks(
     # Only a random order draws from the stream; other orders let a whole chunk's
     # jitter be drawn at once.
     whole_chunk = mapped and not (routine.random and count > 1)
+    # An order every round runs in (forward, backward, one step) lets a chunk's picks,
+    # rounds and lengths be built whole by C-level repeats rather than a round at a
+    # time: the loop per round was 0.03 s of the bench day's 0.11 s of timeline
+    # (cProfile).
+    same = _same_order(routine, count)
+    if same is not None:
+        lows_in_order = [lows[i] for i in same]
+        fixed_in_order = [fixed[i] for i in same]
     t, rnd = lead, 0
     while rnd < last_round and t < stop_at:
         span = stop_at - t if horizon is None else min(stop_at - t, horizon)
@@ -1130,43 +1147,66 @@ def _timeline_chunks(
         if horizon is not None and shortest and stop_at == _NEVER:
             wanted = horizon // shortest + 1
         chunk = max(1, min(wanted, last_round - rnd, _CHUNK_STEPS // count))
-        picked_all: list[int] = []
-        rounds_of: list[int] = []
-        lengths: list[int] = []
-        for r in range(rnd, rnd + chunk):
-            picked = _order(routine, r, count, rng)
-            picked_all.extend(picked)
-            rounds_of.extend([r] * len(picked))
-            if whole_chunk:
-                continue
+        lengths: Iterable[int]
+        picked_all: list[int]
+        rounds_of: list[int]
+        each: list[int]
+        if same is not None:
+            # The draws in the same order as a round at a time: round by round, and
+            # within a round in the order the steps run.
+            picked_all = same * chunk
+            rounds_of = list(
+                chain.from_iterable(map(repeat, range(rnd, rnd + chunk), repeat(count)))
+            )
             if mapped:
-                lengths.extend(_jittered(lows, picked, draw, spread))
+                lengths = _jittered_in_order(lows_in_order * chunk, draw, spread)
             elif jitter:
-                lengths.extend(
-                    [
-                        transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
-                        if jittered[i]
-                        else fixed[i]
-                        for i in picked
-                    ]
-                )
+                lengths = [
+                    transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
+                    if jittered[i]
+                    else fixed[i]
+                    for i in picked_all
+                ]
             else:
-                lengths.extend(map(fixed.__getitem__, picked))
-        if whole_chunk:
-            lengths = list(_jittered(lows, picked_all, draw, spread))
+                lengths = fixed_in_order * chunk
+        else:
+            picked_all, rounds_of, each = [], [], []
+            for r in range(rnd, rnd + chunk):
+                picked = _order(routine, r, count, rng)
+                picked_all.extend(picked)
+                rounds_of.extend([r] * len(picked))
+                if whole_chunk:
+                    continue
+                if mapped:
+                    each.extend(_jittered(lows, picked, draw, spread))
+                elif jitter:
+                    each.extend(
+                        [
+                            transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
+                            if jittered[i]
+                            else fixed[i]
+                            for i in picked
+                        ]
+                    )
+                else:
+                    each.extend(map(fixed.__getitem__, picked))
+            lengths = _jittered(lows, picked_all, draw, spread) if whole_chunk else each
         marks = list(accumulate(lengths, initial=t))
-        if marks[-1] == t:
+        last = marks[-1]
+        if last == t:
             raise TourError(f"{routine.name}: a round of steps takes no time")
         # Steps that start before the close run; the last of them is cut at it.
         taken = bisect_left(marks, stop_at, 0, len(picked_all))
-        del rounds_of[taken:]
+        whole = taken == len(picked_all)
+        del rounds_of[taken:], picked_all[taken:]
         cut = marks[1 : taken + 1]
+        del marks[taken:]  # the starts
         if cut and cut[-1] > stop_at:
             cut[-1] = stop_at
-        yield picked_all[:taken], rounds_of, marks[:taken], cut
-        if taken < len(picked_all):
+        yield picked_all, rounds_of, marks, cut
+        if not whole:
             return
-        t = marks[-1]
+        t = last
         rnd += chunk
 
 
@@ -1180,6 +1220,21 @@ def _jittered(
     """
     products = map(mul, starmap(draw, repeat((), len(picked))), repeat(float(spread)))
     return map(add, map(lows.__getitem__, picked), map(floor, products))
+
+
+def _jittered_in_order(lows: list[int], draw: Callable[[], float], spread: int) -> Iterator[int]:
+    """:func:`_jittered` of the steps in the order of ``lows`` (one a step)."""
+    products = map(mul, starmap(draw, repeat((), len(lows))), repeat(float(spread)))
+    return map(add, lows, map(floor, products))
+
+
+def _same_order(routine: StepRoutine, count: int) -> list[int] | None:
+    """The order of the steps in every round, or None if it changes (random, alternate)."""
+    if count < 2:
+        return list(range(count))
+    if routine.random or routine.direction == "alternate":
+        return None
+    return list(_order(routine, 0, count, None))
 
 
 def _no_draw() -> float:
