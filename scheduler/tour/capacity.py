@@ -383,9 +383,16 @@ def bus_peaks(bundle: Bundle, start: datetime, end: datetime) -> list[tuple[BusB
             continue
         looks = [_cheapest(bound, lo_ms, hi_ms), *bound.over]
         best: Peak | None = None
+        looked: set[tuple[int, int]] = set()
         for look_lo, look_hi in looks:
             # Frames of the windows that start in the look: up to a window after it.
             a, b = max(lo_ms, look_lo), min(hi_ms, look_hi + WINDOW_MS - 1)
+            if (a, b) in looked:
+                # A stretch no longer than STRETCH is its own cheapest look: counting it
+                # again took 0.17 s of the 0.43 s of validating the bench site from
+                # 13:17 (its close in range: a whole day's plan compiled, twice).
+                continue
+            looked.add((a, b))
             runs = bound.meeting(a, b)
             peak = exact_peak(bundle, bound.bus, runs, a, b)
             if best is None or peak.frames > best.frames:
