@@ -7,7 +7,6 @@ File commands (``validate``, ``preview``) are registered here; database commands
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 from collections.abc import Sequence
 from datetime import datetime, timedelta
@@ -19,12 +18,12 @@ from scheduler.cli.output import emit, emit_json
 from scheduler.errors import UsageError, ValidationError
 from scheduler.protocol import describe
 from scheduler.tour.checks import DEFAULT_HORIZON, check_calendar
+from scheduler.tour.collector import collector_paused
 from scheduler.tour.compiler import END_STEP
 from scheduler.tour.fields import format_duration, parse_duration
 from scheduler.tour.loader import load_paths
 from scheduler.tour.model import Bundle
 from scheduler.tour.problems import format_problems
-from scheduler.tour.svg import render_svg
 from scheduler.tour.timeline import BusLoad, Row, Tally, arbitrate, bus_loads, plans, rows, tally
 
 MAX_PREVIEW = timedelta(days=31)
@@ -251,13 +250,8 @@ def _invalid(args: argparse.Namespace, where: str, problems: Sequence[str]) -> i
 def _preview(args: argparse.Namespace) -> int:
     # Plans are rows of ints the cyclic collector need not scan; with it on, its passes
     # took 0.2 s of a 24-hour preview of 96 cameras (1.6 s against 1.4 s, three runs).
-    collecting = gc.isenabled()
-    gc.disable()
-    try:
+    with collector_paused():
         return _preview_with(args)
-    finally:
-        if collecting:
-            gc.enable()
 
 
 def _preview_with(args: argparse.Namespace) -> int:
@@ -281,6 +275,8 @@ def _preview_with(args: argparse.Namespace) -> int:
         compiled = [p for p in everything if wanted & set(p.cameras())]
     loads = bus_loads(bundle, everything, start, end)
     if args.svg:
+        from scheduler.tour.svg import render_svg  # only a picture needs it
+
         _write_svg(Path(args.svg), render_svg(bundle, compiled, start, end, cameras=cameras))
     if not args.list and (args.summary or not args.json):
         tallies = tally(compiled, everything, start, end, cameras=cameras)
