@@ -14,17 +14,21 @@ import socket
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from datetime import UTC, datetime
+from datetime import datetime, tzinfo
 from typing import TYPE_CHECKING, Any
 from zoneinfo import ZoneInfo
 
-from scheduler.cli.output import emit, emit_json
+from scheduler.cli.output import display_zone, emit, emit_json, format_time
 
 if TYPE_CHECKING:
     from scheduler.store import TourRepository
 
     _SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
 _KINDS = ("site", "tour", "job")
+
+# `bbv tour apply --exit-code`: something was (or would be) written. Not 2, which is
+# argparse's usage error: a script must tell "changed" from "mistyped".
+EXIT_CHANGED = 3
 
 DB_HELP = (
     "database URL: sqlite:///PATH or postgresql+psycopg://USER@HOST:PORT/DB "
@@ -36,6 +40,10 @@ def _db_options() -> argparse.ArgumentParser:
     parent = argparse.ArgumentParser(add_help=False)
     parent.add_argument("--db", metavar="URL", help=DB_HELP)
     return parent
+
+
+def _utc_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
 
 
 def _kind_option(parser: argparse.ArgumentParser) -> None:
@@ -92,6 +100,7 @@ def register(sub: _SubParsers) -> None:
         _db_upgrade,
     )
     upgrade.add_argument("revision", nargs="?", default="head", help="target (default: head)")
+    upgrade.add_argument("--json", action="store_true", help="one JSON object")
     downgrade = _add(
         dsub,
         "downgrade",
@@ -102,6 +111,7 @@ def register(sub: _SubParsers) -> None:
     )
     downgrade.add_argument("revision", help="a revision id, -1 (one down) or base (empty)")
     downgrade.add_argument("--yes", action="store_true", help="confirm that data may be lost")
+    downgrade.add_argument("--json", action="store_true", help="one JSON object")
 
 
 def _db_current(args: argparse.Namespace) -> int:
@@ -124,7 +134,9 @@ def _db_upgrade(args: argparse.Namespace) -> int:
     with Database(resolve_url(args.db)) as db:
         before, after = schema.upgrade(db, args.revision)
         where = db.display_url
-    if before == after:
+    if args.json:
+        emit_json(_migrated(where, before, after))
+    elif before == after:
         emit(f"{where}: already at revision {after}")
     else:
         emit(f"{where}: upgraded from revision {before or 'none'} to {after}")
@@ -140,11 +152,17 @@ def _db_downgrade(args: argparse.Namespace) -> int:
     with Database(resolve_url(args.db)) as db:
         before, after = schema.downgrade(db, args.revision)
         where = db.display_url
-    if before == after:
+    if args.json:
+        emit_json(_migrated(where, before, after))
+    elif before == after:
         emit(f"{where}: already at revision {after}")
     else:
         emit(f"{where}: downgraded from revision {before} to {after or 'none (empty)'}")
     return 0
+
+
+def _migrated(url: str, before: str | None, after: str | None) -> dict[str, Any]:
+    return {"url": url, "before": before, "after": after, "changed": before != after}
 
 
 # --- bbv tour ... ----------------------------------------------------------------------
@@ -163,13 +181,26 @@ def register_tour_commands(tsub: _SubParsers) -> None:
         "  bbv tour apply tours/                 apply every .yaml below tours/\n"
         "  bbv tour apply tours/ --dry-run       show what would change, write nothing\n"
         "  bbv tour apply tours/ --prune         also delete what the files no longer hold\n"
-        "  bbv tour apply new-tour.yaml          add a tour to the site already stored",
+        "  bbv tour apply new-tour.yaml          add a tour to the site already stored\n"
+        "  bbv tour apply tours/ --dry-run --exit-code\n"
+        f"                                        exit {EXIT_CHANGED} if anything would change\n\n"
+        "exit codes: 0 applied, or nothing to do; 1 problems found and nothing applied,\n"
+        f"or a database error; 2 usage. With --exit-code: {EXIT_CHANGED} when something was\n"
+        "created, changed or pruned (with --dry-run: would be), 0 only when nothing was.\n"
+        "--json prints one line per definition, its action created, changed, unchanged\n"
+        "or pruned.",
         _apply,
     )
     apply.add_argument("paths", nargs="+", metavar="PATH", help="files or directories")
     apply.add_argument("--dry-run", action="store_true", help="report only; write nothing")
     apply.add_argument("--prune", action="store_true", help="delete definitions not in PATHs")
     apply.add_argument("--json", action="store_true", help="one JSON line per definition")
+    apply.add_argument(
+        "--exit-code",
+        action="store_true",
+        help=f"exit {EXIT_CHANGED} when anything was (with --dry-run: would be) created, "
+        "changed or pruned, 0 when there was nothing to do",
+    )
 
     listing = _add(
         tsub,
@@ -180,6 +211,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
     )
     listing.add_argument("--kind", choices=_KINDS, help="only this kind")
     listing.add_argument("--json", action="store_true", help="one JSON line per definition")
+    _utc_option(listing)
 
     show = _add(
         tsub,
@@ -191,6 +223,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
     show.add_argument("name", metavar="NAME")
     _kind_option(show)
     show.add_argument("--json", action="store_true", help="one JSON object")
+    _utc_option(show)
 
     for verb, summary, handler in (
         ("enable", "let a tour or job run again", _enable),
@@ -199,6 +232,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
         parser = _add(tsub, verb, summary, f"example:\n  bbv tour {verb} night-perimeter", handler)
         parser.add_argument("name", metavar="NAME")
         _kind_option(parser)
+        parser.add_argument("--json", action="store_true", help="one JSON object")
 
     remove = _add(
         tsub,
@@ -209,6 +243,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
     )
     remove.add_argument("name", metavar="NAME")
     _kind_option(remove)
+    remove.add_argument("--json", action="store_true", help="one JSON object")
 
     history = _add(
         tsub,
@@ -220,6 +255,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
     history.add_argument("name", metavar="NAME")
     _kind_option(history)
     history.add_argument("--json", action="store_true", help="one JSON line per revision")
+    _utc_option(history)
 
     rollback = _add(
         tsub,
@@ -231,6 +267,7 @@ def register_tour_commands(tsub: _SubParsers) -> None:
     rollback.add_argument("name", metavar="NAME")
     rollback.add_argument("--to", type=int, required=True, metavar="REV", help="revision number")
     _kind_option(rollback)
+    rollback.add_argument("--json", action="store_true", help="one JSON object")
 
     export = _add(
         tsub,
@@ -320,7 +357,7 @@ def _apply(args: argparse.Namespace) -> int:
         counts = ", ".join(f"{len(changes)} {action}" for action, changes in groups)
         tail = "dry run: nothing written" if report.dry_run else "applied"
         emit(f"{tail}: {counts}")
-    return 0
+    return EXIT_CHANGED if args.exit_code and report.writes else 0
 
 
 def _stored_site(args: argparse.Namespace) -> tuple[str, str] | None:
@@ -330,6 +367,12 @@ def _stored_site(args: argparse.Namespace) -> tuple[str, str] | None:
         if not sites:
             return None
         return f"(site {sites[0].name} in the database)", repo.export(sites[0].name, kind="site")
+
+
+def _now() -> datetime:
+    from scheduler.clock import SystemClock
+
+    return SystemClock().now()
 
 
 def site_zone(infos: Sequence[Any]) -> ZoneInfo:
@@ -343,17 +386,15 @@ def site_zone(infos: Sequence[Any]) -> ZoneInfo:
     return ZoneInfo("UTC")
 
 
-def _when(instant: datetime | None, zone: ZoneInfo, now: datetime) -> str:
+def _when(instant: datetime | None, zone: tzinfo, now: datetime) -> str:
     """A next run in the site's zone; a window already open says since when.
 
     This is the schedule alone: whether an engine runs the tour now (none may be
     alive) is for ``bbv status`` to say, so an open window is not called a run."""
     if instant is None:
         return "-"
-    local = instant.astimezone(zone)
-    if instant <= now:
-        return f"window open since {local:%H:%M %Z}"
-    return f"{local:%a %d %b %H:%M %Z}"
+    when = format_time(instant, zone, now=now, precision="minutes")
+    return f"window open since {when}" if instant <= now else when
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -370,7 +411,7 @@ def _list(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    zone, now = site_zone(everything), datetime.now(UTC)
+    zone, now = display_zone(site_zone(everything), args.utc), _now()
     table = Table(box=None, pad_edge=False, header_style="bold")
     for column in ("NAME", "KIND", "CAMERAS", "SCHEDULE", "NEXT RUN", "ENABLED", "REV"):
         table.add_column(column, justify="right" if column == "REV" else "left")
@@ -392,19 +433,20 @@ def _list(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         info = repo.show(args.name, kind=args.kind)
-        zone = site_zone(repo.definitions())
+        zone = display_zone(site_zone(repo.definitions()), args.utc)
         written = None if args.json else _as_written(repo, info)
     if args.json:
         emit_json(info.model_dump(mode="json"))
         return 0
-    now = datetime.now(UTC)
+    now = _now()
     state = "enabled" if info.enabled else "disabled"
     emit(f"{info.kind} {info.name}: revision {info.revision}, {state}")
     emit(f"  cameras:  {', '.join(info.cameras) or '-'}")
     if info.kind != "site":
         emit(f"  schedule: {info.schedule or '-'}")
         emit(f"  next run: {_when(info.next_run, zone, now) if info.enabled else '-'}")
-    emit(f"  changed:  {info.changed_at:%Y-%m-%d %H:%M:%S %Z} by {info.changed_by}")
+    changed = format_time(info.changed_at, zone, now=now, precision="seconds")
+    emit(f"  changed:  {changed} by {info.changed_by}")
     emit("  document:")
     for line in (written or _yaml(_set_fields(info.document))).splitlines():
         emit(f"    {line}")
@@ -469,7 +511,18 @@ def _set_enabled(args: argparse.Namespace, enabled: bool) -> int:
         before = repo.show(args.name, kind=args.kind)
         after = repo.set_enabled(args.name, enabled, changed_by=_who(), kind=args.kind)
     word = "enabled" if enabled else "disabled"
-    if after.revision == before.revision:
+    if args.json:
+        emit_json(
+            {
+                "action": "enable" if enabled else "disable",
+                "kind": after.kind,
+                "name": after.name,
+                "enabled": after.enabled,
+                "revision": after.revision,
+                "changed": after.revision != before.revision,
+            }
+        )
+    elif after.revision == before.revision:
         emit(f"{after.kind} {after.name} was already {word} (revision {after.revision})")
     else:
         emit(f"{word} {after.kind} {after.name} (revision {after.revision})")
@@ -487,6 +540,9 @@ def _disable(args: argparse.Namespace) -> int:
 def _delete(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         change = repo.delete(args.name, changed_by=_who(), kind=args.kind)
+    if args.json:
+        emit_json({"action": "delete", "changed": True, **change.model_dump(mode="json")})
+        return 0
     emit(
         f"deleted {change.kind} {change.name} as revision {change.revision}; "
         f"`bbv tour rollback {change.name} --to {change.revision - 1}` restores it"
@@ -497,11 +553,13 @@ def _delete(args: argparse.Namespace) -> int:
 def _history(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         revisions = repo.history(args.name, kind=args.kind)
+        zone = display_zone(site_zone(repo.definitions()), args.utc)
+    now = _now()
     for revision in revisions:
         if args.json:
             emit_json(revision.model_dump(mode="json", exclude={"document"}))
             continue
-        when = f"{revision.changed_at:%Y-%m-%d %H:%M:%S %Z}"
+        when = format_time(revision.changed_at, zone, now=now, precision="seconds")
         note = f"  ({revision.note})" if revision.note else ""
         emit(f"{revision.revision:>4}  {revision.action:<8} {when}  {revision.changed_by}{note}")
         for line in revision.diff:
@@ -513,7 +571,18 @@ def _rollback(args: argparse.Namespace) -> int:
     with _repository(args) as repo:
         before = repo.history(args.name, kind=args.kind)[-1]
         change = repo.rollback(args.name, args.to, changed_by=_who(), kind=args.kind)
-    if change.revision == before.revision and before.action != "delete":
+    changed = change.revision != before.revision or before.action == "delete"
+    if args.json:
+        emit_json(
+            {
+                "action": "rollback",
+                "to": args.to,
+                "changed": changed,
+                **change.model_dump(mode="json"),
+            }
+        )
+        return 0
+    if not changed:
         emit(f"{change.kind} {change.name} is already as revision {args.to} was")
         return 0
     emit(

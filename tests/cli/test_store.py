@@ -405,3 +405,68 @@ def test_a_locked_database_gives_one_line_and_writes_nothing(
     assert (code, out) == (1, "")
     assert err.startswith(f"bbv: error: database sqlite:///{db_file} is locked by another writer")
     assert _revisions(bbv)["night-perimeter"] == 1
+
+
+# --- exit codes and JSON of the commands that change something ------------------------
+
+
+def test_apply_exit_code_tells_changed_from_nothing_to_do(bbv: Run, tours: Path) -> None:
+    assert bbv("tour", "apply", str(tours), "--dry-run", "--exit-code")[0] == 3, "would create"
+    assert _revisions(bbv) == {}, "a dry run with --exit-code still writes nothing"
+    assert bbv("tour", "apply", str(tours), "--exit-code")[0] == 3, "created"
+    assert bbv("tour", "apply", str(tours), "--exit-code")[0] == 0, "nothing to do"
+    assert bbv("tour", "apply", str(tours), "--dry-run", "--exit-code")[0] == 0
+    night = tours / "night.yaml"
+    night.write_text(night.read_text().replace("stagger: 5s", "stagger: 6s"))
+    assert bbv("tour", "apply", str(tours), "--dry-run")[0] == 0, "without it: 0 as before"
+    assert bbv("tour", "apply", str(tours), "--exit-code", "--json")[0] == 3, "changed"
+    (tours / "broken.yaml").write_text("tours: {bad: {cameras: [nowhere]}}\n")
+    assert bbv("tour", "apply", str(tours), "--exit-code")[0] == 1, "problems stay 1"
+
+
+def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> None:
+    def one(*args: str) -> dict[str, object]:
+        code, out, err = bbv(*args, "--json")
+        assert (code, err) == (0, ""), args
+        (line,) = out.splitlines()
+        value: dict[str, object] = json.loads(line)
+        return value
+
+    up = one("db", "upgrade")
+    assert (up["before"], up["after"], up["changed"]) == (None, "0002", True)
+    assert one("db", "upgrade")["changed"] is False
+    bbv("tour", "apply", str(tours))
+    off = one("tour", "disable", "night-perimeter")
+    assert (off["action"], off["enabled"], off["revision"], off["changed"]) == (
+        "disable",
+        False,
+        2,
+        True,
+    )
+    assert one("tour", "disable", "night-perimeter")["changed"] is False
+    assert one("tour", "enable", "night-perimeter")["enabled"] is True
+    back = one("tour", "rollback", "night-perimeter", "--to", "2")
+    assert (back["action"], back["to"], back["revision"], back["changed"]) == (
+        "rollback",
+        2,
+        4,
+        True,
+    )
+    gone = one("tour", "delete", "wiper-sweep")
+    assert (gone["action"], gone["kind"], gone["name"], gone["revision"]) == (
+        "delete",
+        "job",
+        "wiper-sweep",
+        2,
+    )
+    down = one("db", "downgrade", "base", "--yes")
+    assert (down["before"], down["after"], down["changed"]) == ("0002", None, True)
+
+
+def test_list_show_history_print_times_in_utc_when_asked(bbv: Run, tours: Path) -> None:
+    bbv("tour", "apply", str(tours))
+    for args in (("tour", "show", "night-perimeter"), ("tour", "history", "night-perimeter")):
+        local, utc = bbv(*args)[1], bbv(*args, "--utc")[1]
+        assert " GMT " in local or " BST " in local, "the example site keeps London time"
+        assert " UTC " in utc and " GMT " not in utc and " BST " not in utc
+        assert "Europe/London" not in local

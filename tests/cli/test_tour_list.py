@@ -20,7 +20,9 @@ WHEN = [
     (None, "-", "no next run"),
     (NOW - timedelta(minutes=6), "window open since 16:39 UTC", "an open window is no run"),
     (NOW, "window open since 16:45 UTC", "a window opening this instant"),
-    (NOW + timedelta(hours=1), "Mon 02 Mar 17:45 UTC", "a window still to come"),
+    (NOW + timedelta(hours=1), "17:45 UTC", "a window still to come today"),
+    (NOW + timedelta(days=1), "2026-03-03 16:45 UTC", "another day is dated"),
+    (NOW - timedelta(hours=18), "window open since 2026-03-01 22:45 UTC", "since yesterday"),
 ]
 
 
