@@ -25,7 +25,7 @@ from typing import Any
 
 from pydantic import ValidationError as PydanticValidationError
 
-from scheduler.cli.output import emit, emit_json, warn
+from scheduler.cli.output import display_zone, emit, emit_json, format_time, warn
 from scheduler.cli.store import DB_HELP
 from scheduler.errors import NotFoundError, TourError, UsageError, ValidationError
 from scheduler.tour.calendar import Occurrence, horizon, local_instant, next_occurrences
@@ -48,8 +48,8 @@ WHEN is "now", a date (2026-12-24: midnight in the site's time zone), a local ti
 offset (2026-12-24T22:00Z, 2026-12-24T22:00+01:00).
 
 A window still open at WHEN is listed first, marked "open". Times are in the site's
-time zone; a wall-clock time that happens twice (the autumn repeat hour) shows its
-zone abbreviation.
+time zone with its abbreviation, so the autumn repeat hour's two 01:30s read BST and
+GMT (--utc: in UTC).
 
 to try a schedule without a site, write a file such as:
   site: {timezone: Europe/London, latitude: 51.5, longitude: -0.12}
@@ -93,6 +93,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--count", default="5", metavar="N", help="occurrences per tour or job (default 5)"
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.set_defaults(handler=_schedule)
 
 
@@ -295,33 +296,30 @@ def _rows(entries: Iterable[Entry], place: Place, start: datetime, count: int) -
     return sorted(rows, key=lambda r: (r.occurrence.start, r.entry.name))
 
 
-def _ambiguous(local: datetime) -> bool:
-    """Whether this wall-clock time happens twice (the autumn repeat hour)."""
-    other = local.replace(fold=1 - local.fold)
-    return other.utcoffset() != local.utcoffset()
+@dataclass(frozen=True)
+class Times:
+    """How the listing writes a time: :func:`format_time` in ``zone`` (the site's, or
+    UTC), HH:MM or HH:MM:SS where there are seconds (sun times have them)."""
+
+    zone: Any
+    now: datetime
+
+    def at(self, instant: datetime) -> str:
+        return format_time(instant, self.zone, now=self.now)
+
+    def until(self, end: datetime, start: datetime) -> str:
+        """A window's end: dated only past the day after its start (a night window's
+        end on the next morning goes without saying)."""
+        local_end, local_start = end.astimezone(self.zone), start.astimezone(self.zone)
+        dated = local_end.date() > local_start.date() + timedelta(days=1)
+        return format_time(end, self.zone, now=start if dated else end)
 
 
-def _clock(local: datetime) -> str:
-    """HH:MM, or HH:MM:SS for a time that has seconds (sun times do); the zone's
-    abbreviation too where the time happens twice, so the two can be told apart."""
-    text = local.strftime("%H:%M:%S" if local.second else "%H:%M")
-    return f"{text} {local.tzname()}" if _ambiguous(local) else text
-
-
-def _when(instant: datetime, place: Place) -> str:
-    local = instant.astimezone(place.zone)
-    return f"{local:%Y-%m-%d} {_clock(local)}"
-
-
-def _what(row: Row, place: Place) -> str:
+def _what(row: Row, times: Times) -> str:
     occ = row.occurrence
     if occ.end is None:
         return f"{row.entry.kind}, fires ({row.entry.schedule.describe()})"
-    end = occ.end.astimezone(place.zone)
-    start = occ.start.astimezone(place.zone)
-    until = _clock(end)
-    if end.date() > start.date() + timedelta(days=1):
-        until = f"{end:%Y-%m-%d} {until}"
+    until = times.until(occ.end, occ.start)
     opened = ", open" if row.open else ""
     return f"{row.entry.kind}, window until {until}{opened}"
 
@@ -343,24 +341,24 @@ def _row_json(row: Row, place: Place) -> dict[str, Any]:
     }
 
 
-def _print_table(rows: list[Row], place: Place, start: datetime) -> None:
+def _print_table(rows: list[Row], times: Times, start: datetime) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"from {_when(start, place)} {place.timezone}", title_justify="left")
+    table = Table(title=f"from {times.at(start)}", title_justify="left")
     for column in ("when", "name", "what"):
         table.add_column(column, no_wrap=True)
     for row in rows:
-        table.add_row(_when(row.occurrence.start, place), row.entry.name, _what(row, place))
+        table.add_row(times.at(row.occurrence.start), row.entry.name, _what(row, times))
     Console(file=sys.stdout, soft_wrap=False).print(table)
 
 
-def _print_lines(rows: list[Row], place: Place) -> None:
-    whens = [f"{_when(r.occurrence.start, place)} {place.timezone}" for r in rows]
+def _print_lines(rows: list[Row], times: Times) -> None:
+    whens = [times.at(r.occurrence.start) for r in rows]
     left = max(map(len, whens), default=0)
     width = max((len(r.entry.name) for r in rows), default=0)
     for when, row in zip(whens, rows, strict=True):
-        emit(f"{when:<{left}}  {row.entry.name:<{width}}  {_what(row, place)}")
+        emit(f"{when:<{left}}  {row.entry.name:<{width}}  {_what(row, times)}")
 
 
 def _schedule(args: argparse.Namespace) -> int:
@@ -389,10 +387,13 @@ def _schedule(args: argparse.Namespace) -> int:
         for entry in quiet:
             emit_json({"name": entry.name, "kind": entry.kind, "type": None, "start": None})
         return 0
+    from scheduler.clock import SystemClock
+
+    times = Times(display_zone(place.zone, args.utc), SystemClock().now())
     if sys.stdout.isatty():
-        _print_table(rows, place, start)
+        _print_table(rows, times, start)
     else:
-        _print_lines(rows, place)
+        _print_lines(rows, times)
     for entry in quiet:
         days = horizon(entry.schedule).days
         emit(f"{entry.name}: no occurrence in the {days} days from --from")

@@ -50,15 +50,27 @@ def test_lines_in_time_order_across_the_autumn_change(
     code, out, err = run(capsys, path, "--from", "2026-10-24T23:00", "--count", "2")
     assert (code, err) == (0, [])
     assert out == [
-        "2026-10-25 01:30 BST Europe/London  repeat           schedule, fires (at 01:30)",
-        "2026-10-25 03:00 Europe/London      wash             "
+        "2026-10-25 01:30 BST  repeat           schedule, fires (at 01:30)",
+        "2026-10-25 03:00 GMT  wash             "
         "schedule, fires (cron '0 3 * * *' except 2026-10-26)",
-        "2026-10-26 01:30 Europe/London      repeat           schedule, fires (at 01:30)",
-        "2026-10-26 22:00 Europe/London      night-perimeter  schedule, window until 06:00",
-        "2026-10-27 03:00 Europe/London      wash             "
+        "2026-10-26 01:30 GMT  repeat           schedule, fires (at 01:30)",
+        "2026-10-26 22:00 GMT  night-perimeter  schedule, window until 06:00 GMT",
+        "2026-10-27 03:00 GMT  wash             "
         "schedule, fires (cron '0 3 * * *' except 2026-10-26)",
-        "2026-10-27 22:00 Europe/London      night-perimeter  schedule, window until 06:00",
+        "2026-10-27 22:00 GMT  night-perimeter  schedule, window until 06:00 GMT",
     ]
+
+
+def test_utc_lists_the_same_occurrences_in_utc(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write(tmp_path, PLAN)
+    code, out, _ = run(capsys, path, "--from", "2026-07-01", "--count", "1", "--utc")
+    assert code == 0
+    assert out[:2] == [
+        "2026-06-30 21:00 UTC  night-perimeter  schedule, window until 05:00 UTC, open",
+        "2026-07-01 00:30 UTC  repeat           schedule, fires (at 01:30)",
+    ], "22:00 to 06:00 BST and 01:30 BST, an hour earlier in UTC"
 
 
 def test_open_window_comes_first_and_says_so(
@@ -67,7 +79,7 @@ def test_open_window_comes_first_and_says_so(
     path = write(tmp_path, SITE + 'schedules:\n  night: {window: {from: "22:00", to: "06:00"}}\n')
     code, out, _ = run(capsys, path, "--from", "2026-01-06T03:00", "--count", "1")
     assert code == 0
-    assert out == ["2026-01-05 22:00 Europe/London  night  schedule, window until 06:00, open"]
+    assert out == ["2026-01-05 22:00 GMT  night  schedule, window until 06:00 GMT, open"]
 
 
 def test_json_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -227,7 +239,7 @@ tours:
     path = write(tmp_path, site)
     code, out, err = run(capsys, path, "--from", "2026-01-05T12:00", "--count", "1")
     assert (code, err) == (0, [])
-    assert out == ["2026-01-05 22:00 Europe/London  night  tour, window until 06:00"]
+    assert out == ["2026-01-05 22:00 GMT  night  tour, window until 06:00 GMT"]
 
 
 # --- against the database ------------------------------------------------------------
