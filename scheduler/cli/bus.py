@@ -7,10 +7,19 @@ put on the wire exactly what the engine would. ``monitor`` only reads.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
+import json
+import signal
 import sys
+import threading
+from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from types import FrameType
+from typing import Any
 
 from scheduler.bus.arbiter import BusArbiter
 from scheduler.bus.events import BusEvent, PortEvent, PortState, SentFrame
@@ -31,8 +40,8 @@ from scheduler.bus.transport import open_transport
 from scheduler.cli.output import emit, emit_json, warn
 from scheduler.cli.wire import command_from_words, parse_address
 from scheduler.clock import SystemClock
-from scheduler.errors import BusError, RecordError
-from scheduler.protocol import Command, Garbage, ReportPosition, Stop
+from scheduler.errors import BusError, FrameError, RecordError, TransportError
+from scheduler.protocol import Command, Garbage, ReportPosition, Stop, decode
 from scheduler.protocol.position import REPORT_LEN, PositionReport
 from scheduler.protocol.stream import PositionReader
 from scheduler.protocol.text import __doc__ as GRAMMAR
@@ -69,11 +78,19 @@ _MONITOR_EPILOG = (
     + """
 Each line is an ISO 8601 time stamp (UTC), the frame's bytes and what they mean; bytes
 that are no frame are printed as "skipped". It shows what arrives once the port is open
-(bytes already waiting are discarded). Stop with Ctrl-C, or give --count/--duration.
-Its output (text or --json) can be fed back to bbv replay.
+(bytes already waiting are discarded). Stop with Ctrl-C or SIGTERM (exit 0), or give
+--count/--duration. Its output (text or --json) can be fed back to bbv replay; the
+"listening on" line at the start and the summary at the end (frames per address and
+command kind, garbage bytes, duration) go to stderr, as JSON with --json.
+
+A port has one reader: a monitor cannot watch the pty or device a controller drives.
+To watch simulated receivers, start bbv simulate with --tap tcp://127.0.0.1:0 and give
+the tap it prints (tcp://HOST:N, or socket://HOST:N): any number of monitors can read
+it at once. A sim:// line lives inside its own process and cannot be monitored.
 
 examples:
   bbv monitor --port /dev/ttyUSB1
+  bbv monitor --port tcp://127.0.0.1:40123          a bbv simulate --tap
   bbv monitor --port /dev/ttyUSB1 --json --duration 60 > line.jsonl
   bbv monitor --port socket://10.0.0.5:4002 --count 10
 """
@@ -288,8 +305,11 @@ def _monitor(args: argparse.Namespace) -> int:
     if args.count is not None and args.count < 1:
         raise BusError(f"--count must be at least 1, got {args.count}")
     _positive(args.duration, "--duration")
+    url = _monitor_url(args.port)
+    tally = _Tally()
 
     def report(seen: Seen) -> None:
+        tally.add(seen)
         if seen.frame is not None:
             if args.json:
                 emit_json(frame_json(seen.at, seen.frame))
@@ -302,14 +322,135 @@ def _monitor(args: argparse.Namespace) -> int:
                 emit(garbage_text(seen.at, seen.garbage))
         sys.stdout.flush()  # a pipe into a file or `tail` sees each frame as it comes
 
-    transport = open_transport(args.port, _line_format(args))
     try:
-        watch(transport, SystemClock(), report, count=args.count, duration=args.duration)
+        transport = open_transport(url, _line_format(args))
+    except TransportError as err:
+        if _not_shared(err):
+            raise TransportError(
+                f"{err}; a monitor cannot share a port with the program that drives it; "
+                + _TAP_HINT
+            ) from err
+        raise
+    clock = SystemClock()
+    started = clock.monotonic()
+    # stderr, so that stdout stays a recording bbv replay reads back.
+    _status(args, f"listening on {args.port}", {"event": "listening", "port": args.port})
+    try:
+        with _sigterm_interrupts():
+            watch(transport, clock, report, count=args.count, duration=args.duration)
     except KeyboardInterrupt:
-        pass  # Ctrl-C is how a monitor is meant to end
+        pass  # Ctrl-C (or SIGTERM) is how a monitor is meant to end: exit 0, as bbv simulate
     finally:
+        seconds = clock.monotonic() - started  # before close: a socket's close takes 0.3 s
         transport.close()
+        _status(args, tally.text(args.port, seconds), tally.json(args.port, seconds))
     return 0
+
+
+_TAP_HINT = (
+    "to watch simulated receivers, serve them with bbv simulate --tap tcp://127.0.0.1:0 "
+    "and monitor the tap it prints"
+)
+
+
+def _monitor_url(port: str) -> str:
+    """The URL to open: ``tcp://`` (as ``bbv simulate --tap`` prints it) is pyserial's
+    ``socket://``; ``sim://`` is refused."""
+    scheme, sep, rest = port.strip().partition("://")
+    if not sep:
+        return port
+    if scheme.lower() == "tcp":
+        return f"socket://{rest}"
+    if scheme.lower() == "sim":
+        raise TransportError(
+            f"cannot monitor {port}: a sim:// line lives inside the process that opened it, "
+            f"so another process sees nothing; {_TAP_HINT}"
+        )
+    return port
+
+
+# A device another program holds (flock, or busy), or a one-client server that has its client.
+_NOT_SHARED = frozenset({errno.EAGAIN, errno.EBUSY, errno.ECONNREFUSED})
+
+
+def _not_shared(err: BaseException) -> bool:
+    """Whether opening failed because someone else has the port."""
+    seen: BaseException | None = err
+    while seen is not None:
+        if isinstance(seen, ConnectionRefusedError) or getattr(seen, "errno", None) in _NOT_SHARED:
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM ends the watch as Ctrl-C does (summary, exit 0); main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _status(args: argparse.Namespace, text: str, data: dict[str, Any]) -> None:
+    if args.json:
+        warn(json.dumps(data, sort_keys=True))
+    else:
+        warn(f"bbv: {text}")
+    sys.stderr.flush()
+
+
+class _Tally:
+    """What a monitor saw: frames per address and command kind, and garbage bytes."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.garbage_bytes = 0
+        self.kinds: dict[int, Counter[str]] = {}
+
+    def add(self, seen: Seen) -> None:
+        if seen.frame is not None:
+            self.frames += 1
+            try:
+                kind = decode(seen.frame).kind
+            except FrameError:
+                kind = "unlawful"
+            self.kinds.setdefault(seen.frame.address, Counter())[kind] += 1
+        elif seen.garbage is not None:
+            self.garbage_bytes += len(seen.garbage)
+
+    def text(self, port: str, seconds: float) -> str:
+        per = "; ".join(
+            f"address {address}: "
+            + ", ".join(f"{n} {kind}" for kind, n in sorted(self.kinds[address].items()))
+            for address in sorted(self.kinds)
+        )
+        return (
+            f"watched {port} for {seconds:.1f} s: {self.frames} frame(s)"
+            + (f" ({per})" if per else "")
+            + f", {self.garbage_bytes} garbage byte(s)"
+        )
+
+    def json(self, port: str, seconds: float) -> dict[str, Any]:
+        return {
+            "event": "summary",
+            "port": port,
+            "seconds": round(seconds, 3),
+            "frames": self.frames,
+            "addresses": {
+                str(address): dict(sorted(self.kinds[address].items()))
+                for address in sorted(self.kinds)
+            },
+            "garbage_bytes": self.garbage_bytes,
+        }
 
 
 def _read_records(name: str) -> list[Record]:

@@ -1,4 +1,4 @@
-"""``bbv simulate``: serve simulated receivers on a pty or a TCP port."""
+"""``bbv simulate``: serve simulated receivers on a pty or a TCP port, with a tap."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from scheduler.protocol import describe
 from scheduler.sim.addresses import format_addresses, parse_addresses
 from scheduler.sim.line import LineStats, SimLine, TraceEvent
 from scheduler.sim.serve import open_endpoint, serve
+from scheduler.sim.tap import Tap, open_tap
 
 # Enough to look back over a trace; a line left running for days stays bounded.
 _HISTORY = 10_000
@@ -33,12 +34,20 @@ examples:
   bbv simulate --port tcp://127.0.0.1:0 --addresses 1-8,12 --trace --json
       listens on a free port and prints it; open it as socket://127.0.0.1:PORT
   bbv simulate --port pty --duration 30      stop by itself after 30 s
+  bbv simulate --port pty --tap tcp://127.0.0.1:0
+      simulating 96 receivers (1-96) on /dev/pts/5; tap on tcp://127.0.0.1:40123
+      (then, elsewhere, as many as you like: bbv monitor --port tcp://127.0.0.1:40123)
 
 Each receiver keeps pan/tilt moving at the commanded speed until a stop, goes to
 saved presets, switches relays 1-8, runs autopan and patrols 1 (presets 1-16) and
 2 (presets 17-32), and answers REPORT POSITION on the same port. --trace prints
 one time-stamped line per frame saying what the receiver did. SIGINT or SIGTERM
 stops it (exit 0) and prints a summary of what the line carried.
+
+--tap copies every byte the line receives to every client of a TCP port, for
+bbv monitor: the line's own port stays free for the controller. The tap is read-only
+(what a client sends is thrown away) and never holds up the line: a client that falls
+more than 64 KiB behind is disconnected, and the simulator says so.
 """
 
 
@@ -63,6 +72,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--addresses",
         default="1-96",
         help="receivers to simulate: numbers and ranges 1-96, e.g. 1-8,12,20-24 (default 1-96)",
+    )
+    p.add_argument(
+        "--tap",
+        metavar="URL",
+        help="also copy what the line receives to every client of tcp://HOST:PORT "
+        "(port 0 picks a free one), for bbv monitor",
     )
     p.add_argument("--trace", action="store_true", help="print what each receiver does")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of text")
@@ -185,11 +200,14 @@ def _simulate(args: argparse.Namespace) -> int:
         line.trace = printer.event
     note = printer.note if args.trace else (lambda text: None)
     endpoint = open_endpoint(args.port, note)
+    tap: Tap | None = None
     started = clock.monotonic()
     try:
+        # A tap client dropped for falling behind is said even without --trace.
+        tap = open_tap(args.tap, note, warn=printer.note) if args.tap is not None else None
         # Handlers first: a script may signal as soon as it reads the first line.
         with _stop_on_signals() as (stop, wake_fd):
-            _announce(printer, endpoint.where, endpoint.url, addresses)
+            _announce(printer, endpoint.where, endpoint.url, addresses, tap)
             serve(
                 line,
                 endpoint,
@@ -197,28 +215,39 @@ def _simulate(args: argparse.Namespace) -> int:
                 duration=duration,
                 stop_requested=stop.is_set,
                 wake_fd=wake_fd,
+                tap=tap,
             )
     finally:
         endpoint.close()
+        if tap is not None:
+            tap.close()
     stats = line.stats()
     seconds = clock.monotonic() - started
-    printer.line(
-        f"stopped after {seconds:.1f} s: {_summary(stats)}",
-        {"event": "stopped", "seconds": round(seconds, 3), **asdict(stats)},
-    )
+    data: dict[str, Any] = {"event": "stopped", "seconds": round(seconds, 3), **asdict(stats)}
+    text = f"stopped after {seconds:.1f} s: {_summary(stats)}"
+    if tap is not None:
+        data.update(tap_clients=tap.served, tap_dropped=tap.dropped)
+        text += f"; tap: {tap.served} client(s), {tap.dropped} dropped for falling behind"
+    printer.line(text, data)
     return 0
 
 
-def _announce(printer: _Printer, where: str, url: str, addresses: tuple[int, ...]) -> None:
+def _announce(
+    printer: _Printer, where: str, url: str, addresses: tuple[int, ...], tap: Tap | None
+) -> None:
     span = format_addresses(addresses)
     open_hint = "" if url == where else f" (open {url})"
+    data: dict[str, Any] = {
+        "event": "listening",
+        "port": where,
+        "url": url,
+        "addresses": span,
+        "receivers": len(addresses),
+    }
+    tap_hint = ""
+    if tap is not None:
+        data.update(tap=tap.where, tap_url=tap.url)
+        tap_hint = f"; tap on {tap.where} (bbv monitor --port {tap.where})"
     printer.line(
-        f"simulating {len(addresses)} receivers ({span}) on {where}{open_hint}",
-        {
-            "event": "listening",
-            "port": where,
-            "url": url,
-            "addresses": span,
-            "receivers": len(addresses),
-        },
+        f"simulating {len(addresses)} receivers ({span}) on {where}{open_hint}{tap_hint}", data
     )

@@ -3,7 +3,8 @@
 ``receiver`` is one receiver (``head`` its physical model), ``line`` many on one wire
 plus the registry of named lines, ``protocol_sim`` the pyserial handler for
 ``sim://NAME?addresses=1-96`` URLs, ``serve`` the pty / TCP server behind
-``bbv simulate``, ``rfc2217`` an RFC 2217 device server in front of a line,
+``bbv simulate``, ``tap`` the read-only copy of a served line's bytes for monitors,
+``rfc2217`` an RFC 2217 device server in front of a line,
 ``addresses`` the ``1-8,12`` address-set syntax.
 """
 

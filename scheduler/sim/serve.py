@@ -8,9 +8,10 @@ is connected the port does not listen, so a second client's connect is refused a
 once rather than its frames going nowhere.
 
 :func:`serve` moves bytes between the endpoint and a :class:`SimLine` and sends the
-receivers' REPORT POSITION answers back. It blocks in ``select`` until bytes come,
-the deadline passes or ``wake_fd`` becomes readable (a signal's wakeup pipe): no
-busy wait.
+receivers' REPORT POSITION answers back; with a :class:`~scheduler.sim.tap.Tap` it
+copies every byte the line receives to the tap's clients as well. It blocks in
+``select`` until bytes come, a tap client can take more, the deadline passes or
+``wake_fd`` becomes readable (a signal's wakeup pipe): no busy wait.
 """
 
 from __future__ import annotations
@@ -20,13 +21,13 @@ import os
 import select
 import socket
 import tty
-import urllib.parse
 from collections.abc import Callable
 from typing import Protocol
 
 from scheduler.clock import Clock
 from scheduler.errors import TransportError
 from scheduler.sim.line import SimLine
+from scheduler.sim.tap import Tap, parse_tcp_url, tcp_where
 
 NoteFn = Callable[[str], None]
 _READ_CHUNK = 4096
@@ -114,9 +115,8 @@ class TcpEndpoint:
         self._listener: socket.socket | None = self._listen(host, port)
         bound_host, bound_port = self._listener.getsockname()[:2]
         self._address = (bound_host, bound_port)
-        shown = f"[{bound_host}]" if ":" in bound_host else bound_host
-        self.where = f"tcp://{shown}:{bound_port}"
-        self.url = f"socket://{shown}:{bound_port}"
+        self.where = tcp_where(bound_host, bound_port)
+        self.url = "socket://" + self.where.removeprefix("tcp://")
 
     def _listen(self, host: str, port: int) -> socket.socket:
         try:
@@ -217,16 +217,8 @@ def open_endpoint(port: str, note: NoteFn) -> PtyEndpoint | TcpEndpoint:
     """The endpoint for ``--port``: ``pty`` or ``tcp://HOST:PORT``."""
     if port == "pty":
         return PtyEndpoint(note)
-    parts = urllib.parse.urlsplit(port)
-    if parts.scheme != "tcp":
-        raise TransportError(f"port {port!r}: expected {_PORT_FORMS}")
-    try:
-        number = parts.port
-    except ValueError as err:
-        raise TransportError(f"port {port!r}: {err}; expected {_PORT_FORMS}") from err
-    if not parts.hostname or number is None or parts.path not in ("", "/"):
-        raise TransportError(f"port {port!r}: expected {_PORT_FORMS}")
-    return TcpEndpoint(parts.hostname, number, note)
+    host, number = parse_tcp_url(port, _PORT_FORMS)
+    return TcpEndpoint(host, number, note)
 
 
 def serve(
@@ -237,10 +229,11 @@ def serve(
     duration: float | None = None,
     stop_requested: Callable[[], bool] = lambda: False,
     wake_fd: int | None = None,
+    tap: Tap | None = None,
 ) -> None:
-    """Carry bytes between ``endpoint`` and ``line`` until ``duration`` seconds
-    pass or ``stop_requested()`` turns true (checked whenever ``wake_fd`` or the
-    endpoint wakes the wait)."""
+    """Carry bytes between ``endpoint`` and ``line`` (and from the line's side to
+    ``tap``) until ``duration`` seconds pass or ``stop_requested()`` turns true
+    (checked whenever ``wake_fd``, the endpoint or the tap wakes the wait)."""
     until = None if duration is None else clock.monotonic() + duration
     while not stop_requested():
         timeout = None
@@ -248,16 +241,26 @@ def serve(
             timeout = until - clock.monotonic()
             if timeout <= 0:
                 return
-        waiting = endpoint.fds() + ([wake_fd] if wake_fd is not None else [])
-        ready, _, _ = select.select(waiting, [], [], timeout)
+        tapped = tap.fds() if tap is not None else []
+        waiting = endpoint.fds() + tapped + ([wake_fd] if wake_fd is not None else [])
+        writers = tap.writers() if tap is not None else []
+        ready, writable, _ = select.select(waiting, writers, [], timeout)
+        if tap is not None:
+            # Before the line's bytes: a monitor whose connect is ready by now
+            # connected before those bytes were written, and gets them.
+            tap.service(ready, writable)
         for fd in ready:
             if fd == wake_fd:
                 _drain(fd)
+                continue
+            if fd in tapped:
                 continue
             data = endpoint.receive(fd)
             if not data:
                 continue
             line.write(data)
+            if tap is not None:
+                tap.publish(data)
             answers = line.read()
             if answers:
                 endpoint.send(answers)

@@ -10,6 +10,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from scheduler.bus.transport import open_transport
 from scheduler.cli import main
 from scheduler.protocol import GotoPreset
 from scheduler.protocol.position import PositionReport
@@ -83,6 +85,12 @@ REFUSED = [
     (["send", *LOOP, "--baud", "7", "1", "stop"], "baud must be 50-4000000", "baud"),
     (["send", *LOOP, "--timeout", "0", "1", "stop"], "--timeout must be more than 0", "timeout"),
     (["monitor", *LOOP, "--count", "0"], "--count must be at least 1", "count"),
+    (
+        ["monitor", "--port", "sim://main"],
+        "another process sees nothing; to watch simulated receivers, serve them with "
+        "bbv simulate --tap",
+        "a sim:// line is in its own process: the tap is the way to watch it",
+    ),
     (["replay", *LOOP, "/nonexistent/line.txt"], "cannot read /nonexistent/line.txt", "no file"),
 ]
 
@@ -242,18 +250,26 @@ def test_monitor_prints_frames_and_garbage(bbv: Cli, pty: tuple[int, str]) -> No
     master, path = pty
     with Talker(master, bytes.fromhex("55 " + GOTO_3 + WASH_ON_96)):
         code, out, err = bbv("monitor", "--port", path, "--count", "2", "--duration", "5")
-    assert (code, err) == (0, "")
+    assert code == 0
     rows = [line.split("  ", 1)[1] for line in out.splitlines()]
     # (The monitor may have opened the port mid-way through a write: hence [-3:].)
     assert rows[-3].startswith("skipped") and rows[-3].endswith(" 55")
     assert rows[-2:] == [f"{GOTO_3}  address 1: goto 3", f"{WASH_ON_96}  address 96: aux wash on"]
+    # The status goes to stderr: stdout stays a recording that bbv replay reads back.
+    listening, summary = err.splitlines()
+    assert listening == f"bbv: listening on {path}"
+    assert re.fullmatch(
+        rf"bbv: watched {path} for \d+\.\d s: 2 frame\(s\) \(address 1: 1 goto; "
+        r"address 96: 1 aux-on\), [1-9]\d* garbage byte\(s\)",
+        summary,
+    ), summary
 
 
 @pytest.mark.slow
 def test_monitor_json_lines_and_duration(bbv: Cli, pty: tuple[int, str]) -> None:
     master, path = pty
     with Talker(master, bytes.fromhex(GOTO_3)):
-        code, out, _ = bbv("monitor", "--port", path, "--json", "--duration", "0.5")
+        code, out, err = bbv("monitor", "--port", path, "--json", "--duration", "0.5")
     assert code == 0
     rows = [json.loads(line) for line in out.splitlines()]
     frames = [row for row in rows if "hex" in row]
@@ -262,6 +278,27 @@ def test_monitor_json_lines_and_duration(bbv: Cli, pty: tuple[int, str]) -> None
     assert (row["address"], row["hex"], row["command"]) == (1, GOTO_3, "goto 3")
     assert row["kind"] == "goto"
     assert row["at"].endswith("+00:00")
+    listening, summary = (json.loads(line) for line in err.splitlines())
+    assert listening == {"event": "listening", "port": path}
+    assert (summary["event"], summary["port"]) == ("summary", path)
+    assert summary["frames"] == len(frames) and summary["addresses"] == {"1": {"goto": len(frames)}}
+    assert 0.5 <= summary["seconds"] < 1.5
+    assert summary["garbage_bytes"] == sum(row.get("bytes", 0) for row in rows)
+
+
+@pytest.mark.slow
+def test_monitor_on_a_port_in_use_names_the_tap(bbv: Cli, pty: tuple[int, str]) -> None:
+    _, path = pty
+    holder = open_transport(path)  # as an engine or bbv send holds its line
+    try:
+        code, out, err = bbv("monitor", "--port", path, "--duration", "1")
+    finally:
+        holder.close()
+    assert (code, out) == (1, "")
+    assert err.startswith(f"bbv: error: cannot open port {path}: in use by another program")
+    assert "a monitor cannot share a port with the program that drives it" in err
+    assert "bbv simulate --tap tcp://127.0.0.1:0" in err
+    assert err.count("\n") == 1, "one line"
 
 
 @pytest.mark.slow

@@ -8,10 +8,13 @@ import os
 import re
 import select
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
+from typing import IO
 
 import pytest
 import serial
@@ -42,6 +45,7 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
         (["--port", "tty"], "expected 'pty' or tcp://HOST:PORT", "unknown port form"),
         (["--port", "pty", "--duration", "-1"], "--duration must be 0 or more", "negative"),
         (["--port", "pty", "--duration", "soon"], "number of seconds", "not a number"),
+        (["--port", "pty", "--tap", "pty"], "--tap 'pty': expected tcp://HOST:PORT", "tap form"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(
@@ -90,6 +94,25 @@ def test_pty_announces_the_device_as_json(capsys: pytest.CaptureFixture[str]) ->
     assert (listening["addresses"], listening["receivers"]) == ("1-8,12", 9)
     assert stopped["event"] == "stopped" and stopped["frames"] == 0
     assert signal.getsignal(signal.SIGINT) is before, "signal handlers are put back"
+
+
+def test_the_tap_is_announced_in_text_and_json(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--port", "pty", "--addresses", "1-4", "--tap", "tcp://127.0.0.1:0"]
+    code, out, _ = run(capsys, *argv, "--duration", "0")
+    assert code == 0
+    first, last = out.splitlines()
+    match = re.fullmatch(
+        r"simulating 4 receivers \(1-4\) on /dev/\S+; tap on tcp://127\.0\.0\.1:(\d+) "
+        r"\(bbv monitor --port tcp://127\.0\.0\.1:(\d+)\)",
+        first,
+    )
+    assert match and match[1] == match[2] and int(match[1]) > 0
+    assert last.endswith("; tap: 0 client(s), 0 dropped for falling behind")
+    code, out, _ = run(capsys, *argv, "--json", "--duration", "0")
+    listening, stopped = (json.loads(line) for line in out.splitlines())
+    assert listening["tap"].startswith("tcp://127.0.0.1:")
+    assert listening["tap_url"] == "socket://" + listening["tap"].removeprefix("tcp://")
+    assert (stopped["tap_clients"], stopped["tap_dropped"]) == (0, 0)
 
 
 # -- as a real process ----------------------------------------------------------
@@ -215,3 +238,108 @@ def test_simulate_stops_by_itself_after_duration(simulators: list[Simulator]) ->
     code = sim.proc.wait(timeout=_DEADLINE_S)
     assert code == 0
     assert sim.line().startswith("stopped after 0.3 s")
+
+
+class Watcher:
+    """``bbv monitor`` (or any bbv command) in a child process; its stdout and stderr
+    lines are collected as they come, and waits end on a new line, not on a poll."""
+
+    def __init__(self, *argv: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _BOOT, *argv],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.out: list[str] = []
+        self.err: list[str] = []
+        self._arrived = threading.Condition()
+        assert self.proc.stdout is not None and self.proc.stderr is not None
+        self._readers = [
+            threading.Thread(target=self._read, args=(pipe, into), daemon=True)
+            for pipe, into in ((self.proc.stdout, self.out), (self.proc.stderr, self.err))
+        ]
+        for reader in self._readers:
+            reader.start()
+
+    def _read(self, pipe: IO[str], into: list[str]) -> None:
+        for line in pipe:
+            with self._arrived:
+                into.append(line.rstrip("\n"))
+                self._arrived.notify_all()
+
+    def wait(self, lines: list[str], fragment: str) -> str:
+        with self._arrived:
+            self._arrived.wait_for(lambda: any(fragment in line for line in lines), _DEADLINE_S)
+            found = next((line for line in lines if fragment in line), None)
+        assert found is not None, f"no {fragment!r}; out {self.out}, err {self.err}"
+        return found
+
+    def stop(self, signum: int) -> int:
+        self.proc.send_signal(signum)
+        code = self.proc.wait(timeout=_DEADLINE_S)
+        for reader in self._readers:
+            reader.join(_DEADLINE_S)
+        return code
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=_DEADLINE_S)
+
+
+@pytest.fixture
+def watchers() -> Iterator[list[Watcher]]:
+    started: list[Watcher] = []
+    yield started
+    for watcher in started:
+        watcher.kill()
+
+
+@pytest.mark.slow
+def test_two_monitors_on_the_tap_see_what_send_puts_on_the_line(
+    simulators: list[Simulator], watchers: list[Watcher]
+) -> None:
+    sim = Simulator(
+        "--port", "pty", "--addresses", "1-4", "--tap", "tcp://127.0.0.1:0", "--trace", "--json"
+    )
+    simulators.append(sim)
+    listening = json.loads(sim.line())
+    device, tap = listening["url"], listening["tap"]
+    host, port = tap.removeprefix("tcp://").rsplit(":", 1)
+    # A tap client that never reads, there first: it must hold up neither the
+    # monitors nor the line.
+    stalled = socket.socket()
+    stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    stalled.connect((host, int(port)))
+    try:
+        monitors = [
+            Watcher("monitor", "--port", tap, "--json"),
+            Watcher("monitor", "--port", listening["tap_url"]),
+        ]
+        watchers.extend(monitors)
+        for monitor in monitors:
+            monitor.wait(monitor.err, "listening")
+        # Accepted by the simulator, so the frame below reaches all three.
+        notes = [json.loads(sim.line())["text"] for _ in range(3)]
+        assert [note.endswith(f"({n} on the tap)") for n, note in enumerate(notes, 1)] == [True] * 3
+        sender = Watcher("send", "--port", device, "3", "goto", "5")
+        watchers.append(sender)
+        assert sender.proc.wait(timeout=_DEADLINE_S) == 0, sender.err
+        event = json.loads(sim.line())
+        assert (event["event"], event["address"], event["command"]) == ("ignored", 3, "goto 5")
+        as_json = json.loads(monitors[0].wait(monitors[0].out, '"goto 5"'))
+        as_text = monitors[1].wait(monitors[1].out, "address 3: goto 5")
+        codes = [monitor.stop(signal.SIGINT) for monitor in monitors]
+    finally:
+        stalled.close()
+    assert as_json["hex"] == event["hex"] and as_text.split("  ")[1] == event["hex"]
+    assert codes == [0, 0], "Ctrl-C is how a monitor ends"
+    summary = json.loads(monitors[0].err[-1])
+    assert (summary["frames"], summary["addresses"]) == (1, {"3": {"goto": 1}})
+    assert monitors[1].err[-1].startswith(f"bbv: watched {listening['tap_url']} for ")
+    assert "1 frame(s) (address 3: 1 goto), 0 garbage byte(s)" in monitors[1].err[-1]
+    code, rest = sim.stop(signal.SIGTERM)
+    assert code == 0
+    stopped = json.loads(rest[-1])
+    assert (stopped["frames"], stopped["tap_clients"], stopped["tap_dropped"]) == (1, 3, 0)
