@@ -457,7 +457,7 @@ def bus_loads(
 
 # What one plan puts on one bus: its start (epoch ms), its name, the rows due in the
 # range, and those of them that are stops (sent STOP_COPIES times).
-_Part = tuple[int, str, list[tuple[int, int, int, int, int]], list[tuple[int, int, int, int, int]]]
+_Part = tuple[int, str, Sequence[Event], Sequence[Event]]
 
 
 def _due_rows(
@@ -471,7 +471,7 @@ def _due_rows(
         # Rows are in time order: cut the range by bisection, not a test per row.
         lo = bisect_left(plan.events, (start_ms - base,))
         hi = bisect_left(plan.events, (end_ms - base,))
-        due = list(plan.events[lo:hi])
+        due: Sequence[Event] = plan.events[lo:hi]  # the plan itself when it is all due
         buses = {bus_of.get(name) for name in plan.camera_names}
         for bus in buses:
             if bus not in per_bus:
@@ -481,7 +481,10 @@ def _due_rows(
             if len(buses) > 1:
                 on_bus = {i for i, n in enumerate(plan.camera_names) if bus_of.get(n) == bus}
                 mine = [row for row in due if row[1] in on_bus]
-            per_bus[bus].append((base, plan.source, mine, [r for r in mine if r[2] in stops]))
+            # A plan without a Stop (the usual walk of presets) has none to look for: a
+            # test per row found none in the bench day's 465,000 rows in 0.05 s.
+            stopping = [r for r in mine if r[2] in stops] if stops else []
+            per_bus[bus].append((base, plan.source, mine, stopping))
     return per_bus
 
 
