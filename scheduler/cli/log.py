@@ -14,11 +14,12 @@ line and drives no terminal. JSON lines escape them by JSON's own rules.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Sequence
 from datetime import datetime, timedelta, tzinfo
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
-from scheduler.cli.output import display_zone, emit, emit_json, format_time
+from scheduler.cli.output import display_zone, emit, emit_json, format_time, warn
 from scheduler.cli.store import DB_HELP, site_zone
 from scheduler.errors import UsageError
 
@@ -33,7 +34,20 @@ examples:
   bbv log relays --camera quay         the relay journal of one camera
   bbv log relays --open                relays the journal shows ON now
   bbv log runs --json --limit 500 | jq 'select(.outcome != "completed")'
+  bbv log audit -f                     the last 10 manual commands, then each new one
+                                       as it lands (Ctrl-C ends it, exit 130)
+
+With --follow the last entries print oldest first, then every new entry as the
+engine records it, and a run or relay entry again when it ends or goes OFF (JSON
+lines: the same id again, its end filled in). The database is read every
+second.
 """
+
+# How often --follow reads the database, and how many of the newest entries one read
+# takes: a second is what a person watching needs, and an engine records far fewer
+# than 500 entries a second (a 96-camera site starts at most 96 runs at once).
+FOLLOW_INTERVAL_S = 1.0
+FOLLOW_BATCH = 500
 
 _MOST = timedelta(days=366)
 
@@ -56,7 +70,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--camera", metavar="NAME", help="only this camera")
     p.add_argument("--since", metavar="DURATION", help="only the last DURATION (2h, 1d, 30m)")
     p.add_argument("--open", action="store_true", help="runs still running, relays still ON")
-    p.add_argument("--limit", metavar="N", default="50", help="at most N entries (50)")
+    p.add_argument(
+        "--limit", metavar="N", help="at most N entries (50; with --follow, 10 to start with)"
+    )
+    p.add_argument(
+        "-f",
+        "--follow",
+        action="store_true",
+        help="then print new entries as they are recorded, until Ctrl-C",
+    )
     p.add_argument("--json", action="store_true", help="print JSON lines")
     p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.add_argument("--db", metavar="URL", help=DB_HELP)
@@ -89,15 +111,22 @@ def _log(args: argparse.Namespace) -> int:
     from scheduler.clock import SystemClock
     from scheduler.store import Journal, TourRepository, open_database
 
-    limit = _limit(args.limit)
-    now = SystemClock().now()
+    limit = _limit(args.limit or ("10" if args.follow else "50"))
+    clock = SystemClock()
+    now = clock.now()
     since = _since(args.since, now)
     if args.open and args.journal == "audit":
         raise UsageError("--open goes with runs or relays: the audit log has nothing open")
+    if args.open and args.follow:
+        raise UsageError("--open and --follow: --open lists what is open now; follow without it")
     db = open_database(args.db)
     try:
         zone = display_zone(site_zone(TourRepository(db).definitions()), args.utc)
-        entries = _READERS[args.journal](Journal(db), args, since, limit)
+        journal = Journal(db)
+        entries = _READERS[args.journal](journal, args, since, limit)
+        if args.follow:
+            follow(journal, args, entries[::-1], zone=zone, clock=clock)
+            return 0
     finally:
         db.close()
     if args.json:
@@ -110,6 +139,72 @@ def _log(args: argparse.Namespace) -> int:
         for entry in entries:
             emit(_printable(_LINES[args.journal](entry, at)))
     return 0
+
+
+class FollowClock(Protocol):
+    """What --follow needs of ``scheduler.clock.Clock``: the time, and a pause."""
+
+    def now(self) -> datetime: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
+def follow(
+    journal: Journal,
+    args: argparse.Namespace,
+    backlog: Sequence[Any],
+    *,
+    zone: tzinfo,
+    clock: FollowClock,
+    interval: float = FOLLOW_INTERVAL_S,
+    max_polls: int | None = None,
+) -> None:
+    """Print ``backlog`` (oldest first), then each entry recorded after it, reading the
+    newest :data:`FOLLOW_BATCH` every ``interval`` seconds of ``clock``; an entry seen
+    open (a run running, a relay ON) prints again once it ends. Runs until Ctrl-C (a
+    KeyboardInterrupt, which ``main`` makes exit 130), or ``max_polls`` reads."""
+    last = 0
+    watched: set[int] = set()
+
+    def show(entry: Any) -> None:
+        if args.json:
+            emit_json(entry.model_dump(mode="json"))
+        else:
+            emit(_printable(_LINES[args.journal](entry, _times(zone, clock.now()))))
+        if _is_open(entry):
+            watched.add(entry.id)
+        else:
+            watched.discard(entry.id)
+
+    for entry in backlog:
+        show(entry)
+        last = max(last, entry.id)
+    _flush()
+    polls = 0
+    while max_polls is None or polls < max_polls:
+        clock.sleep(interval)
+        polls += 1
+        newest = _READERS[args.journal](journal, args, None, FOLLOW_BATCH)
+        fresh = sorted((e for e in newest if e.id > last), key=lambda e: e.id)
+        ended = sorted(
+            (e for e in newest if e.id in watched and not _is_open(e)), key=lambda e: e.id
+        )
+        if len(fresh) == FOLLOW_BATCH and last:
+            warn(f"bbv: more than {FOLLOW_BATCH} entries in one read; older ones not shown")
+        for entry in [*ended, *fresh]:
+            show(entry)
+        if fresh:
+            last = fresh[-1].id
+        _flush()
+
+
+def _is_open(entry: Any) -> bool:
+    return getattr(entry, "ended_at", 0) is None or getattr(entry, "off_at", 0) is None
+
+
+def _flush() -> None:
+    # A pipe (`bbv log -f | grep`) sees each entry when it lands, not at exit.
+    sys.stdout.flush()
 
 
 def _printable(text: str) -> str:

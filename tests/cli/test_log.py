@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -163,3 +164,90 @@ def test_control_characters_in_stored_entries_print_escaped(
     _, json_lines, _ = _log(capsys, url, "audit", "--since", "1h", "--json")
     assert forged in [json.loads(line)["actor"] for line in json_lines]
     assert all(line.isprintable() for line in json_lines)
+
+
+# --- --follow -------------------------------------------------------------------------
+
+
+class _LandingClock:
+    """A clock whose every sleep is one poll interval in which ``landings`` happen:
+    the n-th sleep runs the n-th landing (then jumps the time on); none sleeps."""
+
+    def __init__(self, landings: list[Callable[[], None]]) -> None:
+        self.landings = landings
+        self.slept: list[float] = []
+        self.at = NOW
+
+    def now(self) -> datetime:
+        return self.at
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.at += timedelta(seconds=seconds)
+        if self.landings:
+            self.landings.pop(0)()
+        else:
+            raise KeyboardInterrupt
+
+
+def test_follow_prints_new_entries_as_they_land(
+    capsys: pytest.CaptureFixture[str], url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    db = open_database(url)
+    journal = Journal(db)
+    later = NOW + timedelta(seconds=1)
+
+    def lands() -> None:
+        journal.audit(actor="ops@desk", action="stop", source="api", camera="gate", at=later)
+
+    clock = _LandingClock([lands, lambda: None])
+    monkeypatch.setattr("scheduler.clock.SystemClock", lambda: clock)
+    try:
+        code, lines, err = _log(capsys, url, "audit", "--follow")
+    finally:
+        db.close()
+    assert (code, err) == (130, ""), "Ctrl-C ends it with 130 and no traceback"
+    assert lines == [
+        f"{_local(NOW - timedelta(days=2))}  gate  hold  by ops@desk (api)",
+        f"{_local(NOW)}  quay  goto 3  by ops@desk (api)",
+        f"{_local(later)}  gate  stop  by ops@desk (api)",
+    ], "the last entries oldest first, then the new one, once"
+    assert clock.slept == [1.0, 1.0, 1.0], "one read a second"
+
+
+def test_follow_prints_a_run_again_when_it_ends_and_json_lines_too(
+    capsys: pytest.CaptureFixture[str], url: str
+) -> None:
+    import argparse
+
+    from scheduler.cli.log import follow
+
+    db = open_database(url)
+    journal = Journal(db)
+    (running,) = journal.runs(open_only=True)
+    started: list[int] = []
+
+    def ends() -> None:
+        journal.end_run(running.id, outcome="completed", at=NOW + timedelta(minutes=5))
+        started.append(journal.start_run(kind="tour", name="walk", camera="gate", at=NOW))
+
+    args = argparse.Namespace(journal="runs", camera=None, open=False, json=True)
+    capsys.readouterr()
+    try:
+        clock = _LandingClock([ends, lambda: None])
+        follow(journal, args, [running], zone=UTC, clock=clock, interval=0.5, max_polls=2)
+    finally:
+        db.close()
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [(r["id"], r["ended_at"] is None) for r in rows] == [
+        (running.id, True),
+        (running.id, False),
+        (started[0], True),
+    ], "the open run, then the same run ended, then the new one; nothing twice after"
+    assert clock.slept == [0.5, 0.5], "bounded by max_polls"
+
+
+def test_follow_with_open_is_refused(capsys: pytest.CaptureFixture[str], url: str) -> None:
+    code, lines, err = _log(capsys, url, "runs", "--open", "--follow")
+    assert (code, lines) == (1, [])
+    assert err.startswith("bbv: error: --open and --follow") and err.count("\n") == 1
