@@ -281,6 +281,22 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 f"database: {recorder.fault} (since {since}; {recorder.backlog} record(s) waiting)"
             ]
 
+        def lease_for(name: str, bus: Bus) -> Lease:
+            # A bus that a site change moves to a new line, or a bus new in the site.
+            lease = open_lease(
+                url,
+                site=bundle.site.name,
+                bus=name,
+                port=bus.port,
+                data_dir=data_dir,
+                standby=False,
+                clock=clock,
+            )
+            lease.acquire()
+            cleanups.append(lease.release)
+            _note_lines(store, {name: bus}, {name: lease}, engine_id)
+            return lease
+
         engine = Engine(
             source,
             clock=clock,
@@ -292,6 +308,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 home_on_stop=options.home_on_stop,
             ),
             leases=leases,
+            lease_for=lease_for,
             faults=faults,
         )
         taken: list[str] = []

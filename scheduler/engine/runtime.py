@@ -57,6 +57,7 @@ from scheduler.engine.runner import Runner, RunnerState, holder_of
 from scheduler.engine.safety import RelayJournal
 from scheduler.engine.sources import DefinitionSource, Loaded
 from scheduler.engine.startpolicy import Join, Skip
+from scheduler.engine.topology import BusChanges, bus_changes
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
 from scheduler.protocol import AuxOff, Command, ReportPosition, Stop
@@ -64,7 +65,7 @@ from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
-from scheduler.tour.model import Bundle, MaintenanceJob, Routine, Site
+from scheduler.tour.model import Bundle, Bus, MaintenanceJob, Routine, Site
 from scheduler.tour.stream import stream_occurrence, streams
 from scheduler.tour.track import Track, split, stream_tracks
 
@@ -74,6 +75,8 @@ SAFETY = "safety"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
+#: a bus reopening for a site change whose new line or port refused: tried again after
+_MOVE_RETRY_S = 5.0
 #: how long a REPORT POSITION sent from the control API waits for the receiver's answer
 REPORT_WAIT_S = 1.0
 #: a fenced bus's port closes once its safety frames left, or after this at the latest
@@ -108,12 +111,6 @@ class EngineOptions:
     engine_id: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
 
 
-def _topology(site: Site) -> tuple[Any, ...]:
-    buses = tuple(sorted((n, b.port, b.baud, b.format) for n, b in site.buses.items()))
-    cams = tuple(sorted((n, c.bus, c.address) for n, c in site.cameras.items()))
-    return (buses, cams)
-
-
 @dataclass(frozen=True)
 class _Prepared:
     """An occurrence compiled and split by camera, off the engine lock, to be installed
@@ -125,6 +122,16 @@ class _Prepared:
     plan: FrameSchedule
     tracks: dict[str, Track]
     now: bool = False
+
+
+@dataclass
+class _Move:
+    """A bus stopped on its old line for a site change, to reopen on the new one."""
+
+    removed: bool  # gone from the site: close it, let its lease go
+    new_line: bool  # another port: its lease moves to the new line
+    cameras: set[str]  # under safety control meanwhile (its old cameras and new ones)
+    retry_at: float = 0.0  # the new line's lease or port refused: not before
 
 
 def _prepare(
@@ -166,6 +173,7 @@ class Engine:
         triggers: Triggers | None = None,
         arbiter_factory: ArbiterFactory = default_arbiter,
         leases: Mapping[str, Lease] | None = None,
+        lease_for: Callable[[str, Bus], Lease] | None = None,
         faults: Callable[[], list[str]] = list,
     ) -> None:
         self.source = source
@@ -194,6 +202,12 @@ class Engine:
         self.lost_lease: str | None = None
         #: fenced buses (see :meth:`check_leases`): when their port closes at the latest
         self._fenced: dict[str, float] = {}
+        #: ``lease_for(bus, config)``: the lease of a bus's new line, taken (live changes)
+        self._lease_for = lease_for
+        #: buses being reopened for a site change (fenced meanwhile): what to do next
+        self._moves: dict[str, _Move] = {}
+        #: the generation of definitions a reload refused (not tried again until it moves)
+        self._refused: str | None = None
         self._threads = True
         self.on_halt: Callable[[str], None] = lambda _why: None
 
@@ -264,11 +278,11 @@ class Engine:
             check_leases=self.check_leases if self._leases else None,
         )
 
-    def _open_bus(self, name: str) -> BusUnit:
+    def _open_bus(self, name: str, site: Site | None = None) -> BusUnit:
         """An arbiter on bus ``name``'s port, as at start (also when a fence lifts)."""
         return open_bus(
             name,
-            self.site.buses[name],
+            (site or self.site).buses[name],
             lambda: self.site,
             factory=self._arbiter_factory,
             clock=self.clock,
@@ -363,6 +377,8 @@ class Engine:
 
     def tick(self) -> float | None:
         """Do everything due now; the monotonic time something is next due."""
+        if self._moves:
+            self._advance_moves()
         with self._lock:
             if self.state != "running":
                 return None
@@ -773,7 +789,14 @@ class Engine:
         if self._loaded is not None and generation == self._loaded.generation:
             self._set_fault(None)
             return
-        self.reload()
+        if generation == self._refused:
+            return  # said once, and the fault stands until the definitions change again
+        try:
+            self.reload()
+        except BbvError:
+            self._refused = generation  # reload() logged it and set the fault
+        else:
+            self._refused = None
 
     def reload(self) -> dict[str, Any]:
         """Re-read the definitions now and apply the change."""
@@ -788,36 +811,108 @@ class Engine:
             log.error("definitions not reloaded, the engine keeps what it runs: %s", err)
             raise
         new = loaded.bundle
-        if _topology(old.site) != _topology(new.site):
-            message = "site buses or camera addresses changed: restart the engine to apply"
-            self._set_fault(message)
-            log.error("%s (the engine keeps the site it started with)", message)
-            raise EngineError(message)
-        # Changed routines, and ones with nothing running, are compiled off the lock.
+        lines = bus_changes(old.site, new.site)
+        if lines and self._leases and self._lease_for is None:
+            raise self._refuse(f"{lines.describe()}: restart the engine to drive the new lines")
+        # Changed routines, ones with nothing running, and every one that drives a camera
+        # of a bus being reopened are compiled off the lock.
         changed = sorted(
             {r.name for r in new.routines() if self._routine_in(old, r.name) != r}
             | {r.name for r in old.routines() if self._routine_in(new, r.name) is None}
         )
+        touched = {n for n, c in new.site.cameras.items() if c.bus in lines.touched}
         again = set(changed) | {r.name for r in new.routines() if r.name not in live}
+        again |= {r.name for r in new.routines() if touched & set(new.cameras_of(r))}
         joins = self._plan_joins(new, self.clock.now(), only=again)
+        added = self._open_added(new.site, lines)
         with self._lock:
             self._check_running()
             self._set_fault(None)
-            return self._swap(loaded, changed, joins)
+            return self._swap(loaded, changed, joins, lines, added)
 
-    def _swap(self, loaded: Loaded, changed: list[str], joins: list[_Prepared]) -> dict[str, Any]:
+    def _refuse(self, message: str) -> EngineError:
+        self._set_fault(message)
+        log.error("%s (the engine keeps the site it runs)", message)
+        return EngineError(message)
+
+    def _open_added(self, site: Site, lines: BusChanges) -> dict[str, BusUnit]:
+        """The buses new in the site, their leases taken and ports open (no lock held);
+        if one cannot be had the change is refused whole, and what was opened closed."""
+        opened: dict[str, BusUnit] = {}
+        try:
+            for name in sorted(lines.added):
+                lease = self._take_lease(name, site.buses[name])
+                try:
+                    unit = self._open_bus(name, site)
+                except BaseException:
+                    if lease is not None:
+                        lease.release()
+                    raise
+                unit.lease = lease
+                opened[name] = unit
+        except BbvError as err:
+            for unit in opened.values():
+                self._close_unit(unit)
+            raise self._refuse(f"bus {name} ({site.buses[name].port}) not opened: {err}") from err
+        return opened
+
+    def _take_lease(self, name: str, bus: Bus) -> Lease | None:
+        return None if self._lease_for is None else self._lease_for(name, bus)
+
+    @staticmethod
+    def _close_unit(unit: BusUnit) -> None:
+        unit.arbiter.close(drain=False)
+        if unit.watchdog is not None:
+            unit.watchdog.stop()
+        if unit.lease is not None:
+            unit.lease.release()
+
+    def _swap(
+        self,
+        loaded: Loaded,
+        changed: list[str],
+        joins: list[_Prepared],
+        lines: BusChanges | None = None,
+        added: Mapping[str, BusUnit] | None = None,
+    ) -> dict[str, Any]:
         new = loaded.bundle
+        lines = lines or BusChanges()
         wall = self.clock.now()
         stopped = 0
         for runner in list(self._runners.values()):
             fresh = self._routine_in(new, runner.routine.name)
-            if runner.state is not RunnerState.DONE and fresh != runner.routine:
+            moving = runner.bus in lines.touched
+            if runner.state is not RunnerState.DONE and (fresh != runner.routine or moving):
                 unit = self.unit_of(runner.camera)
                 if runner.state is RunnerState.PLAYING:
                     self._pause(runner, unit, self.clock.monotonic())
-                self._end_runner(runner, "stopped", "its definition changed or was disabled", wall)
+                why = "its bus changed" if moving else "its definition changed or was disabled"
+                self._end_runner(runner, "stopped", why, wall)
                 stopped += 1
+        old_cameras = {
+            name: {n for n, _ in self.cameras_of_bus(name)}
+            for name in lines.touched & self.buses.keys()
+        }
+        for name in sorted(old_cameras):
+            # Stops and OFFs on the old line, the port closed once they left (_close_fenced);
+            # tick() reopens the bus on its new line (_advance_moves).
+            self._fence(self.buses[name], why="its line or cameras changed in the site")
         self._loaded = loaded
+        now = self.clock.monotonic()
+        for name in sorted(old_cameras):
+            cameras = old_cameras[name] | {n for n, _ in self.cameras_of_bus(name)}
+            for camera in cameras - old_cameras[name]:
+                change = self.ownership.claim(camera, Rank.SAFETY, SAFETY, now)
+                if change is not None:
+                    self.apply(change, now)
+            self._moves[name] = _Move(
+                removed=name in lines.removed, new_line=name in lines.moved, cameras=cameras
+            )
+        for name, unit in (added or {}).items():
+            self.buses[name] = unit
+            make_safe(unit, self.site)
+        if lines:
+            log.warning("site change: %s", lines.describe())
         self._replan()
         for prepared in joins:
             self._install(prepared)
@@ -832,7 +927,8 @@ class Engine:
         return {
             "generation": loaded.generation,
             "changed": changed,
-            "message": f"reloaded: {len(changed)} changed",
+            "message": f"reloaded: {len(changed)} changed"
+            + (f"; {lines.describe()}: reopening on the new lines" if lines else ""),
         }
 
     @staticmethod
@@ -876,8 +972,8 @@ class Engine:
         if self.state != "running":
             return
         for name, lease in [(n, u.lease) for n, u in self.buses.items()]:
-            if lease is None:
-                continue
+            if lease is None or name in self._moves:
+                continue  # a bus being reopened for a site change: not the lease's to lift
             state = lease.check()  # not under the lock: it may wait on the network
             with self._lock:
                 if self.state != "running":
@@ -913,7 +1009,7 @@ class Engine:
                 )
         return False
 
-    def _fence(self, unit: BusUnit) -> None:
+    def _fence(self, unit: BusUnit, *, why: str | None = None) -> None:
         """Stop driving ``unit``'s line until its lease is ours again (lock held).
 
         Every camera of the bus goes under safety control (its runners pause, manual
@@ -940,12 +1036,21 @@ class Engine:
             commands += [AuxOff(aux) for aux in sorted(wire.relays_on)]
             for command in commands:
                 unit.guard.submit(address, command, lane=Lane.SAFETY, tag=_FENCE_TAG)
-        log.warning(
-            "bus %s: cannot check its lease and a standby was waiting for the bus: it may "
-            "drive the line now; fenced: moving cameras stopped, relays OFF, runners paused, "
-            "and the port closes until the lease is this engine's again",
-            unit.name,
-        )
+        if why is None:
+            log.warning(
+                "bus %s: cannot check its lease and a standby was waiting for the bus: it "
+                "may drive the line now; fenced: moving cameras stopped, relays OFF, runners "
+                "paused, and the port closes until the lease is this engine's again",
+                unit.name,
+            )
+        else:
+            log.warning(
+                "bus %s: %s: moving cameras stopped, relays OFF and the port %s closes; the "
+                "bus then opens again as the site now says",
+                unit.name,
+                why,
+                unit.port,
+            )
         self._wake.set()
 
     def _close_fenced(self, now: float) -> float | None:
@@ -962,27 +1067,37 @@ class Engine:
             log.info("bus %s: fenced: port %s closed", name, unit.port)
         return again
 
-    def _lift_fence(self, unit: BusUnit) -> None:
-        """The lease is ours again: reopen the port, make it safe, resume (lock held)."""
+    def _lift_fence(self, unit: BusUnit, *, lease: Lease | None = None) -> bool:
+        """Reopen a fenced bus's port (the lease is ours again, or a site change is
+        carried out: ``lease`` then is the new line's), make it safe, resume (lock held).
+        False if the port would not open (tried again later)."""
         name = unit.name
         if not unit.arbiter.closed:
             unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
         try:
             fresh = self._open_bus(name)
         except (BbvError, OSError) as err:
-            fault = f"port {unit.port} not reopened after the fence: {err}; retrying"
+            fault = f"port {self.site.buses[name].port} not reopened: {err}; retrying"
             if fault != unit.fault:
                 log.error("bus %s: %s", name, fault)
             unit.fault = fault
-            return
-        fresh.lease, fresh.lease_state = unit.lease, LeaseState.HELD.value
+            return False
+        if unit.watchdog is not None:
+            unit.watchdog.stop()
+        fresh.lease = lease or unit.lease
+        fresh.lease_state = LeaseState.HELD.value
         self.buses[name] = fresh
         del self._fenced[name]
         # A standby may have driven the line meanwhile: what it left on goes OFF first.
         make_safe(fresh, self.site)
         now = self.clock.monotonic()
-        log.info("bus %s: lease checked again: still this engine's; port reopened, resuming", name)
-        for camera, _address in self.cameras_of_bus(name):
+        move = self._moves.pop(name, None)
+        if move is None:
+            log.info("bus %s: lease checked again: still this engine's; port reopened", name)
+        else:
+            log.info("bus %s: open on %s as the site now says; resuming", name, fresh.port)
+        cameras = {c for c, _ in self.cameras_of_bus(name)} | (move.cameras if move else set())
+        for camera in sorted(cameras):
             change = self.ownership.release(camera, SAFETY)
             if change is not None:
                 self.apply(change, now)
@@ -994,6 +1109,54 @@ class Engine:
             else:
                 self._reschedule(runner)
         self._wake.set()
+        return True
+
+    def _advance_moves(self) -> None:
+        """Carry site changes on: a bus whose old port has closed gets its new line's
+        lease (no lock held: it may ask the database) and opens there, or is dropped."""
+        with self._lock:
+            ready = [
+                (name, move)
+                for name, move in self._moves.items()
+                if self.buses[name].arbiter.closed and self.clock.monotonic() >= move.retry_at
+            ]
+        for name, move in ready:
+            unit = self.buses[name]
+            lease: Lease | None = None
+            if (move.removed or move.new_line) and unit.lease is not None:
+                unit.lease.release()
+                unit.lease = None
+            if not move.removed and move.new_line:
+                try:
+                    lease = self._take_lease(name, self.site.buses[name])
+                except BbvError as err:
+                    fault = f"new line not taken: {err}; the bus stays stopped, retrying"
+                    if fault != unit.fault:
+                        log.error("bus %s: %s", name, fault)
+                    unit.fault = fault
+                    move.retry_at = self.clock.monotonic() + _MOVE_RETRY_S
+                    continue
+            with self._lock:
+                if move.removed:
+                    self._drop_bus(name, move)
+                elif not self._lift_fence(unit, lease=lease):
+                    move.retry_at = self.clock.monotonic() + _MOVE_RETRY_S
+                    if lease is not None:
+                        self.buses[name].lease = lease  # kept: the port is retried
+
+    def _drop_bus(self, name: str, move: _Move) -> None:
+        """A bus gone from the site, its port closed: forget it (lock held)."""
+        unit = self.buses.pop(name)
+        if unit.watchdog is not None:
+            unit.watchdog.stop()
+        del self._fenced[name]
+        del self._moves[name]
+        now = self.clock.monotonic()
+        for camera in sorted(move.cameras):
+            change = self.ownership.release(camera, SAFETY)
+            if change is not None:
+                self.apply(change, now)
+        log.info("bus %s: gone from the site; port %s closed", name, unit.port)
 
     # --- reading ----------------------------------------------------------------------------
 

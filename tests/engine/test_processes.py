@@ -281,6 +281,26 @@ def test_report_position_through_the_engine_returns_the_receivers_answer(
     assert reply["message"].startswith("quay: position pan ")
 
 
+def test_a_site_file_naming_another_port_moves_the_running_engine_to_it(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    first, second = Sim("tcp://127.0.0.1:0"), Sim("tcp://127.0.0.1:0")
+    children += [first.child, second.child]
+    folder = write_site(tmp_path / "site", first.url, walk_routines())
+    engine = run_engine(tmp_path, folder, children)
+    engine.wait_line(lambda line: "running site proc-site" in line, 15)
+    first.wait_command(1, "goto 2", 5)
+    (folder / "site.yaml").write_text(SITE.format(port=second.url))
+    _, moved = engine.wait_line(lambda line: ": open on " in line, 15)
+    assert second.url.replace("tcp://", "socket://") in moved
+    left = time.monotonic()
+    second.wait_command(1, "goto 2", 5)
+    second.wait_command(1, "goto 3", 5)
+    assert [e for at, e in first.events() if at > left] == [], "the old line is left alone"
+    assert "Traceback" not in engine.text()
+    assert engine.proc.poll() is None
+
+
 def test_a_second_engine_on_the_bus_is_refused(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
