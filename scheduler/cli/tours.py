@@ -9,12 +9,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, tzinfo
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from scheduler.cli import store
-from scheduler.cli.output import emit, emit_json
+from scheduler.cli.output import display_zone, emit, emit_json, format_time
 from scheduler.errors import UsageError, ValidationError
 from scheduler.protocol import describe
 from scheduler.tour.checks import DEFAULT_HORIZON, check_calendar
@@ -122,6 +122,7 @@ def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentPar
         help="only this camera (address 1-96, BUS:ADDRESS, or name); repeatable",
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.add_argument("--svg", metavar="FILE", help="also write a timeline picture to FILE")
     shape = p.add_mutually_exclusive_group()
     shape.add_argument(
@@ -292,20 +293,20 @@ def _preview_with(args: argparse.Namespace) -> int:
             emit_json(_load_json(load))
         emit_json({"type": "held", "commands": held})
         return 0
-    zone = bundle.site.zone
+    shown = _shown(args, bundle)
     width = max((len(n) for n in (cameras or bundle.site.cameras)), default=4)
     for row in selected:
-        emit(_row_text(bundle, row, width))
+        emit(_row_text(shown, row, width))
     if not selected:
         emit(
-            f"nothing runs from {_clock(start, zone)} to {_clock(end, zone)}"
+            f"nothing runs from {shown.at(start)} to {shown.at(end)}"
             + (f" on {', '.join(cameras)}" if cameras else "")
         )
-    _preview_footer(bundle, held, loads)
+    _preview_footer(bundle, held, loads, shown)
     return 0
 
 
-def _preview_footer(bundle: Bundle, held: int, loads: Sequence[BusLoad]) -> None:
+def _preview_footer(bundle: Bundle, held: int, loads: Sequence[BusLoad], shown: _Shown) -> None:
     """What a preview ends with: the commands held back, then each bus's load."""
     emit("")
     if held:
@@ -314,7 +315,7 @@ def _preview_footer(bundle: Bundle, held: int, loads: Sequence[BusLoad]) -> None
             "the camera (maintenance over tours, then priority)"
         )
     for load in loads:
-        emit(_load_text(bundle, load))
+        emit(_load_text(load, shown))
 
 
 def _preview_summary(
@@ -344,12 +345,12 @@ def _preview_summary(
             emit_json(_load_json(load))
         emit_json({"type": "held", "commands": held})
         return 0
-    zone = bundle.site.zone
+    shown = _shown(args, bundle)
     start, end = span
     total = sum(t.sent for t in tallies)
     where = f" on {', '.join(cameras)}" if cameras else ""
     emit(
-        f"{_n(total, 'command')} from {_clock(start, zone)} to {_clock(end, zone)}{where}, "
+        f"{_n(total, 'command')} from {shown.at(start)} to {shown.at(end)}{where}, "
         "per tour and job (--list prints each one):"
     )
     width = max((len(t.source) for t in tallies), default=4)
@@ -359,7 +360,7 @@ def _preview_summary(
             f"  {found.source:<{width}}  {found.kind:<4}  {_n(found.runs, 'run'):>9} on "
             f"{_n(found.cameras, 'camera'):<11}  {found.sent:>9,} sent{back}"
         )
-    _preview_footer(bundle, held, loads)
+    _preview_footer(bundle, held, loads, shown)
     return 0
 
 
@@ -371,9 +372,18 @@ def _write_svg(path: Path, text: str) -> None:
         raise UsageError(f"--svg {path}: cannot write: {reason}") from err
 
 
-def _clock(instant: datetime, zone: Any) -> str:
-    local = instant.astimezone(zone)
-    return f"{local:%Y-%m-%d %H:%M:%S}.{local.microsecond // 1000:03d} {local:%Z}"
+class _Shown(NamedTuple):
+    """Where a preview's times are shown (the site's zone, or UTC) and what is today."""
+
+    zone: tzinfo
+    now: datetime
+
+    def at(self, instant: datetime) -> str:
+        return format_time(instant, self.zone, now=self.now, precision="ms")
+
+
+def _shown(args: argparse.Namespace, bundle: Bundle) -> _Shown:
+    return _Shown(display_zone(bundle.site.zone, args.utc), _now())
 
 
 def _step_words(row: Row) -> str:
@@ -384,11 +394,11 @@ def _step_words(row: Row) -> str:
     return f"step {tag.step + 1}: {tag.label}{rnd}"
 
 
-def _row_text(bundle: Bundle, row: Row, width: int) -> str:
+def _row_text(shown: _Shown, row: Row, width: int) -> str:
     command = row.command
     camera = f"{command.camera:<{width}} #{command.address:<2}"
     return (
-        f"{_clock(row.due, bundle.site.zone)}  {camera}  {describe(command.command):<42}  "
+        f"{shown.at(row.due)}  {camera}  {describe(command.command):<42}  "
         f"{row.plan.source}  {_step_words(row)}"
     )
 
@@ -413,11 +423,10 @@ def _row_json(bundle: Bundle, row: Row) -> dict[str, Any]:
     }
 
 
-def _load_text(bundle: Bundle, load: BusLoad) -> str:
-    zone = bundle.site.zone
+def _load_text(load: BusLoad, shown: _Shown) -> str:
     share = 100 * load.peak_frames / load.window_capacity if load.window_capacity else 0.0
     peak = (
-        f"peak {load.peak_frames} frames/s at {_clock(load.peak_at, zone)}"
+        f"peak {load.peak_frames} frames/s at {shown.at(load.peak_at)}"
         if load.peak_at is not None
         else "peak 0 frames/s"
     )

@@ -311,6 +311,23 @@ def test_preview_across_the_autumn_repeat_hour(capsys: pytest.CaptureFixture[str
     assert set(one_oclock) == {"BST", "GMT"}  # 01:xx happens twice; the zone tells them apart
 
 
+def test_preview_in_utc_and_today_without_a_date(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    (tmp_path / "site.yaml").write_text(SITE)
+    summer = ("tour", "preview", str(tmp_path), "--from", "2026-07-06T12:00", "--for", "1h")
+    code, out, _ = run(capsys, *summer, "--utc")
+    assert code == 0
+    assert out.splitlines()[0] == (
+        "nothing runs from 2026-07-06 11:00:00.000 UTC to 2026-07-06 12:00:00.000 UTC"
+    ), "noon BST is 11:00 UTC"
+    code, out, _ = run(capsys, "tour", "preview", str(tmp_path), "--from", "now", "--for", "1m")
+    assert code == 0
+    assert re.match(r"nothing runs from \d\d:\d\d:\d\d\.\d{3} (GMT|BST) to ", out), (
+        "today's time carries no date"
+    )
+
+
 def test_preview_when_nothing_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     (tmp_path / "site.yaml").write_text(SITE)
     code, out, _ = run(
