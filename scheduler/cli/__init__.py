@@ -20,6 +20,7 @@ from scheduler.errors import BbvError
 # A command imports only its own group: ``bbv run`` need not load the tour previewer
 # before it switches journaled relays off, and ``bbv frame`` answers at once.
 _GROUPS: dict[str, tuple[str, ...]] = {
+    "scheduler.cli.init": ("init",),
     "scheduler.cli.wire": ("frame", "decode"),
     "scheduler.cli.bus": ("send", "monitor", "replay"),
     "scheduler.cli.sim": ("simulate",),
@@ -28,6 +29,7 @@ _GROUPS: dict[str, tuple[str, ...]] = {
     "scheduler.cli.store": ("db",),
     "scheduler.cli.log": ("log",),
     "scheduler.cli.engine": ("run", "control", "status"),
+    "scheduler.cli.completion": ("completion",),
 }
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
@@ -54,6 +56,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["__complete"]:
+        # The completion scripts' name lookup: kept out of the parser, so that neither
+        # `bbv --help` nor the scripts' command lists show it.
+        from scheduler.cli.completion import complete_names
+
+        return complete_names(argv[1:])
     parser = build_parser(argv[0] if argv else None)
     try:
         args = parser.parse_args(argv)
