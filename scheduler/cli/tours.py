@@ -1,12 +1,13 @@
 """``bbv tour``: the tour command group.
 
-File commands (``validate``, ``preview``) are registered here; database commands
-(``apply``, ``list``, ``show``, ...) by :mod:`scheduler.cli.store`.
+File commands (``validate``, ``preview``, ``schema``) are registered here; database
+commands (``apply``, ``list``, ``show``, ...) by :mod:`scheduler.cli.store`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from datetime import datetime, timedelta, tzinfo
@@ -67,6 +68,20 @@ examples:
   bbv tour preview tours/ --from now --for 2h --camera 3 --json | jq .command
 
 {_WHEN_HELP} DURATION is written with units: 90s, 30m, 2h, 1d.
+"""
+
+_SCHEMA_EPILOG = """\
+Prints the JSON Schema (draft 2020-12) of a tour file: the site, tours, jobs, relays
+and every step, as the YAML is written. An editor with a YAML language server checks
+and completes a file that starts with
+
+  # yaml-language-server: $schema=bbv-tours.schema.json
+
+(the path is relative to the file). The schema knows keys, types and ranges; only
+bbv tour validate checks references, the calendar and the bus load.
+
+examples:
+  bbv tour schema > bbv-tours.schema.json
 """
 
 
@@ -136,6 +151,15 @@ def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentPar
         help="print the commands per tour and job instead of each one",
     )
     p.set_defaults(handler=_preview)
+
+    p = tsub.add_parser(
+        "schema",
+        help="print the JSON Schema of tour files, for editors",
+        description="Print the JSON Schema that tour files match.",
+        epilog=_SCHEMA_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.set_defaults(handler=_schema)
 
 
 # --- arguments --------------------------------------------------------------------
@@ -243,6 +267,17 @@ def _invalid(args: argparse.Namespace, where: str, problems: Sequence[str]) -> i
         return 1
     _report(problems)
     return 1
+
+
+# --- schema ----------------------------------------------------------------------------
+
+
+def _schema(args: argparse.Namespace) -> int:
+    # Imported here: validate and preview have no use for it (5 ms under -X importtime).
+    from scheduler.tour.fileschema import file_schema
+
+    emit(json.dumps(file_schema(), indent=2))
+    return 0
 
 
 # --- preview ---------------------------------------------------------------------------
