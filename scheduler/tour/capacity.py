@@ -330,7 +330,7 @@ def exact_peak(
         source = index_of.setdefault(routine.name, len(index_of))
         if source == len(sources):
             sources.append(routine.name)
-        times, base = _times_before(site, routine, occurrence, hi_ms)
+        times, base = _times_before(site, routine, occurrence, hi_ms, since_ms=lo_ms)
         for name, due, stops in zip(times.camera_names, times.times, times.stops, strict=True):
             if site.cameras[name].bus != bus:
                 continue
@@ -348,21 +348,31 @@ def exact_peak(
 
 
 def _times_before(
-    site: Site, routine: Routine, occurrence: Occurrence, hi_ms: int
+    site: Site, routine: Routine, occurrence: Occurrence, hi_ms: int, *, since_ms: int
 ) -> tuple[FrameTimes, int]:
-    """The frame times of a run, correct before ``hi_ms``: compiled to a cut after it
-    when both of two cuts agree there (see the module docstring), else whole."""
+    """The frame times of a run from ``since_ms`` on, correct before ``hi_ms``: compiled
+    to a cut after it when both of two cuts agree there (see the module docstring),
+    else whole.
+
+    A run that began long before ``since_ms`` skips what it can of its rounds before
+    (:func:`~scheduler.tour.compiler.frame_times`): to count one second at the bench
+    day's close, listing the day's frames of 96 cameras took 0.16 s, drawing them
+    alone takes 0.05 s.
+    """
     base = epoch_ms(occurrence.start)
     margin = ms(MARGIN)
+    since = since_ms - base
     if occurrence.end is None or epoch_ms(occurrence.end) <= hi_ms + 2 * margin:
-        return frame_times(site, routine, occurrence), base
+        return frame_times(site, routine, occurrence, since_ms=since), base
     near, far = (
-        frame_times(site, routine, replace(occurrence, end=_instant(hi_ms + k * margin)))
+        frame_times(
+            site, routine, replace(occurrence, end=_instant(hi_ms + k * margin)), since_ms=since
+        )
         for k in (1, 2)
     )
     if _before(near, hi_ms - base) == _before(far, hi_ms - base):
         return near, base
-    return frame_times(site, routine, occurrence), base
+    return frame_times(site, routine, occurrence, since_ms=since), base
 
 
 def _before(times: FrameTimes, limit: int) -> list[tuple[list[int], list[int]]]:

@@ -531,9 +531,20 @@ class FrameTimes:
 
 
 def frame_times(
-    site: Site, routine: Routine, occurrence: Occurrence, *, seed: int | None = None
+    site: Site,
+    routine: Routine,
+    occurrence: Occurrence,
+    *,
+    seed: int | None = None,
+    since_ms: int | None = None,
 ) -> FrameTimes:
-    """:class:`FrameTimes` of ``routine`` for one occurrence."""
+    """:class:`FrameTimes` of ``routine`` for one occurrence.
+
+    ``since_ms`` (from the start): times before it may be left out, every one from it
+    on is there. A camera whose steps are one command each, none shorter than the
+    spacing (so nothing moves), then skips the rounds before it at the cost of their
+    draws alone: a look at a day's close needs no list of the day's frames.
+    """
     seed, window, names, stagger = _setup(site, routine, occurrence, seed)
     rows = _Rows([], [], {})
     times: list[list[int]] = []
@@ -545,7 +556,8 @@ def frame_times(
             if isinstance(routine, RelayJob):
                 plan.relay_hold(routine, lead, window)
             else:
-                plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
+                rng = _camera_rng(seed, name, routine)
+                plan.steps(routine, lead, window, rng, skip_to=since_ms)
         assert plan.times is not None and plan.stops is not None
         plan.times.sort()
         plan.stops.sort()
@@ -638,8 +650,15 @@ class _CameraPlan:
     # -- step routines ---------------------------------------------------------------
 
     def steps(
-        self, routine: StepRoutine, lead: int, window: int | None, rng: random.Random | None
+        self,
+        routine: StepRoutine,
+        lead: int,
+        window: int | None,
+        rng: random.Random | None,
+        *,
+        skip_to: int | None = None,
     ) -> None:
+        """The camera's rows (with ``times_only`` and ``skip_to``, see :func:`frame_times`)."""
         limit = window
         if isinstance(routine.repeat, timedelta):
             until = lead + ms(routine.repeat)
@@ -648,6 +667,10 @@ class _CameraPlan:
         if rounds is None and limit is None:
             raise TourError(f"{routine.name}: repeat forever needs a window to end it")
         prepared = self.prepared_steps(routine)
+        if skip_to is not None and not (
+            self.times is not None and self._spaced_by_steps(routine, prepared)
+        ):
+            skip_to = None  # only times whose rows cannot move may be left out
         order, rounds_of, starts, ends = _timeline(
             routine,
             prepared,
@@ -655,6 +678,7 @@ class _CameraPlan:
             stop_at=_NEVER if limit is None else limit,
             last_round=_NEVER if rounds is None else rounds,
             rng=rng,
+            skip_to=skip_to,
         )
         self.t = ends[-1] if ends else lead
         end = self._end(routine)
@@ -820,14 +844,28 @@ class _CameraPlan:
             return False
         gaps = self.rows.gaps_on(self.site, self.camera.bus)
         gap = max(gaps[p[0]] for p in prepared)
-        # Two starts in a row are a whole step apart, at least its shortest (its dwell
-        # less the jitter): when no step is shorter than the spacing, no pair is
-        # closer either, and the 460,000 starts of the bench day need no look (0.025 s).
-        jitter = ms(routine.jitter)
-        least = min((p[3] + (max(0, p[4] - jitter) if p[5] else p[4]) for p in prepared), default=0)
-        if least < gap and min(map(sub, starts[1:], starts), default=gap) < gap:
+        # The 460,000 starts of the bench day need no look when the steps alone keep
+        # them apart (0.025 s).
+        if not self._spaced_by_steps(routine, prepared) and (
+            min(map(sub, starts[1:], starts), default=gap) < gap
+        ):
             return False
         return end is None or not starts or self.t - starts[-1] >= gap
+
+    def _spaced_by_steps(self, routine: StepRoutine, prepared: list[_Prepared]) -> bool:
+        """Whether every step is one command and none is shorter than the spacing.
+
+        Two starts in a row are then a whole step apart, at least its shortest (its
+        dwell less the jitter), so no two are closer than the spacing, whatever the
+        draws: nothing moves, and every row is where the timeline puts it.
+        """
+        if not all(p[0] >= 0 and not p[1] and p[2] < 0 for p in prepared):
+            return False
+        gaps = self.rows.gaps_on(self.site, self.camera.bus)
+        gap = max(gaps[p[0]] for p in prepared)
+        jitter = ms(routine.jitter)
+        least = min((p[3] + (max(0, p[4] - jitter) if p[5] else p[4]) for p in prepared), default=0)
+        return least >= gap
 
     def _rows(
         self,
@@ -1074,11 +1112,18 @@ def _timeline(
     stop_at: int,
     last_round: int,
     rng: random.Random | None,
+    skip_to: int | None = None,
 ) -> tuple[list[int], list[int], list[int], list[int]]:
     """Which step runs in which round, and when each starts and ends (ms): the whole
-    of :func:`_timeline_chunks`."""
+    of :func:`_timeline_chunks` (from about ``skip_to`` on, given one)."""
     chunks = _timeline_chunks(
-        routine, prepared, lead=lead, stop_at=stop_at, last_round=last_round, rng=rng
+        routine,
+        prepared,
+        lead=lead,
+        stop_at=stop_at,
+        last_round=last_round,
+        rng=rng,
+        skip_to=skip_to,
     )
     # Most windows are one chunk (50,000 steps): that one is the whole, as it is.
     order, rounds_of, starts, ends = next(chunks, ([], [], [], []))
@@ -1099,6 +1144,7 @@ def _timeline_chunks(
     last_round: int,
     rng: random.Random | None,
     horizon: int | None = None,
+    skip_to: int | None = None,
 ) -> Iterator[tuple[list[int], list[int], list[int], list[int]]]:
     """The timeline a chunk of whole rounds at a time: ``(order, rounds_of, starts,
     ends)`` of the chunk's steps, in time order.
@@ -1141,6 +1187,30 @@ def _timeline_chunks(
         lows_in_order = [lows[i] for i in same]
         fixed_in_order = [fixed[i] for i in same]
     t, rnd = lead, 0
+    if skip_to is not None and same is not None:
+        # Rounds that end before ``skip_to`` however long their draws make them are
+        # summed, not listed: the same draws in the same order, so the rounds after
+        # them are the whole timeline's. At least one round is left to list, so the
+        # last start and the end are the whole timeline's too.
+        longest = sum(
+            low + spread - 1 if j else f for low, f, j in zip(lows, fixed, jittered, strict=True)
+        )
+        skipped = (min(skip_to, stop_at) - lead - 1) // longest if longest > 0 else 0
+        skipped = max(0, min(skipped, last_round - 1))
+        if skipped:
+            t += _rounds_length(
+                same,
+                skipped,
+                lows=lows,
+                fixed=fixed,
+                jittered=jittered,
+                draw=draw,
+                jitter=jitter,
+                mapped=mapped,
+                dwells=dwells,
+                transits=transits,
+            )
+            rnd = skipped
     while rnd < last_round and t < stop_at:
         span = stop_at - t if horizon is None else min(stop_at - t, horizon)
         wanted = span // shortest + 1 if shortest and stop_at != _NEVER else 1
@@ -1220,6 +1290,36 @@ def _jittered(
     """
     products = map(mul, starmap(draw, repeat((), len(picked))), repeat(float(spread)))
     return map(add, map(lows.__getitem__, picked), map(floor, products))
+
+
+def _rounds_length(
+    order: list[int],
+    rounds: int,
+    *,
+    lows: list[int],
+    fixed: list[int],
+    jittered: list[bool],
+    transits: list[int],
+    dwells: list[int],
+    jitter: int,
+    mapped: bool,
+    draw: Callable[[], float],
+) -> int:
+    """How long ``rounds`` rounds of the steps in ``order`` last (ms), drawing as
+    listing them would."""
+    spread = 2 * jitter + 1
+    if mapped:
+        products = map(mul, starmap(draw, repeat((), rounds * len(order))), repeat(float(spread)))
+        drawn: Iterator[int] = map(floor, products)
+        return sum(lows[i] for i in order) * rounds + sum(drawn)
+    if jitter:
+        return sum(
+            transits[i] + max(0, dwells[i] + int(draw() * spread) - jitter)
+            if jittered[i]
+            else fixed[i]
+            for i in chain.from_iterable(repeat(order, rounds))
+        )
+    return sum(fixed[i] for i in order) * rounds
 
 
 def _jittered_in_order(lows: list[int], draw: Callable[[], float], spread: int) -> Iterator[int]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -497,6 +498,70 @@ def test_frame_times_are_the_plans_times(case: tuple[Tour, Occurrence]) -> None:
         assert sorted(times.times[index]) == [round(c.offset_s * 1000) for c in mine]
         stops = [round(c.offset_s * 1000) for c in mine if isinstance(c.command, Stop)]
         assert sorted(times.stops[index]) == stops
+
+
+@st.composite
+def walks(draw: st.DrawFn) -> tuple[Tour, Occurrence]:
+    """Tours of go-tos alone (one command a step, each at least 100 ms: never closer
+    than SITE's spacing), whose frame times may skip rounds."""
+    steps = draw(
+        st.lists(
+            st.builds(
+                lambda p, d, t: {"goto": p, "dwell": d, "transit": t},
+                st.integers(1, 32),
+                _ms(0, 3000),
+                _ms(100, 500),
+            ),
+            min_size=1,
+            max_size=6,
+        )
+    )
+    body: dict[str, Any] = {
+        "name": "walk",
+        "cameras": draw(st.sampled_from([["gate"], ["gate", "yard"]])),
+        "schedule": NIGHT,
+        "steps": steps,
+        "stagger": f"{draw(st.integers(0, 5000))}ms",
+        "jitter": f"{draw(st.sampled_from([0, 0, 1, 300, 2000]))}ms",
+        "end": draw(st.sampled_from(["home", "stay"])),
+        "repeat": draw(st.sampled_from(["forever", 1, 3, 40, "90s"])),
+    }
+    if draw(st.booleans()):
+        body["random"] = True
+    else:
+        body["direction"] = draw(st.sampled_from(["forward", "backward", "alternate"]))
+    length = timedelta(milliseconds=draw(st.integers(1, 30 * 60 * 1000)))
+    return Tour.model_validate(body), Occurrence(T0, T0 + length)
+
+
+@PROPERTY
+@given(st.one_of(tours(), walks()), st.floats(0.0, 1.1))
+def test_frame_times_since_an_offset_hold_every_time_from_there(
+    case: tuple[Tour, Occurrence], where: float
+) -> None:
+    routine, occurrence = case
+    assert occurrence.end is not None
+    since = round((occurrence.end - occurrence.start).total_seconds() * 1000 * where)
+    whole = frame_times(SITE, routine, occurrence)
+    part = frame_times(SITE, routine, occurrence, since_ms=since)
+    assert part.camera_names == whole.camera_names
+    for full, cut in [
+        *zip(whole.times, part.times, strict=True),
+        *zip(whole.stops, part.stops, strict=True),
+    ]:
+        # What is left is the end of the whole, and no time from ``since`` on is missing.
+        assert full[len(full) - len(cut) :] == cut
+        assert len(cut) >= len(full) - bisect_left(full, since)
+
+
+def test_frame_times_since_the_last_minute_skip_the_rounds_before() -> None:
+    walk = tour(steps=[{"goto": p} for p in range(1, 9)], dwell="15s", jitter="1s")
+    night = window(8 * 3600)
+    whole = frame_times(SITE, walk, night)
+    part = frame_times(SITE, walk, night, since_ms=(8 * 60 - 1) * 60_000)
+    (full,), (cut,) = whole.times, part.times
+    assert len(full) > 1000 > len(cut) > 3  # the last minute's, and one round or so
+    assert full[-len(cut) :] == cut
 
 
 def test_tours_text_helper_builds_loadable_files() -> None:
