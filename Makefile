@@ -27,7 +27,7 @@ $(BIN)/bbv: pyproject.toml
 	touch $(BIN)/bbv
 
 run: $(BIN)/bbv
-	$(BIN)/bbv run
+	$(BIN)/bbv run --demo
 
 test: $(BIN)/bbv lint types unit
 

@@ -28,6 +28,7 @@ turns each into one line and a non-zero exit. Library errors are wrapped with
      │    ├── SchemaTooOldError            the database needs `bbv db upgrade`
      │    ├── ConflictError                a concurrent change won (revision check)
      │    └── NotFoundError                no such tour, job or revision
+     │         └── NoDatabaseError         nothing was ever stored at that URL
      └── EngineError                       the daemon and its control API
           └── ControlError                 the control API refused or is unreachable
 """
@@ -133,6 +134,10 @@ class ConflictError(StoreError):
 
 class NotFoundError(StoreError):
     """No such tour, job or revision."""
+
+
+class NoDatabaseError(NotFoundError):
+    """No database at the URL (or an empty one): a command that only reads made none."""
 
 
 class EngineError(BbvError):

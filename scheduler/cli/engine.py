@@ -114,10 +114,18 @@ def _api_options(p: argparse.ArgumentParser) -> None:
 def client_of(args: argparse.Namespace) -> ControlClient:
     from scheduler.engine.control import ControlClient
 
-    text = args.api or os.environ.get(API_ENV) or f"{DEFAULT_HOST}:{DEFAULT_PORT}"
-    host, port = parse_hostport(text)
-    token = args.api_token or os.environ.get(TOKEN_ENV) or None
-    return ControlClient(host, port, token=token, actor=_actor())
+    host, port = parse_hostport(api_address(args))
+    return ControlClient(host, port, token=api_token(args), actor=_actor())
+
+
+def api_address(args: argparse.Namespace) -> str:
+    """The control API's address for every command: the flag, then ``$BBV_API``."""
+    return str(args.api or os.environ.get(API_ENV) or f"{DEFAULT_HOST}:{DEFAULT_PORT}")
+
+
+def api_token(args: argparse.Namespace) -> str | None:
+    """The API token for every command: the flag, then ``$BBV_API_TOKEN``."""
+    return args.api_token or os.environ.get(TOKEN_ENV) or None
 
 
 def _actor() -> str:
@@ -445,6 +453,11 @@ def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--config", metavar="SITE.yaml", help="site file (buses, cameras, defaults)")
     p.add_argument("--db", metavar="URL", help="database URL (default $BBV_DB or a SQLite file)")
     p.add_argument(
+        "--demo",
+        action="store_true",
+        help="run the example site on its simulated line (a database with no site is refused)",
+    )
+    p.add_argument(
         "--tours",
         metavar="DIR",
         action="append",
@@ -458,7 +471,8 @@ def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--api",
         metavar="HOST:PORT",
-        help=f"control API address (default {DEFAULT_HOST}:{DEFAULT_PORT}; port 0: any free)",
+        help=f"control API address (default ${API_ENV} or {DEFAULT_HOST}:{DEFAULT_PORT}; "
+        "port 0: any free)",
     )
     p.add_argument("--api-token", metavar="TOKEN", help=f"API token (default ${TOKEN_ENV})")
     p.add_argument("--no-api", action="store_true", help="serve no control API")
@@ -490,9 +504,10 @@ def _run(args: argparse.Namespace) -> int:
         config=args.config,
         db=args.db,
         tours=list(args.tours or []),
+        demo=args.demo,
         standby=args.standby,
-        api=None if args.no_api else (args.api or f"{DEFAULT_HOST}:{DEFAULT_PORT}"),
-        api_token=args.api_token or os.environ.get(TOKEN_ENV) or None,
+        api=None if args.no_api else api_address(args),
+        api_token=api_token(args),
         live=not args.no_live and sys.stdout.isatty(),
         duration_s=None if args.duration is None else parse_seconds(args.duration, "--duration"),
         misfire_grace_s=parse_seconds(args.misfire_grace, "--misfire-grace"),

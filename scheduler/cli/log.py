@@ -119,7 +119,7 @@ def _log(args: argparse.Namespace) -> int:
         raise UsageError("--open goes with runs or relays: the audit log has nothing open")
     if args.open and args.follow:
         raise UsageError("--open and --follow: --open lists what is open now; follow without it")
-    db = open_database(args.db)
+    db = open_database(args.db, create=False)
     try:
         zone = display_zone(site_zone(TourRepository(db).definitions()), args.utc)
         journal = Journal(db)

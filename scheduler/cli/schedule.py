@@ -220,7 +220,7 @@ def stored_entries(url: str | None) -> tuple[Place, list[Entry], str]:
     """
     from scheduler.store import TourRepository, open_database
 
-    db = open_database(url)
+    db = open_database(url, create=False)
     try:
         infos = TourRepository(db).enabled_definitions()
         where = db.display_url

@@ -116,8 +116,19 @@ def register(sub: _SubParsers) -> None:
 
 def _db_current(args: argparse.Namespace) -> int:
     from scheduler.store import Database, resolve_url, schema
+    from scheduler.store.db import sqlite_file
 
-    with Database(resolve_url(args.db)) as db:
+    url = resolve_url(args.db, create=False)
+    path = sqlite_file(url)
+    if path is not None and not path.is_file():
+        # Asking must not make one: say so without touching the file system.
+        head = schema.HEAD_REVISION
+        if args.json:
+            emit_json({"url": url, "current": None, "head": head, "status": "no database"})
+        else:
+            emit(f"{url}: no database there (nothing stored yet; head {head})")
+        return 0
+    with Database(url) as db:
         found = schema.state(db)
     if args.json:
         emit_json(
@@ -283,10 +294,21 @@ def register_tour_commands(tsub: _SubParsers) -> None:
 
 
 @contextmanager
-def _repository(args: argparse.Namespace) -> Iterator[TourRepository]:
+def _repository(args: argparse.Namespace, *, create: bool = False) -> Iterator[TourRepository]:
+    """The repository at ``--db``; only a command that stores (``create``) makes one.
+
+    A dry run against a URL with nothing behind it compares with an empty database
+    held in memory: what it prints is what a first apply there would create.
+    """
+    from scheduler.errors import NoDatabaseError
     from scheduler.store import TourRepository, open_database
 
-    db = open_database(args.db)
+    try:
+        db = open_database(args.db, create=create)
+    except NoDatabaseError:
+        if not getattr(args, "dry_run", False):
+            raise
+        db = open_database("sqlite://")
     try:
         yield TourRepository(db)
     finally:
@@ -321,7 +343,7 @@ def _apply(args: argparse.Namespace) -> int:
         )
     except ValidationError as err:
         return _problems(err.problems, "nothing applied")
-    with _repository(args) as repo:
+    with _repository(args, create=not args.dry_run) as repo:
         try:
             report = repo.apply(
                 bundle.definitions(),
@@ -362,11 +384,17 @@ def _apply(args: argparse.Namespace) -> int:
 
 def _stored_site(args: argparse.Namespace) -> tuple[str, str] | None:
     """The database's site as YAML, for files that hold only tours and jobs."""
-    with _repository(args) as repo:
-        sites = repo.definitions(kind="site")
-        if not sites:
-            return None
-        return f"(site {sites[0].name} in the database)", repo.export(sites[0].name, kind="site")
+    from scheduler.errors import NoDatabaseError
+
+    try:
+        with _repository(args) as repo:
+            sites = repo.definitions(kind="site")
+            if not sites:
+                return None
+            site = sites[0].name
+            return f"(site {site} in the database)", repo.export(site, kind="site")
+    except NoDatabaseError:
+        return None  # nothing stored there yet: the files must bring their site
 
 
 def _now() -> datetime:

@@ -45,6 +45,8 @@ class RunOptions:
     config: str | None = None
     db: str | None = None
     tours: list[str] = field(default_factory=list)
+    #: run the example site on its simulated line (asked for: never a fallback)
+    demo: bool = False
     standby: bool = False
     api: str | None = None
     api_token: str | None = None
@@ -177,6 +179,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         StoreSource,
         example_dir,
     )
+    from scheduler.errors import NoDatabaseError, NotFoundError
     from scheduler.store import Journal, TourRepository, open_database
     from scheduler.store.db import redact, resolve_url
 
@@ -193,30 +196,35 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
     exit_code = EXIT_OK
     engine_id = EngineOptions().engine_id
     try:
-        url = resolve_url(options.db)
-        db = open_database(url)
+        # Only files given on the command line make a database worth creating for the
+        # engine's records: a URL with nothing behind it is a typo, or the wrong user.
+        given = bool(options.tours or options.demo)
+        url = resolve_url(options.db, create=given)
+        try:
+            db = open_database(url, create=given)
+        except NoDatabaseError as err:
+            raise NoDatabaseError(f"{err}; or try the example site with `bbv run --demo`") from None
         cleanups.append(db.close)
         repo = TourRepository(db)
         store = Journal(db)
         source: DefinitionSource
-        if options.tours:
+        if options.demo:
+            example = example_dir()
+            log.info("the example site in %s, on its simulated line", example)
+            source = FileSource([example])
+        elif options.tours:
             files = FileSource(options.tours)
             source = SiteOverride(options.config, files) if options.config else files
         elif options.config:
             source = SiteOverride(options.config, StoreSource(repo, redact(url)))
         else:
-            stored = StoreSource(repo, redact(url))
-            if stored.has_site():
-                source = stored
-            else:
-                example = example_dir()
-                log.info(
-                    "no site in %s yet: running the example site in %s on its simulated line "
-                    "(apply your own with `bbv tour apply DIR`)",
-                    redact(url),
-                    example,
+            source = StoreSource(repo, redact(url))
+            if not source.has_site():
+                raise NotFoundError(
+                    f"no site stored in {redact(url)}: store one with `bbv tour apply DIR "
+                    "--db URL` (`bbv init DIR` writes a first one), or try the example site "
+                    "with `bbv run --demo`"
                 )
-                source = FileSource([example])
         loaded = source.load()
         bundle = loaded.bundle
         data_dir = Path(platformdirs.user_data_dir("bbv-scheduler"))

@@ -44,16 +44,31 @@ _PG_LOCK_MESSAGES = ("lock timeout", "could not obtain lock", "deadlock detected
 _SQLITE_LOCK_MESSAGES = ("database is locked", "database table is locked")
 
 
-def default_url() -> str:
-    """The SQLite file in the user's data directory (its directory is created)."""
+def default_url(*, create: bool = True) -> str:
+    """The SQLite file in the user's data directory (made, with ``create``)."""
     directory = Path(platformdirs.user_data_dir(APP_NAME))
-    directory.mkdir(parents=True, exist_ok=True)
+    if create:
+        directory.mkdir(parents=True, exist_ok=True)
     return f"sqlite:///{directory / DEFAULT_FILE}"
 
 
-def resolve_url(url: str | None = None) -> str:
+def resolve_url(url: str | None = None, *, create: bool = True) -> str:
     """``url`` if given, else ``$BBV_DB``, else :func:`default_url`."""
-    return url or os.environ.get(ENV_VAR) or default_url()
+    return url or os.environ.get(ENV_VAR) or default_url(create=create)
+
+
+def sqlite_file(url: str) -> Path | None:
+    """The file of a SQLite URL (None: another backend, or in memory)."""
+    try:
+        parsed = make_url(url)
+    except exc.ArgumentError:
+        return None
+    path = parsed.database
+    if not parsed.drivername.startswith("sqlite") or not path or path == ":memory:":
+        return None
+    if path.startswith("file:"):
+        return None
+    return Path(path).expanduser()
 
 
 def redact(url: str | URL) -> str:

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any
 from sqlalchemy import inspect, text
 
 from scheduler import __version__
-from scheduler.errors import SchemaTooNewError, SchemaTooOldError, StoreError
-from scheduler.store.db import Database, alembic_config, resolve_url
+from scheduler.errors import NoDatabaseError, SchemaTooNewError, SchemaTooOldError, StoreError
+from scheduler.store.db import Database, alembic_config, redact, resolve_url, sqlite_file
 
 if TYPE_CHECKING:
     from alembic.script import ScriptDirectory
@@ -125,16 +125,39 @@ def ensure_schema(db: Database) -> SchemaState:
 
 
 def open_database(
-    url: str | None = None, *, busy_timeout: float = 5.0, connect_timeout: float = 5.0
+    url: str | None = None,
+    *,
+    busy_timeout: float = 5.0,
+    connect_timeout: float = 5.0,
+    create: bool = True,
 ) -> Database:
-    """A :class:`Database` for ``url`` (or the default), with its schema ready to use."""
-    db = Database(resolve_url(url), busy_timeout=busy_timeout, connect_timeout=connect_timeout)
+    """A :class:`Database` for ``url`` (or the default), with its schema ready to use.
+
+    ``create=False`` is for commands that only read: they never make a database, nor
+    its file or directory, nor its schema; a URL with nothing behind it (a typo, the
+    default database of a user who never applied a site) is :class:`NoDatabaseError`.
+    """
+    resolved = resolve_url(url, create=create)
+    if not create:
+        path = sqlite_file(resolved)
+        if path is not None and not path.is_file():
+            raise _no_database(resolved, "there is no such file")
+    db = Database(resolved, busy_timeout=busy_timeout, connect_timeout=connect_timeout)
     try:
+        if not create and state(db).status == "empty":
+            raise _no_database(db.display_url, "it holds no bbv tables")
         ensure_schema(db)
     except BaseException:
         db.close()
         raise
     return db
+
+
+def _no_database(url: str, why: str) -> NoDatabaseError:
+    return NoDatabaseError(
+        f"no bbv database at {redact(url)} ({why}): check --db or $BBV_DB, or store a "
+        "site there first with `bbv tour apply DIR`"
+    )
 
 
 def _is_known(revision: str) -> bool:

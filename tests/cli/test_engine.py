@@ -257,6 +257,56 @@ def test_run_verbose_logs_every_frame_sent(
     assert any("B0 00 00 07 00 02 BF 0A  address 1: goto 2 (scheduled" in line for line in sent)
 
 
+def test_run_on_a_url_with_no_database_refuses_and_makes_none(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    typo = tmp_path / "typo.sqlite"
+    assert main(["run", "--db", f"sqlite:///{typo}", "--no-api", "--no-live"]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"bbv: error: no bbv database at sqlite:///{typo}")
+    assert line.endswith("or try the example site with `bbv run --demo`")
+    assert not typo.exists(), "no database made, and no example run on it"
+
+
+def test_run_on_a_database_with_no_site_says_how_to_store_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from scheduler.store import open_database
+
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    open_database(db).close()
+    assert main(["run", "--db", db, "--no-api", "--no-live"]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line == (
+        f"bbv: error: no site stored in {db}: store one with `bbv tour apply DIR --db URL` "
+        "(`bbv init DIR` writes a first one), or try the example site with `bbv run --demo`"
+    )
+
+
+@pytest.mark.slow
+def test_run_demo_drives_the_example_site(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    argv = ["run", "--demo", "--db", db, "--no-api", "--no-live", "--duration", "1s"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "running site harbour-yard" in out
+
+
+def test_run_takes_the_api_address_from_the_environment(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The same source as status and control: a beyond-loopback address from $BBV_API
+    # is refused without a token, as the flag's would be.
+    monkeypatch.delenv("BBV_API_TOKEN", raising=False)
+    monkeypatch.setenv("BBV_API", "0.0.0.0:0")
+    folder = _tour_files(tmp_path)
+    db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    assert main(["run", "--tours", str(folder), "--db", db, "--no-live"]) == 1
+    assert "0.0.0.0" in capsys.readouterr().err
+
+
 def test_run_refuses_a_bad_tours_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
     assert main(["run", "--tours", str(tmp_path / "nowhere"), "--db", db, "--no-api"]) == 1

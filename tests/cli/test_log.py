@@ -132,8 +132,22 @@ def test_bad_arguments_are_one_line(
 
 
 def test_an_empty_database_says_so(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    code, lines, _ = _log(capsys, f"sqlite:///{tmp_path / 'empty.sqlite'}", "audit")
+    url = f"sqlite:///{tmp_path / 'empty.sqlite'}"
+    open_database(url).close()  # made, with its tables, and nothing recorded
+    code, lines, _ = _log(capsys, url, "audit")
     assert (code, lines) == (0, ["no audit recorded yet"])
+
+
+def test_no_database_at_the_url_is_said_and_none_is_made(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    typo = tmp_path / "typo.sqlite"
+    code, lines, err = _log(capsys, f"sqlite:///{typo}", "audit")
+    assert (code, lines) == (1, [])
+    assert err.startswith(
+        f"bbv: error: no bbv database at sqlite:///{typo} (there is no such file)"
+    )
+    assert not typo.exists()
 
 
 def test_control_characters_in_stored_entries_print_escaped(

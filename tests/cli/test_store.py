@@ -13,6 +13,7 @@ import pytest
 
 import scheduler.store
 from scheduler.cli import main
+from scheduler.store import open_database
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 
@@ -39,8 +40,7 @@ def bbv(db_file: Path, capsys: pytest.CaptureFixture[str]) -> Run:
 @pytest.fixture
 def tours(tmp_path: Path) -> Path:
     """A copy of the example tours, free to edit."""
-    if not any(TOURS.glob("*.yaml")):
-        pytest.skip("tours/ holds no example files")
+    assert any(TOURS.glob("*.yaml")), "tours/ holds the example site"
     return Path(shutil.copytree(TOURS, tmp_path / "tours"))
 
 
@@ -55,7 +55,11 @@ def _revisions(bbv: Run) -> dict[str, int]:
 
 def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "current")
-    assert (code, out) == (0, f"sqlite:///{db_file}: revision none (empty; head 0002)\n")
+    assert (code, out) == (
+        0,
+        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0002)\n",
+    )
+    assert not db_file.exists(), "asking made no database"
     assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0002\n"
     assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0002\n"
     code, out, _ = bbv("db", "current", "--json")
@@ -128,14 +132,17 @@ def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> N
 # --- apply ----------------------------------------------------------------------------
 
 
-def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path) -> None:
+def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path, db_file: Path) -> None:
     code, out, _ = bbv("tour", "apply", str(tours), "--dry-run")
     assert code == 0
     assert (
         out.splitlines()[-1]
         == "dry run: nothing written: 8 created, 0 changed, 0 unchanged, 0 pruned"
     )
-    assert _revisions(bbv) == {}
+    assert not db_file.exists(), "a dry run makes no database"
+    code, _, err = bbv("tour", "list")
+    assert code == 1 and err.startswith(f"bbv: error: no bbv database at sqlite:///{db_file}")
+    assert not db_file.exists(), "nor does a listing"
     code, out, _ = bbv("tour", "apply", str(tours))
     assert (code, out.splitlines()[-1]) == (
         0,
@@ -236,7 +243,8 @@ def test_prune_removes_what_the_files_dropped(bbv: Run, tours: Path) -> None:
 # --- list, show, enable/disable, history, rollback, delete, export ------------------------
 
 
-def test_list_shows_a_table_and_json_lines(bbv: Run, tours: Path) -> None:
+def test_list_shows_a_table_and_json_lines(bbv: Run, tours: Path, db_file: Path) -> None:
+    open_database(f"sqlite:///{db_file}").close()  # a database with nothing stored
     code, out, _ = bbv("tour", "list")
     assert (code, out) == (0, "nothing stored yet: bbv tour apply PATH...\n")
     bbv("tour", "apply", str(tours))
@@ -410,9 +418,11 @@ def test_a_locked_database_gives_one_line_and_writes_nothing(
 # --- exit codes and JSON of the commands that change something ------------------------
 
 
-def test_apply_exit_code_tells_changed_from_nothing_to_do(bbv: Run, tours: Path) -> None:
+def test_apply_exit_code_tells_changed_from_nothing_to_do(
+    bbv: Run, tours: Path, db_file: Path
+) -> None:
     assert bbv("tour", "apply", str(tours), "--dry-run", "--exit-code")[0] == 3, "would create"
-    assert _revisions(bbv) == {}, "a dry run with --exit-code still writes nothing"
+    assert not db_file.exists(), "a dry run with --exit-code still writes nothing"
     assert bbv("tour", "apply", str(tours), "--exit-code")[0] == 3, "created"
     assert bbv("tour", "apply", str(tours), "--exit-code")[0] == 0, "nothing to do"
     assert bbv("tour", "apply", str(tours), "--dry-run", "--exit-code")[0] == 0

@@ -12,6 +12,7 @@ import pytest
 from scheduler.cli import main
 from scheduler.cli.schedule import parse_when
 from scheduler.errors import UsageError
+from scheduler.store import open_database
 from scheduler.tour.schedule import Place
 
 SITE = "site: {timezone: Europe/London, latitude: 51.5, longitude: -0.12}\n"
@@ -311,6 +312,11 @@ def test_an_empty_database_says_how_to_fill_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     url = f"sqlite:///{tmp_path / 'empty.sqlite'}"
+    code, out, err = run(capsys, "--db", url)
+    assert (code, out) == (1, [])
+    assert err[0].startswith(f"bbv: error: no bbv database at {url} (there is no such file)")
+    assert not (tmp_path / "empty.sqlite").exists(), "asking made no database"
+    open_database(url).close()
     code, out, err = run(capsys, "--db", url)
     assert (code, out) == (1, [])
     assert err == [
