@@ -16,7 +16,8 @@ from scheduler.protocol import Garbage
 from scheduler.protocol.position import REPORT_LEN, PositionReport
 from scheduler.protocol.stream import PositionReader
 
-#: how long one read waits before the deadline is looked at again
+#: reads wait this fixed length: a port's read timeout is set only when it changes (a
+#: reconfiguration on some ports), and the deadline is never missed by more than this
 _POLL_S = 0.05
 
 

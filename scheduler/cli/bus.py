@@ -15,7 +15,6 @@ import sys
 import threading
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from types import FrameType
@@ -35,15 +34,14 @@ from scheduler.bus.record import (
     parse_records,
     spaced_hex,
 )
+from scheduler.bus.report import Answer, await_report
 from scheduler.bus.ticket import TicketState
 from scheduler.bus.transport import open_transport
 from scheduler.cli.output import emit, emit_json, warn
 from scheduler.cli.wire import command_from_words, parse_address
 from scheduler.clock import SystemClock
 from scheduler.errors import BusError, FrameError, RecordError, TransportError
-from scheduler.protocol import Command, Garbage, ReportPosition, Stop, decode
-from scheduler.protocol.position import REPORT_LEN, PositionReport
-from scheduler.protocol.stream import PositionReader
+from scheduler.protocol import Command, ReportPosition, Stop, decode
 from scheduler.protocol.text import __doc__ as GRAMMAR
 
 _PORTS = """
@@ -113,9 +111,6 @@ examples:
 )
 
 _LANES = {lane.name.lower(): lane for lane in Lane}
-# The answer is read in waits of this fixed length: a port's read timeout is set only
-# when it changes (a reconfiguration on some ports), and the deadline stays this close.
-_ANSWER_POLL = 0.05
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -212,12 +207,13 @@ def _send(args: argparse.Namespace) -> int:
     journal = _Journal()
     bus = BusArbiter(args.port, _line_format(args))
     bus.add_listener(journal)
-    answer: _Answer | None = None
+    answer: Answer | None = None
     with bus:
         ticket = bus.submit(address, command, lane=lane)
         state = ticket.wait(args.timeout)
         if asks and state is TicketState.SENT:
-            answer = _await_report(bus, address, args.answer_timeout)
+            answer = await_report(bus.receive, address, args.answer_timeout, SystemClock())
+            answered = SystemClock().now()
         bus.close(drain=False)
     for event in journal.sent:
         if args.json:
@@ -232,54 +228,19 @@ def _send(args: argparse.Namespace) -> int:
         hint = f"bbv send --port {args.port} {address} stop"
         warn(f"bbv: note: movement is latched; end it with: {hint}")
     if answer is not None:
-        _print_answer(answer, address, args)
+        _print_answer(answer, address, args, answered)
     return 0
 
 
-@dataclass
-class _Answer:
-    """What the receive side carried after a REPORT POSITION went out."""
-
-    report: PositionReport | None = None
-    at: datetime | None = None
-    others: int = 0  # reports from other addresses
-    skipped: int = 0  # bytes that were no report
-
-
-def _await_report(bus: BusArbiter, address: int, timeout: float) -> _Answer:
-    """Read the port until ``address``'s 12-byte answer arrives or ``timeout`` passes."""
-    clock = SystemClock()
-    reader = PositionReader()
-    answer = _Answer()
-    end = clock.monotonic() + timeout
-    while (left := end - clock.monotonic()) > 0:
-        data = bus.receive(REPORT_LEN, min(left, _ANSWER_POLL))
-        for item in reader.feed(data):
-            if isinstance(item, Garbage):
-                answer.skipped += len(item.data)
-            elif item.address != address:
-                answer.others += 1
-            else:
-                answer.report, answer.at = item, clock.now()
-                return answer
-    answer.skipped += reader.pending
-    return answer
-
-
-def _print_answer(answer: _Answer, address: int, args: argparse.Namespace) -> None:
+def _print_answer(answer: Answer, address: int, args: argparse.Namespace, at: datetime) -> None:
     report = answer.report
     if report is None:
-        heard = []
-        if answer.others:
-            heard.append(f"{answer.others} report(s) from other addresses")
-        if answer.skipped:
-            heard.append(f"{answer.skipped} byte(s) that were no report")
-        got = f" (received {', '.join(heard)})" if heard else ""
+        heard = answer.heard()
+        got = f" (received {heard})" if heard else ""
         raise BusError(
             f"no position report from address {address} within {args.answer_timeout:g} s"
             f"{got}; the spec marks REPORT POSITION as proposed, so receivers may not answer"
         )
-    at = answer.at or SystemClock().now()
     values = {name: getattr(report, name) for name in ("pan", "tilt", "zoom", "focus")}
     if args.json:
         emit_json(
