@@ -40,16 +40,15 @@ from datetime import datetime, timedelta
 from functools import partial
 from typing import Any
 
-from scheduler.bus.lanes import Lane
-from scheduler.bus.lease import Lease, LeaseState
+from scheduler.bus.lease import Lease
 from scheduler.bus.report import Answer, await_report
 from scheduler.bus.ticket import TicketState
 from scheduler.clock import Clock
 from scheduler.engine import startpolicy
 from scheduler.engine.agenda import Agenda
-from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, make_safe, open_bus
+from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, open_bus
 from scheduler.engine.control import EngineStoppingError
-from scheduler.engine.fencing import LeaseAction, lease_action
+from scheduler.engine.lines import Lines
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
 from scheduler.engine.recorder import Records
@@ -60,7 +59,7 @@ from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.topology import BusChanges, bus_changes
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
-from scheduler.protocol import AuxOff, Command, ReportPosition, Stop
+from scheduler.protocol import Command, ReportPosition
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
@@ -75,13 +74,8 @@ SAFETY = "safety"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
-#: a bus reopening for a site change whose new line or port refused: tried again after
-_MOVE_RETRY_S = 5.0
 #: how long a REPORT POSITION sent from the control API waits for the receiver's answer
 REPORT_WAIT_S = 1.0
-#: a fenced bus's port closes once its safety frames left, or after this at the latest
-_FENCE_DRAIN_S = 1.0
-_FENCE_TAG = "fence"
 #: a window joined in the middle keeps the rows of the last minute before the join
 _JOIN_MARGIN_S = 60.0
 
@@ -122,16 +116,6 @@ class _Prepared:
     plan: FrameSchedule
     tracks: dict[str, Track]
     now: bool = False
-
-
-@dataclass
-class _Move:
-    """A bus stopped on its old line for a site change, to reopen on the new one."""
-
-    removed: bool  # gone from the site: close it, let its lease go
-    new_line: bool  # another port: its lease moves to the new line
-    cameras: set[str]  # under safety control meanwhile (its old cameras and new ones)
-    retry_at: float = 0.0  # the new line's lease or port refused: not before
 
 
 def _prepare(
@@ -190,7 +174,14 @@ class Engine:
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self.ownership = Ownership()
-        self.buses: dict[str, BusUnit] = {}
+        self.lines = Lines(
+            site=lambda: self.site,
+            open_unit=self._open_bus,
+            clock=clock,
+            lock=self._lock,
+            driver=self,
+            lease_for=lease_for,
+        )
         self._runners: dict[tuple[str, str], Runner] = {}
         self._agenda: Agenda[Runner] = Agenda()
         self._next_id = 1
@@ -199,17 +190,19 @@ class Engine:
         self.state = "starting"
         self.started_wall: datetime | None = None
         self.fault: str | None = None
-        self.lost_lease: str | None = None
-        #: fenced buses (see :meth:`check_leases`): when their port closes at the latest
-        self._fenced: dict[str, float] = {}
-        #: ``lease_for(bus, config)``: the lease of a bus's new line, taken (live changes)
-        self._lease_for = lease_for
-        #: buses being reopened for a site change (fenced meanwhile): what to do next
-        self._moves: dict[str, _Move] = {}
         #: the generation of definitions a reload refused (not tried again until it moves)
         self._refused: str | None = None
         self._threads = True
         self.on_halt: Callable[[str], None] = lambda _why: None
+
+    @property
+    def buses(self) -> dict[str, BusUnit]:
+        """The units of the site's buses, by name (kept by :attr:`lines`)."""
+        return self.lines.units
+
+    @property
+    def lost_lease(self) -> str | None:
+        return self.lines.lost
 
     # --- definitions -------------------------------------------------------------------
 
@@ -235,8 +228,8 @@ class Engine:
             self._threads = threads
             self._loaded = loaded
             self.started_wall = self.clock.now()
-            self._open_buses()
-            self._make_safe()
+            self.lines.open_all(self._leases)
+            self.lines.make_safe()
         # Outside the lock: the watchdog threads and the bus run meanwhile, and neither
         # the database nor APScheduler's set-up has any business holding them up.
         self.records.close_open_runs(list(self.buses), self.clock.now())
@@ -278,7 +271,7 @@ class Engine:
             check_leases=self.check_leases if self._leases else None,
         )
 
-    def _open_bus(self, name: str, site: Site | None = None) -> BusUnit:
+    def _open_bus(self, name: str, site: Site | None) -> BusUnit:
         """An arbiter on bus ``name``'s port, as at start (also when a fence lifts)."""
         return open_bus(
             name,
@@ -291,23 +284,6 @@ class Engine:
             wake=self._wake.set,
             threads=self._threads,
         )
-
-    def _open_buses(self) -> None:
-        try:
-            for name in self.site.buses:
-                unit = self._open_bus(name)
-                unit.lease = self._leases.get(name)
-                self.buses[name] = unit
-        except BaseException:
-            for unit in self.buses.values():
-                unit.arbiter.close(drain=False)
-            self.buses.clear()
-            raise
-
-    def _make_safe(self) -> None:
-        """Journaled relays OFF first, then a stop to every camera."""
-        for unit in self.buses.values():
-            make_safe(unit, self.site)
 
     def stop(self, reason: str = "stopped") -> None:
         """Stop cleanly: runs ended, every movement stopped, relays OFF, cameras home."""
@@ -332,7 +308,7 @@ class Engine:
                     self._end_runner(runner, "stopped", reason, wall)
             self.desk.clear()
             for unit in self.buses.values():
-                if unit.name == self.lost_lease or unit.name in self._fenced:
+                if self.lines.silent(unit.name):
                     # Another engine drives this line now, or may: send it nothing more
                     # (a fenced bus has had its stops and OFFs).
                     unit.arbiter.cancel(lambda _item: True)
@@ -347,7 +323,7 @@ class Engine:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
         for unit in self.buses.values():
-            if unit.name == self.lost_lease or unit.name in self._fenced:
+            if self.lines.silent(unit.name):
                 unit.arbiter.close(drain=False)  # another engine drives it now: send nothing
             else:
                 unit.arbiter.close(drain=True, timeout=self.options.shutdown_timeout_s)
@@ -377,8 +353,8 @@ class Engine:
 
     def tick(self) -> float | None:
         """Do everything due now; the monotonic time something is next due."""
-        if self._moves:
-            self._advance_moves()
+        if self.lines.moves:
+            self.lines.advance_moves()
         with self._lock:
             if self.state != "running":
                 return None
@@ -396,11 +372,11 @@ class Engine:
                 for change in self.ownership.expire(now):
                     self.apply(change, now)
             self.desk.run_timers(now)
-            self._port_checks(now)
+            self.lines.port_checks(now)
             self._drive_runners(now, wall)
-            closing = self._close_fenced(now) if self._fenced else None
+            closing = self.lines.close_fenced(now) if self.lines.fenced else None
             for unit in self.buses.values():
-                if unit.watchdog is None and unit.name not in self._fenced:
+                if unit.watchdog is None and unit.name not in self.lines.fenced:
                     unit.guard.check_watchdog()  # single-threaded (tests): no watchdog thread
             due = self._next_due(now, wall)
             return closing if due is None or (closing is not None and closing < due) else due
@@ -410,7 +386,7 @@ class Engine:
         times += [
             u.guard.next_deadline()
             for u in self.buses.values()
-            if u.watchdog is None and u.name not in self._fenced
+            if u.watchdog is None and u.name not in self.lines.fenced
         ]
         times.append(self.desk.next_timer())
         times.append(self._agenda.next_at())
@@ -546,7 +522,7 @@ class Engine:
         for at, runner in self._agenda.due(now + opts.batch_s):
             if runner.state is RunnerState.DONE:
                 continue
-            if runner.bus in self._fenced:
+            if runner.bus in self.lines.fenced:
                 continue  # back on the agenda when the fence lifts
             if at > now and runner.state is not RunnerState.PLAYING:
                 early.append((at, runner))
@@ -812,7 +788,7 @@ class Engine:
             raise
         new = loaded.bundle
         lines = bus_changes(old.site, new.site)
-        if lines and self._leases and self._lease_for is None:
+        if lines and not self.lines.can_move():
             raise self._refuse(f"{lines.describe()}: restart the engine to drive the new lines")
         # Changed routines, ones with nothing running, and every one that drives a camera
         # of a bus being reopened are compiled off the lock.
@@ -824,7 +800,10 @@ class Engine:
         again = set(changed) | {r.name for r in new.routines() if r.name not in live}
         again |= {r.name for r in new.routines() if touched & set(new.cameras_of(r))}
         joins = self._plan_joins(new, self.clock.now(), only=again)
-        added = self._open_added(new.site, lines)
+        try:
+            added = self.lines.open_added(new.site, lines)
+        except EngineError as err:
+            raise self._refuse(str(err)) from err
         with self._lock:
             self._check_running()
             self._set_fault(None)
@@ -834,38 +813,6 @@ class Engine:
         self._set_fault(message)
         log.error("%s (the engine keeps the site it runs)", message)
         return EngineError(message)
-
-    def _open_added(self, site: Site, lines: BusChanges) -> dict[str, BusUnit]:
-        """The buses new in the site, their leases taken and ports open (no lock held);
-        if one cannot be had the change is refused whole, and what was opened closed."""
-        opened: dict[str, BusUnit] = {}
-        try:
-            for name in sorted(lines.added):
-                lease = self._take_lease(name, site.buses[name])
-                try:
-                    unit = self._open_bus(name, site)
-                except BaseException:
-                    if lease is not None:
-                        lease.release()
-                    raise
-                unit.lease = lease
-                opened[name] = unit
-        except BbvError as err:
-            for unit in opened.values():
-                self._close_unit(unit)
-            raise self._refuse(f"bus {name} ({site.buses[name].port}) not opened: {err}") from err
-        return opened
-
-    def _take_lease(self, name: str, bus: Bus) -> Lease | None:
-        return None if self._lease_for is None else self._lease_for(name, bus)
-
-    @staticmethod
-    def _close_unit(unit: BusUnit) -> None:
-        unit.arbiter.close(drain=False)
-        if unit.watchdog is not None:
-            unit.watchdog.stop()
-        if unit.lease is not None:
-            unit.lease.release()
 
     def _swap(
         self,
@@ -894,9 +841,9 @@ class Engine:
             for name in lines.touched & self.buses.keys()
         }
         for name in sorted(old_cameras):
-            # Stops and OFFs on the old line, the port closed once they left (_close_fenced);
-            # tick() reopens the bus on its new line (_advance_moves).
-            self._fence(self.buses[name], why="its line or cameras changed in the site")
+            # Stops and OFFs on the old line, the port closed once they left; tick() then
+            # reopens the bus on its new line (Lines.advance_moves).
+            self.lines.fence(self.buses[name], why="its line or cameras changed in the site")
         self._loaded = loaded
         now = self.clock.monotonic()
         for name in sorted(old_cameras):
@@ -905,12 +852,10 @@ class Engine:
                 change = self.ownership.claim(camera, Rank.SAFETY, SAFETY, now)
                 if change is not None:
                     self.apply(change, now)
-            self._moves[name] = _Move(
-                removed=name in lines.removed, new_line=name in lines.moved, cameras=cameras
+            self.lines.begin_move(
+                name, removed=name in lines.removed, new_line=name in lines.moved, cameras=cameras
             )
-        for name, unit in (added or {}).items():
-            self.buses[name] = unit
-            make_safe(unit, self.site)
+        self.lines.install(added or {})
         if lines:
             log.warning("site change: %s", lines.describe())
         self._replan()
@@ -947,216 +892,48 @@ class Engine:
         bus = self.site.cameras[camera].bus
         return self.buses[bus or next(iter(self.buses))]
 
-    def _port_checks(self, now: float) -> None:
-        for unit in self.buses.values():
-            if not unit.port_back:
-                continue
-            unit.port_back = False
-            # Relay holds whose ON was dropped while the port was away: put them back.
-            for runner in self._runners.values():
-                if (
-                    runner.kind == "relay"
-                    and runner.bus == unit.name
-                    and runner.state is RunnerState.PLAYING
-                ):
-                    runner.resume(now)
-                    self._reschedule(runner)
-
     def check_leases(self) -> None:
-        """Every second: is each bus's lease still ours? Stop at once if one was lost.
+        """Every second: is each bus's lease still ours? (see :meth:`Lines.check_leases`)"""
+        if self.state == "running":
+            self.lines.check_leases(lambda: self.state == "running")
 
-        CONTESTED (the database is out of reach and a standby was waiting for the bus)
-        fences the bus: this engine may have lost only its own link, and the standby
-        will drive the line once it has the lease. UNCERTAIN (no standby) drives on.
-        """
-        if self.state != "running":
-            return
-        for name, lease in [(n, u.lease) for n, u in self.buses.items()]:
-            if lease is None or name in self._moves:
-                continue  # a bus being reopened for a site change: not the lease's to lift
-            state = lease.check()  # not under the lock: it may wait on the network
-            with self._lock:
-                if self.state != "running":
-                    return
-                # The unit, not one read before the check: lifting a fence replaces it.
-                if self._lease_checked(self.buses[name], state):
-                    return
+    # --- the cameras of a bus, for its lines (lock held) -------------------------------------
 
-    def _lease_checked(self, unit: BusUnit, state: LeaseState) -> bool:
-        """Act on one bus's lease state (lock held); True if the engine must halt."""
-        was = unit.lease_state
-        action = lease_action(state, fenced=unit.name in self._fenced)
-        if action is LeaseAction.HALT:
-            unit.lease_state = state.value
-            self.lost_lease = unit.name
-            message = f"bus {unit.name} ({unit.port}) was taken over by another engine"
-            log.error("%s: stopping without sending anything more", message)
-            self.on_halt(message)
-            return True
-        if action is LeaseAction.LIFT:
-            self._lift_fence(unit)
-        elif action is LeaseAction.FENCE:
-            self._fence(unit)
-        elif action is LeaseAction.NOTE:
-            unit.lease_state = state.value
-            if was != state.value and state is LeaseState.HELD:
-                log.info("bus %s: lease checked again: still this engine's", unit.name)
-            elif was != state.value:
-                log.warning(
-                    "bus %s: cannot check its lease (the database is unreachable): "
-                    "driving on while it is away",
-                    unit.name,
-                )
-        return False
-
-    def _fence(self, unit: BusUnit, *, why: str | None = None) -> None:
-        """Stop driving ``unit``'s line until its lease is ours again (lock held).
-
-        Every camera of the bus goes under safety control (its runners pause, manual
-        commands are refused), moving cameras get a stop and relays this engine has on
-        an OFF; then the port is closed (:meth:`_close_fenced`), so a serial device
-        server that takes one client at a time lets the standby in.
-        """
-        now = self.clock.monotonic()
-        unit.lease_state = "fenced"
-        unit.fenced = True
-        self._fenced[unit.name] = now + _FENCE_DRAIN_S
-        for camera, _address in self.cameras_of_bus(unit.name):
+    def take_for_safety(self, bus: str, now: float) -> None:
+        for camera, _address in self.cameras_of_bus(bus):
             if camera in self.desk.sessions:
                 self.desk.end(camera, "fenced")
             change = self.ownership.claim(camera, Rank.SAFETY, SAFETY, now)
             if change is not None:
                 self.apply(change, now)
         for runner in self._runners.values():
-            if runner.bus == unit.name and runner.state is RunnerState.PLAYING:
-                self._pause(runner, unit, now)  # relay holds
-        for address in unit.addresses:
-            wire = unit.guard.wire(address)
-            commands: list[Command] = [Stop()] if wire.moving else []
-            commands += [AuxOff(aux) for aux in sorted(wire.relays_on)]
-            for command in commands:
-                unit.guard.submit(address, command, lane=Lane.SAFETY, tag=_FENCE_TAG)
-        if why is None:
-            log.warning(
-                "bus %s: cannot check its lease and a standby was waiting for the bus: it "
-                "may drive the line now; fenced: moving cameras stopped, relays OFF, runners "
-                "paused, and the port closes until the lease is this engine's again",
-                unit.name,
-            )
-        else:
-            log.warning(
-                "bus %s: %s: moving cameras stopped, relays OFF and the port %s closes; the "
-                "bus then opens again as the site now says",
-                unit.name,
-                why,
-                unit.port,
-            )
+            if runner.bus == bus and runner.state is RunnerState.PLAYING:
+                self._pause(runner, self.buses[bus], now)  # relay holds
         self._wake.set()
 
-    def _close_fenced(self, now: float) -> float | None:
-        """Close a fenced bus's port once its safety frames left; when to look again."""
-        again: float | None = None
-        for name, deadline in self._fenced.items():
-            unit = self.buses[name]
-            if unit.arbiter.closed:
-                continue
-            if unit.arbiter.stats().queued and now < deadline:
-                again = now + unit.arbiter.slot if again is None else again
-                continue
-            unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
-            log.info("bus %s: fenced: port %s closed", name, unit.port)
-        return again
-
-    def _lift_fence(self, unit: BusUnit, *, lease: Lease | None = None) -> bool:
-        """Reopen a fenced bus's port (the lease is ours again, or a site change is
-        carried out: ``lease`` then is the new line's), make it safe, resume (lock held).
-        False if the port would not open (tried again later)."""
-        name = unit.name
-        if not unit.arbiter.closed:
-            unit.arbiter.close(drain=True, timeout=_FENCE_DRAIN_S)
-        try:
-            fresh = self._open_bus(name)
-        except (BbvError, OSError) as err:
-            fault = f"port {self.site.buses[name].port} not reopened: {err}; retrying"
-            if fault != unit.fault:
-                log.error("bus %s: %s", name, fault)
-            unit.fault = fault
-            return False
-        if unit.watchdog is not None:
-            unit.watchdog.stop()
-        fresh.lease = lease or unit.lease
-        fresh.lease_state = LeaseState.HELD.value
-        self.buses[name] = fresh
-        del self._fenced[name]
-        # A standby may have driven the line meanwhile: what it left on goes OFF first.
-        make_safe(fresh, self.site)
-        now = self.clock.monotonic()
-        move = self._moves.pop(name, None)
-        if move is None:
-            log.info("bus %s: lease checked again: still this engine's; port reopened", name)
-        else:
-            log.info("bus %s: open on %s as the site now says; resuming", name, fresh.port)
-        cameras = {c for c, _ in self.cameras_of_bus(name)} | (move.cameras if move else set())
-        for camera in sorted(cameras):
+    def hand_back(self, bus: str, cameras: set[str], now: float) -> None:
+        for camera in sorted({c for c, _ in self.cameras_of_bus(bus)} | cameras):
             change = self.ownership.release(camera, SAFETY)
             if change is not None:
                 self.apply(change, now)
         for runner in list(self._runners.values()):
-            if runner.bus != name or runner.done:
+            if runner.bus != bus or runner.done:
                 continue
             if runner.kind == "relay" and runner.state is RunnerState.PAUSED:
                 self._play(runner, now)
             else:
                 self._reschedule(runner)
         self._wake.set()
-        return True
 
-    def _advance_moves(self) -> None:
-        """Carry site changes on: a bus whose old port has closed gets its new line's
-        lease (no lock held: it may ask the database) and opens there, or is dropped."""
-        with self._lock:
-            ready = [
-                (name, move)
-                for name, move in self._moves.items()
-                if self.buses[name].arbiter.closed and self.clock.monotonic() >= move.retry_at
-            ]
-        for name, move in ready:
-            unit = self.buses[name]
-            lease: Lease | None = None
-            if (move.removed or move.new_line) and unit.lease is not None:
-                unit.lease.release()
-                unit.lease = None
-            if not move.removed and move.new_line:
-                try:
-                    lease = self._take_lease(name, self.site.buses[name])
-                except BbvError as err:
-                    fault = f"new line not taken: {err}; the bus stays stopped, retrying"
-                    if fault != unit.fault:
-                        log.error("bus %s: %s", name, fault)
-                    unit.fault = fault
-                    move.retry_at = self.clock.monotonic() + _MOVE_RETRY_S
-                    continue
-            with self._lock:
-                if move.removed:
-                    self._drop_bus(name, move)
-                elif not self._lift_fence(unit, lease=lease):
-                    move.retry_at = self.clock.monotonic() + _MOVE_RETRY_S
-                    if lease is not None:
-                        self.buses[name].lease = lease  # kept: the port is retried
+    def port_back(self, bus: str, now: float) -> None:
+        # Relay holds whose ON was dropped while the port was away: put them back.
+        for runner in self._runners.values():
+            if runner.kind == "relay" and runner.bus == bus and runner.state is RunnerState.PLAYING:
+                runner.resume(now)
+                self._reschedule(runner)
 
-    def _drop_bus(self, name: str, move: _Move) -> None:
-        """A bus gone from the site, its port closed: forget it (lock held)."""
-        unit = self.buses.pop(name)
-        if unit.watchdog is not None:
-            unit.watchdog.stop()
-        del self._fenced[name]
-        del self._moves[name]
-        now = self.clock.monotonic()
-        for camera in sorted(move.cameras):
-            change = self.ownership.release(camera, SAFETY)
-            if change is not None:
-                self.apply(change, now)
-        log.info("bus %s: gone from the site; port %s closed", name, unit.port)
+    def halt(self, message: str) -> None:
+        self.on_halt(message)
 
     # --- reading ----------------------------------------------------------------------------
 
