@@ -6,6 +6,12 @@ its full passes walk everything alive, so a load pays for them again and again. 
 5,000 tours (process time, libyaml): composing 1.4 s with the collector on and
 0.5 s with it paused, the whole load without the calendar 4.2 s and 1.4 s. What a
 load leaves in cycles is collected on the next pass once the collector runs again.
+
+``bbv tour preview`` runs paused from start to end: its plans are freed before the
+collector runs again. A compile alone is not paused: its rows (tuples of ints) are
+untracked by the collector's first look at them, which on passes along the way costs
+the bench day 0.06 s of 0.35 s, but once the collector is back on, its first pass
+over the day's 920,000 rows at once took 0.2-0.6 s.
 """
 
 from __future__ import annotations
