@@ -115,6 +115,10 @@ class ScheduledLateness:
         return len(values), percentile(values, 50), percentile(values, 99), max(values)
 
 
+#: a lease check unanswered this long makes the lease "uncertain" in status
+LEASE_CHECK_STALL_S = 2.0
+
+
 @dataclass
 class BusUnit:
     """One line: its arbiter, its guard, its cameras, its health."""
@@ -133,6 +137,16 @@ class BusUnit:
     watchdog: WatchdogThread | None = None
     #: set while the bus is fenced: the watchdog sends nothing to a closed port
     fenced: bool = False
+    #: when the lease check in progress began (monotonic; None: none in progress)
+    lease_check_since: float | None = None
+
+    def lease_text(self, now: float) -> str:
+        """The lease's state as status says it: a check the database has not answered
+        for :data:`LEASE_CHECK_STALL_S` is not "held" (a frozen server raises nothing)."""
+        since = self.lease_check_since
+        if self.lease_state == "held" and since is not None and now - since >= LEASE_CHECK_STALL_S:
+            return f"uncertain (its check has had no answer for {now - since:.0f} s)"
+        return self.lease_state
 
 
 SiteFn = Callable[[], Site]

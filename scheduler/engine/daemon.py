@@ -89,7 +89,11 @@ def _setup_logging(console: Any, verbose: bool) -> logging.Handler:
     root = logging.getLogger("scheduler")
     root.addHandler(handler)
     root.setLevel(logging.DEBUG if verbose else logging.INFO)
-    logging.getLogger("apscheduler").setLevel(logging.WARNING)
+    # APScheduler's own warnings (a job skipped while its last run still waits) in the
+    # engine's format, not as bare lines through logging's last resort.
+    aps = logging.getLogger("apscheduler")
+    aps.addHandler(handler)
+    aps.setLevel(logging.WARNING)
     return handler
 
 
@@ -350,6 +354,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             except Exception:
                 log.exception("cleanup failed")
         logging.getLogger("scheduler").removeHandler(handler)
+        logging.getLogger("apscheduler").removeHandler(handler)
     return exit_code
 
 

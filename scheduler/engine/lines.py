@@ -181,7 +181,12 @@ class Lines:
         for name, lease in [(n, u.lease) for n, u in self.units.items()]:
             if lease is None or name in self.moves:
                 continue  # a bus being reopened for a site change: not the lease's to lift
-            state = lease.check()  # not under the lock: it may wait on the network
+            unit = self.units[name]
+            unit.lease_check_since = self._clock.monotonic()
+            try:
+                state = lease.check()  # not under the lock: it may wait on the network
+            finally:
+                unit.lease_check_since = None
             with self._lock:
                 if not running():
                     return

@@ -285,6 +285,12 @@ class _PendingOn:
     not_before: float | None
     latest: float | None
     tag: str
+    #: decided: sent or refused, by the journal's callback or at its deadline
+    claimed: bool = False
+
+    @property
+    def deadline(self) -> float:
+        return self.due + ON_JOURNAL_BOUND_S
 
 
 class JournaledOn:
@@ -367,6 +373,8 @@ class BusGuard:
         self._fired: dict[RelayKey, float] = {}  # watchdog OFFs in flight: when re-sent
         #: OFFs seen sent per relay: an ON journaled after one of them left is not sent
         self._offs_sent: dict[RelayKey, int] = {}
+        #: ONs waiting for their journal entry (deferred journals), by id
+        self._pending: dict[int, _PendingOn] = {}
         self.on_change: Callable[[], None] = lambda: None
         #: called when a deadline is armed (wakes the :class:`WatchdogThread`)
         self.on_armed: Callable[[], None] = lambda: None
@@ -448,6 +456,9 @@ class BusGuard:
             on.outcome._decide(self._submit_on(on), None)
             return on.outcome
         if isinstance(self._journal, DeferredJournal):
+            with self._lock:
+                self._pending[id(on)] = on
+            self.on_armed()  # the watchdog thread refuses it at its deadline if unwritten
             self._journal.record_on_then(
                 self.bus,
                 address,
@@ -456,7 +467,7 @@ class BusGuard:
                 since=since,
                 expected_off_by=until,
                 tag=tag,
-                deadline=due + ON_JOURNAL_BOUND_S,
+                deadline=on.deadline,
                 then=lambda error: self._after_journal(on, error),
             )
         else:
@@ -492,8 +503,21 @@ class BusGuard:
             block=False,
         )
 
+    def _claim(self, on: _PendingOn) -> bool:
+        """Whether this caller decides ``on`` (the journal's callback or its deadline)."""
+        with self._lock:
+            self._pending.pop(id(on), None)
+            if on.claimed:
+                return False
+            on.claimed = True
+            return True
+
     def _after_journal(self, on: _PendingOn, error: BaseException | None) -> None:
         """The ON's entry is written (or not), on the writer's thread: send it, or say why not."""
+        if not self._claim(on):
+            if error is None:
+                self._close_unsent(on.key)  # refused at its deadline; the entry came late
+            return
         late = self._clock.monotonic() - on.due
         refused: str | None = None
         with self._lock:
@@ -516,16 +540,32 @@ class BusGuard:
             else:
                 on.outcome._decide(ticket, None)
                 return
+        self._refuse(on, refused)
+        self._close_unsent(on.key)
+
+    def _refuse(self, on: _PendingOn, why: str) -> None:
         key = on.key
         log.error(
             "bus %s: aux %d ON of camera %s not sent: %s",
             self.bus,
             key.aux,
             self._camera_of(key.address),
-            refused,
+            why,
         )
-        self._close_unsent(key)
-        on.outcome._decide(None, refused)
+        on.outcome._decide(None, why)
+
+    def _expire_pending(self, now: float) -> None:
+        """Refuse the ONs whose journal entry is still not on disk at their deadline:
+        said when it happens, not when a frozen database answers at last."""
+        with self._lock:
+            over = [on for on in self._pending.values() if on.deadline <= now]
+        for on in over:
+            if self._claim(on):
+                self._refuse(
+                    on,
+                    f"the relay journal has not recorded it {ON_JOURNAL_BOUND_S:g} s after "
+                    "its time (the database is not answering)",
+                )
 
     def _close_unsent(self, key: RelayKey) -> None:
         """Close the entry of an ON that was not sent, unless the relay is on anyway."""
@@ -614,11 +654,15 @@ class BusGuard:
         with self._lock:
             deadlines = [d for k, d in self.watchdog._deadlines.items() if k not in self._fired]
             deadlines += list(self._fired.values())
+            deadlines += [on.deadline for on in self._pending.values()]
             return min(deadlines, default=None)
 
     def check_watchdog(self) -> list[RelayKey]:
-        """Send the OFF (SAFETY lane) of every relay past its limit; the keys fired."""
+        """Send the OFF (SAFETY lane) of every relay past its limit; the keys fired.
+        ONs still waiting for their journal entry past their deadline are refused too."""
         now = self._clock.monotonic()
+        if self._pending:
+            self._expire_pending(now)
         fired = []
         with self._lock:
             for key in self.watchdog.due(now):

@@ -112,6 +112,7 @@ def build_status(engine: Engine) -> dict[str, Any]:
     faults: list[str] = []
     for unit in engine.buses.values():
         stats = unit.arbiter.stats()
+        lease = unit.lease_text(now)
         measured, sched50, sched99, sched_max = unit.lateness.snapshot()
         buses.append(
             {
@@ -135,14 +136,14 @@ def build_status(engine: Engine) -> dict[str, Any]:
                 "late_sent": stats.late_sent,
                 "port_losses": stats.port_losses,
                 "pacing": stats.pacing.value,
-                "lease": unit.lease_state,
+                "lease": lease,
                 "fault": unit.fault,
             }
         )
         if unit.fault:
             faults.append(f"bus {unit.name}: {unit.fault}")
-        if unit.lease_state != "held":
-            faults.append(f"bus {unit.name}: lease {unit.lease_state}")
+        if lease != "held":
+            faults.append(f"bus {unit.name}: lease {lease}")
     if engine.fault:
         faults.append(engine.fault)
     faults.extend(engine.extra_faults())

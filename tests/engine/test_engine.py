@@ -598,9 +598,18 @@ def test_a_database_that_stops_answering_holds_up_no_camera_and_the_on_is_not_se
 ) -> None:
     journal = HeldJournal()
     r = rig(WALK, QUAY_WALK, journal=journal)
+    with caplog.at_level("ERROR", logger="scheduler.engine.safety"):
+        r.run_until(T0.replace(hour=10, minute=0, second=24, microsecond=240_000))
+        assert caplog.messages == [], "not refused before its bound"
+        r.run_until(T0.replace(hour=10, minute=0, second=24, microsecond=260_000))
+    # Said at the bound, while the database still does not answer (not when it does).
+    assert caplog.messages == [
+        "bus main: aux 3 ON of camera gate not sent: the relay journal has not recorded it "
+        "0.25 s after its time (the database is not answering)"
+    ]
     r.run_until(T0.replace(hour=10, minute=0, second=40))
     start = at(r, 10, 0)
-    assert len(journal.waiting) == 1, "the wash's ON waits for its journal entry"
+    assert len(journal.waiting) == 1, "the wash's ON entry is still being written"
     assert sent(r, 1, AuxOn) == [], "and is not on the wire meanwhile"
     # Everything else went out on time while the write hung: the quay's walk (a step
     # every 3 s) and the gate's own next step after the wash (within a frame or two: the
@@ -610,16 +619,12 @@ def test_a_database_that_stops_answering_holds_up_no_camera_and_the_on_is_not_se
     assert all(abs(t - 3.0 * i) <= FRAME for i, t in enumerate(quay)), quay
     gate = [t - start for t in sent(r, 1, GotoPreset)][:3]
     assert all(abs(t - want) <= 2 * FRAME for t, want in zip(gate, [0.0, 12.0, 29.0], strict=True))
-    with caplog.at_level("ERROR", logger="scheduler.engine.safety"):
-        journal.land()  # the database answers, 16 s after the ON was due
+    journal.land()  # the database answers, 16 s after the ON was due
+    assert journal.open_entries() == [], "the entry that came late is closed as not sent"
+    assert journal.history[-1][3] == "not sent"
     r.run(5)
     assert sent(r, 1, AuxOn) == [], "an ON is never sent late"
     assert not r.line.state(1).relay_on(3)
-    assert journal.open_entries() == [], "its entry is closed as not sent"
-    assert any(
-        "aux 3 ON of camera gate not sent: the relay journal took 16.00 s" in m
-        for m in caplog.messages
-    )
 
 
 def test_a_journal_that_answers_within_the_bound_has_the_wash_on_as_planned() -> None:

@@ -341,10 +341,12 @@ def test_a_frozen_database_holds_no_frame_and_lets_no_wash_on_through(
     seen = freeze_after_a_wash(rig)
     frozen, thawed = seen.frozen, seen.thawed
     resumed = sim.wait_command(1, "aux wash on", 3 * WASH_PERIOD_S, after=thawed)
-    # The ON due while frozen is refused once the database answers again.
+    # The ON due while frozen is refused at its bound, while the database is still
+    # frozen (the wording of the refusal made at the deadline, not at the answer).
     _, refused = engine.wait_line(
         lambda line: "aux 3 ON of camera gate not sent:" in line, WASH_PERIOD_S
     )
+    assert "has not recorded it 0.25 s after its time" in refused, refused
     end = time.monotonic() + 10
     cleared = rig.status()
     while cleared.faults and time.monotonic() < end:
@@ -379,6 +381,6 @@ def test_a_frozen_database_holds_no_frame_and_lets_no_wash_on_through(
     assert any(f.startswith("database: not answering for ") for f in said), said
     assert cleared.faults == [], f"faults after the thaw: {cleared.faults}"
     leases = sorted({lease for s in seen.statuses for lease in s.leases})
-    print(f"lease states shown while frozen: {leases}; faults: {sorted(set(said))}")
+    assert any(lease.startswith("uncertain") for lease in leases), leases
     assert engine.proc.poll() is None, "the engine ran on"
     assert "Traceback" not in engine.text()

@@ -402,3 +402,19 @@ def test_an_unsent_on_leaves_the_entry_of_a_relay_that_is_on_anyway(clock: FakeC
     journal.land()
     assert [f.command for f in sink.frames] == [AuxOn(3)], "the late repeat was not sent"
     assert [e.aux for e in journal.open_entries()] == [3], "the relay is on: its entry stays"
+
+
+def test_an_on_still_unwritten_at_its_deadline_is_refused_then_not_when_the_write_lands(
+    clock: FakeClock,
+) -> None:
+    guard, sink, journal = held(clock)
+    outcome = guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, tag="wash")
+    assert guard.next_deadline() == pytest.approx(clock.monotonic() + ON_JOURNAL_BOUND_S)
+    clock.advance(ON_JOURNAL_BOUND_S)
+    guard.check_watchdog()  # the watchdog thread, at the deadline
+    assert isinstance(outcome, JournaledOn) and outcome.state is TicketState.DROPPED
+    assert outcome.why is not None and "has not recorded it" in outcome.why
+    assert guard.next_deadline() is None, "nothing left to wait for"
+    journal.land()  # the frozen database answers at last
+    assert sink.frames == [], "never sent late"
+    assert journal.open_entries() == [] and journal.history[-1][3] == "not sent"
