@@ -13,8 +13,9 @@ with the other core busy (the same bench and site):
    each bus was last driven on, noted by its engine once it held the bus's lease),
    read with the bare driver: ``sqlite3``, or psycopg for PostgreSQL;
 2. the lease of each such line, as the engine takes it (:mod:`scheduler.bus.lease`):
-   every lease before any frame, so a line another engine drives refuses this process
-   here with the engine's own one-line error and nothing is written to any line;
+   every lease before any frame; a line another engine drives is left to it (nothing is
+   written there), and if it is this engine's own the engine's start refuses it with its
+   usual one-line error;
 3. per line, a :class:`~scheduler.bus.arbiter.BusArbiter` (the one writer: the line's
    pacing and address gaps) sends the OFFs in the safety lane; once they have left,
    and the address gap after the last has passed, the port is closed (on a thread:
@@ -50,7 +51,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from scheduler.clock import Clock, SystemClock
-from scheduler.errors import BbvError
+from scheduler.errors import BbvError, LeaseHeldError
 
 if TYPE_CHECKING:
     from scheduler.bus.arbiter import BusArbiter
@@ -213,9 +214,10 @@ def switch_off(
 ) -> EarlyLeases:
     """Send the OFFs of the relays the journal shows ON, each under its line's lease.
 
-    Raises :class:`~scheduler.errors.LeaseHeldError` (nothing sent, nothing held) if
-    another engine holds one of the lines. A port that does not open is left to the
-    engine (a warning says so).
+    A line another engine holds is left alone (nothing sent there, nothing held): one
+    database may keep several sites, and that engine switches off what it left on; if
+    the line is this engine's own, the engine's start refuses it as usual. A port that
+    does not open is left to the engine (a warning says so).
     """
     early = EarlyLeases()
     found = left_on(url) if url else {}
@@ -233,7 +235,14 @@ def switch_off(
             lease = open_lease(
                 url, site="", bus=line.bus, port=line.port, data_dir=data_dir, clock=clock
             )
-            lease.acquire()
+            try:
+                lease.acquire()
+            except LeaseHeldError as err:
+                # Another engine drives that line: what the journal shows ON there is its
+                # to switch off (one database may keep several sites). If the line is
+                # this engine's own, taking its lease at the start says so.
+                log.info("%s: its relays are left to it", err)
+                continue
             early.leases[line.bus] = lease
             todo.append((line, relays))
     except BaseException:

@@ -101,18 +101,24 @@ def test_the_journal_s_relays_go_off_on_their_line_under_its_lease(
     FileLease(host_lock_dir(), bus="main", port=port).acquire()
 
 
-def test_a_line_driven_by_another_engine_refuses_and_nothing_is_sent(
-    tmp_path: Path, pty: tuple[int, str]
+def test_a_line_driven_by_another_engine_is_left_to_it_and_nothing_is_sent(
+    tmp_path: Path, pty: tuple[int, str], caplog: pytest.LogCaptureFixture
 ) -> None:
+    # One database may keep several sites: another engine's line is not this one's to
+    # touch, nor a reason to fail here (the engine's own lease says if it is its own).
     master, port = pty
     url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
     journal_with(url, port, [("main", 1, 3)])
     other = FileLease(host_lock_dir(), bus="main", port=port)
     other.acquire()
     try:
-        with pytest.raises(LeaseHeldError, match=r"bus main \(.*\) is driven by another engine"):
-            switch_off(url, data_dir=tmp_path)
+        with caplog.at_level(logging.INFO, logger="scheduler.engine.earlyoff"):
+            early = switch_off(url, data_dir=tmp_path)
+        assert early.leases == {} and early.sent == {}, "nothing held, nothing sent"
         assert received(master) == []
+        assert "is driven by another engine" in caplog.text
+        with pytest.raises(LeaseHeldError):
+            FileLease(host_lock_dir(), bus="main", port=port).acquire()  # still the other's
     finally:
         other.release()
 
