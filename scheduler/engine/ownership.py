@@ -3,7 +3,7 @@
 Every party that wants to drive a camera puts a :class:`Claim` on it; the camera's
 owner is the claim with the highest rank::
 
-    TOUR  <  MAINTENANCE  <  MANUAL  <  SAFETY
+    TOUR  <  MAINTENANCE  <  PAUSE  <  MANUAL  <  SAFETY
 
 Within a rank a higher ``priority`` wins (tours declare priorities between
 themselves), and at equal rank and priority the newer claim wins. A claim that is
@@ -29,8 +29,9 @@ class Rank(enum.IntEnum):
 
     TOUR = 0
     MAINTENANCE = 1
-    MANUAL = 2
-    SAFETY = 3
+    PAUSE = 2  # a site-wide (or per camera) pause: tours and jobs wait under it
+    MANUAL = 3
+    SAFETY = 4
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,6 +40,7 @@ from datetime import datetime, timedelta
 from functools import partial
 from typing import Any
 
+from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
 from scheduler.bus.report import Answer, await_report
 from scheduler.bus.ticket import TicketState
@@ -59,7 +60,7 @@ from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.topology import BusChanges, bus_changes
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
-from scheduler.protocol import Command, ReportPosition
+from scheduler.protocol import Command, GotoPreset, ReportPosition
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
@@ -71,6 +72,7 @@ from scheduler.tour.track import Track, split, stream_tracks
 log = logging.getLogger(__name__)
 
 SAFETY = "safety"
+PAUSE = "pause"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
@@ -629,6 +631,8 @@ class Engine:
                 )
             if before.holder == MANUAL and not still:
                 self.desk.end(camera, change.reason)
+            if before.holder == PAUSE and not still and change.reason == "ran out":
+                log.info("%s: the pause ran out", camera)
         if after is not None:
             runner = self._runners.get((camera, after.holder))
             if runner is not None and runner.state in (RunnerState.WAITING, RunnerState.PAUSED):
@@ -658,6 +662,8 @@ class Engine:
             return "nobody"
         if claim.holder in (MANUAL, SAFETY):
             return f"{claim.holder} control"
+        if claim.holder == PAUSE:
+            return "a pause"
         return claim.holder.split(":", 1)[1].split("@", 1)[0]
 
     def _owner_text(self, camera: str) -> str:
@@ -720,6 +726,87 @@ class Engine:
         with self._lock:
             self._check_running()
             return self.desk.hold(camera, duration_s, actor)
+
+    def pause(
+        self, cameras: list[str] | None, duration_s: float | None, actor: str = "api"
+    ) -> dict[str, Any]:
+        """Take cameras (None: all) from their tours and jobs for ``duration_s`` (None:
+        until :meth:`unpause`): they stop where they are or go home, as the site says;
+        manual control and safety go on above the pause."""
+        with self._lock:
+            self._check_running()
+            names = self._cameras_named(cameras)
+            now = self.clock.monotonic()
+            until = None if duration_s is None else now + duration_s
+            homes = self.site.defaults.on_pause == "home"
+            for name in names:
+                change = self.ownership.claim(name, Rank.PAUSE, PAUSE, now, until=until)
+                if change is not None:
+                    self.apply(change, now)
+                owner = self.ownership.owner(name)
+                cam = self.site.cameras[name]
+                if homes and owner is not None and owner.holder == PAUSE and cam.home:
+                    self.unit_of(name).guard.submit(
+                        cam.address, GotoPreset(cam.home), lane=Lane.MANUAL, tag="pause"
+                    )
+            ends = None if until is None else self.wall_of(until, now)
+            self.records.audit(
+                actor=actor,
+                action="pause",
+                camera=None if cameras is None else ",".join(names),
+                detail={"for_s": duration_s},
+                at=self.clock.now(),
+            )
+            self._wake.set()
+        which = "every camera" if cameras is None else ", ".join(names)
+        return {
+            "cameras": names,
+            "until": ends.isoformat() if ends else None,
+            "message": f"paused {which} "
+            + (f"until {self.local(ends)}" if ends else "until bbv resume"),
+        }
+
+    def unpause(self, cameras: list[str] | None, actor: str = "api") -> dict[str, Any]:
+        """End a pause (of ``cameras``; None: all): tours and jobs go on at their next step."""
+        with self._lock:
+            self._check_running()
+            names = self._cameras_named(cameras)
+            now = self.clock.monotonic()
+            resumed = []
+            for name in names:
+                if self.ownership.claim_of(name, PAUSE) is None:
+                    continue
+                resumed.append(name)
+                change = self.ownership.release(name, PAUSE)
+                if change is not None:
+                    self.apply(change, now)
+            self.records.audit(
+                actor=actor,
+                action="resume",
+                camera=None if cameras is None else ",".join(names),
+                detail=None,
+                at=self.clock.now(),
+            )
+            self._wake.set()
+        text = ", ".join(resumed) if resumed else "nothing was paused"
+        return {"cameras": resumed, "message": f"resumed: {text}"}
+
+    def paused(self) -> dict[str, str | None]:
+        """Paused cameras and when their pause ends (ISO; None: until resumed)."""
+        now = self.clock.monotonic()
+        out: dict[str, str | None] = {}
+        for name in self.site.cameras:
+            claim = self.ownership.claim_of(name, PAUSE)
+            if claim is not None:
+                out[name] = (
+                    None if claim.until is None else self.wall_of(claim.until, now).isoformat()
+                )
+        return out
+
+    def _cameras_named(self, refs: list[str] | None) -> list[str]:
+        if refs is None:
+            return list(self.site.cameras)
+        return list(dict.fromkeys(self.resolve_camera(ref) for ref in refs))
 
     def release(self, camera: str, actor: str = "api") -> dict[str, Any]:
         """End manual control of a camera now; its tour resumes at the next step."""

@@ -159,6 +159,8 @@ def build_status(engine: Engine) -> dict[str, Any]:
             "source": engine.source.description,
             "generation": None if loaded is None else loaded.generation,
             "runners": len(engine.runners()),
+            # camera -> when its pause ends (None: until resumed); {} when none is paused
+            "paused": engine.paused(),
         },
         "cameras": cameras,
         "buses": buses,

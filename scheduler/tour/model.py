@@ -293,6 +293,11 @@ class Defaults(_Model):
         ),
     )
 
+    on_pause: Literal["stay", "home"] = Field(
+        default="stay",
+        description="where a camera goes when a pause (bbv pause) takes it from its tour",
+    )
+
     @field_validator("relay_limits", mode="before")
     @classmethod
     def _merge_limits(cls, value: object) -> object:

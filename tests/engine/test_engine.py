@@ -760,3 +760,50 @@ def test_a_site_can_keep_every_output_off_while_the_journal_cannot_record_it() -
     r = Rig({"site.yaml": site, "t.yaml": LAMPS}, T0, journal=journal)
     r.run(2)
     assert not r.line.state(1).relay_on(1), "waits for its entry"
+
+
+def test_a_pause_keeps_tours_off_every_camera_until_resumed() -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    reply = r.engine.pause(None, None, actor="ops")
+    assert reply["cameras"] == ["gate", "quay"] and reply["until"] is None
+    paused_at = r.clock.monotonic() - r.mono0
+    assert r.status()["engine"]["paused"] == {"gate": None, "quay": None}
+    assert [c["owner"] for c in r.status()["cameras"]] == ["pause", "pause"]
+    r.run(40)
+    assert [t for t in sent(r, 1, GotoPreset) if t > paused_at] == [], "no step while paused"
+    r.engine.unpause(None, actor="ops")
+    resumed = r.clock.monotonic() - r.mono0
+    r.run(30)
+    assert [t for t in sent(r, 1, GotoPreset) if t > resumed], "the walk went on"
+    assert r.status()["engine"]["paused"] == {}
+    assert [e["action"] for e in r.records.audited][-2:] == ["pause", "resume"]
+
+
+def test_a_pause_for_a_while_runs_out_and_manual_control_still_works_over_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    r = rig(WALK)
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    r.engine.pause(["gate"], 20.0, actor="ops")
+    until = r.status()["engine"]["paused"]["gate"]
+    assert until == T0.replace(hour=10, minute=0, second=25).isoformat()
+    r.engine.manual("gate", GotoPreset(4), None, actor="ops")
+    r.run(1)
+    assert GotoPreset(4) in [c for t, c in r.commands(1) if t >= 15]
+    r.engine.release("gate")
+    with caplog.at_level("INFO", logger="scheduler.engine.runtime"):
+        r.run(20)
+    assert "gate: the pause ran out" in caplog.messages
+    assert r.status()["cameras"][0]["owner"] == "tour"
+
+
+def test_a_site_that_says_so_sends_paused_cameras_home() -> None:
+    site = SITE.replace("resume_after: 30s", "resume_after: 30s\n    on_pause: home")
+    r = Rig({"site.yaml": site, "t.yaml": WALK}, T0, presets={1: [1, 2, 3, 4, 20]})
+    r.run_until(T0.replace(hour=10, minute=0, second=5))
+    paused = r.clock.monotonic() - r.mono0
+    r.engine.pause(None, None, actor="ops")
+    r.run(2)
+    assert [c for t, c in r.commands(1) if t >= paused] == [GotoPreset(1)], "home, nothing else"
+    assert [c for t, c in r.commands(2) if t >= paused] == [GotoPreset(1)]
