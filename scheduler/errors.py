@@ -8,6 +8,7 @@ turns each into one line and a non-zero exit. Library errors are wrapped with
 
     BbvError
      ├── UsageError (ValueError)           a command-line value that cannot be used
+     │    └── DurationError                a duration outside the one grammar or its limit
      ├── ProtocolError (ValueError)        bytes or values outside the BBV spec
      │    ├── RangeError                   a field outside its range (names both)
      │    ├── SpecGapError                 the spec defines no bytes for this
@@ -42,6 +43,12 @@ class BbvError(Exception):
 
 class UsageError(BbvError, ValueError):
     """A command-line value that cannot be used; the message names the option."""
+
+
+class DurationError(UsageError):
+    """A duration (flag, file field, API body) outside the grammar or its limit.
+
+    A ``ValueError`` through :class:`UsageError`, so pydantic validators may raise it."""
 
 
 class ProtocolError(BbvError, ValueError):

@@ -43,6 +43,7 @@ from scheduler.clock import SystemClock
 from scheduler.errors import BusError, FrameError, RecordError, TransportError
 from scheduler.protocol import Command, ReportPosition, Stop, decode
 from scheduler.protocol.text import __doc__ as GRAMMAR
+from scheduler.tour.duration import parse_duration
 
 _PORTS = """
 ports: a device path (/dev/ttyUSB0, /dev/serial/by-id/...), socket://HOST:PORT (a serial
@@ -89,7 +90,7 @@ it at once. A sim:// line lives inside its own process and cannot be monitored.
 examples:
   bbv monitor --port /dev/ttyUSB1
   bbv monitor --port tcp://127.0.0.1:40123          a bbv simulate --tap
-  bbv monitor --port /dev/ttyUSB1 --json --duration 60 > line.jsonl
+  bbv monitor --port /dev/ttyUSB1 --json --duration 60s > line.jsonl
   bbv monitor --port socket://10.0.0.5:4002 --count 10
 """
 )
@@ -135,14 +136,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("words", nargs="+", metavar="COMMAND", help="command words (see below)")
     p.add_argument("--lane", choices=list(_LANES), help="priority lane (default: see below)")
     p.add_argument(
-        "--timeout", type=float, default=5.0, help="seconds to wait for the wire (default 5)"
+        "--timeout", default="5s", metavar="DURATION", help="wait for the wire (default 5s)"
     )
     p.add_argument(
         "--answer-timeout",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="report-position: seconds to wait for the answer (default 1)",
+        default="1s",
+        metavar="DURATION",
+        help="report-position: wait for the answer (default 1s)",
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
     p.set_defaults(handler=_send)
@@ -157,7 +157,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--json", action="store_true", help="print JSON lines")
     p.add_argument("--count", type=int, metavar="N", help="stop after N frames")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", metavar="DURATION", help="stop after DURATION, such as 60s or 1h")
     p.set_defaults(handler=_monitor)
 
     p = sub.add_parser(
@@ -178,9 +178,9 @@ def _line_format(args: argparse.Namespace) -> LineFormat:
     return LineFormat.parse(args.format, args.baud)
 
 
-def _positive(value: float | None, option: str) -> None:
-    if value is not None and not value > 0:
-        raise BusError(f"{option} must be more than 0, got {value:g}")
+def _seconds(text: str | None, option: str) -> float | None:
+    """A flag's duration above 0s in the one grammar (:mod:`scheduler.tour.duration`)."""
+    return None if text is None else parse_duration(text, option, positive=True).total_seconds()
 
 
 class _Journal:
@@ -201,8 +201,9 @@ def _send(args: argparse.Namespace) -> int:
     address = parse_address(args.address)
     command = command_from_words(args.words)
     lane = _LANES[args.lane] if args.lane else _default_lane(command)
-    _positive(args.timeout, "--timeout")
-    _positive(args.answer_timeout, "--answer-timeout")
+    timeout = _seconds(args.timeout, "--timeout")
+    answer_timeout = _seconds(args.answer_timeout, "--answer-timeout")
+    assert timeout is not None and answer_timeout is not None  # both have defaults
     asks = isinstance(command, ReportPosition)
     journal = _Journal()
     bus = BusArbiter(args.port, _line_format(args))
@@ -210,9 +211,9 @@ def _send(args: argparse.Namespace) -> int:
     answer: Answer | None = None
     with bus:
         ticket = bus.submit(address, command, lane=lane)
-        state = ticket.wait(args.timeout)
+        state = ticket.wait(timeout)
         if asks and state is TicketState.SENT:
-            answer = await_report(bus.receive, address, args.answer_timeout, SystemClock())
+            answer = await_report(bus.receive, address, answer_timeout, SystemClock())
             answered = SystemClock().now()
         bus.close(drain=False)
     for event in journal.sent:
@@ -223,22 +224,24 @@ def _send(args: argparse.Namespace) -> int:
             emit(frame_text(event.wall, event.frame))
     if state is not TicketState.SENT:
         why = f": {journal.port_error}" if journal.port_error else ""
-        raise BusError(f"not sent within {args.timeout:g} s on {args.port}{why}")
+        raise BusError(f"not sent within {timeout:g} s on {args.port}{why}")
     if command.latches_motion and not args.json:
         hint = f"bbv send --port {args.port} {address} stop"
         warn(f"bbv: note: movement is latched; end it with: {hint}")
     if answer is not None:
-        _print_answer(answer, address, args, answered)
+        _print_answer(answer, address, args, answered, answer_timeout)
     return 0
 
 
-def _print_answer(answer: Answer, address: int, args: argparse.Namespace, at: datetime) -> None:
+def _print_answer(
+    answer: Answer, address: int, args: argparse.Namespace, at: datetime, waited: float
+) -> None:
     report = answer.report
     if report is None:
         heard = answer.heard()
         got = f" (received {heard})" if heard else ""
         raise BusError(
-            f"no position report from address {address} within {args.answer_timeout:g} s"
+            f"no position report from address {address} within {waited:g} s"
             f"{got}; the spec marks REPORT POSITION as proposed, so receivers may not answer"
         )
     values = {name: getattr(report, name) for name in ("pan", "tilt", "zoom", "focus")}
@@ -265,7 +268,7 @@ def _default_lane(command: Command) -> Lane:
 def _monitor(args: argparse.Namespace) -> int:
     if args.count is not None and args.count < 1:
         raise BusError(f"--count must be at least 1, got {args.count}")
-    _positive(args.duration, "--duration")
+    duration = _seconds(args.duration, "--duration")
     url = _monitor_url(args.port)
     tally = _Tally()
 
@@ -298,7 +301,7 @@ def _monitor(args: argparse.Namespace) -> int:
     _status(args, f"listening on {args.port}", {"event": "listening", "port": args.port})
     try:
         with _sigterm_interrupts():
-            watch(transport, clock, report, count=args.count, duration=args.duration)
+            watch(transport, clock, report, count=args.count, duration=duration)
     except KeyboardInterrupt:
         pass  # Ctrl-C (or SIGTERM) is how a monitor is meant to end: exit 0, as bbv simulate
     finally:

@@ -414,7 +414,7 @@ _RUN_EPILOG = f"""\
 examples:
   bbv run                                   the site in the database; with none there, the
                                             example site (tours/) on a simulated line
-  bbv run --tours tours/ --duration 60      run from files for a minute, then stop
+  bbv run --tours tours/ --duration 1m      run from files for a minute, then stop
   bbv run --db postgresql+psycopg://bbv@db/site --standby
                                             wait for the active engine to die, then take over
   bbv run --api 0.0.0.0:7457 --api-token $TOKEN
@@ -425,7 +425,7 @@ taking it; an active engine cut off from the database while a standby waits fenc
 bus (stops, OFFs, port closed) until it can check its lease again.
 
 Definitions come from the database (`bbv tour apply`), or from --tours DIR; a change
-is picked up within --poll seconds (default 5), or at once with `POST /reload`. At
+is picked up within --poll (default 5s), or at once with `POST /reload`. At
 start the engine switches off every relay the journal shows on, stops every camera,
 and joins what the calendar says should be running now at the right step.
 
@@ -477,15 +477,20 @@ def _register_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--api-token", metavar="TOKEN", help=f"API token (default ${TOKEN_ENV})")
     p.add_argument("--no-api", action="store_true", help="serve no control API")
     p.add_argument("--no-live", action="store_true", help="plain log lines, no live table")
-    p.add_argument("--duration", metavar="S", help="stop by itself after S (e.g. 60, 90s, 10m)")
+    p.add_argument(
+        "--duration", metavar="DURATION", help="stop by itself after DURATION (e.g. 90s, 10m)"
+    )
     p.add_argument(
         "--misfire-grace",
-        metavar="S",
+        metavar="DURATION",
         default="5m",
         help="a missed maintenance job runs once if missed by less than this (default 5m)",
     )
     p.add_argument(
-        "--poll", metavar="S", default="5s", help="how often to look for changed tours (5s)"
+        "--poll",
+        metavar="DURATION",
+        default="5s",
+        help="how often to look for changed tours (5s)",
     )
     p.add_argument("--no-home", action="store_true", help="do not send cameras home on stop")
     p.add_argument(

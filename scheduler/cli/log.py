@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from scheduler.cli.output import display_zone, emit, emit_json, format_time, warn
 from scheduler.cli.store import DB_HELP, site_zone
 from scheduler.errors import UsageError
+from scheduler.tour.duration import parse_duration
 
 if TYPE_CHECKING:
     from scheduler.store import Journal
@@ -98,13 +99,7 @@ def _limit(text: str) -> int:
 def _since(text: str | None, now: datetime) -> datetime | None:
     if text is None:
         return None
-    from scheduler.errors import ValidationError
-    from scheduler.tour.fields import parse_duration
-
-    try:
-        return now - parse_duration(text, "--since", most=_MOST)
-    except (ValueError, ValidationError) as err:
-        raise UsageError(f"--since {text!r}: write a duration such as 30m, 2h or 1d") from err
+    return now - parse_duration(text, "--since", positive=True, most=_MOST)
 
 
 def _log(args: argparse.Namespace) -> int:

@@ -16,12 +16,12 @@ from typing import Any
 
 from scheduler.cli.output import emit, emit_json
 from scheduler.clock import Clock, SystemClock
-from scheduler.errors import ProtocolError
 from scheduler.protocol import describe
 from scheduler.sim.addresses import format_addresses, parse_addresses
 from scheduler.sim.line import LineStats, SimLine, TraceEvent
 from scheduler.sim.serve import open_endpoint, serve
 from scheduler.sim.tap import Tap, open_tap
+from scheduler.tour.duration import parse_duration
 
 # Enough to look back over a trace; a line left running for days stays bounded.
 _HISTORY = 10_000
@@ -33,7 +33,7 @@ examples:
       (then, elsewhere: bbv send --port /dev/pts/5 3 goto 1)
   bbv simulate --port tcp://127.0.0.1:0 --addresses 1-8,12 --trace --json
       listens on a free port and prints it; open it as socket://127.0.0.1:PORT
-  bbv simulate --port pty --duration 30      stop by itself after 30 s
+  bbv simulate --port pty --duration 30s     stop by itself after 30 s
   bbv simulate --port pty --tap tcp://127.0.0.1:0
       simulating 96 receivers (1-96) on /dev/pts/5; tap on tcp://127.0.0.1:40123
       (then, elsewhere, as many as you like: bbv monitor --port tcp://127.0.0.1:40123)
@@ -83,22 +83,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--json", action="store_true", help="print JSON lines instead of text")
     p.add_argument(
         "--duration",
-        metavar="S",
-        help="stop after S seconds (default: run until SIGINT or SIGTERM)",
+        metavar="DURATION",
+        help="stop after DURATION, such as 30s or 2h (default: run until SIGINT or SIGTERM)",
     )
     p.set_defaults(handler=_simulate)
 
 
 def _duration(text: str | None) -> float | None:
-    if text is None:
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise ProtocolError(f"--duration must be a number of seconds, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise ProtocolError(f"--duration must be 0 or more seconds, got {text!r}")
-    return value
+    # 0s is a length here: serve, print the device or port, stop (how a script learns it).
+    return None if text is None else parse_duration(text, "--duration").total_seconds()
 
 
 class _Printer:

@@ -21,7 +21,7 @@ from scheduler.protocol import describe
 from scheduler.tour.checks import DEFAULT_HORIZON, check_calendar
 from scheduler.tour.collector import collector_paused
 from scheduler.tour.compiler import END_STEP
-from scheduler.tour.fields import format_duration, parse_duration
+from scheduler.tour.duration import DURATION_HELP, format_duration, parse_duration
 from scheduler.tour.loader import load_paths
 from scheduler.tour.model import Bundle
 from scheduler.tour.problems import format_problems
@@ -67,7 +67,7 @@ examples:
   bbv tour preview tours/ --from 2026-01-06 --for 1d --camera gate --svg day.svg
   bbv tour preview tours/ --from now --for 2h --camera 3 --json | jq .command
 
-{_WHEN_HELP} DURATION is written with units: 90s, 30m, 2h, 1d.
+{_WHEN_HELP} DURATION: {DURATION_HELP}.
 """
 
 _SCHEMA_EPILOG = """\
@@ -180,13 +180,7 @@ def parse_when(text: str, option: str, bundle: Bundle) -> datetime:
 
 
 def _duration(text: str, option: str, most: timedelta) -> timedelta:
-    try:
-        value = parse_duration(text, most=None)
-    except ValueError as err:
-        raise UsageError(f"{option} {text!r}: write a duration such as 30m, 2h or 1d") from err
-    if not timedelta(0) < value <= most:
-        raise UsageError(f"{option} must be more than 0s and at most {format_duration(most)}")
-    return value
+    return parse_duration(text, option, positive=True, most=most)
 
 
 def _cameras(bundle: Bundle, wanted: Sequence[str] | None) -> list[str] | None:

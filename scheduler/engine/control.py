@@ -41,6 +41,7 @@ import threading
 import urllib.error
 import urllib.request
 from collections.abc import Callable, Mapping
+from datetime import timedelta
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import TYPE_CHECKING, Any, Protocol
@@ -49,6 +50,7 @@ from scheduler.clock import Clock, SystemClock
 from scheduler.engine.controlargs import DEFAULT_HOST, DEFAULT_PORT, parse_seconds, require_token
 from scheduler.errors import BbvError, ControlError, NotFoundError
 from scheduler.protocol import Command, parse_command
+from scheduler.tour.duration import format_duration
 
 if TYPE_CHECKING:
     from _typeshed import WriteableBuffer
@@ -124,6 +126,11 @@ def _camera_of(body: dict[str, Any]) -> str:
 def _optional_seconds(body: dict[str, Any]) -> float | None:
     value = body.get("for")
     return None if value is None else parse_seconds(value)
+
+
+def _for_text(seconds: float) -> str:
+    """``for`` as the API reads it: the one grammar has no bare numbers (``2.5`` -> ``2.5s``)."""
+    return format_duration(timedelta(seconds=seconds))
 
 
 def _status_of(err: BbvError) -> int:
@@ -688,13 +695,13 @@ class ControlClient:
     ) -> dict[str, Any]:
         body: dict[str, Any] = {"camera": camera, "command": words}
         if seconds is not None:
-            body["for"] = seconds
+            body["for"] = _for_text(seconds)
         return self.request("POST", "/control", body)
 
     def hold(self, camera: str, seconds: float | None = None) -> dict[str, Any]:
         body: dict[str, Any] = {"camera": camera}
         if seconds is not None:
-            body["for"] = seconds
+            body["for"] = _for_text(seconds)
         return self.request("POST", "/hold", body)
 
     def release(self, camera: str) -> dict[str, Any]:

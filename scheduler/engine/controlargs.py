@@ -1,5 +1,5 @@
 """What a person gives the control API on the command line: its address, the token rule
-for it, and durations such as ``10s``.
+for it, and durations such as ``10s`` (the one grammar of :mod:`scheduler.tour.duration`).
 
 Here rather than in :mod:`scheduler.engine.control`, because ``bbv run`` checks its
 ``--api`` and ``--duration`` before it switches relays off, and the control module
@@ -11,42 +11,26 @@ ahead of OFFs that now leave about 0.17 s after the process starts
 from __future__ import annotations
 
 import ipaddress
-import re
+from datetime import timedelta
 
-from scheduler.errors import ControlError
+from scheduler.errors import ControlError, DurationError
+from scheduler.tour.duration import parse_duration
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7457
 TOKEN_ENV = "BBV_API_TOKEN"
 API_ENV = "BBV_API"
 
-_DURATION = re.compile(r"(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m(?!s))?(?:(\d+(?:\.\d+)?)s)?")
-_MS = re.compile(r"(\d+(?:\.\d+)?)ms")
+MAX_FOR = timedelta(days=7)
 
 
 def parse_seconds(value: object, field: str = "for") -> float:
-    """A positive duration: a number of seconds, or text like ``10s``, ``1m30s``, ``500ms``."""
-    seconds: float | None = None
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        seconds = float(value)
-    elif isinstance(value, str):
-        text = value.strip().lower().replace(" ", "")
-        if (ms := _MS.fullmatch(text)) is not None:
-            seconds = float(ms.group(1)) / 1000
-        elif (match := _DURATION.fullmatch(text)) is not None and any(match.groups()):
-            h, m, s = (float(g or 0) for g in match.groups())
-            seconds = h * 3600 + m * 60 + s
-        else:
-            try:
-                seconds = float(text)
-            except ValueError:
-                seconds = None
-    if seconds is None or not 0 < seconds <= 7 * 86400:
-        raise ControlError(
-            f"{field} must be a duration above 0 and at most 7 days, such as 10s, 1m30s or "
-            f"500ms; got {value!r}"
-        )
-    return seconds
+    """A duration above 0s and at most 7 days in the one grammar (``10s``, ``1m30s``,
+    ``500ms``; :mod:`scheduler.tour.duration`), in seconds; bare numbers are refused."""
+    try:
+        return parse_duration(value, field, positive=True, most=MAX_FOR).total_seconds()
+    except DurationError as err:
+        raise ControlError(str(err)) from err
 
 
 def is_loopback(host: str) -> bool:

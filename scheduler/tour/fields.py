@@ -4,12 +4,13 @@ Each type is an ``Annotated`` pydantic type whose validator gives one clear mess
 naming the range (``must be 1-96, got 97``), so a file's errors read the same whatever
 field they are in. Ranges come from :mod:`scheduler.protocol`, never from here.
 
-Durations are written with units and have millisecond resolution::
+Durations are written in the one grammar of :mod:`scheduler.tour.duration`, as on the
+command line and in the control API::
 
     10s   2m   1h30m   1.5s   250ms   1d
 
-A bare number is refused (is ``10`` seconds or minutes?), as in schedules, and so is a
-minus sign: no length in a file counts backwards.
+A bare number is refused (is ``10`` seconds or minutes?), and so is a minus sign: no
+length in a file counts backwards.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BeforeValidator, PlainSerializer, WithJsonSchema
 from pydantic_core import PydanticCustomError
 
+from scheduler.errors import DurationError
 from scheduler.protocol import ADDRESS_MAX, ADDRESS_MIN, Focus, Iris, Pan, Tilt, Zoom
 from scheduler.protocol.commands import (
     AUX_MAX,
@@ -33,6 +35,8 @@ from scheduler.protocol.commands import (
     TILT_SPEED_MAX,
     ZOOM_SPEED_MAX,
 )
+from scheduler.tour import duration as grammar
+from scheduler.tour.duration import format_duration, is_negative, ms
 
 __all__ = [
     "DIRECTIONS",
@@ -65,10 +69,6 @@ __all__ = [
 MAX_DURATION = timedelta(days=7)
 PRIORITY_MAX = 99
 
-_DURATION_HELP = "write a duration with units, such as 500ms, 10s, 2m or 1h30m"
-_DURATION_RE = re.compile(
-    r"(?:(\d+)d)?(?:(\d+)h)?(?:(\d+)m(?!s))?(?:(\d+(?:\.\d{1,3})?)s)?(?:(\d+)ms)?"
-)
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
@@ -107,78 +107,27 @@ def _is_int(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def ms(value: timedelta) -> int:
-    """Whole milliseconds of ``value`` (durations are stored at that resolution)."""
-    return (value.days * 86_400 + value.seconds) * 1000 + value.microseconds // 1000
-
-
 # --- durations --------------------------------------------------------------------
 
 
 def parse_duration(
     value: object, what: str = "duration", *, most: timedelta | None = MAX_DURATION
 ) -> timedelta:
-    """``"1h30m"``, ``"2.5s"``, ``"250ms"`` -> timedelta; units d, h, m, s, ms in that order.
+    """The one grammar (:mod:`scheduler.tour.duration`) as a pydantic error, at most ``most``.
 
-    Values in files are at most ``most`` (7 days: no step or limit is longer).
+    Values in files are at most 7 days: no step or limit is longer.
     """
-    if isinstance(value, timedelta):
-        if value < timedelta(0):
-            raise bbv_error(f"{what} must not be negative")
-        return timedelta(milliseconds=ms(value))
-    if not isinstance(value, str):
-        number = _is_int(value) or isinstance(value, float)
-        if number and value < 0:  # type: ignore[operator]
-            raise bbv_error(f"{what} {value!r} must not be negative, and has no unit")
-        shown = f"{value}s" if number else "10s"
-        raise bbv_error(f"{what} {value!r} has no unit; write {shown}, or {_DURATION_HELP}")
-    text = value.strip().lower().replace(" ", "")
-    match = _DURATION_RE.fullmatch(text)
-    if not text or match is None or not any(match.groups()):
-        if _is_negative(text):
-            raise bbv_error(f"{what} {value!r} must not be negative")
-        raise bbv_error(f"{what} {value!r} is not a duration; {_DURATION_HELP}")
-    days, hours, minutes, seconds, millis = match.groups()
-    total = timedelta(
-        days=int(days or 0),
-        hours=int(hours or 0),
-        minutes=int(minutes or 0),
-        milliseconds=round(float(seconds or 0) * 1000) + int(millis or 0),
-    )
-    if most is not None and total > most:
-        raise bbv_error(f"{what} {value!r} is longer than {format_duration(most)}")
-    return total
-
-
-def _is_negative(text: str) -> bool:
-    """Whether ``text`` (lower case, no spaces) is a duration with a minus sign before it."""
-    match = _DURATION_RE.fullmatch(text[1:]) if text.startswith("-") else None
-    return match is not None and any(match.groups())
-
-
-def format_duration(value: timedelta) -> str:
-    """The shortest text :func:`parse_duration` reads back as ``value`` (``"1h30m"``)."""
-    total = ms(value)
-    if total == 0:
-        return "0s"
-    if total < 1000:
-        return f"{total}ms"
-    parts: list[str] = []
-    for unit, size in (("d", 86_400_000), ("h", 3_600_000), ("m", 60_000)):
-        count, total = divmod(total, size)
-        if count:
-            parts.append(f"{count}{unit}")
-    if total:
-        seconds = f"{total / 1000:.3f}".rstrip("0").rstrip(".")
-        parts.append(f"{seconds}s")
-    return "".join(parts)
+    try:
+        return grammar.parse_duration(value, what, most=most)
+    except DurationError as err:
+        raise bbv_error(str(err)) from None
 
 
 def _positive_duration(value: object) -> timedelta:
-    parsed = parse_duration(value)
-    if not parsed:
-        raise bbv_error("must be longer than 0s")
-    return parsed
+    try:
+        return grammar.parse_duration(value, positive=True, most=MAX_DURATION)
+    except DurationError as err:
+        raise bbv_error(str(err)) from None
 
 
 _DURATION_SCHEMA = WithJsonSchema({"type": "string", "examples": ["10s", "2m", "1h30m"]})
@@ -343,7 +292,7 @@ def _repeat(value: object) -> int | str | timedelta:
         try:
             return _positive_duration(value)
         except PydanticCustomError:
-            if isinstance(value, timedelta) or _is_negative(value.strip().lower().replace(" ", "")):
+            if isinstance(value, timedelta) or is_negative(value):
                 raise bbv_error(f"repeat {shown(value)} must not be negative") from None
     raise bbv_error(
         f"repeat {value!r} must be forever, once, a number of rounds (3) or a duration (2h)"

@@ -94,24 +94,20 @@ def _integer(lo: int, hi: int, **extra: Any) -> JsonSchemaValue:
     return {"type": "integer", "minimum": lo, "maximum": hi, **extra}
 
 
-# fields.parse_duration: units d, h, m, s (up to 3 decimals), ms, in that order, in
-# any case; spaces are dropped first, so they may stand between the parts.
+# scheduler.tour.duration: units d, h, m, s (up to 3 decimals), ms, in that order, in any
+# case; spaces are dropped first, so they may stand between the parts.
 _SP = " *"
-_DURATION = (
-    rf"^\s*(?!\s*$)(?:\d+{_SP}[dD]{_SP})?(?:\d+{_SP}[hH]{_SP})?(?:\d+{_SP}[mM](?![sS]){_SP})?"
-    rf"(?:\d+(?:\.\d{{1,3}})?{_SP}[sS]{_SP})?(?:\d+{_SP}[mM][sS]{_SP})?\s*$"
+_DURATION_BODY = (
+    rf"(?:\d+{_SP}[dD]{_SP})?(?:\d+{_SP}[hH]{_SP})?(?:\d+{_SP}[mM](?![sS]){_SP})?"
+    rf"(?:\d+(?:\.\d{{1,3}})?{_SP}[sS]{_SP})?(?:\d+{_SP}[mM][sS]{_SP})?"
 )
-# schedule.parse_duration: whole d, h, m and s only (no ms, no decimals).
-_SCHEDULE_DURATION_BODY = (
-    rf"(?:\d+{_SP}[dD]{_SP})?(?:\d+{_SP}[hH]{_SP})?(?:\d+{_SP}[mM]{_SP})?(?:\d+{_SP}[sS]{_SP})?"
-)
-_SCHEDULE_DURATION = rf"^\s*(?!\s*$){_SCHEDULE_DURATION_BODY}\s*$"
+_DURATION = rf"^\s*(?!\s*$){_DURATION_BODY}\s*$"
 # A duration made of nothing but zeros: 0s, 0m, 0.000s, 0ms.
 _ZERO = r"^[0.\sdDhHmMsS]*$"
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 _CLOCK = r"(?:[01]?\d|2[0-3]):[0-5]\d(?::[0-5]\d)?"
 _SUN = _words([e.value for e in schedule.SunEvent])
-_TIME = rf"^\s*(?:{_CLOCK}|{_SUN}(?:\s*[+-]\s*(?!\s*$){_SCHEDULE_DURATION_BODY})?)\s*$"
+_TIME = rf"^\s*(?:{_CLOCK}|{_SUN}(?:\s*[+-]\s*(?!\s*$){_DURATION_BODY})?)\s*$"
 _FULL_DAYS = ("monday", "tuesday", "wednesday", "thursday", "friday", "saturday", "sunday")
 _DAY = _words([d.value for d in schedule.Weekday] + list(_FULL_DAYS))
 _DAYS_ITEM = rf"{_DAY}(?:-{_DAY})?"
@@ -126,13 +122,6 @@ DURATION: JsonSchemaValue = {
     "examples": ["500ms", "10s", "1m30s", "2h"],
 }
 POSITIVE_DURATION: JsonSchemaValue = {**DURATION, "not": {"pattern": _ZERO}}
-SCHEDULE_DURATION: JsonSchemaValue = {
-    "type": "string",
-    "pattern": _SCHEDULE_DURATION,
-    "not": {"pattern": _ZERO},
-    "description": "whole d, h, m and s, in that order",
-    "examples": ["90s", "15m", "1h"],
-}
 NAME: JsonSchemaValue = {
     "type": "string",
     "pattern": _NAME,
@@ -223,7 +212,6 @@ _WRITTEN: dict[Callable[..., Any], JsonSchemaValue] = {
         "description": "one or more of " + ", ".join(DIRECTIONS) + " (one per axis)",
     },
     schedule.parse_day_time: TIME_OF_DAY,
-    schedule.parse_duration: SCHEDULE_DURATION,
 }
 _FUNCTION_SCHEMAS = ("function-before", "function-after", "function-plain", "function-wrap")
 
@@ -292,8 +280,9 @@ def _patch_schedule(defs: dict[str, Any]) -> None:
     }
     props["days"] = _days()
     props["every"] = {
-        **SCHEDULE_DURATION,
+        **POSITIVE_DURATION,
         "description": "1s-24h, from anchor or the window's start",
+        "examples": ["90s", "15m", "1h"],
     }
     defs["Schedule"]["allOf"] = [
         {"anyOf": [{"required": ["window"]}, *_TRIGGER["anyOf"]]},

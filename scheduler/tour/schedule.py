@@ -23,7 +23,8 @@ users write (YAML)::
 Times of day are ``HH:MM`` or ``HH:MM:SS`` (00:00-23:59:59), or a sun event
 (``sunrise``, ``sunset``, ``dawn``, ``dusk``; dawn and dusk are civil twilight, the sun
 6 degrees below the horizon) with an optional offset such as ``dusk+15m``. Durations
-are written with units: ``90s``, ``15m``, ``1h``, ``1h30m``. The occurrence math lives
+(``every``, sun offsets) are written in the one grammar of :mod:`scheduler.tour.duration`,
+as step durations are: ``90s``, ``1.5s``, ``15m``, ``1h30m``. The occurrence math lives
 in :mod:`scheduler.tour.calendar`; this module only parses and validates.
 """
 
@@ -51,6 +52,8 @@ from pydantic import (
     model_validator,
 )
 
+from scheduler.tour.duration import format_duration, parse_duration
+
 __all__ = [
     "DateRange",
     "DayTime",
@@ -68,9 +71,9 @@ _TIME_HELP = (
     "write a time of day as HH:MM (00:00-23:59) or a sun event "
     "(sunrise, sunset, dawn, dusk) with an optional offset such as dusk+15m"
 )
-_DURATION_HELP = "write a duration with units, such as 90s, 15m, 1h or 1h30m"
 # Sun offsets beyond this would move an event onto another day, which no one means.
 MAX_SUN_OFFSET = timedelta(hours=6)
+MIN_EVERY = timedelta(seconds=1)
 MAX_EVERY = timedelta(hours=24)
 
 
@@ -117,39 +120,9 @@ _WEEKDAY_NAMES: dict[str, Weekday] = {
 
 # --- durations --------------------------------------------------------------------
 
-_DURATION_RE = re.compile(r"(?:(\d+)d)?(?:(\d+)h)?(?:(\d+)m)?(?:(\d+)s)?")
 
-
-def parse_duration(text: object, what: str = "duration") -> timedelta:
-    """``"1h30m"`` -> ``timedelta(hours=1, minutes=30)``; units d, h, m, s, in that order."""
-    if isinstance(text, timedelta):
-        if text < timedelta(0):
-            raise ValueError(f"{what} must not be negative")
-        return text
-    if isinstance(text, bool) or not isinstance(text, str):
-        raise ValueError(f"{what} {text!r} has no unit; {_DURATION_HELP}")
-    cleaned = text.strip().lower().replace(" ", "")
-    match = _DURATION_RE.fullmatch(cleaned)
-    if not cleaned or match is None or not any(match.groups()):
-        unsigned = _DURATION_RE.fullmatch(cleaned[1:]) if cleaned.startswith("-") else None
-        if unsigned is not None and any(unsigned.groups()):
-            raise ValueError(f"{what} {text!r} must not be negative")
-        raise ValueError(f"{what} {text!r} is not a duration; {_DURATION_HELP}")
-    days, hours, minutes, seconds = (int(g or 0) for g in match.groups())
-    return timedelta(days=days, hours=hours, minutes=minutes, seconds=seconds)
-
-
-def format_duration(value: timedelta) -> str:
-    """The shortest text :func:`parse_duration` reads back as ``value`` (``"1h30m"``)."""
-    total = int(value.total_seconds())
-    if total == 0:
-        return "0s"
-    parts = []
-    for unit, size in (("d", 86400), ("h", 3600), ("m", 60), ("s", 1)):
-        count, total = divmod(total, size)
-        if count:
-            parts.append(f"{count}{unit}")
-    return "".join(parts)
+def _every(value: object) -> timedelta:
+    return parse_duration(value, least=MIN_EVERY, most=MAX_EVERY)
 
 
 # --- times of day -----------------------------------------------------------------
@@ -215,9 +188,7 @@ def parse_day_time(value: object) -> DayTime:
         raise ValueError(f"unknown sun event {name!r}{hint}; {_TIME_HELP}")
     offset = timedelta(0)
     if sign:
-        offset = parse_duration(offset_text, f"in {value!r}, the offset")
-        if offset > MAX_SUN_OFFSET:
-            raise ValueError(f"offset in {value!r} must be at most 6h")
+        offset = parse_duration(offset_text, f"in {value!r}, the offset", most=MAX_SUN_OFFSET)
         offset = -offset if sign == "-" else offset
     return DayTime(sun=SunEvent(name), offset=offset)
 
@@ -281,9 +252,9 @@ _ClockTime = Annotated[
     PlainSerializer(str, return_type=str),
     WithJsonSchema({"type": "string", "examples": ["00:00", "07:30"]}),
 ]
-_Duration = Annotated[
+_Every = Annotated[
     timedelta,
-    BeforeValidator(parse_duration),
+    BeforeValidator(_every),
     PlainSerializer(format_duration, return_type=str),
     WithJsonSchema({"type": "string", "examples": ["90s", "15m", "1h"]}),
 ]
@@ -382,7 +353,7 @@ class Schedule(BaseModel):
 
     window: Window | None = None
     cron: str | None = Field(default=None, examples=["0 3 * * *", "*/15 * * * mon-fri"])
-    every: _Duration | None = None
+    every: _Every | None = None
     anchor: _ClockTime | None = None
     at: Annotated[tuple[_TimeOfDay, ...], BeforeValidator(_one_or_many)] | None = None
     days: _Weekdays | None = None
@@ -399,13 +370,6 @@ class Schedule(BaseModel):
         from scheduler.tour.calendar import check_cron
 
         return check_cron(value)
-
-    @field_validator("every")
-    @classmethod
-    def _valid_every(cls, value: timedelta | None) -> timedelta | None:
-        if value is not None and not timedelta(seconds=1) <= value <= MAX_EVERY:
-            raise ValueError(f"every must be 1s-24h, got {format_duration(value)}")
-        return value
 
     @field_validator("at")
     @classmethod

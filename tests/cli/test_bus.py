@@ -83,7 +83,8 @@ REFUSED = [
     (["send", *LOOP, "1", "goto", "99"], "preset", "special preset"),
     (["send", *LOOP, "--format", "9X1", "1", "stop"], "format must look like 8N1", "format"),
     (["send", *LOOP, "--baud", "7", "1", "stop"], "baud must be 50-4000000", "baud"),
-    (["send", *LOOP, "--timeout", "0", "1", "stop"], "--timeout must be more than 0", "timeout"),
+    (["send", *LOOP, "--timeout", "0s", "1", "stop"], "--timeout '0s' must be longer", "timeout"),
+    (["send", *LOOP, "--timeout", "5", "1", "stop"], "--timeout '5' has no unit", "bare"),
     (["monitor", *LOOP, "--count", "0"], "--count must be at least 1", "count"),
     (
         ["monitor", "--port", "sim://main"],
@@ -249,7 +250,7 @@ class Talker:
 def test_monitor_prints_frames_and_garbage(bbv: Cli, pty: tuple[int, str]) -> None:
     master, path = pty
     with Talker(master, bytes.fromhex("55 " + GOTO_3 + WASH_ON_96)):
-        code, out, err = bbv("monitor", "--port", path, "--count", "2", "--duration", "5")
+        code, out, err = bbv("monitor", "--port", path, "--count", "2", "--duration", "5s")
     assert code == 0
     rows = [line.split("  ", 1)[1] for line in out.splitlines()]
     # (The monitor may have opened the port mid-way through a write: hence [-3:].)
@@ -269,7 +270,7 @@ def test_monitor_prints_frames_and_garbage(bbv: Cli, pty: tuple[int, str]) -> No
 def test_monitor_json_lines_and_duration(bbv: Cli, pty: tuple[int, str]) -> None:
     master, path = pty
     with Talker(master, bytes.fromhex(GOTO_3)):
-        code, out, err = bbv("monitor", "--port", path, "--json", "--duration", "0.5")
+        code, out, err = bbv("monitor", "--port", path, "--json", "--duration", "0.5s")
     assert code == 0
     rows = [json.loads(line) for line in out.splitlines()]
     frames = [row for row in rows if "hex" in row]
@@ -291,7 +292,7 @@ def test_monitor_on_a_port_in_use_names_the_tap(bbv: Cli, pty: tuple[int, str]) 
     _, path = pty
     holder = open_transport(path)  # as an engine or bbv send holds its line
     try:
-        code, out, err = bbv("monitor", "--port", path, "--duration", "1")
+        code, out, err = bbv("monitor", "--port", path, "--duration", "1s")
     finally:
         holder.close()
     assert (code, out) == (1, "")
@@ -305,7 +306,7 @@ def test_monitor_on_a_port_in_use_names_the_tap(bbv: Cli, pty: tuple[int, str]) 
 def test_monitor_output_replays(bbv: Cli, tmp_path: Path, pty: tuple[int, str]) -> None:
     master, path = pty
     with Talker(master, bytes.fromhex(GOTO_3 + WASH_ON_96)):
-        _, out, _ = bbv("monitor", "--port", path, "--count", "2", "--duration", "5")
+        _, out, _ = bbv("monitor", "--port", path, "--count", "2", "--duration", "5s")
     recording = tmp_path / "rec.txt"
     recording.write_text(out, encoding="utf-8")
     code, out, _ = bbv("replay", "--port", "loop://", "--timed", str(recording))
@@ -381,7 +382,7 @@ def test_send_report_position_without_an_answer_says_so(bbv: Cli, pty: tuple[int
     master, path = pty
     with Receiver(master, bytes.fromhex(ANSWER_4)):  # somebody else's answer only
         code, out, err = bbv(
-            "send", "--port", path, "--answer-timeout", "0.3", "3", "report-position"
+            "send", "--port", path, "--answer-timeout", "0.3s", "3", "report-position"
         )
     assert code == 1
     assert out.splitlines()[0].endswith(f"{REPORT_3}  address 3: report-position")

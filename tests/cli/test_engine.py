@@ -174,7 +174,7 @@ def test_status_at_80_columns_from_the_environment(
         (["control", "gate", "fly"], "unknown command 'fly'"),
         (["control", "gate", "goto", "2", "--for", "5s"], "--for applies to move"),
         (["control", "gate", "hold", "now"], "hold takes no words"),
-        (["control", "gate", "stop", "--for", "soon"], "--for must be a duration"),
+        (["control", "gate", "stop", "--for", "soon"], "--for 'soon' is not a duration"),
     ],
 )
 def test_control_errors_are_one_line(
@@ -201,7 +201,7 @@ def test_no_engine_running_is_one_clear_line(
 def test_run_help_teaches(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--help"]) == 0
     out = capsys.readouterr().out
-    assert "bbv run --tours tours/ --duration 60" in out
+    assert "bbv run --tours tours/ --duration 1m" in out
     assert "exit codes:" in out
 
 

@@ -116,7 +116,8 @@ def test_json_lines_carry_every_field(capsys: pytest.CaptureFixture[str], url: s
         (["--limit", "0"], "bbv: error: --limit must be 1-100000, got '0'\n"),
         (
             ["--since", "soon"],
-            "bbv: error: --since 'soon': write a duration such as 30m, 2h or 1d\n",
+            "bbv: error: --since 'soon' is not a duration; write a duration with units, "
+            "such as 500ms, 10s, 2m, 1h30m or 1d\n",
         ),
         (
             ["audit", "--open"],

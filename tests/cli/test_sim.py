@@ -43,8 +43,9 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
         (["--port", "pty", "--addresses", "0-3"], "address must be 1-96, got 0", "range"),
         (["--port", "pty", "--addresses", "1,,2"], "empty item", "syntax"),
         (["--port", "tty"], "expected 'pty' or tcp://HOST:PORT", "unknown port form"),
-        (["--port", "pty", "--duration", "-1"], "--duration must be 0 or more", "negative"),
-        (["--port", "pty", "--duration", "soon"], "number of seconds", "not a number"),
+        (["--port", "pty", "--duration=-1s"], "--duration '-1s' must not be", "negative"),
+        (["--port", "pty", "--duration", "soon"], "'soon' is not a duration", "not a duration"),
+        (["--port", "pty", "--duration", "30"], "'30' has no unit; write 30s", "bare number"),
         (["--port", "pty", "--tap", "pty"], "--tap 'pty': expected tcp://HOST:PORT", "tap form"),
     ],
 )
@@ -71,7 +72,7 @@ def test_help_teaches_with_examples(capsys: pytest.CaptureFixture[str]) -> None:
 def test_tcp_zero_picks_a_free_port_and_says_how_to_open_it(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    code, out, _ = run(capsys, "--port", "tcp://127.0.0.1:0", "--duration", "0")
+    code, out, _ = run(capsys, "--port", "tcp://127.0.0.1:0", "--duration", "0s")
     assert code == 0
     first, last = out.splitlines()
     match = re.fullmatch(
@@ -85,7 +86,7 @@ def test_tcp_zero_picks_a_free_port_and_says_how_to_open_it(
 
 def test_pty_announces_the_device_as_json(capsys: pytest.CaptureFixture[str]) -> None:
     before = signal.getsignal(signal.SIGINT)
-    argv = ["--port", "pty", "--addresses", "1-8,12", "--json", "--duration", "0"]
+    argv = ["--port", "pty", "--addresses", "1-8,12", "--json", "--duration", "0s"]
     code, out, _ = run(capsys, *argv)
     assert code == 0
     listening, stopped = (json.loads(line) for line in out.splitlines())
@@ -98,7 +99,7 @@ def test_pty_announces_the_device_as_json(capsys: pytest.CaptureFixture[str]) ->
 
 def test_the_tap_is_announced_in_text_and_json(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["--port", "pty", "--addresses", "1-4", "--tap", "tcp://127.0.0.1:0"]
-    code, out, _ = run(capsys, *argv, "--duration", "0")
+    code, out, _ = run(capsys, *argv, "--duration", "0s")
     assert code == 0
     first, last = out.splitlines()
     match = re.fullmatch(
@@ -108,7 +109,7 @@ def test_the_tap_is_announced_in_text_and_json(capsys: pytest.CaptureFixture[str
     )
     assert match and match[1] == match[2] and int(match[1]) > 0
     assert last.endswith("; tap: 0 client(s), 0 dropped for falling behind")
-    code, out, _ = run(capsys, *argv, "--json", "--duration", "0")
+    code, out, _ = run(capsys, *argv, "--json", "--duration", "0s")
     listening, stopped = (json.loads(line) for line in out.splitlines())
     assert listening["tap"].startswith("tcp://127.0.0.1:")
     assert listening["tap_url"] == "socket://" + listening["tap"].removeprefix("tcp://")
@@ -232,7 +233,7 @@ def test_simulate_on_tcp_with_json_trace(simulators: list[Simulator]) -> None:
 
 @pytest.mark.slow
 def test_simulate_stops_by_itself_after_duration(simulators: list[Simulator]) -> None:
-    sim = Simulator("--port", "pty", "--duration", "0.3")
+    sim = Simulator("--port", "pty", "--duration", "0.3s")
     simulators.append(sim)
     assert sim.line().startswith("simulating 96 receivers (1-96) on /dev/")
     code = sim.proc.wait(timeout=_DEADLINE_S)

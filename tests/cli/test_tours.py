@@ -150,11 +150,12 @@ def test_validate_names_each_mistake_once_with_its_place(
         ),
         (
             ["tour", "validate", "tours/", "--horizon", "soon"],
-            "bbv: error: --horizon 'soon': write a duration such as 30m, 2h or 1d\n",
+            "bbv: error: --horizon 'soon' is not a duration; write a duration with units, "
+            "such as 500ms, 10s, 2m, 1h30m or 1d\n",
         ),
         (
             ["tour", "preview", "tours/", "--for", "40d"],
-            "bbv: error: --for must be more than 0s and at most 31d\n",
+            "bbv: error: --for '40d' is longer than 31d\n",
         ),
         (
             ["tour", "preview", "tours/", "--from", "2026-01-06", "--camera", "9"],

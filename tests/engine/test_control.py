@@ -104,8 +104,9 @@ def test_commands_reach_the_engine_typed(served: tuple[FakeEngine, ControlServer
         ({"command": "stop"}, 400, "camera is required"),
         ({"camera": "gate", "command": "fly left"}, 400, "unknown command 'fly'"),
         ({"camera": "gate", "command": 7}, 400, "command must be text"),
-        ({"camera": "gate", "command": "stop", "for": "soon"}, 400, "for must be a duration"),
-        ({"camera": "gate", "command": "stop", "for": -1}, 400, "for must be a duration"),
+        ({"camera": "gate", "command": "stop", "for": "soon"}, 400, "for 'soon' is not a duration"),
+        ({"camera": "gate", "command": "stop", "for": -1}, 400, "for -1 must not be negative"),
+        ({"camera": "gate", "command": "stop", "for": 10}, 400, "for 10 has no unit; write 10s"),
         ({"camera": "ghost", "command": "stop"}, 404, "did you mean 'gate'"),
         ({"camera": "busy", "command": "stop"}, 409, "under safety control"),
     ],
@@ -199,15 +200,15 @@ def test_no_engine_is_one_clear_line() -> None:
         ("1h", 3600.0),
         ("500ms", 0.5),
         ("2.5s", 2.5),
-        ("7", 7.0),  # bare number: seconds
-        (3, 3.0),
+        ("1d", 86400.0),
+        ("1h30m", 5400.0),
     ],
 )
 def test_durations(text: object, seconds: float) -> None:
     assert parse_seconds(text) == seconds
 
 
-@pytest.mark.parametrize("text", ["", "0s", "-5", "ten", "1x", True, "8d", 10**7])
+@pytest.mark.parametrize("text", ["", "0s", "-5", "ten", "1x", True, "8d", 10**7, "7", 3, 2.5])
 def test_bad_durations(text: object) -> None:
     with pytest.raises(ControlError):
         parse_seconds(text)

@@ -59,10 +59,14 @@ BAD_DAY_TIMES = [
     ("12:60", "minutes and seconds 00-59", "minute out of range"),
     ("24:00", "write 00:00 for midnight", "24:00 is a common slip"),
     ("dusk+x", "'x' is not a duration", "offset without a unit"),
-    ("dusk+15", "'15' is not a duration", "offset number without a unit"),
+    ("dusk+15", "'15' has no unit; write 15s", "offset number without a unit"),
     ("dusc", "did you mean 'dusk'?", "typo of a sun event"),
     ("noonish", "sunrise, sunset, dawn, dusk", "unknown word lists the events"),
-    ("dusk+7h", "at most 6h", "an offset that moves the event to another day"),
+    (
+        "dusk+7h",
+        "the offset '7h' is longer than 6h",
+        "an offset that moves the event to another day",
+    ),
     ("7pm", "HH:MM", "not a time format we read"),
 ]
 
@@ -169,8 +173,8 @@ INVALID: list[tuple[dict[str, Any], str, str, str]] = [
     ({"cron": "0 0 * * 8"}, "cron", "use 0-7 (0 and 7 are Sunday)", "weekday number"),
     ({"cron": "0 0 30 2 *"}, "cron", "never fires", "impossible date"),
     ({"every": 90}, "every", "has no unit", "bare number"),
-    ({"every": "0s"}, "every", "every must be 1s-24h", "zero interval"),
-    ({"every": "25h"}, "every", "every must be 1s-24h", "longer than a day"),
+    ({"every": "0s"}, "every", "duration '0s' is shorter than 1s", "zero interval"),
+    ({"every": "25h"}, "every", "duration '25h' is longer than 1d", "longer than a day"),
     ({"cron": "0 3 * * *", "at": "03:00"}, "", "give one trigger, not cron and at", "two"),
     ({"days": ["mon"]}, "", "needs a window", "nothing to run"),
     ({"at": "12:00", "anchor": "00:05"}, "", "anchor only applies to every", "stray anchor"),

@@ -36,7 +36,7 @@ def test_durations_people_write(text: str, expected: timedelta, why: str) -> Non
     ("value", "message", "why"),
     [
         (10, "duration 10 has no unit; write 10s", "a bare number"),
-        ("10", "duration '10' is not a duration", "a bare number in quotes"),
+        ("10", "duration '10' has no unit; write 10s", "a bare number in quotes"),
         ("m10", "duration 'm10' is not a duration", "the unit first"),
         ("2s1m", "duration '2s1m' is not a duration", "units out of order"),
         ("1.2345s", "duration '1.2345s' is not a duration", "below a millisecond"),

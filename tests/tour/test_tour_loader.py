@@ -141,7 +141,7 @@ def test_a_problem_in_a_merged_value_points_where_it_is_written() -> None:
         "t.yaml:5:31: tours.two.steps[1].goto: preset 99 is special: use autopan (go to "
         "preset 99) / report-position (save preset 99)",
         "t.yaml:9:12: tours.two.dwell: duration 3 has no unit; write 3s, or write a duration "
-        "with units, such as 500ms, 10s, 2m or 1h30m",
+        "with units, such as 500ms, 10s, 2m, 1h30m or 1d",
     ]
 
 

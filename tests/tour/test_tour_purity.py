@@ -22,6 +22,7 @@ PURE = [
     "resume",
     "svg",
     "problems",
+    "duration",
     "documents",
 ]
 FORBIDDEN = {

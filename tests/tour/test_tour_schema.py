@@ -124,19 +124,19 @@ TOUR_ROWS = [
     ),
     (
         _tour(steps=[{"wait": "10"}]),
-        "tours.t.steps[0].wait: duration '10' is not a duration; write a duration with units, "
-        "such as 500ms, 10s, 2m or 1h30m",
+        "tours.t.steps[0].wait: duration '10' has no unit; write 10s, or write a duration "
+        "with units, such as 500ms, 10s, 2m, 1h30m or 1d",
         "a duration has units",
     ),
     (
         _tour(steps=[{"wait": 10}]),
         "tours.t.steps[0].wait: duration 10 has no unit; write 10s, or write a duration with "
-        "units, such as 500ms, 10s, 2m or 1h30m",
+        "units, such as 500ms, 10s, 2m, 1h30m or 1d",
         "a bare number is refused",
     ),
     (
         _tour(steps=[{"wait": "0s"}]),
-        "tours.t.steps[0].wait: must be longer than 0s",
+        "tours.t.steps[0].wait: duration '0s' must be longer than 0s",
         "a wait of nothing is a mistake",
     ),
     (
