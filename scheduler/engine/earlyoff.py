@@ -241,7 +241,7 @@ def switch_off(
                 # Another engine drives that line: what the journal shows ON there is its
                 # to switch off (one database may keep several sites). If the line is
                 # this engine's own, taking its lease at the start says so.
-                log.info("%s: its relays are left to it", err)
+                log.debug("%s: its relays are left to it", err)
                 continue
             early.leases[line.bus] = lease
             todo.append((line, relays))

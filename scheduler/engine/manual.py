@@ -14,8 +14,8 @@ manual claim with no lapse (until released, or until its end). When a session en
 whatever manual control left moving is stopped and whatever relay it switched on is
 switched off, before the camera goes back to its tour.
 
-:class:`ManualDesk` is part of the engine: it runs under the engine's lock and reaches
-ownership, the buses and the records through it.
+:class:`ManualDesk` runs under the engine's lock and reaches ownership, the buses and
+the records through :class:`DeskEngine`, the few things it needs of the engine.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import heapq
 import logging
 from dataclasses import dataclass, field
 from datetime import timedelta
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from scheduler.bus.lanes import Lane
 from scheduler.bus.ticket import Ticket, TicketState
@@ -36,8 +36,13 @@ from scheduler.protocol import Aux, AuxOff, AuxOn, Command, Stop, describe
 from scheduler.tour.fields import format_duration
 
 if TYPE_CHECKING:
-    from scheduler.engine.runtime import Engine
-    from scheduler.tour.model import Camera
+    from datetime import datetime
+
+    from scheduler.clock import Clock
+    from scheduler.engine.buses import BusUnit
+    from scheduler.engine.ownership import Claim, Handover, Ownership
+    from scheduler.engine.recorder import Records
+    from scheduler.tour.model import Camera, Site
 
 log = logging.getLogger(__name__)
 
@@ -75,10 +80,37 @@ class ManualSession:
     moving: bool = False
 
 
+class DeskEngine(Protocol):
+    """What manual control needs of the engine (the runtime's Engine is one)."""
+
+    clock: Clock
+    ownership: Ownership
+    records: Records
+
+    @property
+    def site(self) -> Site: ...
+
+    def resolve_camera(self, ref: str) -> str: ...
+
+    def unit_of(self, camera: str) -> BusUnit: ...
+
+    def apply(self, change: Handover, now: float) -> None: ...
+
+    def wake(self) -> None: ...
+
+    def wall_of(self, mono: float, now: float) -> datetime: ...
+
+    def local(self, wall: datetime | None) -> str: ...
+
+    def holder_text(self, claim: Claim | None) -> str: ...
+
+    def rank_text(self, claim: Claim | None) -> str | None: ...
+
+
 class ManualDesk:
     """Manual sessions and their timers, for one engine."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: DeskEngine) -> None:
         self._engine = engine
         self.sessions: dict[str, ManualSession] = {}
         self._timers: list[tuple[float, int, str, Command]] = []

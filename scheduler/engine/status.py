@@ -3,7 +3,7 @@
 ::
 
     {"engine":  {"id", "site", "timezone", "state", "started_at", "now", "source",
-                 "generation", "runners"},
+                 "generation", "runners", "paused": {camera: until or null}},
      "cameras": [{"camera", "bus", "address", "owner", "holder", "run", "step",
                   "step_text", "next_step_at", "next_step_text", "relays", "moving",
                   "last_frame": {"at", "command", "tag"}, "manual_until", "waiting"}],
@@ -15,8 +15,8 @@
                   "port_losses", "pacing", "lease"}],
      "faults":  ["..."]}
 
-Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``manual``,
-``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
+Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``pause``,
+``manual``, ``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
 frames left against their due times (recent frames, not those held behind the
 start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
 manual frames queued behind one another included. ``pacing`` says who keeps the
@@ -28,13 +28,51 @@ from __future__ import annotations
 
 import math
 from datetime import datetime, timedelta
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from scheduler.engine.runner import RunnerState
 from scheduler.protocol import describe
 
 if TYPE_CHECKING:
-    from scheduler.engine.runtime import Engine
+    from collections.abc import Mapping
+
+    from scheduler.clock import Clock
+    from scheduler.engine.buses import BusUnit
+    from scheduler.engine.ownership import Ownership
+    from scheduler.engine.runner import Runner
+    from scheduler.engine.runtime import EngineOptions
+    from scheduler.engine.sources import DefinitionSource, Loaded
+    from scheduler.tour.model import Site
+
+
+class StatusSource(Protocol):
+    """What the status reads of the engine (the runtime's Engine is one); read with
+    the engine's lock held, so the answer is one instant's."""
+
+    clock: Clock
+    options: EngineOptions
+    ownership: Ownership
+    source: DefinitionSource
+    state: str
+    started_wall: datetime | None
+    fault: str | None
+
+    @property
+    def site(self) -> Site: ...
+
+    @property
+    def buses(self) -> Mapping[str, BusUnit]: ...
+
+    @property
+    def loaded(self) -> Loaded | None: ...
+
+    def runners(self) -> list[Runner]: ...
+
+    def owning_runner(self, camera: str) -> Runner | None: ...
+
+    def paused(self) -> dict[str, str | None]: ...
+
+    def extra_faults(self) -> list[str]: ...
 
 
 def _iso(value: datetime | None) -> str | None:
@@ -45,7 +83,7 @@ def _ms(seconds: float) -> float | None:
     return None if math.isnan(seconds) else round(seconds * 1000, 3)
 
 
-def build_status(engine: Engine) -> dict[str, Any]:
+def build_status(engine: StatusSource) -> dict[str, Any]:
     """Status of ``engine``; call with the engine's lock held."""
     clock = engine.clock
     now, wall = clock.monotonic(), clock.now()

@@ -112,7 +112,7 @@ def test_a_line_driven_by_another_engine_is_left_to_it_and_nothing_is_sent(
     other = FileLease(host_lock_dir(), bus="main", port=port)
     other.acquire()
     try:
-        with caplog.at_level(logging.INFO, logger="scheduler.engine.earlyoff"):
+        with caplog.at_level(logging.DEBUG, logger="scheduler.engine.earlyoff"):
             early = switch_off(url, data_dir=tmp_path)
         assert early.leases == {} and early.sent == {}, "nothing held, nothing sent"
         assert received(master) == []
