@@ -38,6 +38,7 @@ from scheduler.bus.lease import Lease
 from scheduler.bus.stats import LATENESS_SAMPLES, percentile
 from scheduler.bus.transport import TransportFactory
 from scheduler.clock import Clock
+from scheduler.engine.metrics import BusCounts
 from scheduler.engine.safety import BusGuard, RelayJournal, WatchdogThread
 from scheduler.errors import BbvError
 from scheduler.protocol import AuxOff, Stop, describe
@@ -100,11 +101,13 @@ class ScheduledLateness:
             self.startup_pending -= 1  # below 0 until startup_submitted catches up
             self._settled_at = max(self._settled_at, at)
 
-    def sent(self, at: float, lateness: float) -> None:
+    def sent(self, at: float, lateness: float) -> bool:
+        """A scheduled frame left at ``at``; False if it is left out (see above)."""
         with self._lock:
             if self.startup_pending or at - lateness < self._settled_at:
-                return
+                return False
             self._values.append(lateness)
+            return True
 
     def snapshot(self) -> tuple[int, float, float, float]:
         """Samples, p50, p99 and max in seconds (NaN with no samples)."""
@@ -137,6 +140,9 @@ class BusUnit:
     watchdog: WatchdogThread | None = None
     #: set while the bus is fenced: the watchdog sends nothing to a closed port
     fenced: bool = False
+    #: what the Prometheus metrics count of this unit's events (scheduler.engine.metrics);
+    #: read at each event, so a unit that replaces another can carry its counts on
+    counts: BusCounts = field(default_factory=BusCounts)
     #: when the lease check in progress began (monotonic; None: none in progress)
     lease_check_since: float | None = None
 
@@ -235,17 +241,22 @@ def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], No
     def listen(event: BusEvent) -> None:
         if isinstance(event, SentFrame):
             unit.guard.on_sent(event.address, event.command, event.tag or "")
+            unit.counts.sent(event)
             if log_frames:
                 log.debug("bus %s: %s", unit.name, frame_line(event))
             if event.copy != 1:
                 pass  # a stop's redundant repeat: its original was counted
             elif event.tag == STARTUP_TAG:
                 unit.lateness.startup_done(event.at_monotonic)
-            elif event.lane is Lane.SCHEDULED:
-                unit.lateness.sent(event.at_monotonic, event.lateness)
+            elif event.lane is Lane.SCHEDULED and unit.lateness.sent(
+                event.at_monotonic, event.lateness
+            ):
+                unit.counts.scheduled(event.lateness)
         elif isinstance(event, DroppedFrame) and event.tag == STARTUP_TAG and event.copy == 1:
+            unit.counts.dropped(event.reason)
             unit.lateness.startup_done(event.at_monotonic)
         elif isinstance(event, PortEvent):
+            unit.counts.port(event)
             if event.state is PortState.LOST:
                 unit.fault = f"port {event.url} lost: {event.error or 'gone'}; reopening"
             elif event.state is PortState.OPEN:
@@ -254,18 +265,19 @@ def listener(unit: BusUnit, wake: Callable[[], None]) -> Callable[[BusEvent], No
                     log.info("bus %s: port back", unit.name)
                 unit.fault = None
             wake()
-        elif (
-            isinstance(event, DroppedFrame)
-            and isinstance(event.command, AuxOff | Stop)
-            and event.reason in (DropReason.LATE, DropReason.CLOSED)
-        ):
-            log.warning(
-                "bus %s: %s to camera %d dropped (%s)",
-                unit.name,
-                describe(event.command),
-                event.address,
-                event.reason.value,
-            )
+        elif isinstance(event, DroppedFrame):
+            unit.counts.dropped(event.reason)
+            if isinstance(event.command, AuxOff | Stop) and event.reason in (
+                DropReason.LATE,
+                DropReason.CLOSED,
+            ):
+                log.warning(
+                    "bus %s: %s to camera %d dropped (%s)",
+                    unit.name,
+                    describe(event.command),
+                    event.address,
+                    event.reason.value,
+                )
 
     return listen
 

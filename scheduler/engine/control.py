@@ -3,6 +3,7 @@
 Endpoints (documented in ``docs/api.md``)::
 
     GET  /status    cameras (owner, tour and step, next step, relays, last frame) and buses
+    GET  /metrics   Prometheus text exposition (docs/metrics.md), if the target has metrics
     POST /control   {"camera": "gate", "command": "move left", "for": "5s"}
     POST /hold      {"camera": "gate", "for": "10m"}        ("for" optional: until release)
     POST /release   {"camera": "gate"}
@@ -12,6 +13,7 @@ The server binds 127.0.0.1 by default. Binding any other address needs a token
 (the server refuses to start without one) and then every request must carry
 ``Authorization: Bearer <token>``; a token given on loopback is enforced too.
 Every error, the HTTP layer's own included, comes back as ``{"error": "..."}``.
+Every answer is JSON but that of ``/metrics``, which is Prometheus's text format.
 
 The server defends itself before it trusts a request: the token is checked as soon
 as the headers are in, before the route and before any byte of a body; a body is
@@ -44,7 +46,7 @@ from collections.abc import Callable, Mapping
 from datetime import timedelta
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from scheduler.clock import Clock, SystemClock
 from scheduler.engine.controlargs import DEFAULT_HOST, DEFAULT_PORT, parse_seconds, require_token
@@ -104,6 +106,15 @@ class ControlTarget(Protocol):
     def reload(self) -> dict[str, Any]: ...
 
 
+@runtime_checkable
+class MetricsTarget(Protocol):
+    """A target that also serves ``GET /metrics`` (others answer it 404)."""
+
+    def metrics(self) -> tuple[bytes, str]:
+        """The metrics in a text exposition format, and its content type."""
+        ...
+
+
 def _command_of(value: object) -> Command:
     if isinstance(value, str):
         words = value.split()
@@ -154,6 +165,7 @@ def _control(target: ControlTarget, body: dict[str, Any], actor: str) -> dict[st
 # path -> (its one method, what it does)
 _ROUTES: dict[str, tuple[str, Route]] = {
     "/status": ("GET", lambda t, b, a: t.status()),  # served through _StatusShare
+    "/metrics": ("GET", lambda t, b, a: {}),  # served by _Handler._metrics: not JSON
     "/control": ("POST", _control),
     "/hold": ("POST", lambda t, b, a: t.hold(_camera_of(b), _optional_seconds(b), a)),
     "/release": ("POST", lambda t, b, a: t.release(_camera_of(b), a)),
@@ -321,14 +333,18 @@ class _Handler(BaseHTTPRequestHandler):
         self._reply(code, {"error": text})
 
     def _reply(
-        self, code: int, body: dict[str, Any] | bytes, headers: Mapping[str, str] | None = None
+        self,
+        code: int,
+        body: dict[str, Any] | bytes,
+        headers: Mapping[str, str] | None = None,
+        content_type: str = "application/json",
     ) -> None:
         data = body if isinstance(body, bytes) else _encode(body)
         # The reads may have left the socket's timeout at the few ms the request had left.
         self.connection.settimeout(self.server.request_timeout)
         self._responded = True
         self.send_response(code)
-        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(data)))
         for name, value in (headers or {}).items():
             self.send_header(name, value)
@@ -427,6 +443,9 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             if path == "/status":
                 answer = self.server.status.get()
+            elif path == "/metrics":
+                self._metrics()
+                return
             else:
                 try:
                     answer = route(self.server.target, body, actor)
@@ -440,6 +459,14 @@ class _Handler(BaseHTTPRequestHandler):
             self._reply(500, {"error": f"internal error: {type(err).__name__}: {err}"})
             return
         self._reply(200, answer)
+
+    def _metrics(self) -> None:
+        target = self.server.target
+        if not isinstance(target, MetricsTarget):
+            self._reply(404, {"error": "this engine serves no metrics"})
+            return
+        body, content_type = target.metrics()
+        self._reply(200, body, content_type=content_type)
 
 
 class _StatusShare:
