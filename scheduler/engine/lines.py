@@ -289,6 +289,7 @@ class Lines:
             return False
         if unit.watchdog is not None:
             unit.watchdog.stop()
+        fresh.counts = unit.counts  # the metrics' counters go on across the reopening
         fresh.lease = lease or unit.lease
         fresh.lease_state = LeaseState.HELD.value
         self.units[name] = fresh

@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
 from functools import partial
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
@@ -68,6 +68,9 @@ from scheduler.tour.fields import suggest
 from scheduler.tour.model import Bundle, Bus, MaintenanceJob, Routine, Site
 from scheduler.tour.stream import stream_occurrence, streams
 from scheduler.tour.track import Track, split, stream_tracks
+
+if TYPE_CHECKING:
+    from scheduler.engine.metrics import EngineMetrics
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +197,7 @@ class Engine:
         self.fault: str | None = None
         #: the generation of definitions a reload refused (not tried again until it moves)
         self._refused: str | None = None
+        self._metrics: EngineMetrics | None = None
         self._threads = True
         self.on_halt: Callable[[str], None] = lambda _why: None
 
@@ -1039,6 +1043,16 @@ class Engine:
     def runners(self) -> list[Runner]:
         with self._lock:
             return [r for r in self._runners.values() if r.state is not RunnerState.DONE]
+
+    def metrics(self) -> tuple[bytes, str]:
+        """The Prometheus text of this engine's metrics, and its content type
+        (``GET /metrics``; see docs/metrics.md). The bus units count as they go; the
+        registry is made at the first scrape."""
+        if self._metrics is None:
+            from scheduler.engine.metrics import EngineMetrics
+
+            self._metrics = EngineMetrics(self)
+        return self._metrics.render()
 
     def status(self) -> dict[str, Any]:
         """What ``GET /status`` and ``bbv status`` show."""
