@@ -55,6 +55,16 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Ctrl-C may land anywhere: in an import, in YAML parsing deep in a library, in a
+    # handler. One place turns it into one line and 130, whatever was running.
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("bbv: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["__complete"]:
         # The completion scripts' name lookup: kept out of the parser, so that neither
@@ -72,8 +82,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BbvError as err:
         print(f"bbv: error: {err}", file=sys.stderr)
         return EXIT_ERROR
-    except KeyboardInterrupt:
-        return EXIT_INTERRUPT
     except BrokenPipeError:
         return EXIT_ERROR
     return code

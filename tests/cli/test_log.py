@@ -221,7 +221,7 @@ def test_follow_prints_new_entries_as_they_land(
         code, lines, err = _log(capsys, url, "audit", "--follow")
     finally:
         db.close()
-    assert (code, err) == (130, ""), "Ctrl-C ends it with 130 and no traceback"
+    assert (code, err) == (130, "bbv: interrupted\n"), "Ctrl-C ends it: one line, 130"
     assert lines == [
         f"{_local(NOW - timedelta(days=2))}  gate  hold  by ops@desk (api)",
         f"{_local(NOW)}  quay  goto 3  by ops@desk (api)",
