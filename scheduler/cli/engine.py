@@ -52,8 +52,9 @@ at its next step. Every command is audited. Command words: see `bbv frame --help
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``run``, ``control`` and ``status`` to ``sub``."""
+    """Add ``run``, ``control``, ``status``, ``pause`` and ``resume`` to ``sub``."""
     _register_run(sub)
+    _register_pause(sub)
 
     p = sub.add_parser(
         "control",
@@ -159,6 +160,54 @@ def _control(args: argparse.Namespace) -> int:
         emit_json(reply)
     else:
         emit(str(reply.get("message") or reply))
+    return 0
+
+
+def _register_pause(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "pause",
+        help="take cameras from their tours and jobs for a while (all by default)",
+        description=(
+            "Pause tours and jobs on CAMERAs (every camera when none is named) through the "
+            "running engine: they stop where they are, or go home when the site's "
+            "defaults.on_pause says so. Manual control and safety still drive them."
+        ),
+        epilog=(
+            "examples:\n"
+            "  bbv pause --for 30m            every camera, for half an hour\n"
+            "  bbv pause gate quay            until `bbv resume`\n"
+            "  bbv resume                     every paused camera goes back to its tour"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("cameras", nargs="*", metavar="CAMERA", help="camera names or addresses")
+    p.add_argument(
+        "--for", dest="duration", metavar="DURATION", help="e.g. 30m (default: until resumed)"
+    )
+    _api_options(p)
+    p.add_argument("--json", action="store_true", help="print the engine's answer as JSON")
+    p.set_defaults(handler=_pause)
+    p = sub.add_parser(
+        "resume",
+        help="end a pause: tours and jobs go on at their next step",
+        description="Resume tours and jobs on paused CAMERAs (every paused camera by default).",
+    )
+    p.add_argument("cameras", nargs="*", metavar="CAMERA", help="camera names or addresses")
+    _api_options(p)
+    p.add_argument("--json", action="store_true", help="print the engine's answer as JSON")
+    p.set_defaults(handler=_resume)
+
+
+def _pause(args: argparse.Namespace) -> int:
+    seconds = None if args.duration is None else parse_seconds(args.duration, "--for")
+    reply = client_of(args).pause(args.cameras or None, seconds)
+    emit_json(reply) if args.json else emit(str(reply.get("message") or reply))
+    return 0
+
+
+def _resume(args: argparse.Namespace) -> int:
+    reply = client_of(args).resume(args.cameras or None)
+    emit_json(reply) if args.json else emit(str(reply.get("message") or reply))
     return 0
 
 

@@ -8,6 +8,8 @@ Endpoints (documented in ``docs/api.md``)::
     POST /hold      {"camera": "gate", "for": "10m"}        ("for" optional: until release)
     POST /release   {"camera": "gate"}
     POST /reload    {}                                        re-read tours from the database
+    POST /pause     {"cameras": ["gate"], "for": "30m"}       (both optional: all, until resumed)
+    POST /resume    {"cameras": ["gate"]}                     (optional: every paused camera)
 
 The server binds 127.0.0.1 by default. Binding any other address needs a token
 (the server refuses to start without one) and then every request must carry
@@ -105,6 +107,12 @@ class ControlTarget(Protocol):
 
     def reload(self) -> dict[str, Any]: ...
 
+    def pause(
+        self, cameras: list[str] | None, duration_s: float | None, actor: str
+    ) -> dict[str, Any]: ...
+
+    def unpause(self, cameras: list[str] | None, actor: str) -> dict[str, Any]: ...
+
 
 @runtime_checkable
 class MetricsTarget(Protocol):
@@ -123,6 +131,20 @@ def _command_of(value: object) -> Command:
     else:
         raise ControlError('command must be text such as "move left" or a list of words')
     return parse_command(words)
+
+
+def _cameras_of(body: dict[str, Any]) -> list[str] | None:
+    """``cameras`` of a pause or resume: a list of names or addresses; absent: all."""
+    cameras = body.get("cameras")
+    if cameras is None:
+        return None
+    if (
+        not isinstance(cameras, list)
+        or not cameras
+        or not all(isinstance(c, str | int) and not isinstance(c, bool) for c in cameras)
+    ):
+        raise ControlError("cameras must be a list of camera names or addresses (or left out: all)")
+    return [str(c) for c in cameras]
 
 
 def _camera_of(body: dict[str, Any]) -> str:
@@ -170,9 +192,11 @@ _ROUTES: dict[str, tuple[str, Route]] = {
     "/hold": ("POST", lambda t, b, a: t.hold(_camera_of(b), _optional_seconds(b), a)),
     "/release": ("POST", lambda t, b, a: t.release(_camera_of(b), a)),
     "/reload": ("POST", lambda t, b, a: t.reload()),
+    "/pause": ("POST", lambda t, b, a: t.pause(_cameras_of(b), _optional_seconds(b), a)),
+    "/resume": ("POST", lambda t, b, a: t.unpause(_cameras_of(b), a)),
 }
 # A request without a Content-Length has no body (RFC 9112 6.3): {} for these.
-_BODY_OPTIONAL = frozenset({"/reload"})
+_BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume"})
 
 
 def _actor_of(body: dict[str, Any], peer: str) -> str:
@@ -736,3 +760,14 @@ class ControlClient:
 
     def reload(self) -> dict[str, Any]:
         return self.request("POST", "/reload", {})
+
+    def pause(
+        self, cameras: list[str] | None = None, seconds: float | None = None
+    ) -> dict[str, Any]:
+        body: dict[str, Any] = {} if cameras is None else {"cameras": cameras}
+        if seconds is not None:
+            body["for"] = _for_text(seconds)
+        return self.request("POST", "/pause", body)
+
+    def resume(self, cameras: list[str] | None = None) -> dict[str, Any]:
+        return self.request("POST", "/resume", {} if cameras is None else {"cameras": cameras})

@@ -63,6 +63,16 @@ class FakeEngine:
         self.calls.append(("reload",))
         return {"changed": 0}
 
+    def pause(
+        self, cameras: list[str] | None, duration_s: float | None, actor: str
+    ) -> dict[str, Any]:
+        self.calls.append(("pause", cameras, duration_s))
+        return {"cameras": cameras or []}
+
+    def unpause(self, cameras: list[str] | None, actor: str) -> dict[str, Any]:
+        self.calls.append(("unpause", cameras))
+        return {"cameras": cameras or []}
+
 
 @pytest.fixture
 def served() -> Iterator[tuple[FakeEngine, ControlServer]]:
@@ -580,3 +590,21 @@ def test_status_answers_share_a_build_until_it_ages_or_a_command_comes(
         with pytest.raises(ControlError, match="did you mean"):
             client.control("ghost", ["stop"])
         assert client.status() == {"build": 4}, "refused commands count too"
+
+
+def test_pause_and_resume_reach_the_target_with_their_cameras_and_duration(
+    served: tuple[FakeEngine, ControlServer],
+) -> None:
+    target, server = served
+    host, port = server.address
+    client = ControlClient(host, port)
+    assert client.pause(["gate", "7"], 1800.0) == {"cameras": ["gate", "7"]}
+    assert client.pause() == {"cameras": []}
+    assert client.resume(["gate"]) == {"cameras": ["gate"]}
+    with pytest.raises(ControlError, match="cameras must be a list"):
+        client.request("POST", "/pause", {"cameras": "gate"})
+    assert target.calls == [
+        ("pause", ["gate", "7"], 1800.0),
+        ("pause", None, None),
+        ("unpause", ["gate"]),
+    ]

@@ -301,6 +301,39 @@ def test_a_site_file_naming_another_port_moves_the_running_engine_to_it(
     assert engine.proc.poll() is None
 
 
+def test_pause_and_resume_from_the_command_line(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    sim.wait_command(1, "goto 2", 5)
+
+    def bbv(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*BBV, *args, "--api", f"127.0.0.1:{api}"],
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=15,
+        )
+
+    paused = bbv("pause", "--for", "10m")
+    assert paused.returncode == 0, paused.stderr
+    assert paused.stdout.startswith("paused every camera until ")
+    status = json.loads(bbv("status", "--json").stdout)
+    assert set(status["engine"]["paused"]) == {"gate", "quay"}
+    assert {c["owner"] for c in status["cameras"]} == {"pause"}
+    resumed = bbv("resume")
+    assert (resumed.returncode, resumed.stdout) == (0, "resumed: gate, quay\n")
+    back = time.monotonic()
+    # The walk goes on (goto 2 and goto 3 alternate every second).
+    sim.wait_command(1, "goto 3", 5, after=back)
+    status = json.loads(bbv("status", "--json").stdout)
+    assert status["engine"]["paused"] == {}
+
+
 def test_a_second_engine_on_the_bus_is_refused(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
