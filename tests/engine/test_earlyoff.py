@@ -242,8 +242,11 @@ def test_the_early_path_imports_none_of_the_engine_s_heavy_modules() -> None:
         "heavy = {'sqlalchemy', 'pydantic', 'apscheduler', 'rich', 'yaml', 'alembic',\n"
         "         'http.server', 'urllib.request', 'scheduler.tour', 'scheduler.store',\n"
         "         'scheduler.engine.control', 'scheduler.engine.runtime'}\n"
-        "print(sorted(m for m in sys.modules if any(m == h or m.startswith(h + '.')\n"
-        "                                           for h in heavy)))\n"
+        # The duration grammar (for the command line's flags) is pure and imports
+        # nothing: the one module of the tour package allowed here.
+        "light = {'scheduler.tour', 'scheduler.tour.duration'}\n"
+        "print(sorted(m for m in sys.modules if m not in light and any(\n"
+        "    m == h or m.startswith(h + '.') for h in heavy)))\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", probe], check=False, capture_output=True, text=True
