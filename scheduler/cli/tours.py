@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from collections.abc import Sequence
 from datetime import datetime, timedelta, tzinfo
 from pathlib import Path
@@ -25,13 +26,26 @@ from scheduler.tour.duration import DURATION_HELP, format_duration, parse_durati
 from scheduler.tour.loader import load_paths
 from scheduler.tour.model import Bundle
 from scheduler.tour.problems import format_problems
-from scheduler.tour.timeline import BusLoad, Row, Tally, arbitrate, bus_loads, plans, rows, tally
+from scheduler.tour.timeline import (
+    BusLoad,
+    CameraRuns,
+    RelayTime,
+    Row,
+    arbitrate,
+    bus_loads,
+    camera_runs,
+    plans,
+    relay_times,
+    rows,
+)
 
 MAX_PREVIEW = timedelta(days=31)
-# More commands than this are counted per tour and job unless --list asks for each: a
-# 96-camera day is 465,000 lines, 9 s of formatting alone (cProfile) and no one's
-# reading.
-LIST_LIMIT = 5_000
+# A summary unless --list asks for each command: a 96-camera day is 465,000 lines, 9 s
+# of formatting alone (cProfile), and 12 hours of the example site 10,000 that no one
+# reads. The summary is kept to this many columns.
+SUMMARY_WIDTH = 80
+# A camera's runs of one tour or job are shown each up to this many, else as one span.
+RUNS_LISTED = 3
 
 _WHEN_HELP = (
     'WHEN is "now", a date (2026-12-24: midnight in the site\'s time zone), a local time '
@@ -56,16 +70,20 @@ examples:
 """
 
 _PREVIEW_EPILOG = f"""\
-Prints each command the engine would send, one per line: the wall-clock time (site
-time zone, milliseconds), the camera, the command, the tour or job and its step; then,
-per bus, the frames it must carry against what its line can (stops count twice: the
-engine sends each stop twice). Past {LIST_LIMIT:,} commands (or with --summary) it prints
-how many each tour and job sends and holds back instead; --list prints each anyway.
+Prints, per camera, when each tour and job drives it (its first and last command in
+the time shown, its runs, the commands sent and those held back while a higher one
+drove the camera) and how long each output is on (in all, and the longest time on at
+once); then, per bus, the frames it must carry: the mean, and the busiest second
+against what its line carries (stops count twice: the engine sends each stop twice).
+--list prints each command the engine would send instead, one per line: the time
+(site time zone, milliseconds), the camera, the command, the tour or job and its
+step. --json prints the summary as one JSON object; with --list, one per command.
 
 examples:
-  bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m
+  bbv tour preview tours/ --from 2026-01-05T16:00 --for 12h
+  bbv tour preview tours/ --from 2026-01-05T16:00 --for 30m --list
   bbv tour preview tours/ --from 2026-01-06 --for 1d --camera gate --svg day.svg
-  bbv tour preview tours/ --from now --for 2h --camera 3 --json | jq .command
+  bbv tour preview tours/ --from now --for 2h --camera 3 --list --json | jq .command
 
 {_WHEN_HELP} DURATION: {DURATION_HELP}.
 """
@@ -136,19 +154,17 @@ def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentPar
         metavar="N|NAME",
         help="only this camera (address 1-96, BUS:ADDRESS, or name); repeatable",
     )
-    p.add_argument("--json", action="store_true", help="print JSON lines")
+    p.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object (--list: lines)"
+    )
     p.add_argument("--utc", action="store_true", help="times in UTC, not the site's zone")
     p.add_argument("--svg", metavar="FILE", help="also write a timeline picture to FILE")
     shape = p.add_mutually_exclusive_group()
-    shape.add_argument(
-        "--list",
-        action="store_true",
-        help=f"print every command, even more than {LIST_LIMIT:,} (the default with --json)",
-    )
+    shape.add_argument("--list", action="store_true", help="print every command, one per line")
     shape.add_argument(
         "--summary",
         action="store_true",
-        help="print the commands per tour and job instead of each one",
+        help="print what runs on each camera and the load on each bus (the default)",
     )
     p.set_defaults(handler=_preview)
 
@@ -308,12 +324,11 @@ def _preview_with(args: argparse.Namespace) -> int:
         from scheduler.tour.svg import render_svg  # only a picture needs it
 
         _write_svg(Path(args.svg), render_svg(bundle, compiled, start, end, cameras=cameras))
-    if not args.list and (args.summary or not args.json):
-        tallies = tally(compiled, everything, start, end, cameras=cameras)
-        if args.summary or sum(t.sent + t.held for t in tallies) > LIST_LIMIT:
-            return _preview_summary(
-                args, bundle, tallies, loads, span=(start, end), cameras=cameras
-            )
+    if not args.list:
+        found = camera_runs(compiled, everything, start, end, cameras=cameras)
+        relays = relay_times(bundle, everything, start, end, cameras=cameras)
+        summary = _Summary((start, end), cameras or list(bundle.site.cameras), found, relays)
+        return _preview_summary(args, bundle, summary, loads)
     selected, held = arbitrate(rows(compiled, start, end, cameras=cameras), everything)
     if args.json:
         for row in selected:
@@ -347,50 +362,182 @@ def _preview_footer(bundle: Bundle, held: int, loads: Sequence[BusLoad], shown: 
         emit(_load_text(load, shown))
 
 
+class _Summary(NamedTuple):
+    """What a summary shows: the stretch, the cameras, what runs on them, their outputs."""
+
+    span: tuple[datetime, datetime]
+    cameras: Sequence[str]
+    runs: Sequence[CameraRuns]
+    relays: Sequence[RelayTime]
+
+    def on(self, camera: str) -> tuple[list[CameraRuns], list[RelayTime]]:
+        return (
+            [r for r in self.runs if r.camera == camera],
+            [r for r in self.relays if r.camera == camera],
+        )
+
+
 def _preview_summary(
-    args: argparse.Namespace,
-    bundle: Bundle,
-    tallies: Sequence[Tally],
-    loads: Sequence[BusLoad],
-    *,
-    span: tuple[datetime, datetime],
-    cameras: Sequence[str] | None,
+    args: argparse.Namespace, bundle: Bundle, summary: _Summary, loads: Sequence[BusLoad]
 ) -> int:
-    held = sum(t.held for t in tallies)
     if args.json:
-        for found in tallies:
-            emit_json(
-                {
-                    "type": "tally",
-                    "source": found.source,
-                    "kind": found.kind,
-                    "runs": found.runs,
-                    "cameras": found.cameras,
-                    "commands": found.sent,
-                    "held": found.held,
-                }
-            )
-        for load in loads:
-            emit_json(_load_json(load))
-        emit_json({"type": "held", "commands": held})
+        emit_json(_summary_json(bundle, summary, loads))
         return 0
     shown = _shown(args, bundle)
-    start, end = span
-    total = sum(t.sent for t in tallies)
-    where = f" on {', '.join(cameras)}" if cameras else ""
-    emit(
-        f"{_n(total, 'command')} from {shown.at(start)} to {shown.at(end)}{where}, "
-        "per tour and job (--list prints each one):"
-    )
-    width = max((len(t.source) for t in tallies), default=4)
-    for found in tallies:
-        back = f", {found.held:,} held back" if found.held else ""
+    start, end = summary.span
+    sent = sum(r.sent for r in summary.runs)
+    held = sum(r.held for r in summary.runs)
+    where = f" on {', '.join(summary.cameras)}" if args.camera else ""
+    if not summary.runs:
+        emit(f"nothing runs from {shown.at(start)} to {shown.at(end)}{where}")
+    else:
+        emit(f"{bundle.site.name}: {shown.at(start)} to {shown.at(end)}")
+        back = f", {held:,} held back" if held else ""
+        emit(f"{sent:,} commands{where}{back} (--list prints each one)")
+    for camera in summary.cameras:
+        emit("")
+        for line in _camera_text(bundle, camera, *summary.on(camera), shown):
+            emit(line)
+    for load in loads:
+        emit("")
+        for line in _bus_text(bundle, load, shown):
+            emit(line)
+    if held:
+        emit("")
         emit(
-            f"  {found.source:<{width}}  {found.kind:<4}  {_n(found.runs, 'run'):>9} on "
-            f"{_n(found.cameras, 'camera'):<11}  {found.sent:>9,} sent{back}"
+            textwrap.fill(
+                f"held back: {_n(held, 'command')} of tours and jobs while a higher one "
+                "drove the camera (maintenance over tours, then priority)",
+                SUMMARY_WIDTH,
+                subsequent_indent="  ",
+            )
         )
-    _preview_footer(bundle, held, loads, shown)
     return 0
+
+
+def _camera_text(
+    bundle: Bundle,
+    camera: str,
+    runs: Sequence[CameraRuns],
+    relays: Sequence[RelayTime],
+    shown: _Shown,
+) -> list[str]:
+    site = bundle.site.cameras[camera]
+    out = [f"{camera}  #{site.address} on {site.bus}"]
+    if not runs:
+        out.append("  nothing runs")
+    names = [f"{r.source} {r.kind}" for r in runs]
+    # The times take 50 columns when they carry dates; a longer name gets its own line.
+    width = min(max(map(len, names), default=0), SUMMARY_WIDTH - 4 - 50)
+    for name, found in zip(names, runs, strict=True):
+        # A few runs each (a tour's evening and morning windows), else from the first
+        # to the last (an hourly job's dozen runs).
+        spans = found.spans if found.runs <= RUNS_LISTED else ((found.first, found.last),)
+        if len(name) > width:
+            out.append(f"  {name}")
+        for i, (lo, hi) in enumerate(spans):
+            first, last = shown.clock(lo), shown.clock(hi)
+            when = f"at {first}" if first == last else f"{first} to {last}"
+            out.append(f"  {name if i == 0 and len(name) <= width else '':<{width}}  {when}")
+        back = f", {found.held:,} held back" if found.held else ""
+        out.append(f"  {'':<{width}}  {_n(found.runs, 'run')}, {found.sent:,} sent{back}")
+    labels = [f"{r.name} (aux {r.output})" for r in relays]
+    width = max(map(len, labels), default=0)
+    for label, relay in zip(labels, relays, strict=True):
+        out.append(
+            f"  {label:<{width}}  on {_seconds(relay.on_s)} in all, "
+            f"{_n(relay.times, 'time')}, longest {_seconds(relay.longest_s)}"
+        )
+    return out
+
+
+def _seconds(value: float) -> str:
+    return format_duration(timedelta(seconds=value))
+
+
+def _bus_text(bundle: Bundle, load: BusLoad, shown: _Shown) -> list[str]:
+    bus = bundle.site.buses[load.bus]
+    out = [
+        f"bus {load.bus}: {bus.baud} {bus.format}, up to {load.window_capacity} frames/s",
+        f"  {load.frames:,} frames, mean {load.mean_fps:.3f} frames/s",
+    ]
+    if load.peak_at is None:
+        out.append("  busiest second: none (no frames)")
+        return out
+    share = 100 * load.peak_frames / load.window_capacity if load.window_capacity else 0.0
+    out.append(
+        f"  busiest second: {load.peak_frames} frames/s ({share:.0f}% of "
+        f"{load.window_capacity}) at {shown.at(load.peak_at)}"
+    )
+    if load.over:
+        out.append("  OVER CAPACITY: more frames in that second than the line carries")
+    out.extend(
+        textwrap.wrap(
+            "frames of " + ", ".join(load.peak_sources),
+            SUMMARY_WIDTH,
+            initial_indent="    ",
+            subsequent_indent="    ",
+        )
+    )
+    return out
+
+
+def _summary_json(bundle: Bundle, summary: _Summary, loads: Sequence[BusLoad]) -> dict[str, Any]:
+    zone = bundle.site.zone
+    start, end = summary.span
+
+    def local(instant: datetime) -> str:
+        return instant.astimezone(zone).isoformat(timespec="milliseconds")
+
+    cameras: list[dict[str, Any]] = []
+    for camera in summary.cameras:
+        runs, relays = summary.on(camera)
+        site = bundle.site.cameras[camera]
+        cameras.append(
+            {
+                "camera": camera,
+                "address": site.address,
+                "bus": site.bus,
+                "runs": [
+                    {
+                        "source": r.source,
+                        "kind": r.kind,
+                        "runs": r.runs,
+                        "first": local(r.first),
+                        "last": local(r.last),
+                        "spans": [[local(lo), local(hi)] for lo, hi in r.spans],
+                        "commands": r.sent,
+                        "held": r.held,
+                    }
+                    for r in runs
+                ],
+                "outputs": [
+                    {
+                        "output": r.output,
+                        "name": r.name,
+                        "on_s": round(r.on_s, 3),
+                        "longest_s": round(r.longest_s, 3),
+                        "times": r.times,
+                    }
+                    for r in relays
+                ],
+            }
+        )
+    return {
+        "site": bundle.site.name,
+        "from": local(start),
+        "to": local(end),
+        "commands": sum(r.sent for r in summary.runs),
+        "held": sum(r.held for r in summary.runs),
+        "cameras": cameras,
+        "buses": [
+            {
+                **{key: value for key, value in _load_json(load).items() if key != "type"},
+                "peak_at": local(load.peak_at) if load.peak_at else None,
+            }
+            for load in loads
+        ],
+    }
 
 
 def _write_svg(path: Path, text: str) -> None:
@@ -409,6 +556,10 @@ class _Shown(NamedTuple):
 
     def at(self, instant: datetime) -> str:
         return format_time(instant, self.zone, now=self.now, precision="ms")
+
+    def clock(self, instant: datetime) -> str:
+        """To the second: what a summary's runs need."""
+        return format_time(instant, self.zone, now=self.now, precision="seconds")
 
 
 def _shown(args: argparse.Namespace, bundle: Bundle) -> _Shown:

@@ -4,7 +4,10 @@ Each row shows what drives the camera (a band per tour or job run, split into it
 steps when they are wide enough to see) and, below it, when its outputs are on
 (lights, wash, wiper, others). Night (dusk to dawn) is shaded; hours are in the
 site's time zone, so a DST day shows its 23 or 25 hours. Hovering a band shows the
-routine, the step and its times.
+routine, the step and its times. An event too short to see at the picture's scale
+(a wash or a wipe in a 12-hour picture is a tenth of a pixel) is drawn at least
+``MIN_EVENT_PX`` wide and marked by a tick across its row, drawn over the bands and
+naming its kind. The legend lists only what the picture shows.
 """
 
 from __future__ import annotations
@@ -46,6 +49,11 @@ _OUTPUT_COLOURS = {
 _OTHER_OUTPUT = "#e0803a"
 _RELAY_VERBS = frozenset({"wash", "wiper", "lights", "aux", "relay"})
 _TICK_MINUTES = (1, 5, 10, 15, 30, 60, 120, 180, 360, 720, 1440)
+#: The narrowest band or output drawn, in pixels.
+MIN_EVENT_PX = 4.0
+# Narrower than this as timed, an event gets a tick too: 4 px is one 4 s wash in a
+# 20-minute picture, and a 4 px mark inside a band of the same row is easy to miss.
+_MARK_BELOW_PX = 6.0
 _X = Callable[[datetime], float]
 
 
@@ -70,9 +78,26 @@ def render_svg(
         offset = (instant - start).total_seconds()
         return LABEL_W + max(0.0, min(seconds, offset)) / seconds * plot_w
 
+    row_of = {name: i for i, name in enumerate(names)}
+    drawn = _Drawn()
+    body: list[str] = []
+    for plan in plans:
+        body.extend(
+            _plan(
+                plan,
+                row_of,
+                colour=colour.get(plan.source, "#777777"),
+                x=x,
+                start=start,
+                end=end,
+                zone=zone,
+                drawn=drawn,
+            )
+        )
+    legend = _legend_items(colour, bundle, drawn)
     rows_h = ROW_H * len(names)
     legend_y = TOP + rows_h + 34
-    height = legend_y + 26 * (1 + (len(colour) + len(_OUTPUT_COLOURS)) // 6) + 10
+    height = legend_y + 26 * (1 + len(legend) // 6) + 10
     out: list[str] = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" '
         f'viewBox="0 0 {WIDTH} {height}" font-family="system-ui, -apple-system, Segoe UI, '
@@ -82,7 +107,7 @@ def render_svg(
         ".sub{fill:#5b6577}.cam{font-weight:600;fill:#1b2330}.hint{fill:#8a93a3;font-size:11px}"
         ".tick{stroke:#dfe3ea}.tick-label{fill:#5b6577;font-size:11px}"
         ".band{stroke:#ffffff;stroke-width:0.6}.band:hover,.relay:hover{opacity:0.75}"
-        ".night{fill:#1b2a4a;opacity:0.07}"
+        ".night{fill:#1b2a4a;opacity:0.07}.mark{stroke-width:1.5}"
         "</style>",
         f'<rect width="{WIDTH}" height="{height}" fill="#ffffff"/>',
         f'<text class="title" x="{LABEL_W}" y="26">{escape(site.name)}: plan for '
@@ -94,7 +119,6 @@ def render_svg(
     ]
     out.extend(_night(bundle, start, end, x, rows_h))
     out.extend(_ticks(start, end, zone, x, rows_h))
-    row_of = {name: i for i, name in enumerate(names)}
     for name, index in row_of.items():
         y = TOP + index * ROW_H
         camera = site.cameras.get(name)
@@ -105,21 +129,27 @@ def render_svg(
             f'<line x1="{LABEL_W}" y1="{y + ROW_H - 2}" x2="{WIDTH - RIGHT_PAD}" '
             f'y2="{y + ROW_H - 2}" stroke="#eef0f4"/>'
         )
-    for plan in plans:
-        out.extend(
-            _plan(
-                plan,
-                row_of,
-                colour=colour.get(plan.source, "#777777"),
-                x=x,
-                start=start,
-                end=end,
-                zone=zone,
-            )
-        )
-    out.extend(_legend(colour, bundle, legend_y))
+    out.extend(body)
+    out.extend(drawn.marks)  # last, so that no band covers them
+    out.extend(_legend(legend, legend_y))
     out.append("</svg>")
     return "\n".join(out) + "\n"
+
+
+class _Drawn:
+    """What the rows show, for the legend, and the ticks that mark short events."""
+
+    def __init__(self) -> None:
+        self.sources: set[str] = set()
+        self.outputs: set[str] = set()
+        self.marks: list[str] = []
+
+    def mark(self, x0: float, y: int, *, fill: str, kind: str, tip: str) -> None:
+        self.marks.append(
+            f'<line class="mark" data-kind="{escape(kind)}" x1="{x0:.1f}" y1="{y + 1}" '
+            f'x2="{x0:.1f}" y2="{y + ROW_H - 4}" stroke="{fill}">'
+            f"<title>{escape(tip)}</title></line>"
+        )
 
 
 def _local(instant: datetime, zone: tzinfo, fmt: str) -> str:
@@ -180,6 +210,7 @@ def _plan(
     start: datetime,
     end: datetime,
     zone: tzinfo,
+    drawn: _Drawn,
 ) -> list[str]:
     out: list[str] = []
     by_camera: dict[str, list[StepSpan]] = {}
@@ -191,13 +222,22 @@ def _plan(
         motion = [s for s in spans if s.verb not in _RELAY_VERBS and s.verb != "end"]
         relays = [s for s in spans if s.verb in _RELAY_VERBS]
         if motion or (spans and not relays):
-            out.extend(
-                _motion(
-                    plan, motion or spans, colour=colour, x=x, y=y, start=start, end=end, zone=zone
-                )
+            band = _motion(
+                plan,
+                motion or spans,
+                colour=colour,
+                x=x,
+                y=y,
+                start=start,
+                end=end,
+                zone=zone,
+                drawn=drawn,
             )
+            if band:
+                drawn.sources.add(plan.source)
+            out.extend(band)
         for span in relays:
-            out.extend(_relay(plan, span, x=x, y=y, start=start, end=end, zone=zone))
+            out.extend(_relay(plan, span, x=x, y=y, start=start, end=end, zone=zone, drawn=drawn))
     return out
 
 
@@ -215,9 +255,10 @@ def _motion(
     start: datetime,
     end: datetime,
     zone: tzinfo,
+    drawn: _Drawn,
 ) -> list[str]:
     first, last = _at(plan, spans[0].start_s), _at(plan, spans[-1].end_s)
-    if last < start or first > end:
+    if not _in_view(first, last, start, end):
         return []
     x0, x1 = x(first), x(last)
     # Only the steps in view decide whether each can be drawn on its own.
@@ -227,7 +268,7 @@ def _motion(
         f"{plan.source} ({plan.kind}): {_local(first, zone, '%H:%M:%S')} to "
         f"{_local(last, zone, '%H:%M:%S %Z')}, {len(spans)} steps"
     )
-    if widths and min(widths) >= 3:
+    if widths and min(widths) >= MIN_EVENT_PX:
         out = []
         for span, width in zip(spans, widths, strict=True):
             sx = x(_at(plan, span.start_s))
@@ -242,11 +283,19 @@ def _motion(
                 f"<title>{escape(tip)}</title></rect>"
             )
         return out
+    if x1 - x0 < _MARK_BELOW_PX:
+        drawn.mark(x0, y, fill=colour, kind=spans[0].verb if spans else plan.kind, tip=title)
     return [
-        f'<rect class="band" x="{x0:.1f}" y="{y + 4}" width="{max(x1 - x0, 3.0):.1f}" '
+        f'<rect class="band" x="{x0:.1f}" y="{y + 4}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
         f'height="16" rx="3" fill="{colour}" fill-opacity="0.9">'
         f"<title>{escape(title)}</title></rect>"
     ]
+
+
+def _in_view(first: datetime, last: datetime, start: datetime, end: datetime) -> bool:
+    """Whether ``[first, last]`` shows between ``start`` and ``end`` (a run that ends
+    as the picture begins does not; one that takes no time at its start does)."""
+    return first < end and (last > start or first == last == start)
 
 
 def _output_name(span: StepSpan) -> str:
@@ -263,19 +312,23 @@ def _relay(
     start: datetime,
     end: datetime,
     zone: tzinfo,
+    drawn: _Drawn,
 ) -> list[str]:
     on, off = _at(plan, span.start_s), _at(plan, span.end_s)
-    if off < start or on > end:
+    if not _in_view(on, off, start, end):
         return []
     x0, x1 = x(on), x(off)
     name = _output_name(span)
     fill = _OUTPUT_COLOURS.get(name, _OTHER_OUTPUT)
+    drawn.outputs.add(name if name in _OUTPUT_COLOURS else "")
     tip = (
         f"{plan.source}: {span.label}, {_local(on, zone, '%H:%M:%S')} to "
         f"{_local(off, zone, '%H:%M:%S %Z')}"
     )
+    if x1 - x0 < _MARK_BELOW_PX:
+        drawn.mark(x0, y, fill=fill, kind=span.label.partition(" on")[0], tip=tip)
     return [
-        f'<rect class="relay" x="{x0:.1f}" y="{y + 24}" width="{max(x1 - x0, 2.0):.1f}" '
+        f'<rect class="relay" x="{x0:.1f}" y="{y + 24}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
         f'height="7" rx="2" fill="{fill}"><title>{escape(tip)}</title></rect>'
     ]
 
@@ -287,16 +340,24 @@ def _drives(routine: Routine) -> bool:
     return any(step.verb not in _RELAY_VERBS for step in routine.steps)
 
 
-def _legend(colour: dict[str, str], bundle: Bundle, y: int) -> list[str]:
+def _legend_items(
+    colour: dict[str, str], bundle: Bundle, drawn: _Drawn
+) -> list[tuple[str, str, str]]:
+    """``(name, fill, kind)`` of the bands and outputs drawn, in the bundle's order."""
     items: list[tuple[str, str, str]] = [
         (name, fill, bundle.routine(name).kind)
         for name, fill in colour.items()
-        if _drives(bundle.routine(name))
+        if name in drawn.sources and _drives(bundle.routine(name))
     ]
     items += [
-        (name, fill, "output") for name, fill in _OUTPUT_COLOURS.items() if name != "floodlight"
+        (name, fill, "output") for name, fill in _OUTPUT_COLOURS.items() if name in drawn.outputs
     ]
-    items.append(("other output", _OTHER_OUTPUT, "output"))
+    if "" in drawn.outputs:
+        items.append(("other output", _OTHER_OUTPUT, "output"))
+    return items
+
+
+def _legend(items: Sequence[tuple[str, str, str]], y: int) -> list[str]:
     out: list[str] = []
     for i, (name, fill, kind) in enumerate(items):
         col, row = i % 6, i // 6
@@ -304,7 +365,7 @@ def _legend(colour: dict[str, str], bundle: Bundle, y: int) -> list[str]:
         ly = y + row * 24
         out.append(f'<rect x="{lx}" y="{ly - 10}" width="14" height="12" rx="2" fill="{fill}"/>')
         out.append(
-            f'<text x="{lx + 20}" y="{ly}">{escape(name)} '
+            f'<text class="legend" x="{lx + 20}" y="{ly}">{escape(name)} '
             f'<tspan class="hint">{escape(kind)}</tspan></text>'
         )
     return out

@@ -4,21 +4,23 @@
 instant of ``[start, end)``; :func:`bus_loads` counts the frames each bus must carry
 and finds its busiest second. A Stop counts twice, because the arbiter sends every
 stop twice (receivers drop a frame with a bad checksum silently, and a missed stop
-leaves a head moving).
+leaves a head moving). :func:`camera_runs` and :func:`relay_times` say what the
+plans do to each camera: when each tour and job drives it, and how long each of its
+outputs is on.
 """
 
 from __future__ import annotations
 
 from bisect import bisect_left, bisect_right
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from itertools import accumulate, compress, islice, repeat
 from operator import add, eq, floordiv, itemgetter
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
-from scheduler.protocol import Stop
+from scheduler.protocol import AuxOff, AuxOn, Stop
 from scheduler.tour.calendar import Occurrence, occurrences
 from scheduler.tour.compiler import (
     END_STEP,
@@ -35,12 +37,16 @@ __all__ = [
     "LOAD_WINDOW_S",
     "STOP_COPIES",
     "BusLoad",
+    "CameraRuns",
+    "RelayTime",
     "Row",
     "Tally",
     "arbitrate",
     "bus_loads",
     "busiest",
+    "camera_runs",
     "plans",
+    "relay_times",
     "rows",
     "running",
     "tally",
@@ -250,12 +256,136 @@ def tally(
     arbitrating them took 4.4 s of a 24-hour preview (cProfile: rows 2.3 s, arbitrate
     2.2 s). Only the commands a higher run's hold can reach are looked at one by one.
     """
-    wanted = set(cameras) if cameras is not None else None
-    lo_us, hi_us = _epoch_us(start), _epoch_us(end)
-    holds = _LazyHolds(schedules)
     counts: dict[str, list[int]] = {}
     kinds: dict[str, str] = {}
     seen: dict[str, set[str]] = {}
+    for due in _due_counts(selected, schedules, start, end, cameras):
+        plan, names = due.plan, due.plan.camera_names
+        held = len(due.blocked)
+        row = counts.setdefault(plan.source, [0, 0, 0])
+        kinds.setdefault(plan.source, plan.kind)
+        row[0] += 1
+        row[1] += sum(due.per_camera.values()) - held
+        row[2] += held
+        seen.setdefault(plan.source, set()).update(names[c] for c in due.per_camera)
+    return [
+        Tally(source, kinds[source], runs, len(seen[source]), sent, held)
+        for source, (runs, sent, held) in counts.items()
+    ]
+
+
+@dataclass(frozen=True)
+class CameraRuns:
+    """What one tour or job does on one camera over a stretch, as :func:`arbitrate`
+    would decide it: ``spans`` holds, per run with commands due in the stretch, when
+    its first and last of them are due (kept or held back), by time; of its commands
+    ``sent`` are kept and ``held`` held back."""
+
+    camera: str
+    source: str
+    kind: str
+    spans: tuple[tuple[datetime, datetime], ...]
+    sent: int
+    held: int
+
+    @property
+    def runs(self) -> int:
+        return len(self.spans)
+
+    @property
+    def first(self) -> datetime:
+        return self.spans[0][0]
+
+    @property
+    def last(self) -> datetime:
+        return max(last for _, last in self.spans)
+
+
+def camera_runs(
+    selected: Sequence[FrameSchedule],
+    schedules: Sequence[FrameSchedule],
+    start: datetime,
+    end: datetime,
+    *,
+    cameras: Sequence[str] | None = None,
+) -> list[CameraRuns]:
+    """Per camera and source, the commands of ``selected`` due in ``[start, end)``
+    counted as :func:`tally` counts them; ordered by camera (in order of first
+    appearance), then by the first command due."""
+    found: dict[tuple[str, str], list[int]] = {}
+    spans: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    kinds: dict[str, str] = {}
+    for due in _due_counts(selected, schedules, start, end, cameras):
+        plan = due.plan
+        events, names = plan.events, plan.camera_names
+        base = _epoch_ms(plan.start)
+        wanted = due.per_camera.keys()
+        firsts = _first_of_each(events, range(due.first, due.last), wanted)
+        lasts = _first_of_each(events, range(due.last - 1, due.first - 1, -1), wanted)
+        held = Counter(events[i][1] for i in due.blocked)
+        kinds.setdefault(plan.source, plan.kind)
+        for camera, count in due.per_camera.items():
+            key = (names[camera], plan.source)
+            spans.setdefault(key, []).append((base + firsts[camera], base + lasts[camera]))
+            row = found.setdefault(key, [0, 0])
+            row[0] += count - held[camera]
+            row[1] += held[camera]
+    order = {camera: i for i, camera in enumerate(dict.fromkeys(c for c, _ in found))}
+    out = [
+        CameraRuns(
+            camera,
+            source,
+            kinds[source],
+            tuple((_at_ms(lo), _at_ms(hi)) for lo, hi in sorted(spans[(camera, source)])),
+            sent,
+            held,
+        )
+        for (camera, source), (sent, held) in found.items()
+    ]
+    out.sort(key=lambda r: (order[r.camera], r.first, r.source))
+    return out
+
+
+def _first_of_each(
+    events: Sequence[Event], indexes: range, wanted: Collection[int]
+) -> dict[int, int]:
+    """``camera -> offset`` of the first event of each ``wanted`` camera along
+    ``indexes``, looking no further than the last of them is found (the cameras of one
+    plan start within a few steps of each other: a day of 96 cameras needs a few
+    hundred of its 460,000 rows, where a map over all of them took 30 ms)."""
+    out: dict[int, int] = {}
+    for index in indexes:
+        offset, camera = events[index][0], events[index][1]
+        if camera not in out and camera in wanted:
+            out[camera] = offset
+            if len(out) == len(wanted):
+                break
+    return out
+
+
+@dataclass(frozen=True)
+class _Due:
+    """One plan's commands due in a stretch: ``events[first:last]``, of which
+    ``per_camera`` counts those on the wanted cameras and ``blocked`` holds the indexes
+    :func:`arbitrate` holds back."""
+
+    plan: FrameSchedule
+    first: int
+    last: int
+    per_camera: Counter[int]
+    blocked: set[int]
+
+
+def _due_counts(
+    selected: Sequence[FrameSchedule],
+    schedules: Sequence[FrameSchedule],
+    start: datetime,
+    end: datetime,
+    cameras: Sequence[str] | None,
+) -> Iterator[_Due]:
+    wanted = set(cameras) if cameras is not None else None
+    lo_us, hi_us = _epoch_us(start), _epoch_us(end)
+    holds = _LazyHolds(schedules)
     for plan in selected:
         base = _epoch_us(plan.start)
         events = plan.events
@@ -267,17 +397,8 @@ def tally(
             per_camera = Counter({c: n for c, n in per_camera.items() if names[c] in wanted})
         if not per_camera:
             continue
-        held = _held(plan, per_camera, holds, base=base, first=first, last=last)
-        row = counts.setdefault(plan.source, [0, 0, 0])
-        kinds.setdefault(plan.source, plan.kind)
-        row[0] += 1
-        row[1] += sum(per_camera.values()) - held
-        row[2] += held
-        seen.setdefault(plan.source, set()).update(names[c] for c in per_camera)
-    return [
-        Tally(source, kinds[source], runs, len(seen[source]), sent, held)
-        for source, (runs, sent, held) in counts.items()
-    ]
+        blocked = _blocked(plan, per_camera, holds, base=base, first=first, last=last)
+        yield _Due(plan, first, last, per_camera, blocked)
 
 
 def _rank(plan: FrameSchedule) -> tuple[int, int, datetime]:
@@ -328,7 +449,7 @@ class _LazyHolds:
         return out
 
 
-def _held(
+def _blocked(
     plan: FrameSchedule,
     per_camera: Counter[int],
     holds: _LazyHolds,
@@ -336,12 +457,12 @@ def _held(
     base: int,
     first: int,
     last: int,
-) -> int:
-    """How many of ``plan``'s events ``first:last`` on the cameras of ``per_camera``
-    :func:`arbitrate` holds back."""
+) -> set[int]:
+    """The indexes of ``plan``'s events ``first:last`` on the cameras of ``per_camera``
+    that :func:`arbitrate` holds back."""
     events, spans = plan.events, plan.span_rows
     if first >= last:
-        return 0
+        return set()
     # A hold that opens after the last command cannot reach it (one that closed before
     # the first still can: a long step may have begun in it).
     latest = base + events[last - 1][0] * 1000
@@ -376,7 +497,7 @@ def _held(
             elif returning:
                 # The way back of a job is dropped when another run holds the camera.
                 blocked.update(_matching(events, due, _CAMERA_STEP, (camera, END_STEP)))
-    return len(blocked)
+    return blocked
 
 
 def _matching(
@@ -390,6 +511,7 @@ def _matching(
 _CAMERA = itemgetter(1)
 _CAMERA_STEP = itemgetter(1, 3)
 _WHOSE = itemgetter(1, 3, 4)  # camera, step, round
+_WHICH = itemgetter(2)
 _first = itemgetter(0)
 
 
@@ -401,6 +523,92 @@ def _ms_up_from(micros: int) -> int:
 def _epoch_us(instant: datetime) -> int:
     delta = instant.astimezone(UTC) - datetime(1970, 1, 1, tzinfo=UTC)
     return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+
+
+@dataclass(frozen=True)
+class RelayTime:
+    """How long output ``output`` (named ``name`` on the camera) of one camera is on
+    within a stretch, as the plans switch it: ``on_s`` seconds in all, ``longest_s``
+    the longest time on at once, over ``times`` times on (the runs that overlap merged
+    into one time on; a time on that began before the stretch or ends after it counts
+    the part within it)."""
+
+    camera: str
+    output: int
+    name: str
+    on_s: float
+    longest_s: float
+    times: int
+
+
+def relay_times(
+    bundle: Bundle,
+    schedules: Iterable[FrameSchedule],
+    start: datetime,
+    end: datetime,
+    *,
+    cameras: Sequence[str] | None = None,
+) -> list[RelayTime]:
+    """Per camera (in the site's order) and output (by number), the times on in
+    ``[start, end)`` of every output the plans switch."""
+    wanted = set(cameras) if cameras is not None else None
+    start_ms, end_ms = _epoch_ms(start), _epoch_ms(end)
+    spells: dict[tuple[str, int], list[tuple[int, int]]] = {}
+    for plan in schedules:
+        switch = {
+            i: (c.aux, isinstance(c, AuxOn))
+            for i, c in enumerate(plan.command_table)
+            if isinstance(c, AuxOn | AuxOff)
+        }
+        if not switch:
+            continue  # the usual walk of presets: no output to look for row by row
+        base = _epoch_ms(plan.start)
+        since: dict[tuple[int, int], int] = {}
+        rows = compress(plan.events, map(switch.__contains__, map(_WHICH, plan.events)))
+        for offset, index, which, _, _ in rows:
+            number, on = switch[which]
+            key = (index, number)
+            if on:
+                since.setdefault(key, base + offset)
+            elif key in since:
+                spells.setdefault((plan.camera_names[index], number), []).append(
+                    (since.pop(key), base + offset)
+                )
+        plan_end = _epoch_ms(plan.end)
+        for (index, number), began in since.items():  # an ON the plan never turns off
+            spells.setdefault((plan.camera_names[index], number), []).append((began, plan_end))
+    site = bundle.site
+    order = {name: i for i, name in enumerate(site.cameras)}
+    out: list[RelayTime] = []
+    for (camera, number), found in sorted(
+        spells.items(), key=lambda item: (order.get(item[0][0], len(order)), item[0])
+    ):
+        if wanted is not None and camera not in wanted:
+            continue
+        merged = _clipped(_merged(found), start_ms, end_ms)
+        if not merged:
+            continue
+        lengths = [(b - a) / 1000 for a, b in merged]
+        known = site.cameras.get(camera)
+        name = (known.aux_name(number) if known else None) or f"aux {number}"
+        out.append(RelayTime(camera, number, name, sum(lengths), max(lengths), len(merged)))
+    return out
+
+
+def _merged(spells: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """``[on, off)`` spells joined where they overlap or touch (an output switched on
+    by two runs at once is on once)."""
+    out: list[tuple[int, int]] = []
+    for a, b in sorted(spells):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def _clipped(spells: list[tuple[int, int]], lo: int, hi: int) -> list[tuple[int, int]]:
+    return [(max(a, lo), min(b, hi)) for a, b in spells if a < hi and b > lo]
 
 
 @dataclass(frozen=True)
@@ -551,6 +759,10 @@ def busiest(items: list[int], window: int, shift: int = 0) -> tuple[int, int]:
             if count > best or (count == best and index < first):
                 best, first = count, index
     return best, first
+
+
+def _at_ms(epoch_ms: int) -> datetime:
+    return datetime(1970, 1, 1, tzinfo=UTC) + timedelta(milliseconds=epoch_ms)
 
 
 def _epoch_ms(instant: datetime) -> int:

@@ -195,6 +195,7 @@ def test_preview_the_nightly_wash_on_the_gate(capsys: pytest.CaptureFixture[str]
         "1m",
         "--camera",
         "gate",
+        "--list",
     )
     assert (code, err) == (0, "")
     wash = [line for line in out.splitlines() if "nightly-wash" in line]
@@ -227,6 +228,7 @@ def test_preview_json_lines(capsys: pytest.CaptureFixture[str]) -> None:
         "20s",
         "--camera",
         "1",
+        "--list",
         "--json",
     )
     assert code == 0
@@ -275,6 +277,7 @@ def test_preview_json_says_how_many_commands_were_held_back(
         "2026-01-05T22:59:50Z",
         "--for",
         "40s",
+        "--list",
         "--json",
     )
     assert code == 0
@@ -306,6 +309,7 @@ def test_preview_across_the_autumn_repeat_hour(capsys: pytest.CaptureFixture[str
         "2h",
         "--camera",
         "quay",
+        "--list",
     )
     assert code == 0
     one_oclock = [line.split()[2] for line in out.splitlines() if line[11:13] == "01"]
@@ -332,7 +336,15 @@ def test_preview_in_utc_and_today_without_a_date(
 def test_preview_when_nothing_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     (tmp_path / "site.yaml").write_text(SITE)
     code, out, _ = run(
-        capsys, "tour", "preview", str(tmp_path), "--from", "2026-01-06T12:00", "--for", "1h"
+        capsys,
+        "tour",
+        "preview",
+        str(tmp_path),
+        "--from",
+        "2026-01-06T12:00",
+        "--for",
+        "1h",
+        "--list",
     )
     assert code == 0
     assert out.splitlines()[0] == (
@@ -375,29 +387,23 @@ def test_help_teaches_with_examples(capsys: pytest.CaptureFixture[str]) -> None:
     assert "file:line:column" in out
 
 
-def test_a_long_preview_counts_per_tour_and_job(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_preview_is_a_summary_unless_listed(capsys: pytest.CaptureFixture[str]) -> None:
     day = ("tour", "preview", "tours/", "--from", "2026-01-06", "--for", "1d")
     code, listed, _ = run(capsys, *day, "--list")
     assert code == 0
     commands = [line for line in listed.splitlines() if line.startswith("2026-")]
-    assert len(commands) > 5_000  # past the listing limit: a summary by default
     code, out, _ = run(capsys, *day)
     assert code == 0
     lines = out.splitlines()
-    assert lines[0] == (
-        f"{len(commands)} commands from 2026-01-06 00:00:00.000 GMT to 2026-01-07 "
-        "00:00:00.000 GMT, per tour and job (--list prints each one):"
-    )
-    rows = [
-        re.fullmatch(r"  (\S+) +(tour|job) .* ([\d,]+) sent(, ([\d,]+) held back)?", line)
-        for line in lines[1 : lines.index("")]
-    ]
-    assert all(rows)
-    # Per tour and job, what the listing sends; seven of them in the example site.
-    assert len(rows) == 7
-    assert sum(int(r[3].replace(",", "")) for r in rows if r) == len(commands)
-    # The same held-back and bus lines as the full listing.
-    assert lines[-2:] == listed.splitlines()[-2:]
+    assert lines[0] == "harbour-yard: 2026-01-06 00:00:00.000 GMT to 2026-01-07 00:00:00.000 GMT"
+    assert lines[1].startswith(f"{len(commands):,} commands, ")
+    assert lines[1].endswith(" held back (--list prints each one)")
+    sent = [re.search(r" ([\d,]+) sent", line) for line in lines]
+    # Per camera and tour or job, what the listing sends.
+    assert sum(int(m[1].replace(",", "")) for m in sent if m) == len(commands)
+    assert "summary" in run(capsys, "tour", "preview", "--help")[1]
+    code, again, _ = run(capsys, *day, "--summary")
+    assert (code, again) == (0, out)
 
 
 def test_a_summary_as_json_agrees_with_the_json_listing(
@@ -405,22 +411,25 @@ def test_a_summary_as_json_agrees_with_the_json_listing(
 ) -> None:
     day = ("tour", "preview", "tours/", "--from", "2026-01-06", "--for", "1d", "--json")
     for camera in ([], ["--camera", "gate"]):
-        code, listed, _ = run(capsys, *day, *camera)
+        code, listed, _ = run(capsys, *day, *camera, "--list")
         assert code == 0
         records = [json.loads(line) for line in listed.splitlines()]
-        counted: dict[str, int] = {}
+        counted: dict[tuple[str, str], int] = {}
         for record in records:
             if record["type"] == "command":
-                counted[record["source"]] = counted.get(record["source"], 0) + 1
-        code, out, _ = run(capsys, *day, *camera, "--summary")
+                key = (record["camera"], record["source"])
+                counted[key] = counted.get(key, 0) + 1
+        code, out, _ = run(capsys, *day, *camera)
         assert code == 0
-        summary = [json.loads(line) for line in out.splitlines()]
-        tallies = [r for r in summary if r["type"] == "tally"]
-        assert {t["source"]: t["commands"] for t in tallies if t["commands"]} == counted
-        assert summary[-1] == records[-1]  # the held-back count
-        assert [r for r in summary if r["type"] == "bus"] == [
-            r for r in records if r["type"] == "bus"
-        ]
+        (summary,) = [json.loads(line) for line in out.splitlines()]
+        found = {
+            (c["camera"], r["source"]): r["commands"] for c in summary["cameras"] for r in c["runs"]
+        }
+        assert {k: n for k, n in found.items() if n} == counted
+        assert summary["held"] == records[-1]["commands"]  # the held-back count
+        buses = [r for r in records if r["type"] == "bus"]
+        assert [b["frames"] for b in summary["buses"]] == [b["frames"] for b in buses]
+        assert [b["peak_fps"] for b in summary["buses"]] == [b["peak_fps"] for b in buses]
 
 
 def test_list_and_summary_are_one_or_the_other(capsys: pytest.CaptureFixture[str]) -> None:

@@ -13,7 +13,17 @@ from tourkit import NIGHT, load, tours_text
 from scheduler.protocol import describe
 from scheduler.tour.loader import load_paths
 from scheduler.tour.svg import render_svg
-from scheduler.tour.timeline import Row, _Hold, _Holds, arbitrate, busiest, plans, rows, tally
+from scheduler.tour.timeline import (
+    Row,
+    _Hold,
+    _Holds,
+    arbitrate,
+    busiest,
+    camera_runs,
+    plans,
+    rows,
+    tally,
+)
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 SVG = "{http://www.w3.org/2000/svg}"
@@ -165,6 +175,37 @@ def test_a_tally_counts_what_arbitrate_keeps_and_holds_back(
     sent, _ = _counted(kept, held)
     assert {t.source: t.sent for t in found if t.sent} == sent
     assert sum(t.held for t in found) == held
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    offset=st.integers(0, 2 * 86_400),
+    length=st.integers(1, 12 * 3600),
+    camera=st.sampled_from([None, "gate", "quay", "car-park"]),
+)
+def test_runs_per_camera_are_the_rows_arbitrate_keeps_and_holds_back(
+    offset: int, length: int, camera: str | None
+) -> None:
+    bundle = _EXAMPLE
+    start = datetime(2026, 1, 5, tzinfo=UTC) + timedelta(seconds=offset)
+    end = start + timedelta(seconds=length)
+    everything = plans(bundle, start, end)
+    wanted = None if camera is None else [camera]
+    due = rows(everything, start, end, cameras=wanted)
+    kept, _ = arbitrate(due, everything)
+    kept_ids = {id(row) for row in kept}
+    runs: dict[tuple[str, str], set[int]] = {}
+    times: dict[tuple[str, str], list[datetime]] = {}
+    counts: dict[tuple[str, str], list[int]] = {}
+    for row in due:
+        key = (row.command.camera, row.plan.source)
+        runs.setdefault(key, set()).add(id(row.plan))
+        times.setdefault(key, []).append(row.due)
+        counts.setdefault(key, [0, 0])[0 if id(row) in kept_ids else 1] += 1
+    found = camera_runs(everything, everything, start, end, cameras=wanted)
+    assert {(r.camera, r.source): (r.runs, r.first, r.last, r.sent, r.held) for r in found} == {
+        key: (len(runs[key]), min(times[key]), max(times[key]), *counts[key]) for key in runs
+    }
 
 
 def test_a_tally_of_the_wash_over_the_walk() -> None:
