@@ -31,7 +31,7 @@ from datetime import datetime
 from typing import Any, Protocol, TypeVar
 
 from scheduler.clock import Clock
-from scheduler.engine.safety import OpenRelay, RelayJournal
+from scheduler.engine.safety import OnEntry, OpenRelay, RelayJournal
 from scheduler.errors import DatabaseUnavailableError, StoreError
 
 log = logging.getLogger(__name__)
@@ -366,69 +366,23 @@ class RecordedJournal:
         camera: str | None = None,
         expected_off_by: datetime | None = None,
     ) -> None:
-        self._recorder.call(
-            lambda: self._journal.record_on(
-                bus,
-                address,
-                aux,
-                since=since,
-                tag=tag,
-                camera=camera,
-                expected_off_by=expected_off_by,
-            ),
-            f"relay ON of aux {aux} on {bus}:{address}",
-        )
+        entry = OnEntry(bus, address, aux, since, tag, camera, expected_off_by)
+        self._recorder.call(lambda: entry.write_to(self._journal), entry.what)
 
     def record_on_then(
         self,
-        bus: str,
-        address: int,
-        aux: int,
+        entry: OnEntry,
         *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
         deadline: float,
         then: Callable[[BaseException | None], None],
     ) -> None:
         self._recorder.write_then(
-            lambda: self._journal.record_on(
-                bus,
-                address,
-                aux,
-                since=since,
-                tag=tag,
-                camera=camera,
-                expected_off_by=expected_off_by,
-            ),
-            f"relay ON of aux {aux} on {bus}:{address}",
-            deadline=deadline,
-            then=then,
+            lambda: entry.write_to(self._journal), entry.what, deadline=deadline, then=then
         )
 
-    def record_on_later(
-        self,
-        bus: str,
-        address: int,
-        aux: int,
-        *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
-    ) -> None:
+    def record_on_later(self, entry: OnEntry) -> None:
         self._recorder.submit(
-            lambda: self._journal.record_on(
-                bus,
-                address,
-                aux,
-                since=since,
-                tag=tag,
-                camera=camera,
-                expected_off_by=expected_off_by,
-            ),
-            f"relay ON of aux {aux} on {bus}:{address} (sent unjournaled)",
+            lambda: entry.write_to(self._journal), f"{entry.what} (sent unjournaled)"
         )
 
     def record_off(

@@ -121,42 +121,54 @@ class RelayJournal(Protocol):
         ...
 
 
+@dataclass(frozen=True, slots=True)
+class OnEntry:
+    """The journal entry of one relay ON, as :meth:`RelayJournal.record_on` takes it."""
+
+    bus: str
+    address: int
+    aux: int
+    since: datetime
+    tag: str
+    camera: str | None = None
+    expected_off_by: datetime | None = None
+
+    @property
+    def what(self) -> str:
+        return f"relay ON of aux {self.aux} on {self.bus}:{self.address}"
+
+    def write_to(self, journal: RelayJournal) -> None:
+        journal.record_on(
+            self.bus,
+            self.address,
+            self.aux,
+            since=self.since,
+            tag=self.tag,
+            camera=self.camera,
+            expected_off_by=self.expected_off_by,
+        )
+
+
 @runtime_checkable
 class DeferredJournal(RelayJournal, Protocol):
     """A relay journal whose ON is written by another thread, which calls back."""
 
     def record_on_then(
         self,
-        bus: str,
-        address: int,
-        aux: int,
+        entry: OnEntry,
         *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
         deadline: float,
         then: Callable[[BaseException | None], None],
     ) -> None:
-        """Queue the ON's entry; ``then(None)`` once on disk, ``then(error)`` if not.
+        """Queue ``entry``; ``then(None)`` once on disk, ``then(error)`` if not.
 
         Raises at once (and calls nothing) when it is known that it cannot be written.
         ``deadline`` (monotonic): past it, the entry need not be written at all.
         """
         ...
 
-    def record_on_later(
-        self,
-        bus: str,
-        address: int,
-        aux: int,
-        *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
-    ) -> None:
-        """Queue the ON's entry, in order with the rest, retried until it lands."""
+    def record_on_later(self, entry: OnEntry) -> None:
+        """Queue ``entry``, in order with the rest, retried until it lands."""
         ...
 
 
@@ -418,38 +430,30 @@ class BusGuard:
         on = _PendingOn(
             key, command, JournaledOn(self._clock), offs, due, lane, not_before, latest, tag
         )
-        camera, until = self._camera_of(address), since + timedelta(seconds=limit)
+        entry = OnEntry(
+            self.bus,
+            address,
+            key.aux,
+            since,
+            tag,
+            self._camera_of(address),
+            since + timedelta(seconds=limit),
+        )
         if self._unjournaled(address, key.aux):
             # An output the site lets switch on without the journal (lights: a light
             # left on is the benign failure, a dark site is not): it goes at its time,
             # and its entry follows, in order with the OFF, once the database answers.
             if isinstance(self._journal, DeferredJournal):
-                self._journal.record_on_later(
-                    self.bus,
-                    address,
-                    key.aux,
-                    camera=camera,
-                    since=since,
-                    expected_off_by=until,
-                    tag=tag,
-                )
+                self._journal.record_on_later(entry)
             else:
                 try:
-                    self._journal.record_on(
-                        self.bus,
-                        address,
-                        key.aux,
-                        camera=camera,
-                        since=since,
-                        expected_off_by=until,
-                        tag=tag,
-                    )
+                    entry.write_to(self._journal)
                 except BbvError as err:
                     log.warning(
                         "bus %s: aux %d ON of camera %s sent unjournaled: %s",
                         self.bus,
                         key.aux,
-                        camera,
+                        entry.camera,
                         _first_line(err),
                     )
             self._arm_planned(on)
@@ -460,28 +464,12 @@ class BusGuard:
                 self._pending[id(on)] = on
             self.on_armed()  # the watchdog thread refuses it at its deadline if unwritten
             self._journal.record_on_then(
-                self.bus,
-                address,
-                key.aux,
-                camera=camera,
-                since=since,
-                expected_off_by=until,
-                tag=tag,
-                deadline=on.deadline,
-                then=lambda error: self._after_journal(on, error),
+                entry, deadline=on.deadline, then=lambda error: self._after_journal(on, error)
             )
         else:
             # A journal that writes on the caller's thread (tests, tools): its errors,
             # and the arbiter's, are the caller's, and then nothing is sent.
-            self._journal.record_on(
-                self.bus,
-                address,
-                key.aux,
-                camera=camera,
-                since=since,
-                expected_off_by=until,
-                tag=tag,
-            )
+            entry.write_to(self._journal)
             self._arm_planned(on)
             on.outcome._decide(self._submit_on(on), None)
         return on.outcome

@@ -23,7 +23,7 @@ from typing import Any
 from scheduler.bus.lease import LeaseState
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
-from scheduler.engine.safety import MemoryJournal
+from scheduler.engine.safety import MemoryJournal, OnEntry
 from scheduler.engine.sources import Loaded, example_dir
 from scheduler.engine.triggers import ClockTriggers
 from scheduler.errors import DatabaseUnavailableError
@@ -189,56 +189,17 @@ class HeldJournal(MemoryJournal):
 
     def record_on_then(
         self,
-        bus: str,
-        address: int,
-        aux: int,
+        entry: OnEntry,
         *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
         deadline: float,
         then: Callable[[BaseException | None], None],
     ) -> None:
         if self.down:
             raise DatabaseUnavailableError("the database is unavailable (test)")
+        self.waiting.append((lambda: entry.write_to(self), then))
 
-        def write() -> None:
-            self.record_on(
-                bus,
-                address,
-                aux,
-                since=since,
-                tag=tag,
-                camera=camera,
-                expected_off_by=expected_off_by,
-            )
-
-        self.waiting.append((write, then))
-
-    def record_on_later(
-        self,
-        bus: str,
-        address: int,
-        aux: int,
-        *,
-        since: datetime,
-        tag: str,
-        camera: str | None = None,
-        expected_off_by: datetime | None = None,
-    ) -> None:
-        def write() -> None:
-            self.record_on(
-                bus,
-                address,
-                aux,
-                since=since,
-                tag=tag,
-                camera=camera,
-                expected_off_by=expected_off_by,
-            )
-
-        self.waiting.append((write, lambda _error: None))
+    def record_on_later(self, entry: OnEntry) -> None:
+        self.waiting.append((lambda: entry.write_to(self), lambda _error: None))
 
     def land(self, error: BaseException | None = None) -> None:
         """The database answers the oldest write (or fails it with ``error``)."""

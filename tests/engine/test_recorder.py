@@ -17,7 +17,7 @@ from scheduler.engine.recorder import (
     Recorder,
     Records,
 )
-from scheduler.engine.safety import MemoryJournal
+from scheduler.engine.safety import MemoryJournal, OnEntry
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.testing import FakeClock
 
@@ -260,7 +260,7 @@ def test_an_on_written_later_calls_back_on_the_writers_thread_behind_an_earlier_
         journal.record_on("main", 1, 2, since=AT, tag="wipe")
         journal.record_off("main", 1, 2, at=AT)
         journal.record_on_then(
-            "main", 1, 2, since=AT, tag="again", deadline=clock.monotonic() + 1, then=then
+            OnEntry("main", 1, 2, AT, "again"), deadline=clock.monotonic() + 1, then=then
         )
         assert answered.wait(5)
     finally:
@@ -286,7 +286,7 @@ def test_an_on_still_queued_at_its_deadline_is_not_written_and_the_stall_shows()
         journal.record_off("main", 1, 2, at=AT)  # the write the server hangs on
         assert store.entered.wait(5)
         journal.record_on_then(
-            "main", 1, 3, since=AT, tag="wash", deadline=clock.monotonic() + 0.25, then=then
+            OnEntry("main", 1, 3, AT, "wash"), deadline=clock.monotonic() + 0.25, then=then
         )
         assert recorder.stalled_s() is None, "a write in hand is not a stall at once"
         clock.advance(STALL_S)
