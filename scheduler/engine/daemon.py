@@ -192,6 +192,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         from rich.console import Console
 
         console = Console()
+    levels = {name: logging.getLogger(name).level for name in ("scheduler", "apscheduler")}
     handler = _setup_logging(console, options.verbose)
     for record in early_records:
         handler.handle(record)
@@ -353,8 +354,10 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                 cleanup()
             except Exception:
                 log.exception("cleanup failed")
-        logging.getLogger("scheduler").removeHandler(handler)
-        logging.getLogger("apscheduler").removeHandler(handler)
+        for name, level in levels.items():
+            # As found: an in-process caller (a test, a script) keeps its own levels.
+            logging.getLogger(name).removeHandler(handler)
+            logging.getLogger(name).setLevel(level)
     return exit_code
 
 

@@ -598,12 +598,20 @@ def test_a_database_that_stops_answering_holds_up_no_camera_and_the_on_is_not_se
 ) -> None:
     journal = HeldJournal()
     r = rig(WALK, QUAY_WALK, journal=journal)
+
+    def refusals() -> list[str]:
+        return [
+            rec.getMessage()
+            for rec in caplog.records
+            if rec.name == "scheduler.engine.safety" and rec.levelname == "ERROR"
+        ]
+
     with caplog.at_level("ERROR", logger="scheduler.engine.safety"):
         r.run_until(T0.replace(hour=10, minute=0, second=24, microsecond=240_000))
-        assert caplog.messages == [], "not refused before its bound"
+        assert refusals() == [], "not refused before its bound"
         r.run_until(T0.replace(hour=10, minute=0, second=24, microsecond=260_000))
     # Said at the bound, while the database still does not answer (not when it does).
-    assert caplog.messages == [
+    assert refusals() == [
         "bus main: aux 3 ON of camera gate not sent: the relay journal has not recorded it "
         "0.25 s after its time (the database is not answering)"
     ]
