@@ -6,7 +6,7 @@ import http.client
 import re
 from collections import Counter
 from collections.abc import Iterator
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -24,31 +24,13 @@ from scheduler.engine.runtime import Engine
 from scheduler.engine.testing import SITE, Rig, ScriptedLease
 from scheduler.protocol import AuxOff, AuxOn, Command, Move, Pan
 
-T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)  # Monday; the site's zone is UTC
+from .test_engine import LAMPS, T0, WALK
+
 FRAME = 1 / 120  # one frame at 9600 8N1
 DOC = Path(__file__).resolve().parents[2] / "docs" / "metrics.md"
+# WALK on gate from 10:00: goto 2 at 0, goto 3 at 12, wash 24-29, goto 4 at 29, again
+# from 41.
 
-WALK = """\
-tours:
-  walk:
-    cameras: [gate]
-    schedule: {window: {from: "10:00", to: "11:00"}}
-    dwell: 10s
-    steps:
-      - goto: 2
-      - goto: 3
-      - wash: 5s
-      - goto: 4
-"""
-# gate from 10:00: goto 2 at 0, goto 3 at 12, wash 24-29, goto 4 at 29, again from 41.
-
-LAMPS = """\
-relays:
-  lamps:
-    cameras: [gate, quay]
-    aux: lights
-    schedule: {window: {from: "09:00", to: "12:00"}}
-"""
 WASH = 3  # the wash's aux number in the rig's site
 
 

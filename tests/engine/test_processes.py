@@ -265,13 +265,7 @@ def test_report_position_through_the_engine_returns_the_receivers_answer(
     api = free_port()
     engine = run_engine(tmp_path, folder, children, api=api)
     engine.wait_line(lambda line: "control API on" in line, 15)
-    asked = subprocess.run(
-        [*BBV, "control", "quay", "report-position", "--json", "--api", f"127.0.0.1:{api}"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=15,
-    )
+    asked = bbv_api(api, "control", "quay", "report-position", "--json")
     assert asked.returncode == 0, asked.stderr
     reply = json.loads(asked.stdout)
     sim.wait_command(2, "report-position", 5)
@@ -310,27 +304,18 @@ def test_pause_and_resume_from_the_command_line(
     engine.wait_line(lambda line: "control API on" in line, 15)
     sim.wait_command(1, "goto 2", 5)
 
-    def bbv(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [*BBV, *args, "--api", f"127.0.0.1:{api}"],
-            check=False,
-            capture_output=True,
-            text=True,
-            timeout=15,
-        )
-
-    paused = bbv("pause", "--for", "10m")
+    paused = bbv_api(api, "pause", "--for", "10m")
     assert paused.returncode == 0, paused.stderr
     assert paused.stdout.startswith("paused every camera until ")
-    status = json.loads(bbv("status", "--json").stdout)
+    status = json.loads(bbv_api(api, "status", "--json").stdout)
     assert set(status["engine"]["paused"]) == {"gate", "quay"}
     assert {c["owner"] for c in status["cameras"]} == {"pause"}
-    resumed = bbv("resume")
+    resumed = bbv_api(api, "resume")
     assert (resumed.returncode, resumed.stdout) == (0, "resumed: gate, quay\n")
     back = time.monotonic()
     # The walk goes on (goto 2 and goto 3 alternate every second).
     sim.wait_command(1, "goto 3", 5, after=back)
-    status = json.loads(bbv("status", "--json").stdout)
+    status = json.loads(bbv_api(api, "status", "--json").stdout)
     assert status["engine"]["paused"] == {}
 
 
@@ -444,47 +429,10 @@ def test_a_standby_takes_over_when_the_active_engine_dies(
     print(f"standby: lease {took - killed:.2f} s, wash OFF {off - killed:.2f} s after kill -9")
 
 
-def test_the_port_vanishing_and_coming_back_needs_no_restart(
-    tmp_path: Path, children: list[Child]
-) -> None:
-    from scheduler.engine.control import ControlClient
-
-    first = Sim("tcp://127.0.0.1:0")  # a serial device server that will go away
-    children.append(first.child)
-    port = int(first.url.rsplit(":", 1)[1])
-    folder = write_site(tmp_path / "site", first.url, walk_routines())
-    api = free_port()
-    engine = run_engine(tmp_path, folder, children, api=api)
-    engine.wait_line(lambda line: "control API on" in line, 15)
-    first.wait_command(1, "goto 2", 5)
-    client = ControlClient("127.0.0.1", api)
-    first.child.proc.kill()
-    first.child.proc.wait(timeout=5)
-    end = time.monotonic() + 8
-    while not client.status()["faults"] and time.monotonic() < end:
-        time.sleep(0.1)
-    (fault,) = client.status()["faults"]
-    assert fault.startswith("bus main: port socket://") and "lost" in fault
-    second = Sim(f"tcp://127.0.0.1:{port}")  # the same address comes back
-    children.append(second.child)
-    arrived = min(
-        second.wait_command(1, "goto 2", 15),
-        second.wait_command(1, "goto 3", 15),
-    )
-    time.sleep(1.0)
-    early = [at for at, _ in second.events() if at < arrived + 1.0]
-    assert len(early) <= 3, f"no burst of stale frames after the reconnect: {len(early)}"
-    assert engine.proc.poll() is None, "the engine ran on throughout"
-    end = time.monotonic() + 5
-    while client.status()["faults"] and time.monotonic() < end:
-        time.sleep(0.1)
-    assert client.status()["faults"] == []
-
-
-def test_a_manual_goto_while_the_port_is_gone_is_dropped_not_sent_when_it_returns(
-    tmp_path: Path, children: list[Child]
-) -> None:
-    first = Sim("tcp://127.0.0.1:0")  # a serial device server that will go away
+def engine_on_a_line_that_goes(tmp_path: Path, children: list[Child]) -> tuple[Child, int, int]:
+    """An engine with its API on a serial device server (a simulator on TCP) that is
+    killed once the walk has started: the engine, the server's port and the API's."""
+    first = Sim("tcp://127.0.0.1:0")
     children.append(first.child)
     port = int(first.url.rsplit(":", 1)[1])
     folder = write_site(tmp_path / "site", first.url, walk_routines())
@@ -495,26 +443,56 @@ def test_a_manual_goto_while_the_port_is_gone_is_dropped_not_sent_when_it_return
     first.child.proc.kill()
     first.child.proc.wait(timeout=5)
     engine.wait_line(lambda line: "reopening with back-off" in line, 10)
-    asked = time.monotonic()
-    control = subprocess.run(
-        [*BBV, "control", "quay", "goto", "7", "--api", f"127.0.0.1:{api}"],
+    return engine, port, api
+
+
+def bbv_api(api: int, *args: str) -> subprocess.CompletedProcess[str]:
+    """``bbv ARGS --api 127.0.0.1:API``, run to its end."""
+    return subprocess.run(
+        [*BBV, *args, "--api", f"127.0.0.1:{api}"],
         check=False,
         capture_output=True,
         text=True,
         timeout=15,
     )
+
+
+def test_the_port_vanishing_and_coming_back_needs_no_restart(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    from scheduler.engine.control import ControlClient
+
+    engine, port, api = engine_on_a_line_that_goes(tmp_path, children)
+    client = ControlClient("127.0.0.1", api)
+    (fault,) = client.status()["faults"]
+    assert fault.startswith("bus main: port socket://") and "lost" in fault
+    second = Sim(f"tcp://127.0.0.1:{port}")  # the same address comes back
+    children.append(second.child)
+    arrived = min(
+        second.wait_command(1, "goto 2", 15),
+        second.wait_command(1, "goto 3", 15),
+    )
+    # A second of the line's own stamps after the first frame: what came in it.
+    second.wait_command(1, "goto 2", 5, after=arrived + 1.0)
+    early = [at for at, _ in second.events() if at < arrived + 1.0]
+    assert len(early) <= 3, f"no burst of stale frames after the reconnect: {len(early)}"
+    assert engine.proc.poll() is None, "the engine ran on throughout"
+    engine.wait_line(lambda line: "port back after" in line, 5)
+    assert client.status()["faults"] == []
+
+
+def test_a_manual_goto_while_the_port_is_gone_is_dropped_not_sent_when_it_returns(
+    tmp_path: Path, children: list[Child]
+) -> None:
+    engine, port, api = engine_on_a_line_that_goes(tmp_path, children)
+    asked = time.monotonic()
+    control = bbv_api(api, "control", "quay", "goto", "7")
     answered = time.monotonic() - asked
     assert control.returncode != 0, control.stdout
     (line,) = control.stderr.strip().splitlines()
     assert "quay: goto 7 dropped, not sent: not on the wire within 1 s" in line, line
     assert answered < 5, f"answered in {answered:.1f} s"
-    stop = subprocess.run(
-        [*BBV, "control", "quay", "stop", "--api", f"127.0.0.1:{api}"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=15,
-    )
+    stop = bbv_api(api, "control", "quay", "stop")
     assert stop.returncode == 0, stop.stderr
     assert "quay: stop queued, not sent yet" in stop.stdout, "a stop is kept for the line"
     second = Sim(f"tcp://127.0.0.1:{port}")  # the same address comes back

@@ -4,8 +4,6 @@ engine cannot take said once, with every other change still taken."""
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
-
 import pytest
 
 from scheduler.engine.testing import SITE, Rig, ScriptedLease
@@ -13,20 +11,9 @@ from scheduler.errors import EngineError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Stop
 from scheduler.sim.line import SimLine
 
-T0 = datetime(2026, 3, 2, 9, 59, 50, tzinfo=UTC)
-WALK = """\
-tours:
-  walk:
-    cameras: [gate]
-    schedule: {window: {from: "10:00", to: "11:00"}}
-    dwell: 10s
-    steps:
-      - goto: 2
-      - goto: 3
-      - wash: 5s
-      - goto: 4
-"""
-# gate (transit 2 s): goto 2 at 10 s, goto 3 at 22 s, wash 34-39 s, goto 4 at 39 s
+# WALK on gate (transit 2 s), in rig seconds: goto 2 at 10, goto 3 at 22, wash 34-39,
+# goto 4 at 39
+from .test_engine import T0, WALK
 
 
 def rig() -> Rig:
