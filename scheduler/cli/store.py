@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from scheduler.store import TourRepository
 
     _SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
-_KINDS = ("site", "tour", "job")
+_KINDS = ("site", "tour", "job", "relay")
 
 # `bbv tour apply --exit-code`: something was (or would be) written. Not 2, which is
 # argparse's usage error: a script must tell "changed" from "mistyped".
@@ -48,7 +48,7 @@ def _utc_option(parser: argparse.ArgumentParser) -> None:
 
 def _kind_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--kind", choices=_KINDS, help="which one, when a site, tour or job share NAME"
+        "--kind", choices=_KINDS, help="which one, when a site, tour, job or relay share NAME"
     )
 
 

@@ -65,7 +65,7 @@ from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
-from scheduler.tour.model import Bundle, Bus, MaintenanceJob, Routine, Site
+from scheduler.tour.model import Bundle, Bus, MaintenanceJob, Routine, Site, definition_kind
 from scheduler.tour.stream import stream_occurrence, streams
 from scheduler.tour.track import Track, split, stream_tracks
 
@@ -594,7 +594,7 @@ class Engine:
         self._reschedule(runner)
         if runner.run is None:
             runner.run = self.records.run_started(
-                kind=runner.routine.kind,
+                kind=definition_kind(runner.routine),
                 name=runner.routine.name,
                 camera=runner.camera,
                 bus=runner.bus,

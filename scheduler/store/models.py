@@ -50,7 +50,7 @@ NAMING = {
     "pk": "pk_%(table_name)s",
 }
 
-KINDS = ("site", "tour", "job")
+KINDS = ("site", "tour", "job", "relay")
 ACTIONS = ("create", "change", "enable", "disable", "delete", "rollback")
 OUTCOMES = ("completed", "preempted", "stopped", "failed", "interrupted", "skipped")
 

@@ -15,7 +15,7 @@ from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
-Kind = Literal["site", "tour", "job"]
+Kind = Literal["site", "tour", "job", "relay"]
 Action = Literal["create", "change", "enable", "disable", "delete", "rollback"]
 
 

@@ -27,6 +27,7 @@ from scheduler.tour.model import (
     Routine,
     Site,
     Tour,
+    definition_kind,
     section_of,
 )
 
@@ -68,7 +69,7 @@ def document_of(model: Site | Routine) -> dict[str, Any]:
 
 
 def definitions(bundle: Bundle) -> list[Definition]:
-    """The site, then tours, then jobs (relay schedules are jobs of type relay)."""
+    """The site, then tours, then jobs and relay schedules."""
     site = bundle.site
     out = [
         Definition(
@@ -82,7 +83,7 @@ def definitions(bundle: Bundle) -> list[Definition]:
     for routine in bundle.routines():
         out.append(
             Definition(
-                kind=routine.kind,
+                kind=definition_kind(routine),
                 name=routine.name,
                 document=document_of(routine),
                 cameras=bundle.cameras_of(routine),

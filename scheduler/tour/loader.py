@@ -175,12 +175,14 @@ def _from_documents(
             except PydanticValidationError as err:
                 problems.extend(from_pydantic(err, doc, prefix, Site))
             continue
-        if kind not in ("tour", "job"):
-            problems.append(Problem((name,), f"unknown kind {kind!r}; use site, tour or job"))
+        if kind not in ("tour", "job", "relay"):
+            problems.append(
+                Problem((name,), f"unknown kind {kind!r}; use site, tour, job or relay")
+            )
             continue
-        section = (
-            "tours" if kind == "tour" else ("relays" if doc.get("type") == "relay" else "jobs")
-        )
+        section = {"tour": "tours", "relay": "relays"}.get(kind, "jobs")
+        if kind == "relay":
+            doc.setdefault("type", "relay")
         if name in taken:
             problems.append(Problem((section, name), f"name {name!r} is used twice"))
             continue

@@ -121,6 +121,7 @@ __all__ = [
     "WaitStep",
     "WashStep",
     "WiperStep",
+    "definition_kind",
     "section_of",
 ]
 
@@ -699,7 +700,12 @@ class Origin:
     keys: Mapping[tuple[str | int, ...], Mark] = field(default_factory=dict)
 
 
-DefinitionKind = Literal["site", "tour", "job"]
+DefinitionKind = Literal["site", "tour", "job", "relay"]
+
+
+def definition_kind(routine: Routine) -> DefinitionKind:
+    """How a routine is stored and named in every command: tour, job or relay."""
+    return "relay" if isinstance(routine, RelayJob) else routine.kind
 
 
 @dataclass(frozen=True)

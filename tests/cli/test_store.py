@@ -57,16 +57,16 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "current")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0002)\n",
+        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0003)\n",
     )
     assert not db_file.exists(), "asking made no database"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0002\n"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0002\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0003\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0003\n"
     code, out, _ = bbv("db", "current", "--json")
     assert json.loads(out) == {
         "url": f"sqlite:///{db_file}",
-        "current": "0002",
-        "head": "0002",
+        "current": "0003",
+        "head": "0003",
         "status": "up to date",
     }
     code, _, err = bbv("db", "downgrade", "base")
@@ -77,7 +77,7 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "downgrade", "base", "--yes")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: downgraded from revision 0002 to none (empty)\n",
+        f"sqlite:///{db_file}: downgraded from revision 0003 to none (empty)\n",
     )
 
 
@@ -87,17 +87,17 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     cases = [
         (
             ("db", "downgrade", "0005", "--yes"),
-            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002; give one of them, "
-            "-1 (one down) or base (empty)\n",
+            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003; "
+            "give one of them, -1 (one down) or base (empty)\n",
         ),
         (
             ("db", "upgrade", "0007"),
-            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002; give one of them, "
-            "+1 (one up) or head (the newest)\n",
+            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003; "
+            "give one of them, +1 (one up) or head (the newest)\n",
         ),
         (
-            ("db", "downgrade", "-3", "--yes"),
-            f"bbv: error: database {url}: cannot move -3 revisions from where it stands "
+            ("db", "downgrade", "-4", "--yes"),
+            f"bbv: error: database {url}: cannot move -4 revisions from where it stands "
             "(`bbv db current` shows it)\n",
         ),
         (
@@ -108,12 +108,12 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     ]
     for args, message in cases:
         assert bbv(*args) == (1, "", message), args
-    assert bbv("db", "downgrade", "0002", "--yes") == (
+    assert bbv("db", "downgrade", "0003", "--yes") == (
         0,
-        f"{url}: already at revision 0002\n",
+        f"{url}: already at revision 0003\n",
         "",
     )
-    assert bbv("db", "current")[1] == f"{url}: revision 0002 (up to date; head 0002)\n"
+    assert bbv("db", "current")[1] == f"{url}: revision 0003 (up to date; head 0003)\n"
 
 
 def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:
@@ -257,6 +257,10 @@ def test_list_shows_a_table_and_json_lines(bbv: Run, tours: Path, db_file: Path)
     assert rows and {row["kind"] for row in rows} == {"job"}
     assert all(row["next_run"] for row in rows), "every enabled job has a next run"
     assert "document" not in rows[0]
+    assert {row["name"] for row in rows} == {"wiper-sweep", "nightly-wash"}
+    code, out, _ = bbv("tour", "list", "--kind", "relay", "--json")
+    relays = {(r["kind"], r["name"]) for r in map(json.loads, out.splitlines())}
+    assert relays == {("relay", "yard-lights"), ("relay", "workshop-flood")}, "a relay is a relay"
 
 
 def test_show_of_a_set_that_no_longer_validates_prints_the_stored_fields(
@@ -443,7 +447,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         return value
 
     up = one("db", "upgrade")
-    assert (up["before"], up["after"], up["changed"]) == (None, "0002", True)
+    assert (up["before"], up["after"], up["changed"]) == (None, "0003", True)
     assert one("db", "upgrade")["changed"] is False
     bbv("tour", "apply", str(tours))
     off = one("tour", "disable", "night-perimeter")
@@ -470,7 +474,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         2,
     )
     down = one("db", "downgrade", "base", "--yes")
-    assert (down["before"], down["after"], down["changed"]) == ("0002", None, True)
+    assert (down["before"], down["after"], down["changed"]) == ("0003", None, True)
 
 
 def test_list_show_history_print_times_in_utc_when_asked(bbv: Run, tours: Path) -> None:

@@ -134,3 +134,38 @@ def test_postgresql_tables_live_in_the_test_schema(pg_db_url: str) -> None:
         in_public = inspect(connection).get_table_names(schema="public")
     assert str(where).startswith("bbv_test_")
     assert not TABLES & set(in_public)
+
+
+def test_relay_schedules_stored_as_jobs_become_relays_and_go_back(db: Database) -> None:
+    # What a database written before revision 0003 holds: a relay schedule as a job.
+    from datetime import UTC, datetime
+
+    from sqlalchemy import insert, select
+
+    from scheduler.store.models import DefinitionRow, RevisionRow, RunRow
+
+    schema.downgrade(db, "0002")
+    at = datetime(2026, 12, 1, tzinfo=UTC)
+    documents = {"yard-lights": {"type": "relay", "aux": "lights"}, "rinse": {"steps": []}}
+    with db.transaction(write=True) as session:
+        for name, document in documents.items():
+            row = {"kind": "job", "name": name, "document": document, "cameras": ["gate"]}
+            row |= {"schedule": "", "enabled": True, "changed_by": "ops", "changed_at": at}
+            session.execute(insert(DefinitionRow).values(**row, revision=1))
+            session.execute(insert(RevisionRow).values(**row, revision=1, action="create"))
+            session.execute(
+                insert(RunRow).values(kind="job", name=name, camera="gate", started_at=at)
+            )
+
+    def kinds() -> list[set[tuple[str, str]]]:
+        with db.transaction() as session:
+            return [
+                {(kind, name) for kind, name in session.execute(select(table.kind, table.name))}
+                for table in (DefinitionRow, RevisionRow, RunRow)
+            ]
+
+    schema.upgrade(db)
+    assert kinds() == [{("relay", "yard-lights"), ("job", "rinse")}] * 3
+    schema.downgrade(db, "0002")
+    assert kinds() == [{("job", "yard-lights"), ("job", "rinse")}] * 3
+    schema.upgrade(db)

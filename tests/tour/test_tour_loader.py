@@ -312,7 +312,8 @@ def test_definitions_of_the_example_site() -> None:
     kinds = [(d.kind, d.name) for d in definitions]
     assert kinds[0] == ("site", "harbour-yard")
     assert ("tour", "night-perimeter") in kinds
-    assert ("job", "yard-lights") in kinds
+    assert ("relay", "yard-lights") in kinds, "a relay schedule is stored as a relay"
+    assert ("job", "nightly-wash") in kinds
     wash = next(d for d in definitions if d.name == "nightly-wash")
     assert wash.cameras == ["gate", "quay", "pontoon", "workshop"]
     assert wash.schedule == "cron '20 3 * * *'"
