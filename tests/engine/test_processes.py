@@ -210,6 +210,16 @@ def run_engine(
     return child
 
 
+def walk_with_api(tmp_path: Path, port: str, children: list[Child]) -> tuple[Child, int]:
+    """An engine walking ``gate`` on the line at ``port``, its control API up: the
+    engine and the API's port."""
+    folder = write_site(tmp_path / "site", port, walk_routines())
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    return engine, api
+
+
 def test_run_drives_the_simulator_and_stops_cleanly_on_sigterm(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
@@ -230,30 +240,15 @@ def test_run_drives_the_simulator_and_stops_cleanly_on_sigterm(
 def test_control_reaches_the_wire_while_it_runs(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
-    folder = write_site(tmp_path / "site", sim.url, walk_routines())
-    api = free_port()
-    engine = run_engine(tmp_path, folder, children, api=api)
-    engine.wait_line(lambda line: "control API on" in line, 15)
+    _, api = walk_with_api(tmp_path, sim.url, children)
     sent = time.monotonic()
-    control = subprocess.run(
-        [*BBV, "control", "quay", "move", "left", "--for", "1s", "--api", f"127.0.0.1:{api}"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=15,
-    )
+    control = bbv_api(api, "control", "quay", "move", "left", "--for", "1s")
     assert control.returncode == 0, control.stderr
     assert control.stdout.startswith("quay: move left")
     moved = sim.wait_command(2, "move left pan-speed=0x20 tilt-speed=0x20", 3, after=sent)
     stopped = sim.wait_command(2, "stop", 3, after=moved)
     assert 0.95 < stopped - moved < 1.2
-    status = subprocess.run(
-        [*BBV, "status", "--json", "--api", f"127.0.0.1:{api}"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=15,
-    )
+    status = bbv_api(api, "status", "--json")
     cams = {c["camera"]: c for c in json.loads(status.stdout)["cameras"]}
     assert cams["quay"]["owner"] == "manual" and cams["gate"]["owner"] == "tour"
 
@@ -261,10 +256,7 @@ def test_control_reaches_the_wire_while_it_runs(
 def test_report_position_through_the_engine_returns_the_receivers_answer(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
-    folder = write_site(tmp_path / "site", sim.url, walk_routines())
-    api = free_port()
-    engine = run_engine(tmp_path, folder, children, api=api)
-    engine.wait_line(lambda line: "control API on" in line, 15)
+    _, api = walk_with_api(tmp_path, sim.url, children)
     asked = bbv_api(api, "control", "quay", "report-position", "--json")
     assert asked.returncode == 0, asked.stderr
     reply = json.loads(asked.stdout)
@@ -298,10 +290,7 @@ def test_a_site_file_naming_another_port_moves_the_running_engine_to_it(
 def test_pause_and_resume_from_the_command_line(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
-    folder = write_site(tmp_path / "site", sim.url, walk_routines())
-    api = free_port()
-    engine = run_engine(tmp_path, folder, children, api=api)
-    engine.wait_line(lambda line: "control API on" in line, 15)
+    _, api = walk_with_api(tmp_path, sim.url, children)
     sim.wait_command(1, "goto 2", 5)
 
     paused = bbv_api(api, "pause", "--for", "10m")
@@ -435,10 +424,7 @@ def engine_on_a_line_that_goes(tmp_path: Path, children: list[Child]) -> tuple[C
     first = Sim("tcp://127.0.0.1:0")
     children.append(first.child)
     port = int(first.url.rsplit(":", 1)[1])
-    folder = write_site(tmp_path / "site", first.url, walk_routines())
-    api = free_port()
-    engine = run_engine(tmp_path, folder, children, api=api)
-    engine.wait_line(lambda line: "control API on" in line, 15)
+    engine, api = walk_with_api(tmp_path, first.url, children)
     first.wait_command(1, "goto 2", 5)
     first.child.proc.kill()
     first.child.proc.wait(timeout=5)
