@@ -154,11 +154,14 @@ _TCP_SCHEMES = frozenset({"socket", "rfc2217"})
 _LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost", "ip6-loopback"})
 
 
-def line_key(port: str, *, host: str | None = None) -> str:
+def line_key(port: str, *, host: str | None = None, resolve: bool = True) -> str:
     """The line a port URL names, in one spelling.
 
     * a device path is resolved through its symlinks (``/dev/serial/by-id/...`` and
-      the ``/dev/ttyUSB0`` it points at are one line), as is ``spy://PATH``;
+      the ``/dev/ttyUSB0`` it points at are one line), as is ``spy://PATH``; with
+      ``resolve`` False it is only normalised (``..``, a trailing slash): the spelling
+      that names one line from one start to the next, which the relay journal keeps
+      (``/dev/ttyUSB0`` may be another adapter after a reboot, its ``by-id`` name not);
     * ``socket://`` and ``rfc2217://`` become ``tcp://HOST:PORT``: host lower-cased,
       an IP address in its short form (an IPv4-mapped IPv6 address as IPv4), every
       loopback name and address (``localhost``, ``127.0.0.0/8``, ``::1``) and this
@@ -173,10 +176,12 @@ def line_key(port: str, *, host: str | None = None) -> str:
     text = port.strip()
     scheme, sep, rest = text.partition("://")
     if not sep:
-        return os.path.realpath(text) if text else text
+        if not text:
+            return text
+        return os.path.realpath(text) if resolve else os.path.normpath(text)
     scheme = scheme.lower()
     if scheme == "spy":
-        return line_key(rest.partition("?")[0], host=host)
+        return line_key(rest.partition("?")[0], host=host, resolve=resolve)
     if scheme in _TCP_SCHEMES:
         return _tcp_key(rest, host)
     if scheme in IN_PROCESS_SCHEMES:

@@ -35,6 +35,7 @@ from scheduler.bus.events import (
 )
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
+from scheduler.bus.place import BusPlace
 from scheduler.bus.stats import LATENESS_SAMPLES, percentile
 from scheduler.bus.transport import TransportFactory
 from scheduler.clock import Clock
@@ -201,7 +202,7 @@ def open_bus(
     timing = line_timing(bus)
     addresses = sorted(c.address for c in site().cameras.values() if c.bus == name)
     guard = BusGuard(
-        name,
+        BusPlace.of(site().name, name, bus.port),
         arbiter,
         journal,
         clock,

@@ -236,9 +236,9 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         leases = {}
         # The leases the OFFs went out under are kept for the same buses on the same
         # lines; the others go first, so that this engine can take their lines anew.
-        early.keep({name: bus.port for name, bus in bundle.site.buses.items()})
+        early.keep([bus.port for bus in bundle.site.buses.values()])
         for name, bus in bundle.site.buses.items():
-            lease = early.take(name, bus.port) or open_lease(
+            lease = early.take(bus.port) or open_lease(
                 url,
                 site=bundle.site.name,
                 bus=name,
@@ -270,7 +270,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
                     return EXIT_OK
         if options.standby:
             loaded = source.load()  # what was read before the wait may be stale by now
-        _note_lines(store, bundle.site.buses, leases, engine_id)
+        _note_lines(store, bundle.site.name, bundle.site.buses, leases, engine_id)
         # The probe is a cheap read that tells the recorder when the database is back.
         recorder = Recorder(clock, probe=store.open_entries)
         recorder.start()
@@ -307,7 +307,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             )
             lease.acquire()
             cleanups.append(lease.release)
-            _note_lines(store, {name: bus}, {name: lease}, engine_id)
+            _note_lines(store, bundle.site.name, {name: bus}, {name: lease}, engine_id)
             return lease
 
         engine = Engine(
@@ -362,16 +362,21 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
 
 
 def _note_lines(
-    store: Journal, buses: Mapping[str, Bus], leases: Mapping[str, Lease], engine: str
+    store: Journal,
+    site: str,
+    buses: Mapping[str, Bus],
+    leases: Mapping[str, Lease],
+    engine: str,
 ) -> None:
     """Note the line of every bus this engine holds, for the next start's first OFFs."""
+    from scheduler.bus.place import BusPlace
     from scheduler.errors import BbvError
 
     try:
         for name in leases:
             bus = buses[name]
             store.record_line(
-                name,
+                BusPlace.of(site, name, bus.port),
                 port=bus.port,
                 baud=bus.baud,
                 format=bus.format,

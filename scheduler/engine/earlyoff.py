@@ -9,9 +9,10 @@ machine with 100 tours, 0.87-1.0 s with the other core busy (``bench/startup.py`
 they need, and they leave 0.17-0.39 s after the process started (idle), 0.17-0.68 s
 with the other core busy (the same bench and site):
 
-1. the relay journal's open entries, joined to ``bus_lines`` (the port and framing
-   each bus was last driven on, noted by its engine once it held the bus's lease),
-   read with the bare driver: ``sqlite3``, or psycopg for PostgreSQL;
+1. the relay journal's open entries, joined to ``bus_lines`` by site and line (the
+   port and framing each site's bus was last driven on, noted by its engine once it
+   held the line's lease), of the lines noted by an engine of this host only, read
+   with the bare driver: ``sqlite3``, or psycopg for PostgreSQL;
 2. the lease of each such line, as the engine takes it (:mod:`scheduler.bus.lease`):
    every lease before any frame; a line another engine drives is left to it (nothing is
    written there), and if it is this engine's own the engine's start refuses it with its
@@ -23,15 +24,24 @@ with the other core busy (the same bench and site):
    opens it only once that is done.
 
 The leases are handed to the engine (:class:`EarlyLeases`), which keeps those of its
-site's buses on the same lines and lets the others go, so that no other engine can
-take a line between the OFFs and the engine's start.
+site's lines and lets the others go, so that no other engine can take a line between
+the OFFs and the engine's start.
+
+The process does not know its site yet: the OFFs are this host's. One database may
+hold several sites, two of them with a bus ``main`` each on a line of its own; an entry
+is sent on the line it was switched on over (the journal and ``bus_lines`` are keyed by
+site and line, never by the bus's name alone), whichever site's engine starts first on
+this host, since a line key is one wire on one host. A line noted by an engine of
+another host is left alone: two hosts may spell two wires alike (a device path, or one
+private address on two site networks), and that host, or a standby there, switches
+off what was left on. Only a site's own engine closes its entries.
 
 Not done here, and left to the engine's start as before: a standby (it must wait for
 the lease and then the take-over grace), a line inside one process (``sim://``,
 ``loop://``: no frame sent here would reach anything the engine drives), entries of a
 bus with no ``bus_lines`` row (written by an older version), the stops (which cameras
 a bus has is in the site), and closing the journal entries: the engine's start sends
-these OFFs once more and closes the entries when its OFFs have left, a repeat a
+its site's OFFs once more and closes those entries when its OFFs have left, a repeat a
 receiver ignores.
 
 What it imports: the arbiter, the lease, the protocol codec, pyserial and the bare
@@ -43,9 +53,10 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import threading
 import urllib.parse
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -70,17 +81,24 @@ DEFAULT_FILE = "bbv.sqlite"
 DRAIN_S = 2.0
 _CONNECT_TIMEOUT_S = 3
 _SQLITE_SCHEMES = frozenset({"sqlite", "sqlite+pysqlite"})
+# {p}: the driver's placeholder (sqlite3's ? or psycopg's %s), for this host's name.
 _QUERY = (
-    "SELECT l.bus, l.port, l.baud, l.format, l.gap_s, l.address_gap_s, r.address, r.aux"
-    " FROM relay_journal r JOIN bus_lines l ON l.bus = r.bus"
-    " WHERE r.off_at IS NULL ORDER BY l.bus, r.address, r.aux"
+    "SELECT l.line, l.site, l.bus, l.port, l.baud, l.format, l.gap_s, l.address_gap_s,"
+    " r.address, r.aux"
+    " FROM relay_journal r JOIN bus_lines l ON l.site = r.site AND l.line = r.line"
+    " WHERE r.off_at IS NULL AND l.host = {p}"
+    " ORDER BY l.line, l.since DESC, l.site, r.address, r.aux"
 )
 
 
 @dataclass(frozen=True, slots=True)
 class Line:
-    """The line a bus was last driven on, as ``bus_lines`` holds it."""
+    """A line of this host with relays left ON, as ``bus_lines`` last noted it: its key
+    (:func:`~scheduler.bus.lease.line_key`), and the port and framing the newest note of
+    it gives, with the site and bus that note is of."""
 
+    line: str
+    site: str
     bus: str
     port: str
     baud: int
@@ -91,10 +109,10 @@ class Line:
 
 @dataclass
 class EarlyLeases:
-    """The leases the OFFs were sent under, by bus, until the engine takes them."""
+    """The leases the OFFs were sent under, by line key, until the engine takes them."""
 
     leases: dict[str, Lease] = field(default_factory=dict)
-    #: relays switched OFF, by bus: (address, aux)
+    #: relays switched OFF, by line key: (address, aux)
     sent: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
     #: the ports still closing (pyserial's socket:// close sleeps 0.3 s once the socket
     #: is shut: the site loads meanwhile)
@@ -106,26 +124,21 @@ class EarlyLeases:
         for thread in closing:
             thread.join()
 
-    def take(self, bus: str, port: str) -> Lease | None:
-        """The lease held for ``bus`` if it is of ``port``'s line; the caller owns it then."""
-        lease = self.leases.get(bus)
-        if lease is None:
-            return None
+    def take(self, port: str) -> Lease | None:
+        """The lease held for ``port``'s line, if any; the caller owns it then."""
         from scheduler.bus.lease import line_key
 
-        if line_key(lease.port) != line_key(port):
-            return None
-        return self.leases.pop(bus)
+        return self.leases.pop(line_key(port), None)
 
-    def keep(self, ports: Mapping[str, str]) -> None:
-        """Let go of the leases of buses not in ``ports`` (bus -> port) or on another line."""
+    def keep(self, ports: Iterable[str]) -> None:
+        """Let go of the leases of every line but those of ``ports`` (the site's)."""
         from scheduler.bus.lease import line_key
 
         self.settle()
-        for bus, lease in list(self.leases.items()):
-            port = ports.get(bus)
-            if port is None or line_key(port) != line_key(lease.port):
-                del self.leases[bus]
+        wanted = {line_key(port) for port in ports}
+        for line, lease in list(self.leases.items()):
+            if line not in wanted:
+                del self.leases[line]
                 _release(lease)
 
     def release(self) -> None:
@@ -166,26 +179,43 @@ def sqlite_path(url: str) -> str | None:
     return path
 
 
-def left_on(url: str) -> dict[Line, list[tuple[int, int]]]:
-    """Relays the journal shows ON, (address, aux), by the line of their bus.
+def left_on(url: str, *, host: str | None = None) -> dict[Line, list[tuple[int, int]]]:
+    """Relays the journal shows ON, (address, aux), by the line of this host (``host``:
+    this host's name unless given) they were switched on over, whatever the site.
 
     Empty when the database cannot tell yet: no file, no ``bus_lines`` table (a schema
     the engine upgrades or refuses), a server that does not answer. The engine's start
     then opens it and says what is wrong, and switches the relays off itself.
     """
     try:
-        rows = _rows(url)
+        rows = _rows(url, socket.gethostname() if host is None else host)
     except Exception as err:  # the engine's own open reports it properly
         log.debug("relay journal not read before start: %s", err)
         return {}
+    lines: dict[str, Line] = {}
     out: dict[Line, list[tuple[int, int]]] = {}
-    for bus, port, baud, fmt, gap, address_gap, address, aux in rows:
-        line = Line(str(bus), str(port), int(baud), str(fmt), float(gap), float(address_gap))
-        out.setdefault(line, []).append((int(address), int(aux)))
-    return out
+    for key, site, bus, port, baud, fmt, gap, address_gap, address, aux in rows:
+        # One lease per line: the sites noted on it share it, sent as its newest note says.
+        line = lines.setdefault(
+            str(key),
+            Line(
+                str(key),
+                str(site),
+                str(bus),
+                str(port),
+                int(baud),
+                str(fmt),
+                float(gap),
+                float(address_gap),
+            ),
+        )
+        relays = out.setdefault(line, [])
+        if (int(address), int(aux)) not in relays:
+            relays.append((int(address), int(aux)))
+    return {line: sorted(relays) for line, relays in out.items()}
 
 
-def _rows(url: str) -> list[Any]:
+def _rows(url: str, host: str) -> list[Any]:
     if url.startswith("postgresql"):
         import psycopg
 
@@ -194,7 +224,7 @@ def _rows(url: str) -> list[Any]:
         with psycopg.connect(
             libpq_conninfo(url), autocommit=True, connect_timeout=_CONNECT_TIMEOUT_S
         ) as conn:
-            return list(conn.execute(_QUERY).fetchall())
+            return list(conn.execute(_QUERY.format(p="%s"), (host,)).fetchall())
     path = sqlite_path(url)
     if path is None or not os.path.isfile(path):
         return []
@@ -204,7 +234,7 @@ def _rows(url: str) -> list[Any]:
     uri = f"{Path(path).resolve().as_uri()}?mode=ro"
     connection = sqlite3.connect(uri, uri=True, timeout=1.0)
     try:
-        return list(connection.execute(_QUERY).fetchall())
+        return list(connection.execute(_QUERY.format(p="?"), (host,)).fetchall())
     finally:
         connection.close()
 
@@ -212,7 +242,8 @@ def _rows(url: str) -> list[Any]:
 def switch_off(
     url: str | None, *, data_dir: Path, clock: Clock | None = None, drain_s: float = DRAIN_S
 ) -> EarlyLeases:
-    """Send the OFFs of the relays the journal shows ON, each under its line's lease.
+    """Send the OFFs of the relays the journal shows ON on this host's lines, each
+    under its line's lease.
 
     A line another engine holds is left alone (nothing sent there, nothing held): one
     database may keep several sites, and that engine switches off what it left on; if
@@ -226,11 +257,17 @@ def switch_off(
     from scheduler.bus.lease import in_process, line_key, open_lease
 
     clock = clock or SystemClock()
+    # By the lease's key: two notes of one line (two sites', two spellings of one
+    # device) go out under one lease.
+    lines: dict[str, tuple[Line, list[tuple[int, int]]]] = {}
+    for line, relays in found.items():
+        key = line_key(line.port)
+        if not in_process(key):
+            merged = lines.setdefault(key, (line, []))[1]
+            merged.extend(relay for relay in relays if relay not in merged)
     todo: list[tuple[Line, list[tuple[int, int]]]] = []
     try:
-        for line, relays in found.items():
-            if in_process(line_key(line.port)):
-                continue
+        for key, (line, relays) in lines.items():
             # ``site`` keys only the lease of a line inside one process, skipped above.
             lease = open_lease(
                 url, site="", bus=line.bus, port=line.port, data_dir=data_dir, clock=clock
@@ -243,8 +280,8 @@ def switch_off(
                 # this engine's own, taking its lease at the start says so.
                 log.debug("%s: its relays are left to it", err)
                 continue
-            early.leases[line.bus] = lease
-            todo.append((line, relays))
+            early.leases[key] = lease
+            todo.append((line, sorted(relays)))
     except BaseException:
         early.release()
         raise
@@ -315,6 +352,8 @@ def _finish(
     drain_s: float,
     closing: list[threading.Thread],
 ) -> dict[str, list[tuple[int, int]]]:
+    from scheduler.bus.lease import line_key
+
     sent: dict[str, list[tuple[int, int]]] = {}
     start = clock.monotonic()
     for line, arbiter, spacing, relays, tickets in going:
@@ -332,7 +371,7 @@ def _finish(
         thread.start()
         closing.append(thread)
         done = [r for r, t in zip(relays, tickets, strict=True) if t.sent_at]
-        sent[line.bus] = done
+        sent[line_key(line.port)] = done
         log.warning(
             "bus %s: %d of %d relay(s) the journal shows ON switched OFF before the site "
             "loaded (%s)",

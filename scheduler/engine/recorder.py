@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Protocol, TypeVar
 
+from scheduler.bus.place import BusPlace
 from scheduler.clock import Clock
 from scheduler.engine.safety import OnEntry, OpenRelay, RelayJournal
 from scheduler.errors import DatabaseUnavailableError, StoreError
@@ -357,7 +358,7 @@ class RecordedJournal:
 
     def record_on(
         self,
-        bus: str,
+        place: BusPlace,
         address: int,
         aux: int,
         *,
@@ -366,7 +367,7 @@ class RecordedJournal:
         camera: str | None = None,
         expected_off_by: datetime | None = None,
     ) -> None:
-        entry = OnEntry(bus, address, aux, since, tag, camera, expected_off_by)
+        entry = OnEntry(place, address, aux, since, tag, camera, expected_off_by)
         self._recorder.call(lambda: entry.write_to(self._journal), entry.what)
 
     def record_on_then(
@@ -386,16 +387,16 @@ class RecordedJournal:
         )
 
     def record_off(
-        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+        self, place: BusPlace, address: int, aux: int, *, at: datetime, reason: str = "off"
     ) -> None:
         self._recorder.submit(
-            lambda: self._journal.record_off(bus, address, aux, at=at, reason=reason),
-            f"relay OFF of aux {aux} on {bus}:{address}",
+            lambda: self._journal.record_off(place, address, aux, at=at, reason=reason),
+            f"relay OFF of aux {aux} on {place.bus}:{address}",
         )
 
-    def open_entries(self, bus: str | None = None) -> Sequence[OpenRelay]:
+    def open_entries(self, place: BusPlace | None = None) -> Sequence[OpenRelay]:
         return self._recorder.call(
-            lambda: self._journal.open_entries(bus), "reading the relay journal"
+            lambda: self._journal.open_entries(place), "reading the relay journal"
         )
 
 

@@ -37,6 +37,7 @@ from datetime import datetime, timedelta
 from typing import Protocol, runtime_checkable
 
 from scheduler.bus.lanes import Lane
+from scheduler.bus.place import BusPlace
 from scheduler.bus.ticket import Ticket, TicketState
 from scheduler.clock import Clock
 from scheduler.errors import BbvError
@@ -54,6 +55,12 @@ class RelayKey:
 
 class OpenRelay(Protocol):
     """A relay the journal shows ON (the store's ``RelayRecord`` is one)."""
+
+    @property
+    def site(self) -> str: ...
+
+    @property
+    def line(self) -> str: ...
 
     @property
     def bus(self) -> str: ...
@@ -78,7 +85,7 @@ class OpenRelay(Protocol):
 class JournalEntry:
     """A relay the in-memory journal shows ON."""
 
-    bus: str
+    place: BusPlace
     address: int
     aux: int
     since: datetime
@@ -86,16 +93,29 @@ class JournalEntry:
     camera: str | None = None
     expected_off_by: datetime | None = None
 
+    @property
+    def site(self) -> str:
+        return self.place.site
+
+    @property
+    def line(self) -> str:
+        return self.place.line
+
+    @property
+    def bus(self) -> str:
+        return self.place.bus
+
 
 class RelayJournal(Protocol):
-    """Durable record of relays that are (or may be) ON.
+    """Durable record of relays that are (or may be) ON, keyed by the bus's place (its
+    site and line, :class:`~scheduler.bus.place.BusPlace`), address and aux.
 
     ``scheduler.store.journal.Journal`` implements it on the database.
     """
 
     def record_on(
         self,
-        bus: str,
+        place: BusPlace,
         address: int,
         aux: int,
         *,
@@ -111,13 +131,14 @@ class RelayJournal(Protocol):
         ...
 
     def record_off(
-        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+        self, place: BusPlace, address: int, aux: int, *, at: datetime, reason: str = "off"
     ) -> None:
         """Note that a relay's OFF has been sent."""
         ...
 
-    def open_entries(self, bus: str | None = None) -> Sequence[OpenRelay]:
-        """Relays recorded ON and not yet OFF (on ``bus``, or on every bus)."""
+    def open_entries(self, place: BusPlace | None = None) -> Sequence[OpenRelay]:
+        """Relays recorded ON and not yet OFF (at ``place``: its site's on its line;
+        or everywhere)."""
         ...
 
 
@@ -125,7 +146,7 @@ class RelayJournal(Protocol):
 class OnEntry:
     """The journal entry of one relay ON, as :meth:`RelayJournal.record_on` takes it."""
 
-    bus: str
+    place: BusPlace
     address: int
     aux: int
     since: datetime
@@ -135,11 +156,11 @@ class OnEntry:
 
     @property
     def what(self) -> str:
-        return f"relay ON of aux {self.aux} on {self.bus}:{self.address}"
+        return f"relay ON of aux {self.aux} on {self.place.bus}:{self.address}"
 
     def write_to(self, journal: RelayJournal) -> None:
         journal.record_on(
-            self.bus,
+            self.place,
             self.address,
             self.aux,
             since=self.since,
@@ -176,13 +197,14 @@ class MemoryJournal:
     """A :class:`RelayJournal` in memory (tests, and runs without a database)."""
 
     def __init__(self) -> None:
-        self._open: dict[RelayKey, JournalEntry] = {}
+        self._open: dict[tuple[BusPlace, int, int], JournalEntry] = {}
         self._lock = threading.Lock()
+        #: (on | off, the relay's key on its bus, when, tag or reason)
         self.history: list[tuple[str, RelayKey, datetime, str]] = []
 
     def record_on(
         self,
-        bus: str,
+        place: BusPlace,
         address: int,
         aux: int,
         *,
@@ -191,25 +213,27 @@ class MemoryJournal:
         camera: str | None = None,
         expected_off_by: datetime | None = None,
     ) -> None:
-        key = RelayKey(bus, address, aux)
         with self._lock:
-            entry = JournalEntry(bus, address, aux, since, tag, camera, expected_off_by)
-            self._open.setdefault(key, entry)
-            self.history.append(("on", key, since, tag))
+            entry = JournalEntry(place, address, aux, since, tag, camera, expected_off_by)
+            self._open.setdefault((place, address, aux), entry)
+            self.history.append(("on", RelayKey(place.bus, address, aux), since, tag))
 
     def record_off(
-        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+        self, place: BusPlace, address: int, aux: int, *, at: datetime, reason: str = "off"
     ) -> None:
-        key = RelayKey(bus, address, aux)
         with self._lock:
-            self._open.pop(key, None)
-            self.history.append(("off", key, at, reason))
+            self._open.pop((place, address, aux), None)
+            self.history.append(("off", RelayKey(place.bus, address, aux), at, reason))
 
-    def open_entries(self, bus: str | None = None) -> list[JournalEntry]:
+    def open_entries(self, place: BusPlace | None = None) -> list[JournalEntry]:
         with self._lock:
             return sorted(
-                (e for e in self._open.values() if bus is None or e.bus == bus),
-                key=lambda e: (e.bus, e.address, e.aux),
+                (
+                    e
+                    for e in self._open.values()
+                    if place is None or (e.site, e.line) == (place.site, place.line)
+                ),
+                key=lambda e: (e.place, e.address, e.aux),
             )
 
 
@@ -349,11 +373,16 @@ class JournaledOn:
 
 
 class BusGuard:
-    """The one path from the engine to one bus: journal, watchdog, wire state."""
+    """The one path from the engine to one bus: journal, watchdog, wire state.
+
+    ``place`` is the bus's site and line: what it journals is keyed by it, and what it
+    switches OFF at start and at shutdown is what the journal shows ON there, never
+    what another site's bus of the same name left on its own line.
+    """
 
     def __init__(
         self,
-        bus: str,
+        place: BusPlace,
         sink: FrameSink,
         journal: RelayJournal,
         clock: Clock,
@@ -366,7 +395,8 @@ class BusGuard:
         slot_s: float = 0.0,
         unjournaled: Callable[[int, int], bool] = lambda _address, _aux: False,
     ) -> None:
-        self.bus = bus
+        self.place = place
+        self.bus = place.bus
         self._unjournaled = unjournaled  # (address, aux): may switch on unjournaled
         # A stop's repeat goes ``stop_settle_s`` after it; a go-to to the address before
         # then would make the repeat moot (see scheduler.bus.queue), so a shutdown's
@@ -431,7 +461,7 @@ class BusGuard:
             key, command, JournaledOn(self._clock), offs, due, lane, not_before, latest, tag
         )
         entry = OnEntry(
-            self.bus,
+            self.place,
             address,
             key.aux,
             since,
@@ -565,7 +595,7 @@ class BusGuard:
         # Whether or not the entry reached the disk: closing a closed one is harmless.
         try:
             self._journal.record_off(
-                self.bus, key.address, key.aux, at=self._clock.now(), reason="not sent"
+                self.place, key.address, key.aux, at=self._clock.now(), reason="not sent"
             )
         except Exception:
             log.warning(
@@ -610,7 +640,7 @@ class BusGuard:
             try:
                 reason = tag if tag in _OFF_REASONS else "off"
                 self._journal.record_off(
-                    self.bus, address, int(command.aux), at=self._clock.now(), reason=reason
+                    self.place, address, int(command.aux), at=self._clock.now(), reason=reason
                 )
             except Exception:
                 # The entry stays open: the next start switches it OFF again, harmlessly.
@@ -672,12 +702,13 @@ class BusGuard:
     # start and stop ------------------------------------------------------------
 
     def startup_off(self) -> list[OpenRelay]:
-        """Switch OFF every relay the journal shows ON on this bus; the entries acted on.
+        """Switch OFF every relay the journal shows ON at this bus's place (its site's,
+        on its line); the entries acted on.
 
         Called before anything else is submitted to the bus, so these OFFs are the
         first frames on the line.
         """
-        entries = list(self._journal.open_entries(self.bus))
+        entries = list(self._journal.open_entries(self.place))
         for entry in entries:
             log.warning(
                 "bus %s: journal shows aux %d of camera %d ON since %s (%s): switching OFF",
@@ -714,7 +745,7 @@ class BusGuard:
             wires = {a: self.wire(a) for a in known}
             relays = {(k.address, k.aux) for k in self.watchdog.armed()}
         try:
-            relays |= {(e.address, e.aux) for e in self._journal.open_entries(self.bus)}
+            relays |= {(e.address, e.aux) for e in self._journal.open_entries(self.place)}
         except BbvError as err:
             # The stops and OFFs matter more than the journal: go on with what this
             # engine switched on itself (what the last one left on went OFF at start).

@@ -7,18 +7,24 @@ method returns: the engine journals a relay ON *before* it sends the frame, and 
 
 The relay methods (:meth:`Journal.record_on`, :meth:`Journal.record_off`,
 :meth:`Journal.open_entries`) follow ``scheduler.engine.safety.RelayJournal``: entries
-are keyed by (bus, address 1-96, aux 1-8) and a key has at most one open entry.
+are keyed by the bus's place (:class:`~scheduler.bus.place.BusPlace`: its site and
+line, not its name, which two sites of one database may share), address 1-96 and aux
+1-8, and a key has at most one open entry. An entry written before the site and line
+were noted (``''``, see migration 0004) is of any site on its line, or, its line not
+known either, of the bus of its name, as every entry was then.
 """
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Sequence
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import delete, insert, select, update
+from sqlalchemy import ColumnElement, and_, delete, insert, or_, select, update
 from sqlalchemy import exc as sa_exc
 
+from scheduler.bus.place import BusPlace
 from scheduler.clock import Clock, SystemClock
 from scheduler.store.db import Database
 from scheduler.store.models import OUTCOMES, AuditRow, BusLineRow, LeaseRow, RelayRow, RunRow
@@ -170,7 +176,7 @@ class Journal:
 
     def record_on(
         self,
-        bus: str,
+        place: BusPlace,
         address: int,
         aux: int,
         *,
@@ -181,11 +187,13 @@ class Journal:
     ) -> None:
         """Note a relay about to be switched ON; an entry already open is kept as it is."""
         with self._db.transaction(write=True) as session:
-            if session.scalar(_open_entry(bus, address, aux)) is not None:
+            if session.scalar(_open_entry(place, address, aux)) is not None:
                 return
             session.execute(
                 insert(RelayRow).values(
-                    bus=bus,
+                    site=place.site,
+                    line=place.line,
+                    bus=place.bus,
                     address=address,
                     aux=aux,
                     camera=camera,
@@ -196,36 +204,39 @@ class Journal:
             )
 
     def record_off(
-        self, bus: str, address: int, aux: int, *, at: datetime, reason: str = "off"
+        self, place: BusPlace, address: int, aux: int, *, at: datetime, reason: str = "off"
     ) -> None:
         """Note that a relay's OFF has been sent (closes its open entry, if any)."""
         with self._db.transaction(write=True) as session:
             session.execute(
                 update(RelayRow)
                 .where(
-                    RelayRow.bus == bus,
+                    _of(place),
                     RelayRow.address == address,
                     RelayRow.aux == aux,
                     RelayRow.off_at.is_(None),
                 )
                 .values(off_at=at, off_reason=reason)
+                .execution_options(synchronize_session=False)
             )
 
-    def open_entries(self, bus: str | None = None) -> list[RelayRecord]:
-        """Relays recorded ON and not yet OFF (on ``bus``), by bus, address and aux."""
+    def open_entries(self, place: BusPlace | None = None) -> list[RelayRecord]:
+        """Relays recorded ON and not yet OFF (at ``place``: its site's, on its line),
+        by site, line, address and aux."""
         query = (
             select(RelayRow)
             .where(RelayRow.off_at.is_(None))
-            .order_by(RelayRow.bus, RelayRow.address, RelayRow.aux)
+            .order_by(RelayRow.site, RelayRow.line, RelayRow.address, RelayRow.aux, RelayRow.id)
         )
-        if bus is not None:
-            query = query.where(RelayRow.bus == bus)
+        if place is not None:
+            query = query.where(_of(place))
         with self._db.transaction() as session:
             return [_relay(row) for row in session.scalars(query)]
 
     def relay_history(
         self,
         *,
+        site: str | None = None,
         bus: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
@@ -234,6 +245,8 @@ class Journal:
     ) -> list[RelayRecord]:
         """Journal entries, open or closed, newest first."""
         query = select(RelayRow).order_by(RelayRow.on_since.desc(), RelayRow.id.desc())
+        if site is not None:
+            query = query.where(RelayRow.site == site)
         if bus is not None:
             query = query.where(RelayRow.bus == bus)
         if camera is not None:
@@ -249,7 +262,7 @@ class Journal:
 
     def record_line(
         self,
-        bus: str,
+        place: BusPlace,
         *,
         port: str,
         baud: int,
@@ -257,25 +270,34 @@ class Journal:
         gap_s: float,
         address_gap_s: float,
         engine: str,
+        host: str | None = None,
         at: datetime | None = None,
     ) -> None:
-        """Note the line ``bus`` is driven on, replacing what an earlier engine noted.
+        """Note the line a site's bus is driven on (``port``, of ``place``'s line), by
+        an engine on ``host`` (this host unless given), replacing what an earlier engine
+        of the site noted for that line.
 
         Written once the bus's lease is held and before any relay on it goes ON, so a
         relay the journal shows ON was switched on over the line noted here.
         """
         values = {
+            "bus": place.bus,
             "port": port,
             "baud": baud,
             "format": format,
             "gap_s": gap_s,
             "address_gap_s": address_gap_s,
             "engine": engine,
+            "host": socket.gethostname() if host is None else host,
             "since": at or self._clock.now(),
         }
         with self._db.transaction(write=True) as session:
-            session.execute(delete(BusLineRow).where(BusLineRow.bus == bus))
-            session.execute(insert(BusLineRow).values(bus=bus, **values))
+            session.execute(
+                delete(BusLineRow).where(
+                    BusLineRow.site == place.site, BusLineRow.line == place.line
+                )
+            )
+            session.execute(insert(BusLineRow).values(site=place.site, line=place.line, **values))
 
     # --- leases ------------------------------------------------------------------------
 
@@ -355,9 +377,21 @@ class Journal:
             ]
 
 
-def _open_entry(bus: str, address: int, aux: int) -> Any:
+def _of(place: BusPlace) -> ColumnElement[bool]:
+    """The entries of ``place``: its site's on its line; of an entry written before
+    these were noted (``''``), what was known then decides (see the module docstring)."""
+    return and_(
+        or_(RelayRow.site == place.site, RelayRow.site == ""),
+        or_(
+            RelayRow.line == place.line,
+            and_(RelayRow.line == "", RelayRow.bus == place.bus),
+        ),
+    )
+
+
+def _open_entry(place: BusPlace, address: int, aux: int) -> Any:
     return select(RelayRow.id).where(
-        RelayRow.bus == bus,
+        _of(place),
         RelayRow.address == address,
         RelayRow.aux == aux,
         RelayRow.off_at.is_(None),
@@ -386,6 +420,8 @@ def _run(row: RunRow) -> RunRecord:
 def _relay(row: RelayRow) -> RelayRecord:
     return RelayRecord(
         id=row.id,
+        site=row.site,
+        line=row.line,
         bus=row.bus,
         address=row.address,
         aux=row.aux,

@@ -8,6 +8,7 @@
 
     runs · audit_log · relay_journal · engine_leases          written by the engine
     bus_lines                                                 the line each bus was driven on
+                                                              (both keyed by site and line)
 
 ``definitions`` holds what a site runs now (sites, tours and jobs, each with its full
 JSON document and an optimistic ``revision``). ``definition_revisions`` is keyed by
@@ -56,6 +57,7 @@ OUTCOMES = ("completed", "preempted", "stopped", "failed", "interrupted", "skipp
 
 NAME = 200  # longest tour, camera or bus name a person would type
 WHO = 200  # user@host, engine ids
+LINE = 500  # a port URL, or its line key
 
 
 def _one_of(column: str, values: tuple[str, ...]) -> str:
@@ -214,18 +216,26 @@ class AuditRow(Base):
 class RelayRow(Base):
     """An aux relay switched on: written before the ON frame is sent, closed at OFF.
 
-    Keyed like the wire knows it (bus, address 1-96, aux 1-8); at most one open entry
-    per key. ``expected_off_by`` is when the watchdog will switch it off at the latest.
+    Keyed like the wire knows it: the site, its line (the port in the one spelling of
+    :func:`scheduler.bus.lease.line_key`, as the line's lease is keyed), address 1-96
+    and aux 1-8; at most one open entry per key. ``bus`` names the bus for people.
+    One database may hold several sites, each with a bus ``main`` on a line of its
+    own: an engine reads and closes the entries of its own site and lines only.
+    ``site`` or ``line`` is ``''`` in an entry written before they were noted (see
+    migration 0004). ``expected_off_by`` is when the watchdog will switch it off at
+    the latest.
     """
 
     __tablename__ = "relay_journal"
     __table_args__ = (
         CheckConstraint("address BETWEEN 1 AND 96", name="address"),
         CheckConstraint("aux BETWEEN 1 AND 8", name="aux"),
-        Index("ix_relay_journal_bus_off_at", "bus", "off_at"),
+        Index("ix_relay_journal_line_off_at", "line", "off_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site: Mapped[str] = mapped_column(String(NAME))
+    line: Mapped[str] = mapped_column(String(LINE))
     bus: Mapped[str] = mapped_column(String(NAME))
     address: Mapped[int] = mapped_column(Integer)
     aux: Mapped[int] = mapped_column(Integer)
@@ -250,22 +260,26 @@ class LeaseRow(Base):
 
 
 class BusLineRow(Base):
-    """The line a bus was last driven on: its port and framing, as the engine that took
-    the bus's lease had them.
+    """The line a site's bus was last driven on: its port and framing, as the engine
+    that took the line's lease had them, and the host that engine ran on.
 
-    Keyed by the bus's name, as the relay journal is: a new process reads it with the
+    Keyed by site and line, as the relay journal is: a new process reads it with the
     journal's open entries to switch those relays OFF before it has loaded its site
-    (``scheduler.engine.earlyoff``). Rows of buses no longer driven stay: a relay the
-    journal still shows ON on one is switched OFF on that line at every start.
+    (``scheduler.engine.earlyoff``), on the lines noted by this host only. Rows of
+    buses no longer driven stay: a relay the journal still shows ON on one is switched
+    OFF on that line at every start.
     """
 
     __tablename__ = "bus_lines"
 
-    bus: Mapped[str] = mapped_column(String(NAME), primary_key=True)
-    port: Mapped[str] = mapped_column(String(500))
+    site: Mapped[str] = mapped_column(String(NAME), primary_key=True)
+    line: Mapped[str] = mapped_column(String(LINE), primary_key=True)
+    bus: Mapped[str] = mapped_column(String(NAME))
+    port: Mapped[str] = mapped_column(String(LINE))
     baud: Mapped[int] = mapped_column(Integer)
     format: Mapped[str] = mapped_column(String(8))
     gap_s: Mapped[float] = mapped_column(Float)
     address_gap_s: Mapped[float] = mapped_column(Float)
     engine: Mapped[str] = mapped_column(String(WHO))
+    host: Mapped[str] = mapped_column(String(WHO))
     since: Mapped[datetime] = mapped_column(UTCDateTime)

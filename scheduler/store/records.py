@@ -140,9 +140,13 @@ class AuditEntry(_Record):
 
 
 class RelayRecord(_Record):
-    """A relay the journal shows ON (or showed, once ``off_at`` is set)."""
+    """A relay the journal shows ON (or showed, once ``off_at`` is set).
+
+    ``site`` and ``line`` are ``''`` in an entry written before they were noted."""
 
     id: int
+    site: str
+    line: str
     bus: str
     address: int
     aux: int

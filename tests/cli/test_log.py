@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from scheduler.bus.place import BusPlace
 from scheduler.cli import main
 from scheduler.store import Journal, open_database
 
@@ -24,15 +25,16 @@ def url(tmp_path: Path) -> str:
     db = open_database(url)
     try:
         journal = Journal(db)
+        main_bus = BusPlace.of("harbour-yard", "main", "sim://main")
         old = NOW - timedelta(days=2)
         run = journal.start_run(kind="tour", name="night-perimeter", camera="gate", at=old)
         journal.end_run(run, outcome="completed", at=old + timedelta(hours=1))
         journal.start_run(kind="job", name="nightly-wash", camera="quay", at=NOW)
         journal.audit(actor="ops@desk", action="goto 3", source="api", camera="quay", at=NOW)
         journal.audit(actor="ops@desk", action="hold", source="api", camera="gate", at=old)
-        journal.record_on("main", 2, 3, since=old, tag="wash", camera="quay")
-        journal.record_off("main", 2, 3, at=old + timedelta(seconds=8), reason="watchdog")
-        journal.record_on("main", 1, 1, since=NOW, tag="lights", camera="gate")
+        journal.record_on(main_bus, 2, 3, since=old, tag="wash", camera="quay")
+        journal.record_off(main_bus, 2, 3, at=old + timedelta(seconds=8), reason="watchdog")
+        journal.record_on(main_bus, 1, 1, since=NOW, tag="lights", camera="gate")
     finally:
         db.close()
     return url
@@ -160,6 +162,7 @@ def test_control_characters_in_stored_entries_print_escaped(
     db = open_database(url)
     try:
         journal = Journal(db)
+        main_bus = BusPlace.of("harbour-yard", "main", "sim://main")
         journal.audit(actor=forged, action="stop", source="api", camera="gate", at=NOW)
         journal.audit(actor="\x1b[2J\x1b[31mops", action="hold", source="api", at=NOW)
         journal.audit(actor="ops\u202e@desk", action="release", source="api", at=NOW)

@@ -14,6 +14,7 @@ import pytest
 import scheduler.store
 from scheduler.cli import main
 from scheduler.store import open_database
+from scheduler.store.schema import HEAD_REVISION as HEAD
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 
@@ -57,16 +58,18 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "current")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0003)\n",
+        f"sqlite:///{db_file}: no database there (nothing stored yet; head {HEAD})\n",
     )
     assert not db_file.exists(), "asking made no database"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0003\n"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0003\n"
+    assert (
+        bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to {HEAD}\n"
+    )
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision {HEAD}\n"
     code, out, _ = bbv("db", "current", "--json")
     assert json.loads(out) == {
         "url": f"sqlite:///{db_file}",
-        "current": "0003",
-        "head": "0003",
+        "current": HEAD,
+        "head": HEAD,
         "status": "up to date",
     }
     code, _, err = bbv("db", "downgrade", "base")
@@ -77,7 +80,7 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "downgrade", "base", "--yes")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: downgraded from revision 0003 to none (empty)\n",
+        f"sqlite:///{db_file}: downgraded from revision {HEAD} to none (empty)\n",
     )
 
 
@@ -87,17 +90,17 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     cases = [
         (
             ("db", "downgrade", "0005", "--yes"),
-            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003; "
+            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003, 0004; "
             "give one of them, -1 (one down) or base (empty)\n",
         ),
         (
             ("db", "upgrade", "0007"),
-            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003; "
+            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003, 0004; "
             "give one of them, +1 (one up) or head (the newest)\n",
         ),
         (
-            ("db", "downgrade", "-4", "--yes"),
-            f"bbv: error: database {url}: cannot move -4 revisions from where it stands "
+            ("db", "downgrade", "-5", "--yes"),
+            f"bbv: error: database {url}: cannot move -5 revisions from where it stands "
             "(`bbv db current` shows it)\n",
         ),
         (
@@ -108,12 +111,12 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     ]
     for args, message in cases:
         assert bbv(*args) == (1, "", message), args
-    assert bbv("db", "downgrade", "0003", "--yes") == (
+    assert bbv("db", "downgrade", HEAD, "--yes") == (
         0,
-        f"{url}: already at revision 0003\n",
+        f"{url}: already at revision {HEAD}\n",
         "",
     )
-    assert bbv("db", "current")[1] == f"{url}: revision 0003 (up to date; head 0003)\n"
+    assert bbv("db", "current")[1] == f"{url}: revision {HEAD} (up to date; head {HEAD})\n"
 
 
 def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:
@@ -447,7 +450,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         return value
 
     up = one("db", "upgrade")
-    assert (up["before"], up["after"], up["changed"]) == (None, "0003", True)
+    assert (up["before"], up["after"], up["changed"]) == (None, HEAD, True)
     assert one("db", "upgrade")["changed"] is False
     bbv("tour", "apply", str(tours))
     off = one("tour", "disable", "night-perimeter")
@@ -474,7 +477,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         2,
     )
     down = one("db", "downgrade", "base", "--yes")
-    assert (down["before"], down["after"], down["changed"]) == ("0003", None, True)
+    assert (down["before"], down["after"], down["changed"]) == (HEAD, None, True)
 
 
 def test_list_show_history_print_times_in_utc_when_asked(bbv: Run, tours: Path) -> None:

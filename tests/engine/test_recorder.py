@@ -9,6 +9,7 @@ from datetime import UTC, datetime
 
 import pytest
 
+from scheduler.bus.place import BusPlace
 from scheduler.engine.recorder import (
     RETRY_MAX_S,
     STALL_S,
@@ -20,6 +21,8 @@ from scheduler.engine.recorder import (
 from scheduler.engine.safety import MemoryJournal, OnEntry
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.testing import FakeClock
+
+MAIN = BusPlace("harbour", "sim://main", "main")
 
 AT = datetime(2026, 3, 2, 10, tzinfo=UTC)
 
@@ -119,12 +122,12 @@ def test_a_relay_on_is_refused_at_once_while_the_database_is_known_down() -> Non
     try:
         store.down.set()
         with pytest.raises(DatabaseUnavailableError):
-            journal.record_on("main", 1, 3, since=AT, tag="wash")
+            journal.record_on(MAIN, 1, 3, since=AT, tag="wash")
         with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
-            journal.record_on("main", 1, 3, since=AT, tag="wash")  # no wait: known down
+            journal.record_on(MAIN, 1, 3, since=AT, tag="wash")  # no wait: known down
         store.down.clear()
         clock.advance(2.0)  # a while later it is tried again, and works
-        journal.record_on("main", 1, 3, since=AT, tag="wash")
+        journal.record_on(MAIN, 1, 3, since=AT, tag="wash")
         assert [e.aux for e in store.open_entries()] == [3]
     finally:
         recorder.stop(timeout=2)
@@ -136,9 +139,9 @@ def test_an_off_queued_before_an_on_lands_before_it() -> None:
     journal = RecordedJournal(store, recorder)
     recorder.start()
     try:
-        journal.record_on("main", 1, 2, since=AT, tag="wipe")
-        journal.record_off("main", 1, 2, at=AT)
-        journal.record_on("main", 1, 2, since=AT, tag="wipe again")
+        journal.record_on(MAIN, 1, 2, since=AT, tag="wipe")
+        journal.record_off(MAIN, 1, 2, at=AT)
+        journal.record_on(MAIN, 1, 2, since=AT, tag="wipe again")
         (entry,) = store.open_entries()
         assert entry.tag == "wipe again", "the OFF closed the first entry before the second ON"
     finally:
@@ -176,7 +179,7 @@ def test_with_a_probe_a_relay_on_is_refused_at_once_while_records_wait_to_be_ret
         clock.advance(0.5)  # not yet time to retry the audit entry
         clock.advance(1.0)  # and the last relay ON was asked for long ago
         with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
-            recorder.call(lambda: journal.record_on("main", 1, 3, since=AT, tag="wash"), "ON", 0.5)
+            recorder.call(lambda: journal.record_on(MAIN, 1, 3, since=AT, tag="wash"), "ON", 0.5)
         assert store.open_entries() == []
     finally:
         store.down.clear()
@@ -202,11 +205,11 @@ def test_the_probe_notices_the_database_is_back_with_nothing_queued() -> None:
     try:
         store.down.set()
         with pytest.raises(DatabaseUnavailableError):
-            journal.record_on("main", 1, 3, since=AT, tag="wash")
+            journal.record_on(MAIN, 1, 3, since=AT, tag="wash")
         assert recorder.fault is not None
         store.down.clear()
         with pytest.raises(DatabaseUnavailableError, match="the database is unavailable"):
-            journal.record_on("main", 1, 3, since=AT, tag="wash")  # not known to be back yet
+            journal.record_on(MAIN, 1, 3, since=AT, tag="wash")  # not known to be back yet
         waited = 0.0
         while not probes or probes[-1]:
             assert waited <= RETRY_MAX_S, f"no probe within {RETRY_MAX_S} s: {probes}"
@@ -220,7 +223,7 @@ def test_the_probe_notices_the_database_is_back_with_nothing_queued() -> None:
                 break
             threading.Event().wait(0.001)
         assert recorder.fault is None
-        journal.record_on("main", 1, 3, since=AT, tag="wash")
+        journal.record_on(MAIN, 1, 3, since=AT, tag="wash")
         assert [e.aux for e in store.open_entries()] == [3]
     finally:
         recorder.stop(timeout=2)
@@ -257,10 +260,10 @@ def test_an_on_written_later_calls_back_on_the_writers_thread_behind_an_earlier_
         answered.set()
 
     try:
-        journal.record_on("main", 1, 2, since=AT, tag="wipe")
-        journal.record_off("main", 1, 2, at=AT)
+        journal.record_on(MAIN, 1, 2, since=AT, tag="wipe")
+        journal.record_off(MAIN, 1, 2, at=AT)
         journal.record_on_then(
-            OnEntry("main", 1, 2, AT, "again"), deadline=clock.monotonic() + 1, then=then
+            OnEntry(MAIN, 1, 2, AT, "again"), deadline=clock.monotonic() + 1, then=then
         )
         assert answered.wait(5)
     finally:
@@ -283,10 +286,10 @@ def test_an_on_still_queued_at_its_deadline_is_not_written_and_the_stall_shows()
 
     try:
         store.frozen.set()
-        journal.record_off("main", 1, 2, at=AT)  # the write the server hangs on
+        journal.record_off(MAIN, 1, 2, at=AT)  # the write the server hangs on
         assert store.entered.wait(5)
         journal.record_on_then(
-            OnEntry("main", 1, 3, AT, "wash"), deadline=clock.monotonic() + 0.25, then=then
+            OnEntry(MAIN, 1, 3, AT, "wash"), deadline=clock.monotonic() + 0.25, then=then
         )
         assert recorder.stalled_s() is None, "a write in hand is not a stall at once"
         clock.advance(STALL_S)

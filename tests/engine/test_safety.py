@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from scheduler.bus.lanes import Lane
+from scheduler.bus.place import BusPlace
 from scheduler.bus.ticket import TicketState
 from scheduler.engine.buses import ScheduledLateness
 from scheduler.engine.safety import (
@@ -26,6 +27,8 @@ from scheduler.engine.testing import HeldJournal
 from scheduler.errors import DatabaseUnavailableError
 from scheduler.protocol import AuxOff, AuxOn, Command, GotoPreset, Move, Pan, RunPatrol, Stop
 from scheduler.testing import FakeClock
+
+MAIN = BusPlace("harbour", "sim://main", "main")
 
 
 @dataclass
@@ -64,7 +67,7 @@ class Sink:
 class BrokenJournal(MemoryJournal):
     def record_on(
         self,
-        bus: str,
+        place: BusPlace,
         address: int,
         aux: int,
         *,
@@ -82,7 +85,7 @@ def make(
     journal = journal or MemoryJournal()
     sink = Sink(journal)
     guard = BusGuard(
-        "main",
+        MAIN,
         sink,
         journal,
         clock,
@@ -97,7 +100,7 @@ def test_an_on_is_journaled_before_it_is_submitted(clock: FakeClock) -> None:
     guard, sink, journal = make(clock)
     guard.submit(1, AuxOn(3), lane=Lane.SCHEDULED, tag="wash")
     assert sink.frames[0].journal_open, "the journal held the ON when the arbiter got it"
-    (entry,) = journal.open_entries("main")
+    (entry,) = journal.open_entries(MAIN)
     assert (entry.address, entry.aux, entry.tag, entry.camera) == (1, 3, "wash", "1")
     assert entry.since == clock.now()
     assert entry.expected_off_by is not None
@@ -177,17 +180,28 @@ def test_an_on_that_was_planned_but_never_sent_is_still_guarded(clock: FakeClock
     assert sink.frames[-1].command == AuxOff(3)
 
 
-def test_startup_switches_off_what_the_journal_shows_on_this_bus_only(clock: FakeClock) -> None:
+@pytest.mark.parametrize(
+    ("other", "why"),
+    [
+        (BusPlace("harbour", "sim://other", "other"), "another bus of the site"),
+        (BusPlace("harbour", "sim://spare", "main"), "a bus of this name on another line"),
+        (BusPlace("quarry", "sim://main", "main"), "another site's bus of this name and port"),
+    ],
+)
+def test_startup_switches_off_what_the_journal_shows_at_this_bus_s_place_only(
+    clock: FakeClock, other: BusPlace, why: str
+) -> None:
     journal = MemoryJournal()
     since = datetime(2026, 1, 1, tzinfo=UTC)
-    journal.record_on("main", 4, 3, camera="gate", since=since, expected_off_by=since, tag="wash")
-    journal.record_on("other", 5, 2, camera="yard", since=since, expected_off_by=since, tag="wiper")
+    journal.record_on(MAIN, 4, 3, camera="gate", since=since, expected_off_by=since, tag="wash")
+    journal.record_on(other, 4, 2, camera="yard", since=since, expected_off_by=since, tag="wiper")
     guard, sink, _ = make(clock, journal)
     entries = guard.startup_off()
-    assert [(e.address, e.aux) for e in entries] == [(4, 3)]
+    assert [(e.address, e.aux) for e in entries] == [(4, 3)], why
     assert [(f.address, f.command, f.lane) for f in sink.frames] == [(4, AuxOff(3), Lane.SAFETY)]
     guard.on_sent(4, AuxOff(3))
-    assert [e.bus for e in journal.open_entries()] == ["other"]
+    guard.on_sent(4, AuxOff(2))  # the same address and aux, at this bus's place: not other's
+    assert [e.place for e in journal.open_entries()] == [other], why
 
 
 def test_startup_stop_reaches_every_camera(clock: FakeClock) -> None:
@@ -206,7 +220,7 @@ def test_shutdown_stops_movers_switches_relays_off_and_homes(clock: FakeClock) -
     guard.on_sent(2, AuxOn(1))
     guard.on_sent(2, RunPatrol(1))
     now = clock.now()
-    journal.record_on("main", 3, 3, camera="c3", since=now, expected_off_by=now, tag="crash")
+    journal.record_on(MAIN, 3, 3, camera="c3", since=now, expected_off_by=now, tag="crash")
     sink.frames.clear()
     frames = guard.shutdown([1, 2])
     assert frames == [
@@ -241,7 +255,7 @@ def test_shutdown_without_the_journal_still_stops_switches_off_and_homes(
 ) -> None:
     sink = Sink(MemoryJournal())
     guard = BusGuard(
-        "main",
+        MAIN,
         sink,
         UnreadableJournal(),
         clock,
@@ -292,7 +306,7 @@ def test_the_watchdog_thread_cuts_a_relay_with_nobody_else_ticking(clock: FakeCl
     # thread might as well be stuck.
     journal = MemoryJournal()
     sink = Stamped(journal, clock)
-    guard = BusGuard("main", sink, journal, clock, max_on_s=lambda a, x: 30.0, addresses=[1])
+    guard = BusGuard(MAIN, sink, journal, clock, max_on_s=lambda a, x: 30.0, addresses=[1])
     dog = WatchdogThread(guard, clock).start()
     try:
         guard.submit(1, AuxOn(2), lane=Lane.MANUAL)

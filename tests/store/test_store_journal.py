@@ -6,6 +6,7 @@ from datetime import timedelta
 
 import pytest
 
+from scheduler.bus.place import BusPlace
 from scheduler.store import Database, Journal
 from scheduler.testing import FakeClock
 
@@ -58,25 +59,79 @@ def test_audit_entries_come_back_newest_first(journal: Journal, store_clock: Fak
     assert journal.audit_log(camera="gate")[1].detail == {"speed": 32}
 
 
+MAIN = BusPlace.of("north", "main", "socket://10.0.0.5:4001")
+MAST = BusPlace.of("north", "mast", "/dev/ttyUSB1")
+#: another site of the same database, with a bus ``main`` on a line of its own
+SOUTH_MAIN = BusPlace.of("south", "main", "socket://10.0.0.6:4001")
+
+
 def test_relay_journal_keeps_one_open_entry_per_relay(
     journal: Journal, store_clock: FakeClock
 ) -> None:
     first = store_clock.now()
-    journal.record_on("main", 1, 3, since=first, tag="wash/step 2", expected_off_by=first)
+    journal.record_on(MAIN, 1, 3, since=first, tag="wash/step 2", expected_off_by=first)
     store_clock.advance(1)
-    journal.record_on("main", 1, 3, since=store_clock.now(), tag="again")
-    journal.record_on("north", 5, 1, since=store_clock.now(), tag="lights", camera="mast")
-    (entry,) = journal.open_entries("main")
+    journal.record_on(MAIN, 1, 3, since=store_clock.now(), tag="again")
+    journal.record_on(MAST, 5, 1, since=store_clock.now(), tag="lights", camera="mast")
+    (entry,) = journal.open_entries(MAIN)
     assert (entry.address, entry.aux, entry.since, entry.tag) == (1, 3, first, "wash/step 2")
-    assert [(e.bus, e.address) for e in journal.open_entries()] == [("main", 1), ("north", 5)]
-    journal.record_off("main", 1, 3, at=store_clock.now(), reason="watchdog")
-    assert journal.open_entries("main") == []
+    assert (entry.site, entry.line, entry.bus) == ("north", "tcp://10.0.0.5:4001", "main")
+    assert [(e.bus, e.address) for e in journal.open_entries()] == [("mast", 5), ("main", 1)]
+    journal.record_off(MAIN, 1, 3, at=store_clock.now(), reason="watchdog")
+    assert journal.open_entries(MAIN) == []
     (closed,) = journal.relay_history(bus="main")
     assert (closed.off_reason, closed.off_at) == ("watchdog", store_clock.now())
 
 
+def test_two_sites_buses_of_one_name_keep_their_entries_apart(
+    journal: Journal, store_clock: FakeClock
+) -> None:
+    now = store_clock.now()
+    journal.record_on(MAIN, 1, 3, since=now, tag="north wash")
+    journal.record_on(SOUTH_MAIN, 1, 3, since=now, tag="south wash")
+    assert [e.tag for e in journal.open_entries(MAIN)] == ["north wash"]
+    assert [e.tag for e in journal.open_entries(SOUTH_MAIN)] == ["south wash"]
+    journal.record_off(SOUTH_MAIN, 1, 3, at=now, reason="startup")
+    assert [e.tag for e in journal.open_entries()] == ["north wash"], "north's stays open"
+    # The same site's bus of that name moved to another line is another place too.
+    moved = BusPlace.of("north", "main", "socket://10.0.0.7:4001")
+    assert journal.open_entries(moved) == []
+    assert [e.tag for e in journal.relay_history(site="south")] == ["south wash"]
+
+
+def test_entries_written_before_the_site_and_line_were_noted(
+    db: Database, journal: Journal, store_clock: FakeClock
+) -> None:
+    # As migration 0004 leaves them: the site not known (several sites, or none stored);
+    # the line not known either when the bus had no line noted.
+    from sqlalchemy import insert
+
+    from scheduler.store.models import RelayRow
+
+    rows = [("", MAIN.line, "main", 1), ("", "", "main", 2), ("", "", "yard", 3)]
+    with db.transaction(write=True) as session:
+        for site, line, bus, address in rows:
+            session.execute(
+                insert(RelayRow).values(
+                    site=site,
+                    line=line,
+                    bus=bus,
+                    address=address,
+                    aux=3,
+                    tag="old",
+                    on_since=store_clock.now(),
+                )
+            )
+    # Of unknown site: any site's on its line; of unknown line too: the bus of its name.
+    assert [e.address for e in journal.open_entries(MAIN)] == [2, 1]
+    assert [e.address for e in journal.open_entries(SOUTH_MAIN)] == [2]
+    journal.record_off(MAIN, 1, 3, at=store_clock.now())
+    journal.record_off(MAIN, 2, 3, at=store_clock.now())
+    assert [e.bus for e in journal.open_entries()] == ["yard"]
+
+
 def test_a_relay_entry_survives_the_process(db_url: str, db: Database, clock: FakeClock) -> None:
-    Journal(db, clock=clock).record_on("main", 2, 2, since=clock.now(), tag="wiper")
+    Journal(db, clock=clock).record_on(MAIN, 2, 2, since=clock.now(), tag="wiper")
     from scheduler.store import open_database
 
     with open_database(db_url) as fresh:
