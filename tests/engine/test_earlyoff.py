@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy.engine import make_url
 
-from scheduler.bus.lease import FileLease, host_lock_dir
+from scheduler.bus.lease import FileLease, host_lock_dir, line_key
+from scheduler.bus.place import BusPlace
 from scheduler.engine import earlyoff
 from scheduler.engine.earlyoff import Line, left_on, sqlite_path, switch_off
 from scheduler.errors import LeaseHeldError
@@ -59,13 +60,16 @@ def received(master: int) -> list[tuple[int, object]]:
     return [(frame.address, decode(frame)) for frame in frames]
 
 
-def journal_with(url: str, port: str, relays: list[tuple[str, int, int]]) -> None:
-    """The database as an engine on ``port`` leaves it when killed with those relays ON."""
+def journal_with(
+    url: str, port: str, relays: list[tuple[str, int, int]], site: str = "harbour"
+) -> None:
+    """The database as an engine of ``site`` on ``port`` leaves it when killed with those
+    relays ON."""
     with open_database(url) as db:
         journal = Journal(db)
         for bus in sorted({bus for bus, _, _ in relays}):
             journal.record_line(
-                bus,
+                BusPlace.of(site, bus, port),
                 port=port,
                 baud=9600,
                 format="8N1",
@@ -75,7 +79,7 @@ def journal_with(url: str, port: str, relays: list[tuple[str, int, int]]) -> Non
                 at=AT,
             )
         for bus, address, aux in relays:
-            journal.record_on(bus, address, aux, since=AT, tag="wash")
+            journal.record_on(BusPlace.of(site, bus, port), address, aux, since=AT, tag="wash")
 
 
 def test_the_journal_s_relays_go_off_on_their_line_under_its_lease(
@@ -88,11 +92,11 @@ def test_the_journal_s_relays_go_off_on_their_line_under_its_lease(
     try:
         # In the arbiter's order: camera 4's OFF goes while camera 1's address gap runs.
         assert received(master) == [(1, AuxOff(2)), (4, AuxOff(3)), (1, AuxOff(3))]
-        assert early.sent == {"main": [(1, 2), (1, 3), (4, 3)]}
+        assert early.sent == {line_key(port): [(1, 2), (1, 3), (4, 3)]}
         # Still held: no other engine can take the line before this one starts.
         with pytest.raises(LeaseHeldError, match="driven by another engine"):
             FileLease(host_lock_dir(), bus="main", port=port).acquire()
-        lease = early.take("main", port)
+        lease = early.take(port)
         assert lease is not None and early.leases == {}
     finally:
         early.release()
@@ -127,13 +131,14 @@ def test_a_port_that_does_not_open_is_left_to_the_engine(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
-    journal_with(url, str(tmp_path / "no-such-tty"), [("main", 1, 3)])
+    port = str(tmp_path / "no-such-tty")
+    journal_with(url, port, [("main", 1, 3)])
     with caplog.at_level(logging.WARNING, logger="scheduler.engine.earlyoff"):
         early = switch_off(url, data_dir=tmp_path)
     try:
         assert early.sent == {}
         assert "bus main: port" in caplog.text and "did not open" in caplog.text
-        assert set(early.leases) == {"main"}, "the line stays this engine's"
+        assert set(early.leases) == {line_key(port)}, "the line stays this engine's"
     finally:
         early.release()
 
@@ -144,19 +149,23 @@ def test_leases_of_buses_gone_or_moved_are_let_go(tmp_path: Path) -> None:
     with open_database(url) as db:
         journal = Journal(db)
         for name, port in ports.items():
+            place = BusPlace.of("harbour", name, port)
             journal.record_line(
-                name, port=port, baud=9600, format="8N1", gap_s=0, address_gap_s=0, engine="e"
+                place, port=port, baud=9600, format="8N1", gap_s=0, address_gap_s=0, engine="e"
             )
-            journal.record_on(name, 1, 3, since=AT, tag="wash")
+            journal.record_on(place, 1, 3, since=AT, tag="wash")
     early = switch_off(url, data_dir=tmp_path)
     try:
-        assert set(early.leases) == {"a", "b", "c"}
+        assert set(early.leases) == {line_key(port) for port in ports.values()}
         # a: kept; b: now on another port; c: no longer in the site.
-        early.keep({"a": ports["a"], "b": str(tmp_path / "tty-new")})
-        assert set(early.leases) == {"a"}
+        early.keep([ports["a"], str(tmp_path / "tty-new")])
+        assert set(early.leases) == {line_key(ports["a"])}
         FileLease(host_lock_dir(), bus="b", port=ports["b"]).acquire()
         FileLease(host_lock_dir(), bus="c", port=ports["c"]).acquire()
-        assert early.take("a", str(tmp_path / "elsewhere")) is None, "another line"
+        assert early.take(str(tmp_path / "elsewhere")) is None, "another line"
+        taken = early.take(ports["a"])
+        assert taken is not None
+        taken.release()
     finally:
         early.release()
 
@@ -167,8 +176,10 @@ def test_in_process_lines_and_entries_without_a_line_are_left_to_the_engine(
     url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
     journal_with(url, "sim://main", [("main", 1, 3)])
     with open_database(url) as db:
-        Journal(db).record_on("unnoted", 1, 3, since=AT, tag="wash")
-    assert set(left_on(url)) == {Line("main", "sim://main", 9600, "8N1", 0.0, 0.05)}
+        Journal(db).record_on(BusPlace.of("harbour", "unnoted", "sim://x"), 1, 3, since=AT, tag="w")
+    assert set(left_on(url)) == {
+        Line("sim://main", "harbour", "main", "sim://main", 9600, "8N1", 0.0, 0.05)
+    }
     early = switch_off(url, data_dir=tmp_path)
     assert (early.leases, early.sent) == ({}, {})
 
