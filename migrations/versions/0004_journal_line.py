@@ -1,4 +1,5 @@
-"""The relay journal and ``bus_lines`` are keyed by site and line, not by the bus's name.
+"""The relay journal and ``bus_lines`` are keyed by site and line, not by the bus's name;
+runs name their site.
 
 One database may hold several sites, each with a bus called ``main`` on a line of its
 own: keyed by the name alone, one site's engine read the other's open relays and
@@ -6,14 +7,17 @@ switched them OFF on its own line. Each journal entry now names its site and its
 (:func:`scheduler.bus.lease.line_key`, the spelling the line's lease is keyed by, but
 symlinks as the site names them: see ``scheduler.bus.place``), and
 ``bus_lines`` holds one row per site and line, with the host of the engine that noted
-it (the early OFFs of a new process are this host's lines only).
+it (the early OFFs of a new process are this host's lines only). A run names its site
+too: an engine closes its own site's runs left open by a crash, not another's on a bus
+of the same name, and a job of another site with the same name is not its run.
 
 Existing rows are filled from what is known: the line from the port ``bus_lines``
-noted for the entry's bus, the site from the ``sites`` table when it holds exactly one
-site (a database whose engines ran their sites from files does not know them), the
+noted for the entry's bus, the site (of entries, lines and runs) from the ``sites``
+table when it holds exactly one site (a database whose engines ran their sites from files does not know them), the
 host from the engine id (``host:pid``). What is not known is ``''``: an entry of
 unknown site is switched off by the engine of any site on its line, one of unknown
-line by the engine of the bus of its name (as every entry was before).
+line by the engine of the bus of its name (as every entry was before); a run of
+unknown site is of any site.
 
 Downgrade keeps one ``bus_lines`` row per bus name (the newest) and drops the columns.
 
@@ -96,6 +100,12 @@ def upgrade() -> None:
         batch.drop_index("ix_relay_journal_bus_off_at")
         batch.create_index("ix_relay_journal_line_off_at", ["line", "off_at"])
 
+    with op.batch_alter_table("runs") as batch:
+        batch.add_column(sa.Column("site", sa.String(length=_NAME), nullable=True))
+    connection.execute(sa.update(sa.table("runs", sa.column("site"))).values(site=site))
+    with op.batch_alter_table("runs") as batch:
+        batch.alter_column("site", existing_type=sa.String(length=_NAME), nullable=False)
+
     # One row per site and line: of two buses noted on one line, the newest stands.
     kept: dict[str, dict[str, object]] = {}
     for row in sorted(rows, key=lambda r: r["since"]):
@@ -121,6 +131,8 @@ def downgrade() -> None:
     if kept:
         connection.execute(sa.insert(old), list(kept.values()))
 
+    with op.batch_alter_table("runs") as batch:
+        batch.drop_column("site")
     with op.batch_alter_table("relay_journal") as batch:
         batch.drop_index("ix_relay_journal_line_off_at")
         batch.create_index("ix_relay_journal_bus_off_at", ["bus", "off_at"])

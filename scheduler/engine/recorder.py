@@ -300,6 +300,7 @@ class StoreJournalLike(RelayJournal, Protocol):
     def start_run(
         self,
         *,
+        site: str,
         kind: str,
         name: str,
         camera: str,
@@ -317,6 +318,7 @@ class StoreJournalLike(RelayJournal, Protocol):
     def close_open_runs(
         self,
         *,
+        site: str,
         buses: Sequence[str] | None = None,
         outcome: str = "interrupted",
         detail: str = "the engine stopped while it ran",
@@ -337,6 +339,7 @@ class StoreJournalLike(RelayJournal, Protocol):
     def runs(
         self,
         *,
+        site: str | None = None,
         name: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
@@ -421,6 +424,7 @@ class Records:
     def run_started(
         self,
         *,
+        site: str,
         kind: str,
         name: str,
         camera: str,
@@ -436,6 +440,7 @@ class Records:
 
         def write() -> None:
             handle.id = journal.start_run(
+                site=site,
                 kind=kind,
                 name=name,
                 camera=camera,
@@ -485,22 +490,23 @@ class Records:
             f"audit of {action} on {camera}",
         )
 
-    def ran_since(self, name: str, since: datetime) -> bool:
-        """Whether a run of ``name`` started at or after ``since`` (False if unknown)."""
+    def ran_since(self, site: str, name: str, since: datetime) -> bool:
+        """Whether a run of ``site``'s ``name`` started at or after ``since`` (False if
+        unknown): another site's routine of that name is not this one."""
         journal = self._journal
         if journal is None:
             return False
         try:
-            return bool(journal.runs(name=name, since=since, limit=1))
+            return bool(journal.runs(site=site, name=name, since=since, limit=1))
         except StoreError as err:
             log.warning("cannot tell whether %s ran since %s: %s", name, since, err)
             return False
 
-    def close_open_runs(self, buses: Sequence[str], at: datetime) -> None:
+    def close_open_runs(self, site: str, buses: Sequence[str], at: datetime) -> None:
         journal = self._journal
         if journal is None:
             return
         self._recorder.submit(
-            lambda: journal.close_open_runs(buses=list(buses), at=at),
+            lambda: journal.close_open_runs(site=site, buses=list(buses), at=at),
             "closing runs left open by the last engine",
         )

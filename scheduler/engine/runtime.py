@@ -238,7 +238,7 @@ class Engine:
             self.lines.make_safe()
         # Outside the lock: the watchdog threads and the bus run meanwhile, and neither
         # the database nor APScheduler's set-up has any business holding them up.
-        self.records.close_open_runs(list(self.buses), self.clock.now())
+        self.records.close_open_runs(self.site.name, list(self.buses), self.clock.now())
         if self._triggers is None:
             self._triggers = self._default_triggers() if threads else ClockTriggers()
         with self._lock:
@@ -461,7 +461,7 @@ class Engine:
         decisions = startpolicy.joins(
             bundle,
             wall,
-            ran_since=self.records.ran_since,
+            ran_since=partial(self.records.ran_since, bundle.site.name),
             grace_s=self.options.misfire_grace_s,
             only=only,
         )
@@ -594,6 +594,7 @@ class Engine:
         self._reschedule(runner)
         if runner.run is None:
             runner.run = self.records.run_started(
+                site=self.site.name,
                 kind=definition_kind(runner.routine),
                 name=runner.routine.name,
                 camera=runner.camera,

@@ -21,6 +21,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from scheduler.bus.lease import LeaseState
+from scheduler.bus.place import BusPlace
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal, OnEntry
@@ -116,6 +117,11 @@ class Rig:
         )
         if start_engine:
             self.engine.start(threads=False)
+
+    def place(self, bus: str = "main") -> BusPlace:
+        """Where the rig's bus ``bus`` journals its relays (its site's, on its line)."""
+        site = self.source.load().bundle.site
+        return BusPlace.of(site.name, bus, site.buses[bus].port)
 
     # time ---------------------------------------------------------------------------
 

@@ -43,6 +43,7 @@ class Journal:
     def start_run(
         self,
         *,
+        site: str,
         kind: str,
         name: str,
         camera: str,
@@ -52,8 +53,9 @@ class Journal:
         engine: str | None = None,
         at: datetime | None = None,
     ) -> int:
-        """Record that a tour or job started on a camera; returns the run's id."""
+        """Record that a tour or job started on a camera of ``site``; returns the run's id."""
         values = {
+            "site": site,
             "kind": kind,
             "name": name,
             "revision": revision,
@@ -84,13 +86,18 @@ class Journal:
     def close_open_runs(
         self,
         *,
+        site: str,
         buses: Sequence[str] | None = None,
         outcome: str = "interrupted",
         detail: str = "the engine stopped while it ran",
         at: datetime | None = None,
     ) -> int:
-        """End every run still open (on ``buses``), after a crash; returns how many."""
-        query = update(RunRow).where(RunRow.ended_at.is_(None))
+        """End every run of ``site`` still open (on ``buses``), after a crash; returns
+        how many. Another site's runs on buses of the same names are its own; a run
+        recorded before runs named their site is of any site."""
+        query = update(RunRow).where(
+            RunRow.ended_at.is_(None), or_(RunRow.site == site, RunRow.site == "")
+        )
         if buses is not None:
             query = query.where(RunRow.bus.in_(list(buses)))
         with self._db.transaction(write=True) as session:
@@ -102,14 +109,17 @@ class Journal:
     def runs(
         self,
         *,
+        site: str | None = None,
         name: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
         open_only: bool = False,
         limit: int = 100,
     ) -> list[RunRecord]:
-        """Runs, newest first."""
+        """Runs (of ``site``, or recorded before runs named their site), newest first."""
         query = select(RunRow).order_by(RunRow.started_at.desc(), RunRow.id.desc()).limit(limit)
+        if site is not None:
+            query = query.where(or_(RunRow.site == site, RunRow.site == ""))
         if name is not None:
             query = query.where(RunRow.name == name)
         if camera is not None:
@@ -402,6 +412,7 @@ def _run(row: RunRow) -> RunRecord:
     return RunRecord.model_validate(
         {
             "id": row.id,
+            "site": row.site,
             "kind": row.kind,
             "name": row.name,
             "revision": row.revision,

@@ -175,7 +175,8 @@ class CameraRow(Base):
 
 
 class RunRow(Base):
-    """A tour or job that ran (or is running) on one camera."""
+    """A tour or job that ran (or is running) on one camera of a site (``site`` is
+    ``''`` in a run recorded before it was noted, see migration 0004)."""
 
     __tablename__ = "runs"
     __table_args__ = (
@@ -186,6 +187,7 @@ class RunRow(Base):
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site: Mapped[str] = mapped_column(String(NAME))
     kind: Mapped[str] = mapped_column(String(8))
     name: Mapped[str] = mapped_column(String(NAME))
     revision: Mapped[int | None] = mapped_column(Integer)

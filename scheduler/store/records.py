@@ -117,6 +117,7 @@ class RunRecord(_Record):
     kind: Kind
     name: str
     revision: int | None
+    site: str
     camera: str
     bus: str | None
     address: int | None

@@ -27,9 +27,13 @@ def url(tmp_path: Path) -> str:
         journal = Journal(db)
         main_bus = BusPlace.of("harbour-yard", "main", "sim://main")
         old = NOW - timedelta(days=2)
-        run = journal.start_run(kind="tour", name="night-perimeter", camera="gate", at=old)
+        run = journal.start_run(
+            site="harbour-yard", kind="tour", name="night-perimeter", camera="gate", at=old
+        )
         journal.end_run(run, outcome="completed", at=old + timedelta(hours=1))
-        journal.start_run(kind="job", name="nightly-wash", camera="quay", at=NOW)
+        journal.start_run(
+            site="harbour-yard", kind="job", name="nightly-wash", camera="quay", at=NOW
+        )
         journal.audit(actor="ops@desk", action="goto 3", source="api", camera="quay", at=NOW)
         journal.audit(actor="ops@desk", action="hold", source="api", camera="gate", at=old)
         journal.record_on(main_bus, 2, 3, since=old, tag="wash", camera="quay")
@@ -162,7 +166,6 @@ def test_control_characters_in_stored_entries_print_escaped(
     db = open_database(url)
     try:
         journal = Journal(db)
-        main_bus = BusPlace.of("harbour-yard", "main", "sim://main")
         journal.audit(actor=forged, action="stop", source="api", camera="gate", at=NOW)
         journal.audit(actor="\x1b[2J\x1b[31mops", action="hold", source="api", at=NOW)
         journal.audit(actor="ops\u202e@desk", action="release", source="api", at=NOW)
@@ -247,7 +250,9 @@ def test_follow_prints_a_run_again_when_it_ends_and_json_lines_too(
 
     def ends() -> None:
         journal.end_run(running.id, outcome="completed", at=NOW + timedelta(minutes=5))
-        started.append(journal.start_run(kind="tour", name="walk", camera="gate", at=NOW))
+        started.append(
+            journal.start_run(site="harbour-yard", kind="tour", name="walk", camera="gate", at=NOW)
+        )
 
     args = argparse.Namespace(journal="runs", camera=None, open=False, json=True)
     capsys.readouterr()

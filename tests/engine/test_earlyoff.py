@@ -263,3 +263,53 @@ def test_the_early_path_imports_none_of_the_engine_s_heavy_modules() -> None:
         [sys.executable, "-c", probe], check=False, capture_output=True, text=True
     )
     assert (done.returncode, done.stdout) == (0, "[]\n"), done.stderr
+
+
+def test_two_sites_buses_of_one_name_get_their_offs_on_their_own_lines(tmp_path: Path) -> None:
+    # One database, two sites, a bus "main" each on a line of its own; the one noted last
+    # must not take the other's relays onto its line.
+    url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    ptys = []
+    for _ in range(2):
+        master, slave = os.openpty()
+        os.set_blocking(master, False)
+        ptys.append((master, slave, os.ttyname(slave)))
+    try:
+        (north, _, north_port), (south, _, south_port) = ptys
+        journal_with(url, north_port, [("main", 1, 3)], site="north")
+        journal_with(url, south_port, [("main", 2, 1)], site="south")
+        early = switch_off(url, data_dir=tmp_path)
+        try:
+            assert received(north) == [(1, AuxOff(3))]
+            assert received(south) == [(2, AuxOff(1))]
+            assert set(early.leases) == {line_key(north_port), line_key(south_port)}
+        finally:
+            early.release()
+    finally:
+        for master, slave, _ in ptys:
+            os.close(slave)
+            os.close(master)
+
+
+def test_lines_another_host_noted_are_left_to_it(tmp_path: Path, pty: tuple[int, str]) -> None:
+    # Two hosts may spell two wires alike (a device path, one private address on two
+    # site networks): what another host's engine left on is for it, or its standby.
+    master, port = pty
+    url = f"sqlite:///{tmp_path / 'bbv.sqlite'}"
+    place = BusPlace.of("north", "main", port)
+    with open_database(url) as db:
+        journal = Journal(db)
+        journal.record_line(
+            place,
+            port=port,
+            baud=9600,
+            format="8N1",
+            gap_s=0,
+            address_gap_s=0,
+            engine="elsewhere:1",
+            host="elsewhere",
+        )
+        journal.record_on(place, 1, 3, since=AT, tag="wash")
+    early = switch_off(url, data_dir=tmp_path)
+    assert (early.leases, early.sent) == ({}, {})
+    assert received(master) == []

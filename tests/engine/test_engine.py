@@ -9,6 +9,7 @@ import pytest
 from scheduler.bus.events import SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import LeaseState
+from scheduler.bus.place import BusPlace
 from scheduler.engine.control import CameraBusyError, EngineStoppingError
 from scheduler.engine.ownership import Rank
 from scheduler.engine.runtime import EngineOptions
@@ -208,13 +209,34 @@ def test_a_manual_aux_for_a_duration_goes_off_then() -> None:
 def test_startup_switches_journaled_relays_off_before_anything_else() -> None:
     journal = MemoryJournal()
     since = T0 - timedelta(seconds=30)
-    journal.record_on("main", 1, 3, since=since, tag="r9:rinse#2", camera="gate")
-    r = rig(WALK, journal=journal)
+    r = rig(WALK, journal=journal, start_engine=False)
+    journal.record_on(r.place(), 1, 3, since=since, tag="r9:rinse#2", camera="gate")
+    r.engine.start(threads=False)
     r.run(0.1)
     first = r.received()[0]
     assert (first.address, first.command) == (1, AuxOff(3)), "the OFF is the first frame"
     assert first.at - r.mono0 < 2 * FRAME
     assert journal.open_entries() == []
+
+
+def test_startup_leaves_another_site_s_relays_on_a_bus_of_the_same_name_alone() -> None:
+    # One database may hold several sites, each with a bus "main" on a line of its own.
+    journal = MemoryJournal()
+    since = T0 - timedelta(seconds=30)
+    r = rig(WALK, journal=journal, start_engine=False)
+    elsewhere = [
+        BusPlace("another-site", r.place().line, "main"),
+        BusPlace.of(r.place().site, "main", "sim://another-line"),
+    ]
+    for place in elsewhere:
+        journal.record_on(place, 1, 3, since=since, tag="wash", camera="gate")
+    r.engine.start(threads=False)
+    r.run(2)
+    assert not any(isinstance(c, AuxOff) for _, c in r.commands(1)), "no OFF here"
+    assert [e.place for e in journal.open_entries()] == sorted(elsewhere)
+    r.stop()
+    assert not any(isinstance(c, AuxOff) for _, c in r.commands(1)), "nor at shutdown"
+    assert len(journal.open_entries()) == 2
 
 
 def test_a_restart_inside_a_window_joins_at_the_next_step() -> None:

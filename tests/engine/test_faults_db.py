@@ -87,9 +87,8 @@ def routines() -> str:
 
 @contextlib.contextmanager
 def own_database(base: str) -> Iterator[str]:
-    """A database of its own on ``base``'s server, dropped afterwards: the relay journal
-    is keyed by bus name only, so two engines on the same database would see each
-    other's relays."""
+    """A database of its own on ``base``'s server, dropped afterwards: the figures are
+    read from the engine's own records, with no other test's in the way."""
     import psycopg
     from sqlalchemy.engine import make_url
 

@@ -90,6 +90,11 @@ def test_a_device_is_one_line_whichever_symlink_names_it(tmp_path: Path) -> None
     by_id.parent.mkdir(parents=True)
     by_id.symlink_to(device)
     assert line_key(str(by_id)) == line_key(str(device)) == str(device.resolve())
+    # The relay journal keeps the name the site gives: after a reboot ttyUSB0 may be
+    # another adapter, while the by-id name still names this one.
+    assert line_key(str(by_id), resolve=False) == str(by_id)
+    assert line_key(f"{by_id.parent}/../by-id/{by_id.name}/", resolve=False) == str(by_id)
+    assert line_key(f"spy://{by_id}?file=x", resolve=False) == str(by_id)
 
 
 def test_loopback_is_this_hosts_name_by_default() -> None:

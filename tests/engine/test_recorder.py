@@ -79,7 +79,14 @@ def test_inline_recorder_writes_at_once() -> None:
     store = FlakyStore()
     records = Records(store, Recorder(FakeClock(), inline=True), engine="e")  # type: ignore[arg-type]
     handle = records.run_started(
-        kind="tour", name="walk", camera="gate", bus="main", address=1, revision=3, at=AT
+        site="harbour",
+        kind="tour",
+        name="walk",
+        camera="gate",
+        bus="main",
+        address=1,
+        revision=3,
+        at=AT,
     )
     records.run_ended(handle, outcome="completed", at=AT)
     assert store.runs == [("walk", 1)] and store.ended == [(1, "completed")]
@@ -93,7 +100,14 @@ def test_records_queue_while_the_database_is_down_and_land_in_order() -> None:
     try:
         store.down.set()
         handle = records.run_started(
-            kind="tour", name="walk", camera="gate", bus="main", address=1, revision=None, at=AT
+            site="harbour",
+            kind="tour",
+            name="walk",
+            camera="gate",
+            bus="main",
+            address=1,
+            revision=None,
+            at=AT,
         )
         records.audit(actor="ops", action="goto 3", camera="gate", detail=None, at=AT)
         records.run_ended(handle, outcome="preempted", at=AT)

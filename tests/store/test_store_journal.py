@@ -18,7 +18,9 @@ def journal(db: Database, store_clock: FakeClock) -> Journal:
 
 def test_a_run_is_open_until_it_ends(journal: Journal, store_clock: FakeClock) -> None:
     start = store_clock.now()
-    run = journal.start_run(kind="tour", name="night", camera="gate", bus="main", address=1)
+    run = journal.start_run(
+        site="north", kind="tour", name="night", camera="gate", bus="main", address=1
+    )
     assert [r.id for r in journal.runs(open_only=True)] == [run]
     store_clock.advance(90)
     journal.end_run(run, outcome="completed")
@@ -33,19 +35,23 @@ def test_a_run_is_open_until_it_ends(journal: Journal, store_clock: FakeClock) -
 
 
 def test_an_unknown_outcome_is_refused(journal: Journal) -> None:
-    run = journal.start_run(kind="job", name="wash", camera="gate")
+    run = journal.start_run(site="north", kind="job", name="wash", camera="gate")
     with pytest.raises(ValueError, match="outcome must be one of"):
         journal.end_run(run, outcome="exploded")
 
 
-def test_runs_left_open_by_a_crash_are_closed_per_bus(journal: Journal) -> None:
-    journal.start_run(kind="tour", name="night", camera="gate", bus="main")
-    journal.start_run(kind="tour", name="night", camera="mast", bus="north")
-    assert journal.close_open_runs(buses=["main"]) == 1
-    assert [(r.bus, r.outcome) for r in journal.runs(name="night")] == [
-        ("north", None),
-        ("main", "interrupted"),
+def test_runs_left_open_by_a_crash_are_closed_per_site_and_bus(journal: Journal) -> None:
+    journal.start_run(site="north", kind="tour", name="night", camera="gate", bus="main")
+    journal.start_run(site="north", kind="tour", name="night", camera="mast", bus="mast")
+    # Another site of the database, with a bus and a tour of the same names.
+    journal.start_run(site="south", kind="tour", name="night", camera="gate", bus="main")
+    assert journal.close_open_runs(site="north", buses=["main"]) == 1
+    assert [(r.site, r.bus, r.outcome) for r in journal.runs(name="night")] == [
+        ("south", "main", None),
+        ("north", "mast", None),
+        ("north", "main", "interrupted"),
     ]
+    assert [r.site for r in journal.runs(site="south")] == ["south"]
 
 
 def test_audit_entries_come_back_newest_first(journal: Journal, store_clock: FakeClock) -> None:

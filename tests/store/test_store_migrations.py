@@ -169,3 +169,107 @@ def test_relay_schedules_stored_as_jobs_become_relays_and_go_back(db: Database) 
     schema.downgrade(db, "0002")
     assert kinds() == [{("job", "yard-lights"), ("job", "rinse")}] * 3
     schema.upgrade(db)
+
+
+def _legacy_rows(db: Database) -> None:
+    """What a database at revision 0003 holds after a crash: bus lines keyed by bus name
+    (two buses noted on one line), open and closed journal entries of them, one of a
+    bus no line was noted for, and a run left open."""
+    from datetime import UTC, datetime, timedelta
+
+    at = datetime(2026, 12, 1, tzinfo=UTC)
+    lines = [
+        ("main", "socket://10.0.0.5:4001", "cctv1:100", at),
+        ("yard", "/dev/serial/by-id/usb-FTDI-if00", "cctv2:7", at),
+        ("spare", "socket://10.0.0.5:4001/", "cctv1:90", at - timedelta(days=1)),
+    ]
+    entries = [("main", 1, 3, None), ("yard", 4, 2, at), ("gone", 2, 3, None)]
+    with db.connect() as connection:
+        for bus, port, engine, since in lines:
+            connection.execute(
+                text(
+                    "INSERT INTO bus_lines (bus, port, baud, format, gap_s, address_gap_s,"
+                    " engine, since) VALUES (:bus, :port, 9600, '8N1', 0, 0.05, :engine, :since)"
+                ),
+                {"bus": bus, "port": port, "engine": engine, "since": since},
+            )
+        for bus, address, aux, off in entries:
+            connection.execute(
+                text(
+                    "INSERT INTO relay_journal (bus, address, aux, tag, on_since, off_at)"
+                    " VALUES (:bus, :address, :aux, 'wash', :at, :off)"
+                ),
+                {"bus": bus, "address": address, "aux": aux, "at": at, "off": off},
+            )
+        connection.execute(
+            text(
+                "INSERT INTO runs (kind, name, camera, bus, started_at)"
+                " VALUES ('tour', 'night', 'gate', 'main', :at)"
+            ),
+            {"at": at},
+        )
+        connection.commit()
+
+
+def _stored_site(db: Database, name: str) -> None:
+    from datetime import UTC, datetime
+
+    from sqlalchemy import insert
+
+    from scheduler.store.models import DefinitionRow, SiteRow
+
+    at = datetime(2026, 12, 1, tzinfo=UTC)
+    with db.transaction(write=True) as session:
+        row = {"kind": "site", "name": name, "document": {}, "cameras": [], "schedule": ""}
+        row |= {"enabled": True, "changed_by": "ops", "changed_at": at, "revision": 1}
+        definition = session.execute(
+            insert(DefinitionRow).values(**row).returning(DefinitionRow.id)
+        ).scalar_one()
+        session.execute(insert(SiteRow).values(definition_id=definition, name=name))
+
+
+@pytest.mark.parametrize("sites", [["harbour"], [], ["harbour", "quarry"]])
+def test_journal_entries_bus_lines_and_runs_get_their_line_and_site_and_go_back(
+    db: Database, sites: list[str]
+) -> None:
+    from sqlalchemy import select
+
+    from scheduler.store.models import BusLineRow, RelayRow, RunRow
+
+    schema.downgrade(db, "0003")
+    for name in sites:
+        _stored_site(db, name)
+    _legacy_rows(db)
+    schema.upgrade(db)
+    site = sites[0] if len(sites) == 1 else ""  # several sites, or none: not known
+    with db.transaction() as session:
+        entries = {(r.bus, r.address): (r.site, r.line) for r in session.scalars(select(RelayRow))}
+        lines = {
+            (r.site, r.line): (r.bus, r.host, r.baud) for r in session.scalars(select(BusLineRow))
+        }
+        runs = list(session.scalars(select(RunRow.site)))
+    assert entries == {
+        ("main", 1): (site, "tcp://10.0.0.5:4001"),
+        ("yard", 4): (site, "/dev/serial/by-id/usb-FTDI-if00"),  # as named: not resolved
+        ("gone", 2): (site, ""),  # no line noted for its bus: not known
+    }
+    assert runs == [site]
+    # main and spare were noted on one line: the newer note stands.
+    assert lines == {
+        (site, "tcp://10.0.0.5:4001"): ("main", "cctv1", 9600),
+        (site, "/dev/serial/by-id/usb-FTDI-if00"): ("yard", "cctv2", 9600),
+    }
+    schema.downgrade(db, "0003")
+    with db.connect() as connection:
+        back = connection.execute(text("SELECT bus, port FROM bus_lines ORDER BY bus")).all()
+        columns = {c["name"] for c in inspect(connection).get_columns("relay_journal")}
+        buses = connection.execute(text("SELECT bus FROM relay_journal ORDER BY bus")).all()
+    assert [tuple(row) for row in back] == [
+        ("main", "socket://10.0.0.5:4001"),
+        ("yard", "/dev/serial/by-id/usb-FTDI-if00"),
+    ]
+    assert not {"site", "line"} & columns
+    with db.connect() as connection:
+        assert "site" not in {c["name"] for c in inspect(connection).get_columns("runs")}
+    assert [row[0] for row in buses] == ["gone", "main", "yard"]
+    schema.upgrade(db)
