@@ -6,10 +6,10 @@ the journal keys its entries, and ``bus_lines`` its rows, by the line in the one
 spelling its lease is keyed by (:func:`scheduler.bus.lease.line_key`), symlinks left
 as the site names them (``/dev/ttyUSB0`` may be another adapter after a reboot, and an
 entry must not follow the number to another line), and by the site whose engine wrote
-them: an engine reads and closes its own site's entries on its own
-lines, never another's, even when another site's line has the same spelling (two
-site networks each with a device server at ``192.168.1.50:4001``, one database). The
-bus's name is kept for people.
+them: an engine reads and closes its own site's entries on its own lines, never
+another's, even when another site's line has the same spelling (two site networks
+each with a device server at ``192.168.1.50:4001``, one database). The bus's name is
+kept for people.
 """
 
 from __future__ import annotations

@@ -94,8 +94,8 @@ _QUERY = (
 @dataclass(frozen=True, slots=True)
 class Line:
     """A line of this host with relays left ON, as ``bus_lines`` last noted it: its key
-    (:func:`~scheduler.bus.lease.line_key`), and the port and framing the newest note of
-    it gives, with the site and bus that note is of."""
+    in the journal (a :class:`~scheduler.bus.place.BusPlace`'s ``line``), and the port
+    and framing the newest note of it gives, with the site and bus that note is of."""
 
     line: str
     site: str

@@ -8,7 +8,10 @@
 
     runs · audit_log · relay_journal · engine_leases          written by the engine
     bus_lines                                                 the line each bus was driven on
-                                                              (both keyed by site and line)
+
+One database may hold the records of several sites, two of them with a bus of the same
+name: ``relay_journal`` and ``bus_lines`` are keyed by site and line
+(:class:`scheduler.bus.place.BusPlace`), and ``runs`` name their site.
 
 ``definitions`` holds what a site runs now (sites, tours and jobs, each with its full
 JSON document and an optimistic ``revision``). ``definition_revisions`` is keyed by
