@@ -34,6 +34,7 @@ examples:
   bbv log audit --since 1d             manual commands of the last day, who sent them
   bbv log relays --camera quay         the relay journal of one camera
   bbv log relays --open                relays the journal shows ON now
+  bbv log relays --site north          one site's relays, of a database several share
   bbv log runs --json --limit 500 | jq 'select(.outcome != "completed")'
   bbv log audit -f                     the last 10 manual commands, then each new one
                                        as it lands (Ctrl-C ends it, exit 130)
@@ -67,6 +68,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=("runs", "audit", "relays"),
         default="runs",
         help="which record (default: runs)",
+    )
+    p.add_argument(
+        "--site",
+        metavar="NAME",
+        help="only this site's runs or relays (one database may hold several sites; those "
+        "recorded before they named their site are listed too)",
     )
     p.add_argument("--camera", metavar="NAME", help="only this camera")
     p.add_argument("--since", metavar="DURATION", help="only the last DURATION (2h, 1d, 30m)")
@@ -112,6 +119,8 @@ def _log(args: argparse.Namespace) -> int:
     since = _since(args.since, now)
     if args.open and args.journal == "audit":
         raise UsageError("--open goes with runs or relays: the audit log has nothing open")
+    if args.site is not None and args.journal == "audit":
+        raise UsageError("--site goes with runs or relays: the audit log names no site")
     if args.open and args.follow:
         raise UsageError("--open and --follow: --open lists what is open now; follow without it")
     db = open_database(args.db, create=False)
@@ -210,14 +219,16 @@ def _printable(text: str) -> str:
 
 
 def _filtered(args: argparse.Namespace) -> bool:
-    return bool(args.camera or args.since or args.open)
+    return bool(args.site or args.camera or args.since or args.open)
 
 
 _Since = datetime | None
 
 
 def _runs(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
-    return journal.runs(camera=args.camera, since=since, open_only=args.open, limit=limit)
+    return journal.runs(
+        site=args.site, camera=args.camera, since=since, open_only=args.open, limit=limit
+    )
 
 
 def _audit(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
@@ -225,7 +236,9 @@ def _audit(journal: Journal, args: argparse.Namespace, since: _Since, limit: int
 
 
 def _relays(journal: Journal, args: argparse.Namespace, since: _Since, limit: int) -> list[Any]:
-    return journal.relay_history(camera=args.camera, since=since, open_only=args.open, limit=limit)
+    return journal.relay_history(
+        site=args.site, camera=args.camera, since=since, open_only=args.open, limit=limit
+    )
 
 
 _READERS: dict[str, Callable[[Journal, argparse.Namespace, _Since, int], list[Any]]] = {

@@ -253,10 +253,11 @@ class Journal:
         open_only: bool = False,
         limit: int = 100,
     ) -> list[RelayRecord]:
-        """Journal entries, open or closed, newest first."""
+        """Journal entries (of ``site``, or written before entries named their site),
+        open or closed, newest first."""
         query = select(RelayRow).order_by(RelayRow.on_since.desc(), RelayRow.id.desc())
         if site is not None:
-            query = query.where(RelayRow.site == site)
+            query = query.where(or_(RelayRow.site == site, RelayRow.site == ""))
         if bus is not None:
             query = query.where(RelayRow.bus == bus)
         if camera is not None:

@@ -93,6 +93,32 @@ def test_filters_narrow_each_journal(capsys: pytest.CaptureFixture[str], url: st
     assert len(_log(capsys, url, "relays", "--limit", "1")[1]) == 1
 
 
+def test_site_narrows_runs_and_relays_to_one_site_of_the_database(
+    capsys: pytest.CaptureFixture[str], url: str
+) -> None:
+    # Another site keeping its records in the same database, with a bus "main" too.
+    old = NOW - timedelta(days=2)
+    with open_database(url) as db:
+        journal = Journal(db)
+        north = BusPlace.of("north", "main", "socket://10.0.0.5:4001")
+        journal.record_on(north, 1, 2, since=old, tag="wiper", camera="gate")
+        journal.start_run(site="north", kind="tour", name="walk", camera="gate", at=old)
+    assert _log(capsys, url, "relays", "--open")[1] == [
+        f"{_local(NOW)}  gate aux 1 ON (lights)  still ON",
+        f"{_local(old)}  gate aux 2 ON (wiper)  still ON",
+    ]
+    assert _log(capsys, url, "relays", "--open", "--site", "north")[1] == [
+        f"{_local(old)}  gate aux 2 ON (wiper)  still ON"
+    ]
+    assert _log(capsys, url, "relays", "--open", "--site", "harbour-yard")[1] == [
+        f"{_local(NOW)}  gate aux 1 ON (lights)  still ON"
+    ]
+    assert _log(capsys, url, "runs", "--open", "--site", "north")[1] == [
+        f"{_local(old)}  tour walk on gate  running"
+    ]
+    assert _log(capsys, url, "relays", "--site", "nowhere")[1] == ["no relays recorded that match"]
+
+
 def test_utc_swaps_the_sites_zone_for_utc(capsys: pytest.CaptureFixture[str], url: str) -> None:
     code, lines, _ = _log(capsys, url, "audit", "--utc")
     assert code == 0
@@ -128,6 +154,10 @@ def test_json_lines_carry_every_field(capsys: pytest.CaptureFixture[str], url: s
         (
             ["audit", "--open"],
             "bbv: error: --open goes with runs or relays: the audit log has nothing open\n",
+        ),
+        (
+            ["audit", "--site", "north"],
+            "bbv: error: --site goes with runs or relays: the audit log names no site\n",
         ),
     ],
 )
@@ -254,7 +284,7 @@ def test_follow_prints_a_run_again_when_it_ends_and_json_lines_too(
             journal.start_run(site="harbour-yard", kind="tour", name="walk", camera="gate", at=NOW)
         )
 
-    args = argparse.Namespace(journal="runs", camera=None, open=False, json=True)
+    args = argparse.Namespace(journal="runs", site=None, camera=None, open=False, json=True)
     capsys.readouterr()
     try:
         clock = _LandingClock([ends, lambda: None])
