@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from scheduler.store import TourRepository
 
     _SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
-_KINDS = ("site", "tour", "job", "relay")
+_KINDS = ("site", "tour", "job", "relay", "alarm")
 
 # `bbv tour apply --exit-code`: something was (or would be) written. Not 2, which is
 # argparse's usage error: a script must tell "changed" from "mistyped".
@@ -48,7 +48,7 @@ def _utc_option(parser: argparse.ArgumentParser) -> None:
 
 def _kind_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--kind", choices=_KINDS, help="which one, when a site, tour, job or relay share NAME"
+        "--kind", choices=_KINDS, help="which one, when a site, tour, job, relay or alarm share NAME"
     )
 
 
@@ -502,7 +502,7 @@ def _as_written(repo: TourRepository, info: Any) -> str | None:
     if info.kind == "site":
         part = {"site": data["site"]}
     else:
-        sections = [s for s in ("tours", "jobs", "relays") if info.name in data.get(s, {})]
+        sections = [s for s in ("tours", "jobs", "relays", "alarms") if info.name in data.get(s, {})]
         if not sections:
             return None
         part = {sections[0]: {info.name: data[sections[0]][info.name]}}

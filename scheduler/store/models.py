@@ -50,7 +50,7 @@ NAMING = {
     "pk": "pk_%(table_name)s",
 }
 
-KINDS = ("site", "tour", "job", "relay")
+KINDS = ("site", "tour", "job", "relay", "alarm")
 ACTIONS = ("create", "change", "enable", "disable", "delete", "rollback")
 OUTCOMES = ("completed", "preempted", "stopped", "failed", "interrupted", "skipped")
 

@@ -15,7 +15,7 @@ from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
-Kind = Literal["site", "tour", "job", "relay"]
+Kind = Literal["site", "tour", "job", "relay", "alarm"]
 Action = Literal["create", "change", "enable", "disable", "delete", "rollback"]
 
 

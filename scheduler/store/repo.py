@@ -61,7 +61,7 @@ NextRuns = Callable[[Sequence[DefinitionInfo], datetime], Sequence[DefinitionInf
 Exporter = Callable[[Sequence[DefinitionInfo]], str]
 
 _Key = tuple[str, str]
-KIND_ORDER = {"site": 0, "tour": 1, "job": 2, "relay": 3}
+KIND_ORDER = {"site": 0, "tour": 1, "job": 2, "relay": 3, "alarm": 4}
 # Any fixed 64-bit number, distinct from the migration lock (migrations/env.py).
 WRITERS_LOCK = 0x6262_765F_6465_6673
 

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 # The newest migration in migrations/versions (a test holds it to Alembic's own head).
 # A database already at it is opened without importing Alembic, which costs a fifth of
 # a second: the engine's start, and its first relay OFF after a crash, wait for it.
-HEAD_REVISION = "0003"
+HEAD_REVISION = "0004"
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,10 @@ Static (no calendar):
   - a site's cameras sit on buses it has, one camera per address and bus;
   - a routine's cameras exist (the nearest name is suggested); ``home`` / ``wash``
     presets, relay outputs and the end position exist on every camera it drives;
-  - a relay step or a relay schedule's ``for`` is within the site's on-time limit.
+  - a relay step or a relay schedule's ``for`` is within the site's on-time limit;
+  - an alarm's cameras exist, its per-camera presets name only those cameras, the
+    ``home`` / ``wash`` preset it goes to exists on each, and its hold is within the
+    site's ``alarm_hold_limit``.
 
 Over ``[now, now + horizon)`` (the calendar):
   - two tours, or two maintenance jobs, on one camera at the same priority must not
@@ -37,6 +40,7 @@ from scheduler.tour.compiler import camera_extents, shortest_timed_step
 from scheduler.tour.fields import format_duration, ms, suggest
 from scheduler.tour.model import (
     DEFAULT_RELAY_LIMITS,
+    Alarm,
     AutopanStep,
     AuxStep,
     Bundle,
@@ -59,6 +63,7 @@ from scheduler.tour.schedule import Schedule
 __all__ = [
     "DEFAULT_HORIZON",
     "DEFAULT_LOAD_HORIZON",
+    "check_alarm",
     "check_bundle",
     "check_calendar",
     "check_camera_names",
@@ -90,6 +95,8 @@ def check_bundle(
     problems = check_site(bundle.site)
     for routine in bundle.routines():
         problems.extend(check_routine(bundle.site, routine, elsewhere=elsewhere))
+    for alarm in bundle.alarms.values():
+        problems.extend(check_alarm(bundle.site, alarm, elsewhere=elsewhere))
     if now is not None and not problems:
         problems.extend(
             check_calendar(bundle, now, horizon=horizon, load_horizon=min(load_horizon, horizon))
@@ -243,6 +250,51 @@ def check_routine(
         _check_relay_job(site, routine, names, base=base, grouped=grouped, problems=problems)
     else:
         _check_steps(site, routine, names, base=base, grouped=grouped, problems=problems)
+    return problems + grouped.problems()
+
+
+def check_alarm(
+    site: Site, alarm: Alarm, *, elsewhere: Collection[str] = frozenset()
+) -> list[Problem]:
+    """An alarm against the site: its cameras, the presets it sends them to, its hold."""
+    base: Path = ("alarms", alarm.name)
+    names, problems = check_camera_names(site, base, alarm.cameras, elsewhere=elsewhere)
+    grouped = _Grouped()
+    if isinstance(alarm.goto, dict):
+        for camera in alarm.goto:
+            if camera not in names and camera not in elsewhere:
+                known = camera in site.cameras
+                problems.append(
+                    Problem(
+                        (*base, "goto", camera),
+                        f"camera {camera!r} is not one of this alarm's cameras "
+                        f"({', '.join(names) or 'none'})"
+                        if known
+                        else f"no camera {camera!r} on site {site.name}"
+                        f"{_or_list(camera, list(site.cameras))}",
+                        at_key=True,
+                    )
+                )
+        for camera in names:
+            if camera not in alarm.goto:
+                grouped.add((*base, "goto"), "no preset for {who}; give each camera one", camera)
+    for camera in names:
+        preset = alarm.preset_for(camera)
+        path: Path = (*base, "goto", camera) if isinstance(alarm.goto, dict) else (*base, "goto")
+        cam = site.cameras[camera]
+        if preset == "home" and cam.home is None:
+            grouped.add(path, "{who} {has} no home preset (home: in the site)", camera)
+        if preset == "wash" and cam.wash_preset is None:
+            grouped.add(path, "{who} {has} no wash preset (wash_preset: in the site)", camera)
+    limit = site.defaults.alarm_hold_limit
+    if alarm.hold is not None and alarm.hold > limit:
+        problems.append(
+            Problem(
+                (*base, "hold"),
+                f"hold {format_duration(alarm.hold)} is over the site's limit of "
+                f"{format_duration(limit)} (site.defaults.alarm_hold_limit)",
+            )
+        )
     return problems + grouped.problems()
 
 

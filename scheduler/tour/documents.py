@@ -20,6 +20,7 @@ from ruamel.yaml.scalarint import HexCapsInt
 from ruamel.yaml.scalarstring import DoubleQuotedScalarString
 
 from scheduler.tour.model import (
+    Alarm,
     Bundle,
     Definition,
     MaintenanceJob,
@@ -34,7 +35,9 @@ from scheduler.tour.model import (
 __all__ = ["definitions", "document_of", "to_yaml"]
 
 # Short mappings read best on one line: {from: dusk, to: dawn}.
-_FLOW_KEYS = frozenset({"schedule", "location", "window", "dates", "aux", "relay_limits"})
+_FLOW_KEYS = frozenset(
+    {"schedule", "location", "window", "dates", "aux", "relay_limits", "on", "goto"}
+)
 _HEX_KEYS = frozenset({"speed", "pan_speed", "tilt_speed"})
 # Keys in the order people read them; the steps come last, after the options.
 _ORDER = (
@@ -44,6 +47,7 @@ _ORDER = (
     "location",
     "defaults",
     "buses",
+    "on",
     "cameras",
     "aux",
     "schedule",
@@ -57,19 +61,26 @@ _ORDER = (
     "stagger",
     "end",
     "seed",
+    "goto",
+    "hold",
+    "while",
+    "retrigger",
+    "rank",
     "steps",
 )
+# Words YAML 1.1 readers take for booleans: an MQTT payload "ON" must stay text.
+_YAML11_BOOLS = frozenset({"y", "n", "yes", "no", "on", "off", "true", "false"})
 _RANK = {key: i for i, key in enumerate(_ORDER)}
 _ROUTINE = "<routine>"
 
 
-def document_of(model: Site | Routine) -> dict[str, Any]:
-    """The JSON-able document a store keeps for a site, tour or job."""
+def document_of(model: Site | Routine | Alarm) -> dict[str, Any]:
+    """The JSON-able document a store keeps for a site, tour, job or alarm."""
     return model.model_dump(mode="json", by_alias=True)
 
 
 def definitions(bundle: Bundle) -> list[Definition]:
-    """The site, then tours, then jobs and relay schedules."""
+    """The site, then tours, then jobs and relay schedules, then alarms."""
     site = bundle.site
     out = [
         Definition(
@@ -88,6 +99,16 @@ def definitions(bundle: Bundle) -> list[Definition]:
                 document=document_of(routine),
                 cameras=bundle.cameras_of(routine),
                 schedule=routine.schedule.describe(),
+            )
+        )
+    for alarm in bundle.alarms.values():
+        out.append(
+            Definition(
+                kind="alarm",
+                name=alarm.name,
+                document=document_of(alarm),
+                cameras=bundle.cameras_of(alarm),
+                schedule=alarm.describe(),
             )
         )
     return out
@@ -110,6 +131,8 @@ def to_yaml(source: Bundle | Iterable[Definition]) -> str:
         items = [r for r in bundle.routines() if section_of(r) == section]
         if items:
             root[section] = CommentedMap((r.name, _routine_yaml(r)) for r in items)
+    if bundle.alarms:
+        root["alarms"] = CommentedMap((a.name, _routine_yaml(a)) for a in bundle.alarms.values())
     yaml = YAML(typ="rt")
     yaml.default_flow_style = False
     yaml.width = 100
@@ -130,11 +153,13 @@ def _site_yaml(site: Site) -> CommentedMap:
     return node
 
 
-def _routine_yaml(routine: Tour | MaintenanceJob | RelayJob) -> CommentedMap:
+def _routine_yaml(routine: Tour | MaintenanceJob | RelayJob | Alarm) -> CommentedMap:
     doc = routine.model_dump(mode="json", by_alias=True, exclude_defaults=True)
     doc.pop("name", None)
     doc.pop("type", None)
-    if "schedule" in doc:
+    if isinstance(routine, Alarm):
+        doc["on"] = routine.on.model_dump(mode="json", by_alias=True, exclude_defaults=True)
+    elif "schedule" in doc:
         doc["schedule"] = routine.schedule.model_dump(
             mode="json", by_alias=True, exclude_defaults=True
         )
@@ -158,7 +183,9 @@ def _node(value: Any, key: str) -> Any:
         return seq
     if key in _HEX_KEYS and isinstance(value, int) and not isinstance(value, bool):
         return HexCapsInt(value, width=2)
-    if isinstance(value, str) and any(c in value for c in ":*#"):
+    if isinstance(value, str) and (
+        any(c in value for c in ":*#") or value.lower() in _YAML11_BOOLS
+    ):
         # 22:00 and cron fields are text in YAML 1.2, but quoted they read the same
         # to every YAML reader (1.1 reads 22:00 as a number).
         return DoubleQuotedScalarString(value)

@@ -39,7 +39,8 @@ from scheduler.protocol.commands import (
 )
 from scheduler.tour import fields, schedule
 from scheduler.tour.fields import DIRECTIONS, END_WORDS, PRESET_NAMES, format_duration
-from scheduler.tour.model import DEFAULT_AUX, MaintenanceJob, RelayJob, Site, Tour
+from scheduler.tour import model
+from scheduler.tour.model import DEFAULT_AUX, Alarm, MaintenanceJob, RelayJob, Site, Tour
 
 if TYPE_CHECKING:
     from pydantic._internal._core_utils import CoreSchemaOrField
@@ -67,6 +68,9 @@ class TourFile(BaseModel):
     )
     relays: dict[fields.Name, RelayJob] = Field(
         default_factory=dict, description="aux outputs held on through a window, by name"
+    )
+    alarms: dict[fields.Name, Alarm] = Field(
+        default_factory=dict, description="presets on events (MQTT or POST /events/NAME), by name"
     )
 
 
@@ -212,6 +216,19 @@ _WRITTEN: dict[Callable[..., Any], JsonSchemaValue] = {
         "description": "one or more of " + ", ".join(DIRECTIONS) + " (one per axis)",
     },
     schedule.parse_day_time: TIME_OF_DAY,
+    _validator(model.Topic): {
+        "type": "string",
+        "minLength": 1,
+        # + and # stand alone in their level; # only as the last one; no NUL.
+        "pattern": r"^(?:\+|#$|[^+#\x00/]*)(?:/(?:\+|#$|[^+#\x00/]*))*$",
+        "description": "an MQTT topic filter: levels split by /, + a whole level, # the last",
+        "examples": ["site/alarms/gate-pir", "site/alarms/+/state"],
+    },
+    _validator(model.Payload): {
+        "type": ["string", "number", "boolean"],
+        "description": "the payload as text (quote ON and OFF for YAML 1.1 readers)",
+        "examples": ["ON", "OFF"],
+    },
 }
 _FUNCTION_SCHEMAS = ("function-before", "function-after", "function-plain", "function-wrap")
 
@@ -325,6 +342,21 @@ def _patch_routines(defs: dict[str, Any]) -> None:
     ]
 
 
+def _patch_alarms(defs: dict[str, Any]) -> None:
+    body = defs[Alarm.__name__]
+    del body["properties"]["name"]
+    body["required"] = [key for key in body["required"] if key != "name"]
+    body["anyOf"] = [{"required": ["hold"]}, {"required": ["while"]}]
+    source = defs[model.AlarmSource.__name__]
+    source["oneOf"] = [{"required": ["mqtt"]}, {"required": ["event"]}]
+    source["allOf"] = [
+        {
+            "if": {"required": ["event"]},
+            "then": {"not": {"anyOf": [{"required": ["payload"]}, {"required": ["off"]}]}},
+        }
+    ]
+
+
 def _patch_site(defs: dict[str, Any]) -> None:
     camera = defs["Camera"]["properties"]
     names = list(DEFAULT_AUX)
@@ -366,6 +398,7 @@ def file_schema() -> dict[str, Any]:
     _patch_site(defs)
     _patch_schedule(defs)
     _patch_routines(defs)
+    _patch_alarms(defs)
     # A site is a mapping or absent: `site:` with nothing after it is refused.
     schema["properties"]["site"] = {
         "$ref": "#/$defs/Site",

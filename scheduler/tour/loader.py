@@ -6,6 +6,7 @@ A file says what it holds by its top-level keys, any of::
     tours:   name -> tour
     jobs:    name -> maintenance job
     relays:  name -> relay schedule (stored as a job of type relay)
+    alarms:  name -> alarm (presets on events)
 
 Paths may be files or directories (every ``*.yaml`` / ``*.yml`` below, in name
 order). Everything is checked before anything is returned: YAML syntax, the schema of
@@ -35,6 +36,7 @@ from scheduler.tour.documents import definitions, to_yaml
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import (
     JOB_ADAPTER,
+    Alarm,
     Bundle,
     Definition,
     DefinitionKind,
@@ -60,14 +62,16 @@ __all__ = [
     "to_yaml",
 ]
 
-SECTIONS = ("site", "tours", "jobs", "relays")
+SECTIONS = ("site", "tours", "jobs", "relays", "alarms")
 DEFAULT_HORIZON = checks.DEFAULT_HORIZON
 _ROUTINE_MODELS: dict[str, type[BaseModel]] = {
     "tours": Tour,
     "jobs": MaintenanceJob,
     "relays": RelayJob,
+    "alarms": Alarm,
 }
-_SECTION_WORDS = {"tours": "tour", "jobs": "job", "relays": "relay"}
+_SECTION_WORDS = {"tours": "tour", "jobs": "job", "relays": "relay", "alarms": "alarm"}
+_KIND_SECTIONS = {"tour": "tours", "job": "jobs", "relay": "relays", "alarm": "alarms"}
 
 
 @dataclass
@@ -163,6 +167,7 @@ def _from_documents(
     sites: list[Site] = []
     tours: dict[str, Tour] = {}
     jobs: dict[str, MaintenanceJob | RelayJob] = {}
+    alarms: dict[str, Alarm] = {}
     taken: dict[str, str] = {}
     for item in documents:
         kind, doc = (item.kind, item.document) if isinstance(item, Definition) else item
@@ -175,12 +180,12 @@ def _from_documents(
             except PydanticValidationError as err:
                 problems.extend(from_pydantic(err, doc, prefix, Site))
             continue
-        if kind not in ("tour", "job", "relay"):
+        if kind not in _KIND_SECTIONS:
             problems.append(
-                Problem((name,), f"unknown kind {kind!r}; use site, tour, job or relay")
+                Problem((name,), f"unknown kind {kind!r}; use site, tour, job, relay or alarm")
             )
             continue
-        section = {"tour": "tours", "relay": "relays"}.get(kind, "jobs")
+        section = _KIND_SECTIONS[kind]
         if kind == "relay":
             doc.setdefault("type", "relay")
         if name in taken:
@@ -190,6 +195,8 @@ def _from_documents(
         try:
             if kind == "tour":
                 tours[name] = Tour.model_validate(doc)
+            elif kind == "alarm":
+                alarms[name] = Alarm.model_validate(doc)
             else:
                 jobs[name] = JOB_ADAPTER.validate_python(doc)
         except PydanticValidationError as err:
@@ -198,7 +205,7 @@ def _from_documents(
     if len(sites) != 1:
         problems.append(Problem(("site",), f"expected one site document, got {len(sites)}"))
         raise ValidationError(format_problems(problems, {}))
-    bundle = Bundle(site=sites[0], tours=tours, jobs=jobs)
+    bundle = Bundle(site=sites[0], tours=tours, jobs=jobs, alarms=alarms)
     # As for files: references always, the calendar only for otherwise clean documents.
     problems.extend(checks.check_bundle(bundle, now=None if problems else now, horizon=horizon))
     if problems:
@@ -302,6 +309,7 @@ def _load_all(
     site = _validate_site(site_entries[0], collected) if site_entries else None
     tours: dict[str, Tour] = {}
     jobs: dict[str, MaintenanceJob | RelayJob] = {}
+    alarms: dict[str, Alarm] = {}
     for entry in collected.entries:
         if entry.section == "site":
             continue
@@ -310,9 +318,13 @@ def _load_all(
             tours[entry.name] = routine
         elif isinstance(routine, MaintenanceJob | RelayJob):
             jobs[entry.name] = routine
+        elif isinstance(routine, Alarm):
+            alarms[entry.name] = routine
     bundle = None
     if site is not None:
-        bundle = Bundle(site=site, tours=tours, jobs=jobs, origins=dict(collected.origins))
+        bundle = Bundle(
+            site=site, tours=tours, jobs=jobs, origins=dict(collected.origins), alarms=alarms
+        )
         clean = not collected.problems and not collected.file_problems
         collected.problems.extend(
             checks.check_bundle(
@@ -346,12 +358,16 @@ def _collect_file(file: str, text: str, out: _Collected) -> None:
         else:
             what = "the file's document is empty (null)"
         out.file_problems.append(
-            (file, root, f"{what}; expected top-level site:, tours:, jobs: or relays:")
+            (file, root, f"{what}; expected top-level site:, tours:, jobs:, relays: or alarms:")
         )
         return
     if not isinstance(data, dict):
         out.file_problems.append(
-            (file, root, "expected a mapping with site:, tours:, jobs: or relays: at the top")
+            (
+                file,
+                root,
+                "expected a mapping with site:, tours:, jobs:, relays: or alarms: at the top",
+            )
         )
         return
     for key, value in data.items():
@@ -442,9 +458,9 @@ def _validate_routine(entry: _Entry, out: _Collected, site: Site | None) -> Base
     prefix = (entry.section, entry.name)
     word = _SECTION_WORDS[entry.section]
     if not isinstance(entry.body, dict):
-        out.problems.append(
-            Problem(prefix, f"a {word} must be a mapping (cameras:, schedule:, ...)")
-        )
+        what = "on:, cameras:, goto:" if entry.section == "alarms" else "cameras:, schedule:"
+        article = "an" if word[0] in "aeiou" else "a"
+        out.problems.append(Problem(prefix, f"{article} {word} must be a mapping ({what}, ...)"))
         return None
     if "name" in entry.body:
         out.problems.append(

@@ -29,6 +29,14 @@ What a file may hold, and what each value means::
              steps: [{goto: wash}, {wash: 8s}, {wiper: 6s}]}
     relays:                                # an aux output held on through a window
       yard-lights: {cameras: [gate], aux: lights, schedule: {window: {from: dusk+10m, to: dawn}}}
+    alarms:                                # presets on events (MQTT, POST /events/NAME)
+      gate-pir:
+        on: {mqtt: site/alarms/gate-pir, payload: "ON", off: "OFF"}   # or {event: gate-pir}
+        cameras: [gate, car-park]
+        goto: 4                            # or per camera: {gate: 4, car-park: wash}
+        hold: 2m                           # or while: active (until OFF; hold caps it)
+        retrigger: extend                  # extend | restart | ignore
+        rank: above-manual                 # default below-manual
 
 Steps are one-key mappings whose key says what they do: ``goto`` (preset 1-32, home or
 wash; ``dwell``, ``transit``), ``patrol`` (1 or 2, ``for``), ``autopan`` (a duration),
@@ -91,9 +99,12 @@ from scheduler.tour.fields import (
 from scheduler.tour.schedule import Place, Schedule
 
 __all__ = [
+    "DEFAULT_ALARM_HOLD_LIMIT",
     "DEFAULT_AUX",
     "DEFAULT_RELAY_LIMITS",
     "STEP_VERBS",
+    "Alarm",
+    "AlarmSource",
     "AutopanStep",
     "AuxStep",
     "Bundle",
@@ -111,18 +122,21 @@ __all__ = [
     "MoveStep",
     "Origin",
     "PatrolStep",
+    "Payload",
     "RelayJob",
     "RelayStep",
     "Routine",
     "Site",
     "Step",
     "StepRoutine",
+    "Topic",
     "Tour",
     "WaitStep",
     "WashStep",
     "WiperStep",
     "definition_kind",
     "section_of",
+    "topic_problem",
 ]
 
 _MODEL = ConfigDict(
@@ -144,6 +158,11 @@ DEFAULT_RELAY_LIMITS: dict[str, timedelta] = {
     "lights": timedelta(hours=18),
     "default": timedelta(hours=1),
 }
+
+
+# An alarm holds its cameras for at most this long unless the site says otherwise: a
+# lost OFF, or a hold written in hours by mistake, must not keep the tours off all night.
+DEFAULT_ALARM_HOLD_LIMIT = timedelta(hours=1)
 
 
 class _Model(BaseModel):
@@ -297,6 +316,14 @@ class Defaults(_Model):
     on_pause: Literal["stay", "home"] = Field(
         default="stay",
         description="where a camera goes when a pause (bbv pause) takes it from its tour",
+    )
+
+    alarm_hold_limit: PositiveDuration = Field(
+        default=DEFAULT_ALARM_HOLD_LIMIT,
+        description=(
+            "longest time an alarm may hold its cameras: its hold: is refused over it, and "
+            "an alarm held while: active ends at it if the OFF never comes"
+        ),
     )
 
     @field_validator("relay_limits", mode="before")
@@ -680,6 +707,150 @@ Routine = Tour | MaintenanceJob | RelayJob
 JOB_ADAPTER: TypeAdapter[MaintenanceJob | RelayJob] = TypeAdapter(Job)
 
 
+# --- alarms: presets on events ---------------------------------------------------------
+
+
+def topic_problem(topic: str) -> str | None:
+    """Why ``topic`` is not an MQTT topic filter one may subscribe to (None: it is one).
+
+    MQTT 3.1.1 section 4.7: UTF-8, 1-65535 bytes, no NUL; ``+`` stands alone in its
+    level and ``#`` stands alone in the last level.
+    """
+    if not topic:
+        return "an MQTT topic cannot be empty"
+    if "\x00" in topic:
+        return "an MQTT topic cannot hold a NUL character"
+    try:
+        size = len(topic.encode("utf-8"))
+    except UnicodeEncodeError:
+        return "an MQTT topic must be UTF-8 text"
+    if size > 65535:
+        return f"an MQTT topic is at most 65535 bytes, got {size}"
+    levels = topic.split("/")
+    for index, level in enumerate(levels):
+        if "+" in level and level != "+":
+            return f"'+' must be a whole level of the topic (a/+/c), not part of {level!r}"
+        if "#" in level and level != "#":
+            return f"'#' must be a whole level of the topic (a/b/#), not part of {level!r}"
+        if level == "#" and index != len(levels) - 1:
+            return "'#' must be the last level of the topic (a/b/#)"
+    return None
+
+
+def _topic(value: object) -> str:
+    if not isinstance(value, str):
+        raise bbv_error(f"an MQTT topic is text such as site/alarms/gate-pir, got {value!r}")
+    problem = topic_problem(value)
+    if problem is not None:
+        raise bbv_error(f"{problem}: {value!r}")
+    return value
+
+
+def _payload(value: object) -> str:
+    # YAML reads 1 or true as numbers and booleans; a payload is the text on the wire.
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return str(value)
+    if not isinstance(value, str):
+        raise bbv_error(f'a payload is text such as "ON", got {value!r}')
+    return value
+
+
+Topic = Annotated[str, BeforeValidator(_topic)]
+Payload = Annotated[str, BeforeValidator(_payload)]
+
+
+class AlarmSource(_Model):
+    """What fires an alarm: an MQTT topic (its payloads ON and OFF) or a named event."""
+
+    mqtt: Topic | None = Field(default=None, examples=["site/alarms/gate-pir"])
+    event: Name | None = Field(
+        default=None, description="fired by POST /events/NAME or bbv event NAME"
+    )
+    payload: Payload | None = Field(default=None, description="the ON payload; ON if left out")
+    off: Payload | None = Field(default=None, description="the OFF payload (while: active)")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> AlarmSource:
+        if (self.mqtt is None) == (self.event is None):
+            raise bbv_error(
+                "on: needs exactly one of mqtt: (a topic) or event: (a name), "
+                + ("not both" if self.mqtt is not None else "got neither")
+            )
+        if self.event is not None and (self.payload is not None or self.off is not None):
+            raise bbv_error(
+                "payload: and off: are for mqtt:; an event is switched off by "
+                "bbv event NAME --off or POST /events/NAME {state: off}"
+            )
+        if self.payload is not None and self.payload == self.off:
+            raise bbv_error(f"payload and off are both {self.payload!r}; give two payloads")
+        return self
+
+    @property
+    def on_payload(self) -> str:
+        return "ON" if self.payload is None else self.payload
+
+    @property
+    def has_off(self) -> bool:
+        """Whether something can say the alarm is over (an event's --off always can)."""
+        return self.event is not None or self.off is not None
+
+    def describe(self) -> str:
+        if self.event is not None:
+            return f"on event {self.event}"
+        return f"on mqtt {self.mqtt} = {self.on_payload}"
+
+
+class Alarm(_Model):
+    """Cameras to presets while an event is on: held for ``hold`` or ``while: active``."""
+
+    name: Name
+    description: str = ""
+    on: AlarmSource
+    cameras: CameraSet
+    goto: PresetRef | dict[Name, PresetRef] = Field(
+        description="one preset for every camera, or a preset per camera"
+    )
+    hold: PositiveDuration | None = Field(
+        default=None, description="how long the cameras stay; with while: active, the cap"
+    )
+    while_: Literal["active"] | None = Field(
+        default=None, alias="while", description="hold until the OFF event (capped by hold)"
+    )
+    retrigger: Literal["extend", "restart", "ignore"] = Field(
+        default="extend",
+        description=(
+            "a repeat while active: extend (the hold runs on from it), restart (goto again, "
+            "the hold from it) or ignore"
+        ),
+    )
+    rank: Literal["below-manual", "above-manual"] = Field(
+        default="below-manual", description="above-manual: operators cannot take the cameras"
+    )
+
+    @model_validator(mode="after")
+    def _how_long(self) -> Alarm:
+        if self.hold is None and self.while_ is None:
+            raise bbv_error("an alarm needs hold: (how long, such as 2m) or while: active")
+        if self.while_ is not None and not self.on.has_off:
+            raise bbv_error(
+                'while: active needs an OFF: give on: an off: payload (off: "OFF") or use '
+                "hold: instead"
+            )
+        return self
+
+    def preset_for(self, camera: str) -> int | str | None:
+        """The preset ``camera`` goes to (None: the per-camera goto leaves it out)."""
+        if isinstance(self.goto, dict):
+            return self.goto.get(camera)
+        return self.goto
+
+    def describe(self) -> str:
+        how = "while active" if self.while_ else f"for {format_duration(self.hold or timedelta())}"
+        return f"{self.on.describe()}, {how}"
+
+
 # --- the validated whole --------------------------------------------------------------
 
 
@@ -700,7 +871,7 @@ class Origin:
     keys: Mapping[tuple[str | int, ...], Mark] = field(default_factory=dict)
 
 
-DefinitionKind = Literal["site", "tour", "job", "relay"]
+DefinitionKind = Literal["site", "tour", "job", "relay", "alarm"]
 
 
 def definition_kind(routine: Routine) -> DefinitionKind:
@@ -728,10 +899,11 @@ class Definition:
 
 @dataclass(frozen=True)
 class Bundle:
-    """A validated site with its tours and jobs (relay schedules are jobs).
+    """A validated site with its tours and jobs (relay schedules are jobs), and alarms.
 
-    ``origins`` maps ``("site", "")``, ``("tours", name)``, ``("jobs", name)`` or
-    ``("relays", name)`` to where each came from, for messages; it is empty for a
+    Alarms are no routines (no schedule, no steps): :meth:`routines` leaves them out.
+    ``origins`` maps ``("site", "")``, ``("tours", name)``, ``("jobs", name)``,
+    ``("relays", name)`` or ``("alarms", name)`` to where each came from, for messages; it is empty for a
     bundle built from stored documents.
     """
 
@@ -739,6 +911,7 @@ class Bundle:
     tours: Mapping[str, Tour] = field(default_factory=dict)
     jobs: Mapping[str, MaintenanceJob | RelayJob] = field(default_factory=dict)
     origins: Mapping[tuple[str, str], Origin] = field(default_factory=dict)
+    alarms: Mapping[str, Alarm] = field(default_factory=dict)
 
     def routines(self) -> list[Routine]:
         """Tours, then jobs, each in the order they were defined."""
@@ -749,14 +922,14 @@ class Bundle:
             return self.tours[name]
         return self.jobs[name]
 
-    def cameras_of(self, routine: Routine) -> list[str]:
-        """The camera names a routine drives, in its order (``all``: the site's order)."""
+    def cameras_of(self, routine: Routine | Alarm) -> list[str]:
+        """The camera names a routine or alarm drives, in its order (``all``: the site's)."""
         if routine.cameras == "all":
             return list(self.site.cameras)
         return [name for name in routine.cameras if name in self.site.cameras]
 
     def definitions(self) -> list[Definition]:
-        """One :class:`Definition` per site, tour and job, as a store keeps them."""
+        """One :class:`Definition` per site, tour, job and alarm, as a store keeps them."""
         from scheduler.tour.documents import definitions
 
         return definitions(self)

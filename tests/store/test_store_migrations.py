@@ -169,3 +169,41 @@ def test_relay_schedules_stored_as_jobs_become_relays_and_go_back(db: Database) 
     schema.downgrade(db, "0002")
     assert kinds() == [{("job", "yard-lights"), ("job", "rinse")}] * 3
     schema.upgrade(db)
+
+
+def test_alarms_are_a_kind_of_their_own_and_go_with_a_downgrade(db: Database) -> None:
+    from datetime import UTC, datetime
+
+    from sqlalchemy import insert, select
+
+    from scheduler.errors import StoreError
+    from scheduler.store.models import DefinitionRow, RevisionRow
+
+    at = datetime(2026, 12, 1, tzinfo=UTC)
+    row = {"kind": "alarm", "name": "gate-pir", "document": {}, "cameras": ["gate"]}
+    row |= {"schedule": "", "enabled": True, "changed_by": "ops", "changed_at": at}
+    tour = {**row, "kind": "tour", "name": "walk"}
+
+    def store(*rows: dict[str, object]) -> None:
+        with db.transaction(write=True) as session:
+            for one in rows:
+                session.execute(insert(DefinitionRow).values(**one, revision=1))
+                session.execute(insert(RevisionRow).values(**one, revision=1, action="create"))
+
+    def kinds() -> list[set[tuple[str, str]]]:
+        with db.transaction() as session:
+            return [
+                {(kind, name) for kind, name in session.execute(select(table.kind, table.name))}
+                for table in (DefinitionRow, RevisionRow)
+            ]
+
+    store(row, tour)
+    assert kinds() == [{("alarm", "gate-pir"), ("tour", "walk")}] * 2
+    schema.downgrade(db, "0003")
+    # An engine of 0003 cannot read an alarm: the rows go, the tour stays.
+    assert kinds() == [{("tour", "walk")}] * 2
+    with pytest.raises(StoreError, match="ck_definitions_kind"):
+        store(row)  # 0003's check refuses the kind
+    schema.upgrade(db)
+    store(row)
+    assert kinds() == [{("alarm", "gate-pir"), ("tour", "walk")}] * 2
