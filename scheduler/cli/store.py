@@ -48,7 +48,9 @@ def _utc_option(parser: argparse.ArgumentParser) -> None:
 
 def _kind_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--kind", choices=_KINDS, help="which one, when a site, tour, job, relay or alarm share NAME"
+        "--kind",
+        choices=_KINDS,
+        help="which one, when a site, tour, job, relay or alarm share NAME",
     )
 
 
@@ -502,7 +504,9 @@ def _as_written(repo: TourRepository, info: Any) -> str | None:
     if info.kind == "site":
         part = {"site": data["site"]}
     else:
-        sections = [s for s in ("tours", "jobs", "relays", "alarms") if info.name in data.get(s, {})]
+        sections = [
+            s for s in ("tours", "jobs", "relays", "alarms") if info.name in data.get(s, {})
+        ]
         if not sections:
             return None
         part = {sections[0]: {info.name: data[sections[0]][info.name]}}

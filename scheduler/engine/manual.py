@@ -130,6 +130,11 @@ class ManualDesk:
         owner = self._engine.ownership.owner(camera)
         if owner is not None and owner.rank is Rank.SAFETY:
             raise CameraBusyError(f"camera {camera} is under safety control")
+        if owner is not None and owner.rank is Rank.ALARM_OVER_MANUAL:
+            raise CameraBusyError(
+                f"camera {camera} is held by {self._engine.holder_text(owner)}, which the "
+                "site ranks above manual control; it is free when the alarm ends"
+            )
 
     def manual(self, camera: str, command: Command, duration_s: float | None, actor: str) -> Asked:
         """A manual command: take the camera, send it, stop or switch off after ``duration_s``.

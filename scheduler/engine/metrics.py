@@ -252,6 +252,26 @@ class EngineCollector(Collector):
         totals = self._totals(units, now)
         yield from self._bus_families(units, totals)
         yield self._relay_family(site, totals)
+        yield from self._alarm_families(engine, list(loaded.bundle.alarms))
+
+    @staticmethod
+    def _alarm_families(engine: Engine, alarms: list[str]) -> Iterator[Metric]:
+        # Copies made in one step each: an event may land meanwhile, on its own thread.
+        counts = dict(engine.alarm_activations)
+        active = set(engine.alarms.active)
+        activations = CounterMetricFamily(
+            "bbv_alarm_activations",
+            "Times each alarm started (and restarted, sending its gotos again).",
+            labels=["alarm"],
+        )
+        on = GaugeMetricFamily(
+            "bbv_alarm_active", "1 while the alarm holds its cameras, else 0.", labels=["alarm"]
+        )
+        for name in sorted({*alarms, *counts}):
+            activations.add_metric([name], counts.get(name, 0))
+            on.add_metric([name], 1.0 if name in active else 0.0)
+        yield activations
+        yield on
 
     def _bus_families(self, units: list[BusUnit], totals: dict[str, BusCounts]) -> Iterator[Metric]:
         frames = CounterMetricFamily(

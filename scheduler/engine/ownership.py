@@ -3,14 +3,17 @@
 Every party that wants to drive a camera puts a :class:`Claim` on it; the camera's
 owner is the claim with the highest rank::
 
-    TOUR  <  MAINTENANCE  <  PAUSE  <  MANUAL  <  SAFETY
+    TOUR  <  MAINTENANCE  <  PAUSE  <  ALARM  <  MANUAL  <  ALARM_OVER_MANUAL  <  SAFETY
 
-Within a rank a higher ``priority`` wins (tours declare priorities between
-themselves), and at equal rank and priority the newer claim wins. A claim that is
-outranked is not removed: it waits underneath, and when the claim above it ends
-(released or lapsed) it becomes the owner again. What "resume" means for a tour (its
-next step, never a replay of the steps it missed) is the runner's business; this
-module only reports each change of owner as a :class:`Handover`.
+An alarm ranks over a pause (a site paused for the night still answers its PIRs) and
+under manual control, unless the site declares it ``rank: above-manual``: then an
+operator cannot take its cameras while it is on. Within a rank a higher ``priority``
+wins (tours declare priorities between themselves), and at equal rank and priority
+the newer claim wins. A claim that is outranked is not removed: it waits underneath,
+and when the claim above it ends (released or lapsed) it becomes the owner again.
+What "resume" means for a tour (its next step, never a replay of the steps it missed)
+is the runner's business; this module only reports each change of owner as a
+:class:`Handover`.
 
 A manual claim lapses after ``lapse_after`` seconds without a command (the site's
 resume-after timeout); a hold with a duration ends at ``until``; a hold without one
@@ -30,8 +33,15 @@ class Rank(enum.IntEnum):
     TOUR = 0
     MAINTENANCE = 1
     PAUSE = 2  # a site-wide (or per camera) pause: tours and jobs wait under it
-    MANUAL = 3
-    SAFETY = 4
+    ALARM = 3  # an alarm's preset: over tours, jobs and pauses, under an operator
+    MANUAL = 4
+    ALARM_OVER_MANUAL = 5  # an alarm the site ranks above manual control
+    SAFETY = 6
+
+    @property
+    def word(self) -> str:
+        """The owner's kind as status shows it: both alarm ranks are an ``alarm``."""
+        return "alarm" if self in (Rank.ALARM, Rank.ALARM_OVER_MANUAL) else self.name.lower()
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,7 +15,7 @@
                   "port_losses", "pacing", "lease"}],
      "faults":  ["..."]}
 
-Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``pause``,
+Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``pause``, ``alarm``,
 ``manual``, ``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
 frames left against their due times (recent frames, not those held behind the
 start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
@@ -122,7 +122,7 @@ def build_status(engine: StatusSource) -> dict[str, Any]:
                 "camera": name,
                 "bus": cam.bus,
                 "address": cam.address,
-                "owner": None if owner is None else owner.rank.name.lower(),
+                "owner": None if owner is None else owner.rank.word,
                 "holder": None if owner is None else owner.holder,
                 "run": run,
                 "step": None if span is None or span.step < 0 else span.step + 1,

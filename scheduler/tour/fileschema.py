@@ -39,8 +39,17 @@ from scheduler.protocol.commands import (
 )
 from scheduler.tour import fields, schedule
 from scheduler.tour.fields import DIRECTIONS, END_WORDS, PRESET_NAMES, format_duration
-from scheduler.tour import model
-from scheduler.tour.model import DEFAULT_AUX, Alarm, MaintenanceJob, RelayJob, Site, Tour
+from scheduler.tour.model import (
+    DEFAULT_AUX,
+    Alarm,
+    AlarmSource,
+    MaintenanceJob,
+    Payload,
+    RelayJob,
+    Site,
+    Topic,
+    Tour,
+)
 
 if TYPE_CHECKING:
     from pydantic._internal._core_utils import CoreSchemaOrField
@@ -216,7 +225,7 @@ _WRITTEN: dict[Callable[..., Any], JsonSchemaValue] = {
         "description": "one or more of " + ", ".join(DIRECTIONS) + " (one per axis)",
     },
     schedule.parse_day_time: TIME_OF_DAY,
-    _validator(model.Topic): {
+    _validator(Topic): {
         "type": "string",
         "minLength": 1,
         # + and # stand alone in their level; # only as the last one; no NUL.
@@ -224,7 +233,7 @@ _WRITTEN: dict[Callable[..., Any], JsonSchemaValue] = {
         "description": "an MQTT topic filter: levels split by /, + a whole level, # the last",
         "examples": ["site/alarms/gate-pir", "site/alarms/+/state"],
     },
-    _validator(model.Payload): {
+    _validator(Payload): {
         "type": ["string", "number", "boolean"],
         "description": "the payload as text (quote ON and OFF for YAML 1.1 readers)",
         "examples": ["ON", "OFF"],
@@ -347,7 +356,7 @@ def _patch_alarms(defs: dict[str, Any]) -> None:
     del body["properties"]["name"]
     body["required"] = [key for key in body["required"] if key != "name"]
     body["anyOf"] = [{"required": ["hold"]}, {"required": ["while"]}]
-    source = defs[model.AlarmSource.__name__]
+    source = defs[AlarmSource.__name__]
     source["oneOf"] = [{"required": ["mqtt"]}, {"required": ["event"]}]
     source["allOf"] = [
         {

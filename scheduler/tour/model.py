@@ -903,8 +903,8 @@ class Bundle:
 
     Alarms are no routines (no schedule, no steps): :meth:`routines` leaves them out.
     ``origins`` maps ``("site", "")``, ``("tours", name)``, ``("jobs", name)``,
-    ``("relays", name)`` or ``("alarms", name)`` to where each came from, for messages; it is empty for a
-    bundle built from stored documents.
+    ``("relays", name)`` or ``("alarms", name)`` to where each came from, for messages;
+    it is empty for a bundle built from stored documents.
     """
 
     site: Site

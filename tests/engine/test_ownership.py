@@ -170,6 +170,73 @@ ROWS = [
         13,
         "job:wash",
     ),
+    Row(
+        "an alarm preempts a tour",
+        [(0, claim("tour:a", Rank.TOUR)), (1, claim("alarm:pir", Rank.ALARM, until=1000 + 60))],
+        2,
+        "alarm:pir",
+    ),
+    Row(
+        "an alarm preempts maintenance",
+        [(0, claim("job:wash", Rank.MAINTENANCE)), (1, claim("alarm:pir", Rank.ALARM))],
+        2,
+        "alarm:pir",
+    ),
+    Row(
+        "an alarm runs during a pause",
+        [(0, claim("pause", Rank.PAUSE)), (1, claim("alarm:pir", Rank.ALARM))],
+        2,
+        "alarm:pir",
+    ),
+    Row(
+        "the pause takes the camera back when the alarm's hold runs out",
+        [
+            (0, claim("tour:a", Rank.TOUR)),
+            (0, claim("pause", Rank.PAUSE)),
+            (1, claim("alarm:pir", Rank.ALARM, until=1000 + 60)),
+        ],
+        61,
+        "pause",
+    ),
+    Row(
+        "the tour drives again when the alarm's hold runs out",
+        [(0, claim("tour:a", Rank.TOUR)), (1, claim("alarm:pir", Rank.ALARM, until=1000 + 60))],
+        60,
+        "tour:a",
+    ),
+    Row(
+        "manual wins over an alarm by default",
+        [(0, claim("alarm:pir", Rank.ALARM)), (1, claim("manual", Rank.MANUAL, lapse_after=30))],
+        2,
+        "manual",
+    ),
+    Row(
+        "an alarm claimed under manual waits, and drives once manual lapses",
+        [(0, claim("manual", Rank.MANUAL, lapse_after=30)), (1, claim("alarm:pir", Rank.ALARM))],
+        31,
+        "alarm:pir",
+    ),
+    Row(
+        "an alarm ranked above manual wins over an operator",
+        [
+            (0, claim("manual", Rank.MANUAL, lapse_after=30)),
+            (1, claim("alarm:door", Rank.ALARM_OVER_MANUAL)),
+        ],
+        2,
+        "alarm:door",
+    ),
+    Row(
+        "safety wins over an alarm ranked above manual",
+        [(0, claim("alarm:door", Rank.ALARM_OVER_MANUAL)), (1, claim("safety", Rank.SAFETY))],
+        2,
+        "safety",
+    ),
+    Row(
+        "two alarms on a camera: the newer drives",
+        [(0, claim("alarm:a", Rank.ALARM)), (1, claim("alarm:b", Rank.ALARM))],
+        2,
+        "alarm:b",
+    ),
 ]
 
 
@@ -243,7 +310,10 @@ _HOLDERS = {
     "tour:a": Rank.TOUR,
     "tour:b": Rank.TOUR,
     "job": Rank.MAINTENANCE,
+    "pause": Rank.PAUSE,
+    "alarm:a": Rank.ALARM,
     "manual": Rank.MANUAL,
+    "alarm:b": Rank.ALARM_OVER_MANUAL,
     "safety": Rank.SAFETY,
 }
 
@@ -270,3 +340,17 @@ def test_owner_is_always_a_claim_of_top_rank(events: list[tuple[str, bool]]) -> 
             continue
         assert owner is not None
         assert all(c.rank <= owner.rank for c in claims)
+
+
+def test_the_ranks_go_tour_maintenance_pause_alarm_manual_alarm_safety() -> None:
+    assert sorted(Rank) == [
+        Rank.TOUR,
+        Rank.MAINTENANCE,
+        Rank.PAUSE,
+        Rank.ALARM,
+        Rank.MANUAL,
+        Rank.ALARM_OVER_MANUAL,
+        Rank.SAFETY,
+    ]
+    assert {Rank.ALARM.word, Rank.ALARM_OVER_MANUAL.word} == {"alarm"}
+    assert [r.word for r in (Rank.TOUR, Rank.PAUSE, Rank.MANUAL)] == ["tour", "pause", "manual"]
