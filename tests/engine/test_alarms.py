@@ -12,6 +12,7 @@ from scheduler.engine.control import CameraBusyError
 from scheduler.engine.testing import SITE, Rig
 from scheduler.errors import NotFoundError
 from scheduler.protocol import GotoPreset, Move, Pan
+
 from .test_engine import FRAME, T0, WALK
 
 # Steps of walk on gate: goto 2 at 10:00:00, goto 3 at :12, wash :24-:29, goto 4 at :29,

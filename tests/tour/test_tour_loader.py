@@ -36,6 +36,7 @@ def test_the_example_site_is_valid_all_year(now: datetime) -> None:
     assert sorted(bundle.jobs) == ["nightly-wash", "wiper-sweep", "workshop-flood", "yard-lights"]
     assert isinstance(bundle.jobs["yard-lights"], RelayJob)
     assert isinstance(bundle.jobs["nightly-wash"], MaintenanceJob)
+    assert sorted(bundle.alarms) == ["fuel-door", "gate-pir"]
 
 
 def test_the_example_site_uses_the_specs_aux_numbers_and_a_rename() -> None:
@@ -184,29 +185,32 @@ def test_nesting_deeper_than_the_stack_is_one_line() -> None:
     [
         (
             "",
-            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs: or relays:",
+            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs:, relays: "
+            "or alarms:",
             "empty",
         ),
         (
             "\n  \n",
-            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs: or relays:",
+            "t.yaml:1:1: the file is empty; expected top-level site:, tours:, jobs:, relays: "
+            "or alarms:",
             "blank lines are empty too",
         ),
         (
             "# only a comment\n",
-            "t.yaml:1:1: the file holds only comments; expected top-level site:, tours:, jobs: "
-            "or relays:",
+            "t.yaml:1:1: the file holds only comments; expected top-level site:, tours:, jobs:, "
+            "relays: or alarms:",
             "comment only",
         ),
         (
             "# a comment\n~\n",
             "t.yaml:2:1: the file's document is empty (null); expected top-level site:, tours:, "
-            "jobs: or relays:",
+            "jobs:, relays: or alarms:",
             "a null document is placed where it is written",
         ),
         (
             "- a\n- b\n",
-            "t.yaml:1:1: expected a mapping with site:, tours:, jobs: or relays: at the top",
+            "t.yaml:1:1: expected a mapping with site:, tours:, jobs:, relays: or alarms: "
+            "at the top",
             "a list",
         ),
         (
@@ -222,7 +226,7 @@ def test_nesting_deeper_than_the_stack_is_one_line() -> None:
         ),
         (
             "stuff: {}\n",
-            "t.yaml:1:1: unknown top-level key 'stuff'; expected site, tours, jobs, relays",
+            "t.yaml:1:1: unknown top-level key 'stuff'; expected site, tours, jobs, relays, alarms",
             "no near name",
         ),
         (
