@@ -10,6 +10,7 @@ Endpoints (documented in ``docs/api.md``)::
     POST /reload    {}                                        re-read tours from the database
     POST /pause     {"cameras": ["gate"], "for": "30m"}       (both optional: all, until resumed)
     POST /resume    {"cameras": ["gate"]}                     (optional: every paused camera)
+    POST /events/NAME {"state": "on"}                         ("on" or "off"; optional: on)
 
 The server binds 127.0.0.1 by default. Binding any other address needs a token
 (the server refuses to start without one) and then every request must carry
@@ -43,6 +44,7 @@ import socket
 import sys
 import threading
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Callable, Mapping
 from datetime import timedelta
@@ -113,6 +115,8 @@ class ControlTarget(Protocol):
 
     def unpause(self, cameras: list[str] | None, actor: str) -> dict[str, Any]: ...
 
+    def event(self, name: str, active: bool, actor: str) -> dict[str, Any]: ...
+
 
 @runtime_checkable
 class MetricsTarget(Protocol):
@@ -178,6 +182,23 @@ def _status_of(err: BbvError) -> int:
 
 Route = Callable[[ControlTarget, dict[str, Any], str], dict[str, Any]]
 
+EVENTS = "/events/"
+
+
+def _event(target: ControlTarget, body: dict[str, Any], actor: str) -> dict[str, Any]:
+    # _serve puts the NAME of /events/NAME in the body as "event".
+    state = body.get("state", "on")
+    if state not in ("on", "off"):
+        raise ControlError(f'state must be "on" or "off" (or left out: on), got {state!r}')
+    return target.event(str(body["event"]), state == "on", actor)
+
+
+def _event_name(path: str) -> str:
+    name = urllib.parse.unquote(path[len(EVENTS) :])
+    if not name or "/" in name or not name.isprintable() or len(name) > MAX_ACTOR:
+        raise ControlError(f"an event name is one path segment of printable text, got {name!r}")
+    return name
+
 
 def _control(target: ControlTarget, body: dict[str, Any], actor: str) -> dict[str, Any]:
     command = _command_of(body.get("command"))
@@ -194,9 +215,14 @@ _ROUTES: dict[str, tuple[str, Route]] = {
     "/reload": ("POST", lambda t, b, a: t.reload()),
     "/pause": ("POST", lambda t, b, a: t.pause(_cameras_of(b), _optional_seconds(b), a)),
     "/resume": ("POST", lambda t, b, a: t.unpause(_cameras_of(b), a)),
+    EVENTS: ("POST", _event),  # /events/NAME
 }
 # A request without a Content-Length has no body (RFC 9112 6.3): {} for these.
-_BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume"})
+_BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume", EVENTS})
+
+
+def _route_key(path: str) -> str:
+    return EVENTS if path.startswith(EVENTS) else path
 
 
 def _actor_of(body: dict[str, Any], peer: str) -> str:
@@ -437,7 +463,7 @@ class _Handler(BaseHTTPRequestHandler):
     def _route(self, path: str) -> Route:
         if not self._authorised():
             raise _Refused(401, "missing or wrong API token (Authorization: Bearer ...)")
-        known = _ROUTES.get(path)
+        known = _ROUTES.get(_route_key(path))
         if known is None:
             raise _Refused(404, f"no {self.command} {path}; see docs/api.md")
         method, route = known
@@ -450,11 +476,13 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             route = self._route(path)
             if self.command == "POST":
-                body = self._body(required=path not in _BODY_OPTIONAL)
+                body = self._body(required=_route_key(path) not in _BODY_OPTIONAL)
             else:
                 self._unread_body = self._declares_body()
                 body = {}
             actor = _actor_of(body, self.client_address[0])
+            if _route_key(path) == EVENTS:
+                body = {**body, "event": _event_name(path)}
         except _Refused as err:
             # Whatever else the client sent is not to be trusted as the next request.
             self.close_connection = True
@@ -771,3 +799,7 @@ class ControlClient:
 
     def resume(self, cameras: list[str] | None = None) -> dict[str, Any]:
         return self.request("POST", "/resume", {} if cameras is None else {"cameras": cameras})
+
+    def event(self, name: str, active: bool = True) -> dict[str, Any]:
+        path = EVENTS + urllib.parse.quote(name, safe="")
+        return self.request("POST", path, {"state": "on" if active else "off"})

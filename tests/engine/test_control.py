@@ -73,6 +73,13 @@ class FakeEngine:
         self.calls.append(("unpause", cameras))
         return {"cameras": cameras or []}
 
+    def event(self, name: str, active: bool, actor: str) -> dict[str, Any]:
+        if name == "ghost":
+            raise NotFoundError("no alarm fires on event 'ghost'")
+        self.calls.append(("event", name, active))
+        self.actors.append(actor)
+        return {"event": name}
+
 
 @pytest.fixture
 def served() -> Iterator[tuple[FakeEngine, ControlServer]]:
@@ -608,3 +615,69 @@ def test_pause_and_resume_reach_the_target_with_their_cameras_and_duration(
         ("pause", None, None),
         ("unpause", ["gate"]),
     ]
+
+
+def test_events_reach_the_target_with_their_name_and_state(
+    served: tuple[FakeEngine, ControlServer],
+) -> None:
+    target, server = served
+    host, port = server.address
+    client = ControlClient(host, port, actor="ops@yard")
+    assert client.event("gate-pir") == {"event": "gate-pir"}
+    assert client.event("gate-pir", active=False) == {"event": "gate-pir"}
+    assert client.event("door contact") == {"event": "door contact"}, "quoted in the path"
+    conn = http.client.HTTPConnection(host, port, timeout=5)
+    conn.request("POST", "/events/door")  # no body: the state is on
+    resp = conn.getresponse()
+    assert (resp.status, json.loads(resp.read())) == (200, {"event": "door"})
+    conn.close()
+    assert target.calls == [
+        ("event", "gate-pir", True),
+        ("event", "gate-pir", False),
+        ("event", "door contact", True),
+        ("event", "door", True),
+    ]
+    assert target.actors[0] == "ops@yard via 127.0.0.1"
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "code", "message"),
+    [
+        ("POST", "/events/ghost", {}, 404, "no alarm fires on event 'ghost'"),
+        ("POST", "/events/door", {"state": "maybe"}, 400, 'state must be "on" or "off"'),
+        ("POST", "/events/", {}, 404, "no POST /events; see docs/api.md"),
+        ("POST", "/events/a/b", {}, 400, "an event name is one path segment"),
+        ("GET", "/events/door", None, 405, "no GET /events/door"),
+    ],
+)
+def test_bad_events_get_a_code_and_a_reason(
+    served: tuple[FakeEngine, ControlServer],
+    method: str,
+    path: str,
+    body: dict[str, Any] | None,
+    code: int,
+    message: str,
+) -> None:
+    _, server = served
+    host, port = server.address
+    conn = http.client.HTTPConnection(host, port, timeout=5)
+    conn.request(method, path, None if body is None else json.dumps(body))
+    resp = conn.getresponse()
+    reply = json.loads(resp.read())
+    conn.close()
+    assert resp.status == code
+    assert message in reply["error"]
+
+
+def test_an_event_needs_the_token_as_the_rest_of_the_api() -> None:
+    target = FakeEngine()
+    server = ControlServer(target, "127.0.0.1", 0, token="s3cret")
+    server.start()
+    try:
+        host, port = server.address
+        with pytest.raises(ControlError, match="missing or wrong API token"):
+            ControlClient(host, port).event("door")
+        assert ControlClient(host, port, token="s3cret").event("door") == {"event": "door"}
+        assert target.calls == [("event", "door", True)]
+    finally:
+        server.stop()
