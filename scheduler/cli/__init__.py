@@ -28,7 +28,7 @@ _GROUPS: dict[str, tuple[str, ...]] = {
     "scheduler.cli.schedule": ("schedule",),
     "scheduler.cli.store": ("db",),
     "scheduler.cli.log": ("log",),
-    "scheduler.cli.engine": ("run", "control", "status", "pause", "resume"),
+    "scheduler.cli.engine": ("run", "control", "status", "pause", "resume", "event"),
     "scheduler.cli.completion": ("completion",),
 }
 

@@ -52,9 +52,10 @@ at its next step. Every command is audited. Command words: see `bbv frame --help
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``run``, ``control``, ``status``, ``pause`` and ``resume`` to ``sub``."""
+    """Add ``run``, ``control``, ``status``, ``pause``, ``resume`` and ``event`` to ``sub``."""
     _register_run(sub)
     _register_pause(sub)
+    _register_event(sub)
 
     p = sub.add_parser(
         "control",
@@ -196,6 +197,48 @@ def _register_pause(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     _api_options(p)
     p.add_argument("--json", action="store_true", help="print the engine's answer as JSON")
     p.set_defaults(handler=_resume)
+
+
+_EVENT_EPILOG = """\
+NAME is an alarm's own name or the event: of its on: (an alarm fired from MQTT is
+fired by its name too). An event fires every enabled alarm it names: each takes its
+cameras to their presets, over tours, jobs and pauses (and over manual control if
+the site ranks it above-manual), until its hold: ends or, for while: active, until
+the event goes off. A repeat while an alarm is on extends it, restarts it or is
+ignored, as its retrigger: says. Every start, extension and end is in `bbv log audit`.
+
+examples:
+  bbv event gate-pir                the PIR saw someone
+  bbv event gate-pir --off          it sees nobody now (ends a while: active alarm)
+  bbv event fuel-door --api yard-pc:7457 --api-token $TOKEN
+  curl -X POST -d '{"state": "off"}' http://127.0.0.1:7457/events/gate-pir
+"""
+
+
+def _register_event(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "event",
+        help="fire an event: the alarms it names take their cameras to their presets",
+        description=(
+            "Send an event (on, or off with --off) to the running engine through its control "
+            "API, as the site's panels and sensors do over MQTT or POST /events/NAME."
+        ),
+        epilog=_EVENT_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("name", metavar="NAME", help="the event: an alarm's name or its on.event")
+    p.add_argument(
+        "--off", action="store_true", help="the event is over (ends while: active alarms)"
+    )
+    _api_options(p)
+    p.add_argument("--json", action="store_true", help="print the engine's answer as JSON")
+    p.set_defaults(handler=_event)
+
+
+def _event(args: argparse.Namespace) -> int:
+    reply = client_of(args).event(args.name, active=not args.off)
+    emit_json(reply) if args.json else emit(str(reply.get("message") or reply))
+    return 0
 
 
 def _pause(args: argparse.Namespace) -> int:

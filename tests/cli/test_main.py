@@ -30,7 +30,14 @@ def test_each_group_adds_exactly_the_commands_the_map_names(module: str) -> None
 
 
 def test_a_known_command_builds_only_its_group() -> None:
-    assert _commands(build_parser("run")) == {"run", "control", "status", "pause", "resume"}
+    assert _commands(build_parser("run")) == {
+        "run",
+        "control",
+        "status",
+        "pause",
+        "resume",
+        "event",
+    }
     assert _commands(build_parser("frame")) == {"frame", "decode"}
 
 

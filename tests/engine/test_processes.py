@@ -308,6 +308,44 @@ def test_pause_and_resume_from_the_command_line(
     assert status["engine"]["paused"] == {}
 
 
+ALARM = """\
+    alarms:
+      gate-pir:
+        on: {event: pir}
+        cameras: [gate]
+        goto: 7
+        while: active
+        hold: 10m
+"""
+
+
+def test_an_event_from_the_command_line_sends_the_alarms_goto_and_its_off_hands_back(
+    tmp_path: Path, sim: Sim, children: list[Child]
+) -> None:
+    folder = write_site(tmp_path / "site", sim.url, walk_routines().rstrip(" ") + ALARM)
+    api = free_port()
+    engine = run_engine(tmp_path, folder, children, api=api)
+    engine.wait_line(lambda line: "control API on" in line, 15)
+    sim.wait_command(1, "goto 2", 5)
+    asked = time.monotonic()
+    fired = bbv_api(api, "event", "pir")
+    assert fired.returncode == 0, fired.stderr
+    assert fired.stdout.startswith("pir on: gate-pir start until "), fired.stdout
+    # The receiver's own stamp: goto 7 reached the line after the command was run.
+    seen = sim.wait_command(1, "goto 7", 5, after=asked)
+    status = json.loads(bbv_api(api, "status", "--json").stdout)
+    cams = {c["camera"]: c for c in status["cameras"]}
+    assert (cams["gate"]["owner"], cams["gate"]["holder"]) == ("alarm", "alarm:gate-pir")
+    off = bbv_api(api, "event", "pir", "--off")
+    assert (off.returncode, off.stdout) == (0, "pir off: gate-pir end\n")
+    # The walk takes the camera back at its next step.
+    sim.wait_command(1, "goto 2", 5, after=seen)
+    unknown = bbv_api(api, "event", "pri")
+    assert unknown.returncode == 1
+    assert unknown.stderr.startswith("bbv: error: engine at http://127.0.0.1:")
+    assert "no alarm fires on event 'pri'; did you mean 'pir'?" in unknown.stderr
+
+
 def test_a_second_engine_on_the_bus_is_refused(
     tmp_path: Path, sim: Sim, children: list[Child]
 ) -> None:
