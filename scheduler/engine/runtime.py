@@ -90,6 +90,10 @@ SAFETY = "safety"
 PAUSE = "pause"
 #: an alarm's claims are held by ``alarm:NAME``
 ALARM = "alarm"
+#: a camera gets at most one alarm goto this often: a contact chattering on and off
+#: (each ON a start) must not fill the line with gotos; the one held back goes at the
+#: end of the interval if an alarm still has the camera
+ALARM_GOTO_EVERY_S = 1.0
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
@@ -208,6 +212,8 @@ class Engine:
         self.alarms = AlarmBook()
         #: alarm starts (and restarts that sent their gotos again), by alarm name
         self.alarm_activations: dict[str, int] = {}
+        self._alarm_goto_at: dict[str, float] = {}  # camera -> its last alarm goto
+        self._alarm_goto_due: dict[str, float] = {}  # camera -> when a held-back one goes
         self._loaded: Loaded | None = None
         self.state = "starting"
         self.started_wall: datetime | None = None
@@ -402,6 +408,8 @@ class Engine:
             if ends is not None and ends <= now:
                 for ended in self.alarms.expire(now):
                     self._end_alarm(ended, "engine", now)
+            if self._alarm_goto_due:
+                self._held_back_gotos(now)
             self.desk.run_timers(now)
             self.lines.port_checks(now)
             self._drive_runners(now, wall)
@@ -414,6 +422,7 @@ class Engine:
 
     def _next_due(self, now: float, wall: datetime) -> float | None:
         times: list[float | None] = [self.ownership.next_expiry(), self.alarms.next_end()]
+        times.append(min(self._alarm_goto_due.values(), default=None))
         times += [
             u.guard.next_deadline()
             for u in self.buses.values()
@@ -917,11 +926,27 @@ class Engine:
         self._audit_alarm(change, actor)
         self._wake.set()
 
+    def _held_back_gotos(self, now: float) -> None:
+        for camera, due in sorted(self._alarm_goto_due.items()):
+            if due > now:
+                continue
+            del self._alarm_goto_due[camera]
+            owner = self.ownership.owner(camera)
+            if owner is not None and owner.holder.startswith(f"{ALARM}:"):
+                self._alarm_goto(camera, owner.holder.split(":", 1)[1], now)
+
     def _alarm_goto(self, camera: str, name: str, now: float) -> None:
         alarm = self.bundle.alarms.get(name)
         active = self.alarms.active.get(name)
         if alarm is None or active is None:
             return
+        last = self._alarm_goto_at.get(camera)
+        if last is not None and now - last < ALARM_GOTO_EVERY_S:
+            self._alarm_goto_due[camera] = last + ALARM_GOTO_EVERY_S
+            self._wake.set()
+            return
+        self._alarm_goto_at[camera] = now
+        self._alarm_goto_due.pop(camera, None)
         cam = self.site.cameras[camera]
         ref = alarm.preset_for(camera)
         preset = cam.home if ref == "home" else cam.wash_preset if ref == "wash" else ref

@@ -225,14 +225,22 @@ def test_an_off_to_a_hold_alarm_or_an_alarm_that_is_off_changes_nothing() -> Non
 def test_a_flood_of_events_leaves_the_last_state() -> None:
     r = rig(WALK, ALARMS)
     r.run_until(at(10, 0, 5))
+    t_flood = since(r)
     for i in range(1000):
         r.engine.event("gate-pir", i % 2 == 0, actor="panel")
         if i % 10 == 0:
             r.run(0.01)
     assert owner(r, "gate") == "tour", "the last event was an OFF"
+    t_last = since(r)
     r.engine.event("gate-pir", True, actor="panel")
-    r.run(0.5)
+    r.run(1.5)
     assert owner(r, "gate") == "alarm"
+    # 501 starts, but at most one alarm goto a second reaches each camera; the one held
+    # back for the last start goes at the end of its second.
+    flood = [t for t, p in gotos(r, 1, t_flood) if p == 20]
+    assert len(flood) <= 3, flood
+    assert all(b - a >= 1.0 - FRAME for a, b in zip(flood, flood[1:], strict=False))
+    assert flood[-1] > t_last, "the last start's goto went out"
     # Each start and end is logged, in order: 500 of each, then the last start.
     log = [line.split(",")[0] for line in audited(r)]
     assert log[-3:] == [

@@ -340,8 +340,14 @@ def documented() -> dict[str, tuple[str, set[str]]]:
     return {name: (kind, set(re.findall(r"`(\w+)`", labels))) for name, kind, labels in rows}
 
 
+PIR = """\
+alarms:
+  pir: {on: {event: pir}, cameras: [quay], goto: 3, hold: 1m}
+"""
+
+
 def test_every_documented_metric_is_exposed_and_every_exposed_one_documented() -> None:
-    r = rig(WALK)
+    r = rig(WALK, PIR)
     metrics = EngineMetrics(r.engine)
     r.run_until(at(10, 1))  # a wash has been on: every family has samples
     docs = documented()

@@ -20,6 +20,8 @@ from scheduler.tour.fields import format_duration
 from scheduler.tour.fileschema import TourFile
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import (
+    Alarm,
+    AlarmSource,
     AutopanStep,
     AuxStep,
     Bus,
@@ -56,6 +58,8 @@ SECTIONS: dict[type[BaseModel], tuple[str, ...]] = {
     # A job takes every key of a tour; its own section lists those that differ.
     MaintenanceJob: ("`jobs`", "`tours`"),
     RelayJob: ("`relays`",),
+    Alarm: ("`alarms`",),
+    AlarmSource: ("`on`",),
     Schedule: ("`schedule`",),
     Window: ("`window`",),
     DateRange: ("`dates`",),
@@ -70,7 +74,7 @@ SECTIONS: dict[type[BaseModel], tuple[str, ...]] = {
     WaitStep: ("`wait`",),
 }
 # Fields a file never writes: a routine's name is the key above it.
-UNWRITTEN = {(Tour, "name"), (MaintenanceJob, "name"), (RelayJob, "name")}
+UNWRITTEN = {(Tour, "name"), (MaintenanceJob, "name"), (RelayJob, "name"), (Alarm, "name")}
 
 
 # --- reading the document ---------------------------------------------------------------
