@@ -304,7 +304,7 @@ class TourRepository:
                 shown = ", ".join(users[:5]) + (", ..." if len(users) > 5 else "")
                 raise ValidationError(
                     [
-                        f"site {name} cannot be deleted while {len(users)} tours and jobs "
+                        f"site {name} cannot be deleted while {len(users)} definitions "
                         f"use it ({shown}); delete them first"
                     ]
                 )

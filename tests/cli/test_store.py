@@ -57,16 +57,16 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "current")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0003)\n",
+        f"sqlite:///{db_file}: no database there (nothing stored yet; head 0004)\n",
     )
     assert not db_file.exists(), "asking made no database"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0003\n"
-    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0003\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: upgraded from revision none to 0004\n"
+    assert bbv("db", "upgrade")[1] == f"sqlite:///{db_file}: already at revision 0004\n"
     code, out, _ = bbv("db", "current", "--json")
     assert json.loads(out) == {
         "url": f"sqlite:///{db_file}",
-        "current": "0003",
-        "head": "0003",
+        "current": "0004",
+        "head": "0004",
         "status": "up to date",
     }
     code, _, err = bbv("db", "downgrade", "base")
@@ -77,7 +77,7 @@ def test_db_current_upgrade_and_downgrade(bbv: Run, db_file: Path) -> None:
     code, out, _ = bbv("db", "downgrade", "base", "--yes")
     assert (code, out) == (
         0,
-        f"sqlite:///{db_file}: downgraded from revision 0003 to none (empty)\n",
+        f"sqlite:///{db_file}: downgraded from revision 0004 to none (empty)\n",
     )
 
 
@@ -87,17 +87,17 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     cases = [
         (
             ("db", "downgrade", "0005", "--yes"),
-            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003; "
+            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003, 0004; "
             "give one of them, -1 (one down) or base (empty)\n",
         ),
         (
             ("db", "upgrade", "0007"),
-            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003; "
+            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003, 0004; "
             "give one of them, +1 (one up) or head (the newest)\n",
         ),
         (
-            ("db", "downgrade", "-4", "--yes"),
-            f"bbv: error: database {url}: cannot move -4 revisions from where it stands "
+            ("db", "downgrade", "-5", "--yes"),
+            f"bbv: error: database {url}: cannot move -5 revisions from where it stands "
             "(`bbv db current` shows it)\n",
         ),
         (
@@ -108,12 +108,12 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     ]
     for args, message in cases:
         assert bbv(*args) == (1, "", message), args
-    assert bbv("db", "downgrade", "0003", "--yes") == (
+    assert bbv("db", "downgrade", "0004", "--yes") == (
         0,
-        f"{url}: already at revision 0003\n",
+        f"{url}: already at revision 0004\n",
         "",
     )
-    assert bbv("db", "current")[1] == f"{url}: revision 0003 (up to date; head 0003)\n"
+    assert bbv("db", "current")[1] == f"{url}: revision 0004 (up to date; head 0004)\n"
 
 
 def test_a_database_newer_than_this_bbv_is_refused(bbv: Run, db_file: Path) -> None:
@@ -137,7 +137,7 @@ def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path, db_fi
     assert code == 0
     assert (
         out.splitlines()[-1]
-        == "dry run: nothing written: 8 created, 0 changed, 0 unchanged, 0 pruned"
+        == "dry run: nothing written: 10 created, 0 changed, 0 unchanged, 0 pruned"
     )
     assert not db_file.exists(), "a dry run makes no database"
     code, _, err = bbv("tour", "list")
@@ -146,11 +146,11 @@ def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path, db_fi
     code, out, _ = bbv("tour", "apply", str(tours))
     assert (code, out.splitlines()[-1]) == (
         0,
-        "applied: 8 created, 0 changed, 0 unchanged, 0 pruned",
+        "applied: 10 created, 0 changed, 0 unchanged, 0 pruned",
     )
     assert out.splitlines()[0].split() == ["created", "site", "harbour-yard", "revision", "1"]
     code, out, _ = bbv("tour", "apply", str(tours))
-    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 10 unchanged, 0 pruned"
 
 
 def test_tour_files_without_a_site_use_the_stored_site(
@@ -374,7 +374,7 @@ def test_export_then_apply_changes_nothing(bbv: Run, tours: Path, tmp_path: Path
     exported = tmp_path / "export.yaml"
     exported.write_text(out)
     code, out, _ = bbv("tour", "apply", str(exported))
-    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 10 unchanged, 0 pruned"
     code, out, _ = bbv("tour", "export", "night-perimeter")
     one = tmp_path / "one.yaml"
     one.write_text(out)
@@ -447,7 +447,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         return value
 
     up = one("db", "upgrade")
-    assert (up["before"], up["after"], up["changed"]) == (None, "0003", True)
+    assert (up["before"], up["after"], up["changed"]) == (None, "0004", True)
     assert one("db", "upgrade")["changed"] is False
     bbv("tour", "apply", str(tours))
     off = one("tour", "disable", "night-perimeter")
@@ -474,7 +474,7 @@ def test_every_changing_command_has_one_json_object(bbv: Run, tours: Path) -> No
         2,
     )
     down = one("db", "downgrade", "base", "--yes")
-    assert (down["before"], down["after"], down["changed"]) == ("0003", None, True)
+    assert (down["before"], down["after"], down["changed"]) == ("0004", None, True)
 
 
 def test_list_show_history_print_times_in_utc_when_asked(bbv: Run, tours: Path) -> None:

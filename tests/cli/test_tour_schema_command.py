@@ -17,7 +17,7 @@ def test_schema_prints_the_file_schema_as_json(capsys: pytest.CaptureFixture[str
     printed = json.loads(out)
     assert printed == file_schema()
     assert printed["$schema"] == SCHEMA_DIALECT
-    assert set(printed["properties"]) == {"site", "tours", "jobs", "relays"}
+    assert set(printed["properties"]) == {"site", "tours", "jobs", "relays", "alarms"}
 
 
 def test_schema_help_shows_the_modeline(capsys: pytest.CaptureFixture[str]) -> None:

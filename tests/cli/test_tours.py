@@ -127,7 +127,7 @@ def test_validate_names_each_mistake_once_with_its_place(
     assert (code, out) == (1, "")
     assert err.splitlines() == [
         f"{tmp_path}/empty.yaml:1:1: the file is empty; expected top-level site:, tours:, "
-        "jobs: or relays:",
+        "jobs:, relays: or alarms:",
         f"{tmp_path}/spare.yaml:1:1: a second site: (the first is at {tmp_path}/site.yaml:1); "
         "give one site only",
         f"{tmp_path}/tours.yaml:4:44: tours.walk.schedule.window.to: from and to are both "

@@ -4,6 +4,7 @@ the cameras to their presets, holds them, and hands them back to the tour below.
 from __future__ import annotations
 
 from datetime import datetime
+from itertools import pairwise
 
 import pytest
 
@@ -239,7 +240,7 @@ def test_a_flood_of_events_leaves_the_last_state() -> None:
     # back for the last start goes at the end of its second.
     flood = [t for t, p in gotos(r, 1, t_flood) if p == 20]
     assert len(flood) <= 3, flood
-    assert all(b - a >= 1.0 - FRAME for a, b in zip(flood, flood[1:], strict=False))
+    assert all(b - a >= 1.0 - FRAME for a, b in pairwise(flood))
     assert flood[-1] > t_last, "the last start's goto went out"
     # Each start and end is logged, in order: 500 of each, then the last start.
     log = [line.split(",")[0] for line in audited(r)]

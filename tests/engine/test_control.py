@@ -641,25 +641,24 @@ def test_events_reach_the_target_with_their_name_and_state(
 
 
 @pytest.mark.parametrize(
-    ("method", "path", "body", "code", "message"),
+    ("asked", "code", "message"),
     [
-        ("POST", "/events/ghost", {}, 404, "no alarm fires on event 'ghost'"),
-        ("POST", "/events/door", {"state": "maybe"}, 400, 'state must be "on" or "off"'),
-        ("POST", "/events/", {}, 404, "no POST /events; see docs/api.md"),
-        ("POST", "/events/a/b", {}, 400, "an event name is one path segment"),
-        ("GET", "/events/door", None, 405, "no GET /events/door"),
+        (("POST", "/events/ghost", {}), 404, "no alarm fires on event 'ghost'"),
+        (("POST", "/events/door", {"state": "maybe"}), 400, 'state must be "on" or "off"'),
+        (("POST", "/events/", {}), 404, "no POST /events; see docs/api.md"),
+        (("POST", "/events/a/b", {}), 400, "an event name is one path segment"),
+        (("GET", "/events/door", None), 405, "no GET /events/door"),
     ],
 )
 def test_bad_events_get_a_code_and_a_reason(
     served: tuple[FakeEngine, ControlServer],
-    method: str,
-    path: str,
-    body: dict[str, Any] | None,
+    asked: tuple[str, str, dict[str, Any] | None],
     code: int,
     message: str,
 ) -> None:
     _, server = served
     host, port = server.address
+    method, path, body = asked
     conn = http.client.HTTPConnection(host, port, timeout=5)
     conn.request(method, path, None if body is None else json.dumps(body))
     resp = conn.getresponse()

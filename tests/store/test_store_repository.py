@@ -284,8 +284,7 @@ def test_deleting_a_site_that_tours_use_is_refused_naming_them(
     with pytest.raises(ValidationError) as caught:
         repo.delete("harbour", changed_by=ME)
     assert str(caught.value) == (
-        "site harbour cannot be deleted while 2 tours and jobs use it (day, night); "
-        "delete them first"
+        "site harbour cannot be deleted while 2 definitions use it (day, night); delete them first"
     )
     assert repo.show("harbour").revision == 1
 

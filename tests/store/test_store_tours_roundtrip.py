@@ -79,8 +79,9 @@ def test_enabled_tours_and_jobs_have_a_next_run(
     repo.set_enabled(tour, False, changed_by=ME)
     listed = {d.name: d for d in repo.definitions(with_next_run=True)}
     assert listed[tour].next_run is None, "a disabled tour does not run"
-    others = [d for d in listed.values() if d.kind != "site" and d.enabled]
+    others = [d for d in listed.values() if d.kind not in ("site", "alarm") and d.enabled]
     assert others and all(d.next_run is not None for d in others)
+    assert all(d.next_run is None for d in listed.values() if d.kind == "alarm"), "on events"
     site = next(d for d in listed.values() if d.kind == "site")
     assert site.next_run is None
 
@@ -118,7 +119,9 @@ def test_deleting_the_site_that_tours_need_is_refused(
 ) -> None:
     repo.apply(example, changed_by=ME)
     site = next(d for d in example if d.kind == "site")
-    with pytest.raises(ValidationError, match=f"site {site.name} cannot be deleted while 7 tours"):
+    with pytest.raises(
+        ValidationError, match=f"site {site.name} cannot be deleted while 9 definitions"
+    ):
         repo.delete(site.name, changed_by=ME)
     assert repo.show(site.name).revision == 1
 
