@@ -2,7 +2,9 @@
 
 ``runtime.Engine`` is the daemon (``bbv run``); around it, one concern per module::
 
-    ownership   PURE: who drives each camera (tour < maintenance < manual < safety)
+    ownership   PURE: who drives each camera (tour < maintenance < pause < alarm < manual
+                < alarm ranked above manual < safety)
+    alarms      PURE: which alarms an event fires, how long each holds, MQTT triggers
     runner      one camera's part of a compiled occurrence: feed, pause, resume
     manual      manual sessions, holds, timed stops and OFFs
     safety      relay journal protocol, watchdog, OFF/stop/home at start and shutdown

@@ -274,12 +274,13 @@ class Engine:
                 self._install(prepared)
             self.state = "running"
         log.info(
-            "engine %s running site %s from %s: %d tour(s), %d job(s), %d bus(es)",
+            "engine %s running site %s from %s: %d tour(s), %d job(s), %d alarm(s), %d bus(es)",
             self.options.engine_id,
             self.site.name,
             self.source.description,
             len(self.bundle.tours),
             len(self.bundle.jobs),
+            len(self.bundle.alarms),
             len(self.buses),
         )
         if threads:

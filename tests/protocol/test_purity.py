@@ -48,6 +48,8 @@ PURE_MODULES = [
     "scheduler.tour.calendar",
     "scheduler.tour.compiler",
     "scheduler.tour.checks",
+    "scheduler.engine.ownership",
+    "scheduler.engine.alarms",
 ]
 
 
