@@ -54,8 +54,8 @@ _WHEN_HELP = (
 )
 
 _VALIDATE_EPILOG = f"""\
-Checks YAML syntax, every field of the site, tours, jobs and relays, the references
-between them (cameras, presets, aux outputs, relay limits), and over the next
+Checks YAML syntax, every field of the site, tours, jobs, relays and alarms, the
+references between them (cameras, presets, aux outputs, relay limits), and over the next
 --horizon from --at: overlapping tours at the same priority, relay on-times and the
 load on each bus. Every problem is printed with file:line:column.
 
@@ -89,8 +89,8 @@ examples:
 """
 
 _SCHEMA_EPILOG = """\
-Prints the JSON Schema (draft 2020-12) of a tour file: the site, tours, jobs, relays
-and every step, as the YAML is written. An editor with a YAML language server checks
+Prints the JSON Schema (draft 2020-12) of a tour file: the site, tours, jobs, relays,
+alarms and every step, as the YAML is written. An editor with a YAML language server checks
 and completes a file that starts with
 
   # yaml-language-server: $schema=bbv-tours.schema.json
@@ -119,7 +119,7 @@ def register_file_commands(tsub: argparse._SubParsersAction[argparse.ArgumentPar
     p = tsub.add_parser(
         "validate",
         help="check tour files and print every problem",
-        description="Check a site and its tours, jobs and relays (files or directories).",
+        description="Check a site and its tours, jobs, relays and alarms (files or directories).",
         epilog=_VALIDATE_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -256,13 +256,16 @@ def _validate(args: argparse.Namespace) -> int:
         "cameras": len(bundle.site.cameras),
         "tours": len(bundle.tours),
         "jobs": len(bundle.jobs),
+        "alarms": len(bundle.alarms),
     }
     if args.json:
         emit_json({"paths": list(args.paths), "valid": True, **counts})
         return 0
     emit(
         f"{where}: 1 site, {_n(counts['cameras'], 'camera')}, {_n(counts['tours'], 'tour')}, "
-        f"{_n(counts['jobs'], 'job')}: valid"
+        f"{_n(counts['jobs'], 'job')}"
+        + (f", {_n(counts['alarms'], 'alarm')}" if counts["alarms"] else "")
+        + ": valid"
     )
     return 0
 

@@ -39,7 +39,11 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 
 def test_validate_the_example_site(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, err = run(capsys, "tour", "validate", "tours/", "--at", "2026-01-05")
-    assert (code, out, err) == (0, "tours/: 1 site, 5 cameras, 3 tours, 4 jobs: valid\n", "")
+    assert (code, out, err) == (
+        0,
+        "tours/: 1 site, 5 cameras, 3 tours, 4 jobs, 2 alarms: valid\n",
+        "",
+    )
 
 
 def test_validate_as_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -52,6 +56,7 @@ def test_validate_as_json(capsys: pytest.CaptureFixture[str]) -> None:
         "cameras": 5,
         "tours": 3,
         "jobs": 4,
+        "alarms": 2,
     }
 
 
