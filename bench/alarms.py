@@ -12,13 +12,16 @@ alarms added. Times on the line are the simulated receivers' own stamps
     a start. Twice: on an idle bus (no tour window open) and on a bus at about 80 %
     load (``--cameras`` cameras walking presets at ``--dwell``). Printed: p50, p99,
     max, and the bus utilisation the arbiter measured.
-(b) Flood: on the loaded bus, ``--flood`` events in one second over the API (four
-    kept-alive connections, each driving its own alarm on its own camera with random
-    ON and OFF, paced evenly). Printed: the scheduled-frame lateness p99 (the
-    arbiter's own figure, tour frames only) over the flood second and the two after
-    it, against the same length of run just before without events; RSS; and whether
-    each alarm's state afterwards is the one its last event asked for (on: it holds
-    its camera, its goto the last alarm frame on the line; off: the tour has it).
+(b) Flood: on the loaded bus, ``--flood`` events in one second, as the MQTT bridge
+    hands them on (``Engine.event`` from threads of this process: four, each driving
+    its own alarm on its own camera with random ON and OFF, paced evenly; what the
+    HTTP server costs per request is ``bench/api.py``'s subject). Printed: the
+    scheduled-frame lateness p99 (the arbiter's own figure, tour frames only) over the
+    flood second and the two after it, against the same length of run just before
+    and again 1.5 s after, without events (two baselines: this machine's own noise);
+    the cost of one ``Engine.event`` call; RSS; and whether each alarm's state
+    afterwards is the one its last event asked for (on: it holds its camera, its goto
+    the last frame to it on the line; off: the tour has it).
 
 Run:  .venv/bin/python bench/alarms.py [--events 200] [--flood 1000] [--cameras 96]
                                        [--dwell 1.0] [--json]
@@ -130,11 +133,7 @@ def latency(engine: Engine, line: SimLine, api: Api, events: int) -> dict[str, A
 
 
 def flood(
-    engine: Engine,
-    line: SimLine,
-    address: tuple[str, int],
-    events: int,
-    lateness: Callable[[], list[float]],
+    engine: Engine, line: SimLine, events: int, lateness: Callable[[], list[float]]
 ) -> dict[str, Any]:
     per = events // FLOOD_ALARMS
     rng = random.Random(7)
@@ -144,20 +143,21 @@ def flood(
     errors: list[str] = []
     start = time.monotonic() + 0.05
 
+    calls: list[float] = []
+
     def drive(k: int) -> None:
-        api = Api(address)
         try:
             for i, on in enumerate(plans[k]):
                 due = start + i / per  # paced evenly over the second
                 pause = due - time.monotonic()
                 if pause > 0:
                     time.sleep(pause)
-                api.event(f"flood{k}", on)
+                t0 = time.perf_counter()
+                engine.event(f"flood{k}", on, actor="bench")
+                calls.append(time.perf_counter() - t0)
                 sent[k] += 1
         except Exception as err:  # reported, not raised, from a thread
             errors.append(repr(err))
-        finally:
-            api.close()
 
     threads = [threading.Thread(target=drive, args=(k,)) for k in range(FLOOD_ALARMS)]
     for thread in threads:
@@ -168,6 +168,9 @@ def flood(
     time.sleep(max(0.0, 3.0 - took))
     during = lateness()
     time.sleep(1.5)  # a goto held back (one a second a camera) goes meanwhile
+    lateness()
+    time.sleep(3.0)
+    after = lateness()  # a second run without events, for the noise of this machine
     right = 0
     status = {c["camera"]: c for c in engine.status()["cameras"]}
     for k in range(FLOOD_ALARMS):
@@ -186,10 +189,15 @@ def flood(
     return {
         "events": sum(sent),
         "seconds": round(took, 3),
+        "event_call_us": {
+            "p50": round(pct([c * 1e6 for c in calls], 50), 1),
+            "p99": round(pct([c * 1e6 for c in calls], 99), 1),
+        },
         "errors": errors[:3],
         "lateness_p99_ms_without": round(pct(before, 99), 3),
         "lateness_p99_ms_with": round(pct(during, 99), 3),
-        "lateness_n": [len(before), len(during)],
+        "lateness_p99_ms_without_after": round(pct(after, 99), 3),
+        "lateness_n": [len(before), len(during), len(after)],
         "alarms_right": right,
         "alarms": FLOOD_ALARMS,
     }
@@ -218,7 +226,7 @@ def run(events: int, flood_events: int, cameras: int, dwell: float) -> dict[str,
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)
-            seconds = events * 1.1 + 30
+            seconds = events * 1.1 + 60
             port = f"sim://{name}?addresses=1-{cameras}"
             site_files(folder, port, cameras, dwell, open_now=open_now, seconds=seconds)
             (folder / "alarms.yaml").write_text(_alarms_text())
@@ -231,13 +239,15 @@ def run(events: int, flood_events: int, cameras: int, dwell: float) -> dict[str,
                 engine.buses["main"].arbiter.add_listener(listen)
                 # The start-up stops go first; the utilisation the arbiter gives is over
                 # its last 10 s, so the idle phase waits them out of it.
+                # At 80 % load the tours catch up on the start-up burst at a fifth of
+                # the line: 15 s is well past it.
                 settle = 2 * cameras / LineFormat().frames_per_second() + dwell + 2.0
-                time.sleep(settle if open_now else max(settle, 11.0))
+                time.sleep(max(settle, 15.0 if open_now else 11.0))
                 out[phase] = latency(engine, line, api, events)
                 if open_now:
                     taken()
                     time.sleep(3.0)
-                    out["flood"] = flood(engine, line, server.address, flood_events, taken)
+                    out["flood"] = flood(engine, line, flood_events, taken)
                 rss, peak = rss_mb()
                 out[f"{phase}_rss_mb"] = round(rss, 1)
                 out[f"{phase}_rss_peak_mb"] = round(peak, 1)
@@ -279,8 +289,13 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  flood   {f['events']} events in {f['seconds']:.2f} s over {FLOOD_ALARMS} alarms: "
         f"tour lateness p99 {f['lateness_p99_ms_with']:.3f} ms with, "
-        f"{f['lateness_p99_ms_without']:.3f} ms without ({f['lateness_n'][1]} and "
-        f"{f['lateness_n'][0]} frames, 3 s each)"
+        f"{f['lateness_p99_ms_without']:.3f} ms without just before, "
+        f"{f['lateness_p99_ms_without_after']:.3f} ms without 1.5 s after "
+        f"({'/'.join(str(n) for n in f['lateness_n'])} frames before/with/after, 3 s each)"
+    )
+    print(
+        f"          Engine.event p50 {f['event_call_us']['p50']:.0f} us   "
+        f"p99 {f['event_call_us']['p99']:.0f} us a call"
     )
     print(
         f"          final state right for {f['alarms_right']} of {f['alarms']} alarms"

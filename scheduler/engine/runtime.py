@@ -34,6 +34,7 @@ clock (:mod:`scheduler.engine.testing`): ``start(threads=False)``, then
 from __future__ import annotations
 
 import logging
+import math
 import os
 import socket
 import threading
@@ -222,6 +223,8 @@ class Engine:
         self._refused: str | None = None
         self._metrics: EngineMetrics | None = None
         self._threads = True
+        #: when the engine's thread sleeps until (monotonic; -inf while it ticks)
+        self._sleep_until = -math.inf
         self.on_halt: Callable[[str], None] = lambda _why: None
 
     @property
@@ -372,6 +375,7 @@ class Engine:
     def _loop(self) -> None:
         while not self._halt.is_set():
             self._wake.clear()
+            self._sleep_until = -math.inf  # a wake asked for meanwhile is not lost
             try:
                 next_at = self.tick()
             except Exception:
@@ -380,7 +384,22 @@ class Engine:
             timeout = _MAX_SLEEP_S
             if next_at is not None:
                 timeout = min(timeout, max(0.0, next_at - self.clock.monotonic()))
+            self._sleep_until = self.clock.monotonic() + timeout
             self.clock.wait(self._wake, timeout)
+
+    def _wake_if_sooner(self) -> None:
+        """Wake the engine's thread if something (an alarm's end, a held-back goto, a
+        runner handed back its camera) is now due before it would wake anyway: a
+        flood of events then costs no wake-up per event (under the lock)."""
+        times = [
+            self.ownership.next_expiry(),
+            self.alarms.next_end(),
+            self._agenda.next_at(),
+            min(self._alarm_goto_due.values(), default=None),
+        ]
+        due = min((t for t in times if t is not None), default=None)
+        if due is not None and due < self._sleep_until:
+            self._wake.set()
 
     def wake(self) -> None:
         self._wake.set()
@@ -916,7 +935,7 @@ class Engine:
                 self._alarm_goto(camera, alarm.name, now)  # a restart
         if change.sends_goto:
             self.alarm_activations[alarm.name] = self.alarm_activations.get(alarm.name, 0) + 1
-            self._wake.set()  # its end is a new time to wake at
+        self._wake_if_sooner()  # its end, or a held-back goto, may be sooner
         if change.log:
             self._audit_alarm(change, actor)
 
@@ -925,7 +944,7 @@ class Engine:
         for handover in self.ownership.release_holder(f"{ALARM}:{change.alarm}"):
             self.apply(handover, now)
         self._audit_alarm(change, actor)
-        self._wake.set()
+        self._wake_if_sooner()  # a runner handed its camera back feeds soon
 
     def _held_back_gotos(self, now: float) -> None:
         for camera, due in sorted(self._alarm_goto_due.items()):
@@ -944,8 +963,7 @@ class Engine:
         last = self._alarm_goto_at.get(camera)
         if last is not None and now - last < ALARM_GOTO_EVERY_S:
             self._alarm_goto_due[camera] = last + ALARM_GOTO_EVERY_S
-            self._wake.set()
-            return
+            return  # the caller wakes the engine's thread if that is sooner
         self._alarm_goto_at[camera] = now
         self._alarm_goto_due.pop(camera, None)
         cam = self.site.cameras[camera]
