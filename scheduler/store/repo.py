@@ -61,7 +61,7 @@ NextRuns = Callable[[Sequence[DefinitionInfo], datetime], Sequence[DefinitionInf
 Exporter = Callable[[Sequence[DefinitionInfo]], str]
 
 _Key = tuple[str, str]
-KIND_ORDER = {"site": 0, "tour": 1, "job": 2, "relay": 3}
+KIND_ORDER = {"site": 0, "tour": 1, "job": 2, "relay": 3, "alarm": 4}
 # Any fixed 64-bit number, distinct from the migration lock (migrations/env.py).
 WRITERS_LOCK = 0x6262_765F_6465_6673
 
@@ -304,7 +304,7 @@ class TourRepository:
                 shown = ", ".join(users[:5]) + (", ..." if len(users) > 5 else "")
                 raise ValidationError(
                     [
-                        f"site {name} cannot be deleted while {len(users)} tours and jobs "
+                        f"site {name} cannot be deleted while {len(users)} definitions "
                         f"use it ({shown}); delete them first"
                     ]
                 )

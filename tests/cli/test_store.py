@@ -89,18 +89,18 @@ def test_db_targets_that_cannot_be_reached_say_so(bbv: Run, db_file: Path) -> No
     url = f"sqlite:///{db_file}"
     cases = [
         (
-            ("db", "downgrade", "0005", "--yes"),
-            "bbv: error: no schema revision '0005': this bbv knows 0001, 0002, 0003, 0004; "
+            ("db", "downgrade", "0006", "--yes"),
+            "bbv: error: no schema revision '0006': this bbv knows 0001, 0002, 0003, 0004, 0005; "
             "give one of them, -1 (one down) or base (empty)\n",
         ),
         (
             ("db", "upgrade", "0007"),
-            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003, 0004; "
+            "bbv: error: no schema revision '0007': this bbv knows 0001, 0002, 0003, 0004, 0005; "
             "give one of them, +1 (one up) or head (the newest)\n",
         ),
         (
-            ("db", "downgrade", "-5", "--yes"),
-            f"bbv: error: database {url}: cannot move -5 revisions from where it stands "
+            ("db", "downgrade", "-6", "--yes"),
+            f"bbv: error: database {url}: cannot move -6 revisions from where it stands "
             "(`bbv db current` shows it)\n",
         ),
         (
@@ -140,7 +140,7 @@ def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path, db_fi
     assert code == 0
     assert (
         out.splitlines()[-1]
-        == "dry run: nothing written: 8 created, 0 changed, 0 unchanged, 0 pruned"
+        == "dry run: nothing written: 10 created, 0 changed, 0 unchanged, 0 pruned"
     )
     assert not db_file.exists(), "a dry run makes no database"
     code, _, err = bbv("tour", "list")
@@ -149,11 +149,11 @@ def test_apply_creates_then_finds_nothing_to_change(bbv: Run, tours: Path, db_fi
     code, out, _ = bbv("tour", "apply", str(tours))
     assert (code, out.splitlines()[-1]) == (
         0,
-        "applied: 8 created, 0 changed, 0 unchanged, 0 pruned",
+        "applied: 10 created, 0 changed, 0 unchanged, 0 pruned",
     )
     assert out.splitlines()[0].split() == ["created", "site", "harbour-yard", "revision", "1"]
     code, out, _ = bbv("tour", "apply", str(tours))
-    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 10 unchanged, 0 pruned"
 
 
 def test_tour_files_without_a_site_use_the_stored_site(
@@ -377,7 +377,7 @@ def test_export_then_apply_changes_nothing(bbv: Run, tours: Path, tmp_path: Path
     exported = tmp_path / "export.yaml"
     exported.write_text(out)
     code, out, _ = bbv("tour", "apply", str(exported))
-    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 8 unchanged, 0 pruned"
+    assert out.splitlines()[-1] == "applied: 0 created, 0 changed, 10 unchanged, 0 pruned"
     code, out, _ = bbv("tour", "export", "night-perimeter")
     one = tmp_path / "one.yaml"
     one.write_text(out)

@@ -39,7 +39,11 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 
 def test_validate_the_example_site(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, err = run(capsys, "tour", "validate", "tours/", "--at", "2026-01-05")
-    assert (code, out, err) == (0, "tours/: 1 site, 5 cameras, 3 tours, 4 jobs: valid\n", "")
+    assert (code, out, err) == (
+        0,
+        "tours/: 1 site, 5 cameras, 3 tours, 4 jobs, 2 alarms: valid\n",
+        "",
+    )
 
 
 def test_validate_as_json(capsys: pytest.CaptureFixture[str]) -> None:
@@ -52,6 +56,7 @@ def test_validate_as_json(capsys: pytest.CaptureFixture[str]) -> None:
         "cameras": 5,
         "tours": 3,
         "jobs": 4,
+        "alarms": 2,
     }
 
 
@@ -127,7 +132,7 @@ def test_validate_names_each_mistake_once_with_its_place(
     assert (code, out) == (1, "")
     assert err.splitlines() == [
         f"{tmp_path}/empty.yaml:1:1: the file is empty; expected top-level site:, tours:, "
-        "jobs: or relays:",
+        "jobs:, relays: or alarms:",
         f"{tmp_path}/spare.yaml:1:1: a second site: (the first is at {tmp_path}/site.yaml:1); "
         "give one site only",
         f"{tmp_path}/tours.yaml:4:44: tours.walk.schedule.window.to: from and to are both "
