@@ -186,7 +186,7 @@ class EngineCollector(Collector):
     """Metric families from one engine's live state, built at each scrape.
 
     It reads the engine without its lock: a scrape must not hold up the tours (the
-    status build does, and is shared for that reason, see ``control._StatusShare``),
+    status build does, and is shared for that reason, see ``scheduler.api.share.StatusShare``),
     and every value read is one attribute or a copy made in one step.
     """
 

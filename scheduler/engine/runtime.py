@@ -812,6 +812,10 @@ class Engine:
             return list(self.site.cameras)
         return list(dict.fromkeys(self.resolve_camera(ref) for ref in refs))
 
+    def event(self, name: str, active: bool, actor: str = "api") -> dict[str, Any]:
+        """An event going on or off (``POST /events/NAME``): what alarms listen for."""
+        raise NotFoundError(f"no alarm listens for event {name!r}")
+
     def release(self, camera: str, actor: str = "api") -> dict[str, Any]:
         """End manual control of a camera now; its tour resumes at the next step."""
         with self._lock:

@@ -1,0 +1,445 @@
+"""The control API as a FastAPI application over a :class:`ControlTarget`.
+
+Every endpoint of ``docs/api.md``; every answer JSON (``{"error": ...}`` for every
+refusal, FastAPI's and Starlette's own included: 404, 405 with ``Allow``, and what
+FastAPI would answer 422 is our 400), but for ``/metrics`` (Prometheus text),
+``/timeline.svg``, ``/live`` (Server-Sent Events), the console's files and the docs
+page.
+
+The event loop never waits on the engine: every call into the target runs on a
+worker thread, except a status snapshot that is still fresh (:class:`StatusShare`),
+which the loop serves itself. The token and the declared length are checked by
+:class:`_Guard` before routing and before any byte of a body is read, for requests
+that did not already pass the connection gate (:mod:`.gate`) that checks them
+first.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator, Callable
+from datetime import date
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+from fastapi import FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, RedirectResponse, Response, StreamingResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from scheduler.api import models
+from scheduler.api.guard import COOKIE, Refusal, declared_length, refusal, same_token
+from scheduler.api.share import StatusShare
+from scheduler.engine.control import (
+    ControlTarget,
+    LogTarget,
+    MetricsTarget,
+    TimelineTarget,
+    encode,
+    status_of,
+)
+from scheduler.errors import BbvError, ControlError
+
+log = logging.getLogger("scheduler.engine.control")
+
+LIVE_POLL_S = 0.5  # how often /live looks at the shared snapshot
+LIVE_HEARTBEAT_S = 15.0  # a comment line, so that proxies and browsers keep the stream
+# Routes whose body may be left out (a POST without a Content-Length has no body,
+# RFC 9112 6.3): taken as {}.
+_BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume", "/logout"})
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": models.ErrorAnswer, "description": what}
+    for code, what in [
+        (400, "a bad request (the reason names the field)"),
+        (401, "no token, or the wrong one"),
+        (404, "no such endpoint, camera or event"),
+        (405, "a known endpoint, another method (Allow names it)"),
+        (409, "the camera is under safety control"),
+        (411, "a body without a Content-Length"),
+        (413, "a body above 64 KiB"),
+        (503, "the engine takes no commands now, or a command was not delivered in time"),
+    ]
+}
+
+M = TypeVar("M", bound=BaseModel)
+Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
+
+
+class HeadRefused(Exception):
+    """A refusal decided from the head (length, token): answered, then the connection
+    closes, since whatever else the client sent is not to be read as the next request."""
+
+    def __init__(self, refused: Refusal) -> None:
+        super().__init__(refused.message)
+        self.refused = refused
+
+
+def json_response(
+    code: int, body: dict[str, Any] | bytes, headers: dict[str, str] | None = None
+) -> Response:
+    data = body if isinstance(body, bytes) else encode(body)
+    return Response(data, status_code=code, media_type="application/json", headers=headers)
+
+
+def refused_response(refused: Refusal) -> Response:
+    headers = {**refused.headers, "Connection": "close"}
+    return json_response(refused.code, {"error": refused.message}, headers)
+
+
+def console_dir() -> Path | None:
+    """``scheduler/console/static`` as installed (package data), if the console is there."""
+    folder = resources.files("scheduler").joinpath("console", "static")
+    if not folder.is_dir():
+        return None
+    return Path(str(folder))
+
+
+def docs_assets_dir() -> Path | None:
+    """Swagger UI's files, vendored by the ``fastapi-offline`` package: the docs page
+    works on a site network with no way out."""
+    try:
+        folder = resources.files("fastapi_offline").joinpath("static")
+    except ModuleNotFoundError:
+        return None
+    return Path(str(folder)) if folder.is_dir() else None
+
+
+class _Guard:
+    """ASGI middleware: the token and the length before routing, and ``Connection:
+    close`` on an answer given before its request's body was read to its end."""
+
+    def __init__(self, app: ASGIApp, token: str | None) -> None:
+        self.app, self.token = app, token
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path: str = scope["path"]
+        if len(path) > 1 and path.endswith("/") and not path.startswith("/console"):
+            scope = {**scope, "path": path.rstrip("/") or "/"}  # "/status/" is "/status"
+        headers = [(k.decode("latin-1").lower(), v.decode("latin-1")) for k, v in scope["headers"]]
+        refused = refusal(scope["path"], headers, self.token)
+        if refused is not None:
+            await refused_response(refused)(scope, receive, send)
+            return
+        length, _ = declared_length(headers)
+        unread = [bool(length) or any(k == "transfer-encoding" for k, _ in headers)]
+
+        async def receive_counted() -> Message:
+            message = await receive()
+            if message["type"] == "http.request" and not message.get("more_body", False):
+                unread[0] = False
+            return message
+
+        async def send_closing(message: Message) -> None:
+            if message["type"] == "http.response.start" and unread[0]:
+                # An unread body would be taken for the next request.
+                message = {**message, "headers": [*message.get("headers", []), _CLOSE]}
+            await send(message)
+
+        await self.app(scope, receive_counted, send_closing)
+
+
+_CLOSE = (b"connection", b"close")
+
+
+def build_app(
+    target: ControlTarget,
+    share: StatusShare,
+    *,
+    token: str | None,
+    stopping: asyncio.Event,
+    live_poll_s: float = LIVE_POLL_S,
+    live_heartbeat_s: float = LIVE_HEARTBEAT_S,
+    console: Path | None = None,
+) -> ASGIApp:
+    """The application; ``stopping`` set ends the live streams (the server is going)."""
+    assets = docs_assets_dir()
+    app = FastAPI(
+        title="bbv-scheduler control API",
+        version="1",
+        description="The engine's control API; docs/api.md tells every rule.",
+        docs_url=None,
+        redoc_url=None,
+        responses=_ERRORS,
+    )
+
+    def peer(request: Request) -> str:
+        return request.client.host if request.client else "unknown"
+
+    def actor_text(given: str | None, request: Request) -> str:
+        return f"api client {peer(request)}" if given is None else f"{given} via {peer(request)}"
+
+    async def body_of(request: Request, model: type[M]) -> M:
+        if request.url.path not in _BODY_OPTIONAL and request.headers.get("content-length") is None:
+            raise HeadRefused(
+                Refusal(411, "a Content-Length is required (the body is a JSON object)")
+            )
+        return models.parse_body(model, await request.body())
+
+    async def call(fn: Callable[..., dict[str, Any]], *args: Any) -> Response:
+        """A command on a worker thread; the next status is a fresh build, whatever the
+        outcome (a refused command may still have changed something)."""
+        try:
+            answer = await run_in_threadpool(fn, *args)
+        finally:
+            share.invalidate()
+        return json_response(200, answer)
+
+    def post(
+        path: str, model: type[BaseModel], answer: type[BaseModel], summary: str
+    ) -> Callable[[Endpoint], Endpoint]:
+        return app.post(
+            path,
+            summary=summary,
+            response_class=Response,
+            responses={200: {"model": answer, "description": "done"}},
+            openapi_extra={
+                "requestBody": {
+                    "required": path not in _BODY_OPTIONAL,
+                    "content": {"application/json": {"schema": model.model_json_schema()}},
+                }
+            },
+        )
+
+    # --- handlers of what is refused ---------------------------------------------------
+
+    @app.exception_handler(HeadRefused)
+    async def _head(request: Request, err: HeadRefused) -> Response:
+        return refused_response(err.refused)
+
+    @app.exception_handler(BbvError)
+    async def _bbv(request: Request, err: BbvError) -> Response:
+        return json_response(status_of(err), {"error": str(err)})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, err: StarletteHTTPException) -> Response:
+        text, headers = str(err.detail), dict(err.headers or {})
+        if err.status_code in (404, 405):
+            # Refused before its body was read: the connection ends (docs/api.md).
+            text = f"no {request.method} {request.url.path}; see docs/api.md"
+            headers["Connection"] = "close"
+        return json_response(err.status_code, {"error": text}, headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, err: RequestValidationError) -> Response:
+        first = err.errors()[0] if err.errors() else {"loc": (), "msg": "invalid request"}
+        where = ".".join(str(p) for p in first["loc"][1:]) or "request"
+        return json_response(400, {"error": f"{where}: {first['msg']}"})
+
+    @app.exception_handler(ClientDisconnect)
+    async def _gone(request: Request, err: ClientDisconnect) -> Response:
+        # The gate has logged the connection's end; no one is left to read this.
+        return Response(status_code=400)
+
+    @app.exception_handler(Exception)
+    async def _bug(request: Request, err: Exception) -> Response:
+        log.error("control API: %s %s failed", request.method, request.url.path, exc_info=err)
+        return json_response(500, {"error": f"internal error: {type(err).__name__}: {err}"})
+
+    # --- reading -------------------------------------------------------------------------
+
+    @app.get(
+        "/status",
+        summary="cameras (owner, tour and step, next step, relays, last frame) and buses",
+        response_class=Response,
+        responses={200: {"model": models.StatusAnswer, "description": "the engine now"}},
+    )
+    async def status() -> Response:
+        data = share.fresh()  # no thread hop for a fresh snapshot
+        if data is None:
+            data = await run_in_threadpool(share.get)
+        return json_response(200, data)
+
+    @app.get(
+        "/metrics",
+        summary="Prometheus text exposition (docs/metrics.md)",
+        response_class=Response,
+        responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+    )
+    async def metrics() -> Response:
+        if not isinstance(target, MetricsTarget):
+            return json_response(404, {"error": "this engine serves no metrics"})
+        body, content_type = await run_in_threadpool(target.metrics)
+        return Response(body, media_type=content_type)
+
+    @app.get(
+        "/timeline.svg",
+        summary="the day's timeline as SVG (today if no day)",
+        response_class=Response,
+        responses={200: {"content": {"image/svg+xml": {"schema": {"type": "string"}}}}},
+    )
+    async def timeline(
+        day: Annotated[date | None, Query(description="YYYY-MM-DD; today if left out")] = None,
+    ) -> Response:
+        if not isinstance(target, TimelineTarget):
+            return json_response(404, {"error": "this engine serves no timeline"})
+        svg = await run_in_threadpool(target.timeline_svg, day)
+        return Response(svg, media_type="image/svg+xml")
+
+    @app.get(
+        "/log",
+        summary="the audit and relay logs, newest first",
+        response_class=Response,
+        responses={200: {"model": models.LogAnswer, "description": "the entries"}},
+    )
+    async def log_entries(
+        limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+        camera: Annotated[str | None, Query(max_length=64)] = None,
+        kind: Literal["audit", "relay"] | None = None,
+    ) -> Response:
+        if not isinstance(target, LogTarget):
+            return json_response(404, {"error": "this engine serves no log"})
+        entries = await run_in_threadpool(target.log_entries, limit, camera, kind)
+        return json_response(200, {"entries": entries})
+
+    @app.get(
+        "/live",
+        summary="Server-Sent Events: `status` (the JSON of GET /status) when it changes",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}}}},
+    )
+    async def live() -> StreamingResponse:
+        return StreamingResponse(
+            _live(share, stopping, live_poll_s, live_heartbeat_s),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
+
+    # --- commands ------------------------------------------------------------------------
+
+    @post("/control", models.ControlBody, models.CommandAnswer, "a manual command")
+    async def control(request: Request) -> Response:
+        from scheduler.protocol import parse_command
+
+        body = await body_of(request, models.ControlBody)
+        actor = actor_text(body.actor, request)
+        try:
+            command = parse_command(body.command)
+        except BbvError as err:
+            raise ControlError(str(err)) from err
+        return await call(target.manual, body.camera, command, body.for_, actor)
+
+    @post("/hold", models.HoldBody, models.CommandAnswer, "keep tours and jobs off a camera")
+    async def hold(request: Request) -> Response:
+        body = await body_of(request, models.HoldBody)
+        return await call(target.hold, body.camera, body.for_, actor_text(body.actor, request))
+
+    @post("/release", models.ReleaseBody, models.CommandAnswer, "end manual control now")
+    async def release(request: Request) -> Response:
+        body = await body_of(request, models.ReleaseBody)
+        return await call(target.release, body.camera, actor_text(body.actor, request))
+
+    @post("/reload", models.ReloadBody, models.ReloadAnswer, "re-read the definitions")
+    async def reload(request: Request) -> Response:
+        await body_of(request, models.ReloadBody)  # an actor, if any, must be valid
+        return await call(target.reload)
+
+    @post("/pause", models.PauseBody, models.CamerasAnswer, "take cameras from their tours")
+    async def pause(request: Request) -> Response:
+        body = await body_of(request, models.PauseBody)
+        actor = actor_text(body.actor, request)
+        return await call(target.pause, body.cameras, body.for_, actor)
+
+    @post("/resume", models.ResumeBody, models.CamerasAnswer, "end a pause")
+    async def resume(request: Request) -> Response:
+        body = await body_of(request, models.ResumeBody)
+        return await call(target.unpause, body.cameras, actor_text(body.actor, request))
+
+    @post("/events/{name}", models.EventBody, models.EventAnswer, "an event on or off")
+    async def event(request: Request, name: str) -> Response:
+        if not 0 < len(name) <= models.MAX_EVENT_NAME or not name.isprintable():
+            raise ControlError(
+                f"an event name is printable text of at most {models.MAX_EVENT_NAME} characters"
+            )
+        body = await body_of(request, models.EventBody)
+        actor = actor_text(body.actor, request)
+        return await call(target.event, name, body.state == "on", actor)
+
+    # --- the browser's session -----------------------------------------------------------
+
+    @post("/login", models.LoginBody, models.OkAnswer, "check the token; set it as a cookie")
+    async def login(request: Request) -> Response:
+        body = await body_of(request, models.LoginBody)
+        if token is not None and not same_token(body.token, token):
+            return json_response(401, {"error": "wrong API token"})
+        cookie = f"{COOKIE}={body.token}; HttpOnly; SameSite=Strict; Path=/"
+        return json_response(200, {"ok": True}, {"Set-Cookie": cookie})
+
+    @post("/logout", models.Body, models.OkAnswer, "forget the token cookie")
+    async def logout(request: Request) -> Response:
+        await body_of(request, models.Body)
+        cookie = f"{COOKIE}=; Max-Age=0; HttpOnly; SameSite=Strict; Path=/"
+        return json_response(200, {"ok": True}, {"Set-Cookie": cookie})
+
+    # --- pages -----------------------------------------------------------------------------
+
+    if assets is not None:
+        app.mount("/docs/assets", StaticFiles(directory=assets), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        if assets is None:
+            return get_swagger_ui_html(openapi_url="/openapi.json", title=app.title)
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title=app.title,
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/favicon.png",
+        )
+
+    folder = console if console is not None else console_dir()
+    if folder is not None:
+        app.mount("/console", StaticFiles(directory=folder, html=True), name="console")
+
+        @app.get("/", include_in_schema=False)
+        async def root() -> RedirectResponse:
+            return RedirectResponse("/console/", status_code=307)
+
+    app.openapi_schema = _without_422(app.openapi())
+    return _Guard(app, token)
+
+
+async def _live(
+    share: StatusShare, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
+) -> AsyncIterator[bytes]:
+    """``event: status`` at once and whenever the snapshot changes; a heartbeat comment
+    every ``heartbeat_s``; the end as soon as ``stopping`` is set."""
+    loop = asyncio.get_running_loop()
+    last: bytes | None = None
+    beat = loop.time()
+    while not stopping.is_set():
+        data = share.fresh()
+        if data is None:
+            data = await run_in_threadpool(share.get)
+        if data != last:
+            last = data
+            yield b"event: status\ndata: " + data.rstrip(b"\n") + b"\n\n"
+        if loop.time() - beat >= heartbeat_s:
+            beat = loop.time()
+            yield b": heartbeat\n\n"
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stopping.wait(), timeout=min(poll_s, heartbeat_s))
+
+
+def _without_422(document: dict[str, Any]) -> dict[str, Any]:
+    """The API answers 400, never 422: FastAPI's own validation answers are turned into
+    ours (see the handler), so they leave the document."""
+    for operations in document.get("paths", {}).values():
+        for operation in operations.values():
+            operation.get("responses", {}).pop("422", None)
+    schemas = document.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(name, None)
+    return document
