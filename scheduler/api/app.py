@@ -24,6 +24,7 @@ from datetime import date
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
+from urllib.parse import quote
 
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
@@ -114,11 +115,14 @@ def docs_assets_dir() -> Path | None:
 
 
 class _Guard:
-    """ASGI middleware: the token and the length before routing, and ``Connection:
-    close`` on an answer given before its request's body was read to its end."""
+    """ASGI middleware: the token and the length before routing, ``Connection: close``
+    on an answer given before its request's body was read to its end, and ``GET
+    /status`` answered here, from the shared snapshot: the one request a control room
+    repeats all day skips the framework's routing and handlers (the route below
+    documents it and serves the same bytes)."""
 
-    def __init__(self, app: ASGIApp, token: str | None) -> None:
-        self.app, self.token = app, token
+    def __init__(self, app: ASGIApp, token: str | None, share: StatusShare) -> None:
+        self.app, self.token, self.share = app, token, share
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -134,6 +138,9 @@ class _Guard:
             return
         length, _ = declared_length(headers)
         unread = [bool(length) or any(k == "transfer-encoding" for k, _ in headers)]
+        if scope["method"] == "GET" and scope["path"] == "/status":
+            await _status_now(self.share, send, close=unread[0])
+            return
 
         async def receive_counted() -> Message:
             message = await receive()
@@ -151,6 +158,22 @@ class _Guard:
 
 
 _CLOSE = (b"connection", b"close")
+
+
+async def _status_now(share: StatusShare, send: Send, *, close: bool) -> None:
+    try:
+        data = await share.snapshot()
+        code = 200
+    except BbvError as err:
+        data, code = encode({"error": str(err)}), status_of(err)
+    except Exception as err:
+        log.error("control API: GET /status failed", exc_info=err)
+        data, code = encode({"error": f"internal error: {type(err).__name__}: {err}"}), 500
+    headers = [(b"content-type", b"application/json"), (b"content-length", b"%d" % len(data))]
+    if close:  # an unread body would be taken for the next request
+        headers.append(_CLOSE)
+    await send({"type": "http.response.start", "status": code, "headers": headers})
+    await send({"type": "http.response.body", "body": data})
 
 
 def build_app(
@@ -256,10 +279,7 @@ def build_app(
         responses={200: {"model": models.StatusAnswer, "description": "the engine now"}},
     )
     async def status() -> Response:
-        data = share.fresh()  # no thread hop for a fresh snapshot
-        if data is None:
-            data = await run_in_threadpool(share.get)
-        return json_response(200, data)
+        return json_response(200, await share.snapshot())
 
     @app.get(
         "/metrics",
@@ -280,11 +300,18 @@ def build_app(
         responses={200: {"content": {"image/svg+xml": {"schema": {"type": "string"}}}}},
     )
     async def timeline(
-        day: Annotated[date | None, Query(description="YYYY-MM-DD; today if left out")] = None,
+        day: Annotated[
+            str | None,
+            Query(pattern=r"^[0-9]{4}-[0-9]{2}-[0-9]{2}$", description="YYYY-MM-DD; or today"),
+        ] = None,
     ) -> Response:
         if not isinstance(target, TimelineTarget):
             return json_response(404, {"error": "this engine serves no timeline"})
-        svg = await run_in_threadpool(target.timeline_svg, day)
+        try:
+            which = None if day is None else date.fromisoformat(day)
+        except ValueError as err:
+            raise ControlError(f"day {day!r} is no date: {err}") from err
+        svg = await run_in_threadpool(target.timeline_svg, which)
         return Response(svg, media_type="image/svg+xml")
 
     @app.get(
@@ -373,7 +400,8 @@ def build_app(
         body = await body_of(request, models.LoginBody)
         if token is not None and not same_token(body.token, token):
             return json_response(401, {"error": "wrong API token"})
-        cookie = f"{COOKIE}={body.token}; HttpOnly; SameSite=Strict; Path=/"
+        # Percent-encoded, so that any token fits a cookie (a usual one is unchanged).
+        cookie = f"{COOKIE}={quote(body.token, safe='')}; HttpOnly; SameSite=Strict; Path=/"
         return json_response(200, {"ok": True}, {"Set-Cookie": cookie})
 
     @post("/logout", models.Body, models.OkAnswer, "forget the token cookie")
@@ -408,7 +436,7 @@ def build_app(
             return RedirectResponse("/console/", status_code=307)
 
     app.openapi_schema = _without_422(app.openapi())
-    return _Guard(app, token)
+    return _Guard(app, token, share)
 
 
 async def _live(
@@ -420,9 +448,7 @@ async def _live(
     last: bytes | None = None
     beat = loop.time()
     while not stopping.is_set():
-        data = share.fresh()
-        if data is None:
-            data = await run_in_threadpool(share.get)
+        data = await share.snapshot()
         if data != last:
             last = data
             yield b"event: status\ndata: " + data.rstrip(b"\n") + b"\n\n"

@@ -12,6 +12,7 @@ import hmac
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from urllib.parse import unquote
 
 from scheduler.engine.control import MAX_BODY
 
@@ -51,7 +52,7 @@ def cookie_value(headers: Headers, name: str = COOKIE) -> str | None:
         for part in value.split(";"):
             k, sep, v = part.strip().partition("=")
             if sep and k == name:
-                return v.strip().strip('"')
+                return unquote(v.strip().strip('"'))  # /login percent-encodes it
     return None
 
 

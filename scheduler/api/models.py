@@ -204,7 +204,7 @@ M = TypeVar("M", bound=BaseModel)
 def parse_body(model: type[M], raw: bytes) -> M:
     """A JSON object validated by ``model``; every refusal a :class:`ControlError`."""
     data: object = {}
-    if raw.strip():
+    if raw:  # none at all is {}; blanks are not JSON
         try:
             data = json.loads(raw)
         except (UnicodeDecodeError, ValueError) as err:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 import threading
 from collections.abc import Callable
 from typing import Any
+
+from starlette.concurrency import run_in_threadpool
 
 from scheduler.clock import Clock
 
@@ -21,7 +24,10 @@ class StatusShare:
     the effect of its own command.
 
     :meth:`fresh` never blocks (the event loop serves a fresh snapshot itself);
-    :meth:`get` may build, so it runs on a worker thread.
+    :meth:`get` may build, so it runs on a worker thread; :meth:`snapshot` is what the
+    event loop awaits: at most one build in flight, every request that arrives during
+    it awaits the same one (no pile of worker threads queueing on the lock, each of
+    which would compete with the bus's threads for the interpreter lock).
     """
 
     def __init__(
@@ -37,6 +43,7 @@ class StatusShare:
         # so that fresh() reads one consistent snapshot without the lock.
         self._snap: tuple[bytes | None, float, int] = (None, -math.inf, 0)
         self._generation = 0
+        self._building: tuple[asyncio.Future[bytes], int] | None = None
 
     def fresh(self) -> bytes | None:
         data, began, built_for = self._snap
@@ -52,6 +59,18 @@ class StatusShare:
                 data = self._encode(self._build())
                 self._snap = (data, began, generation)
             return data
+
+    async def snapshot(self) -> bytes:
+        """A fresh snapshot: the one at hand, the build in flight, or a new build."""
+        data = self.fresh()
+        if data is not None:
+            return data
+        building = self._building
+        if building is None or building[0].done() or building[1] != self._generation:
+            # A build begun before a command does not answer a request after it.
+            future = asyncio.ensure_future(run_in_threadpool(self.get))
+            building = self._building = (future, self._generation)
+        return await asyncio.shield(building[0])
 
     def invalidate(self) -> None:
         # Not under the lock: a command must not wait for a build. A build that began
