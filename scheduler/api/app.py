@@ -182,11 +182,17 @@ def build_app(
     *,
     token: str | None,
     stopping: asyncio.Event,
-    live_poll_s: float = LIVE_POLL_S,
-    live_heartbeat_s: float = LIVE_HEARTBEAT_S,
+    live_poll_s: float | None = None,
+    live_heartbeat_s: float | None = None,
     console: Path | None = None,
 ) -> ASGIApp:
-    """The application; ``stopping`` set ends the live streams (the server is going)."""
+    """The application; ``stopping`` set ends the live streams (the server is going).
+
+    ``live_poll_s`` and ``live_heartbeat_s`` default to :data:`LIVE_POLL_S` and
+    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any.
+    """
+    poll_s = LIVE_POLL_S if live_poll_s is None else live_poll_s
+    heartbeat_s = LIVE_HEARTBEAT_S if live_heartbeat_s is None else live_heartbeat_s
     assets = docs_assets_dir()
     app = FastAPI(
         title="bbv-scheduler control API",
@@ -338,7 +344,7 @@ def build_app(
     )
     async def live() -> StreamingResponse:
         return StreamingResponse(
-            _live(share, stopping, live_poll_s, live_heartbeat_s),
+            _live(share, stopping, poll_s, heartbeat_s),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
