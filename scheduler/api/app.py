@@ -19,7 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import date
 from importlib import resources
 from pathlib import Path
@@ -72,6 +72,10 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 M = TypeVar("M", bound=BaseModel)
+T = TypeVar("T")
+# Runs a blocking call on a worker thread: the server's own pool (scheduler.api.server),
+# else Starlette's.
+Offload = Callable[..., Awaitable[Any]]
 Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
 
 
@@ -121,8 +125,10 @@ class _Guard:
     repeats all day skips the framework's routing and handlers (the route below
     documents it and serves the same bytes)."""
 
-    def __init__(self, app: ASGIApp, token: str | None, share: StatusShare) -> None:
-        self.app, self.token, self.share = app, token, share
+    def __init__(
+        self, app: ASGIApp, token: str | None, share: StatusShare, offload: Offload
+    ) -> None:
+        self.app, self.token, self.share, self.offload = app, token, share, offload
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -139,7 +145,7 @@ class _Guard:
         length, _ = declared_length(headers)
         unread = [bool(length) or any(k == "transfer-encoding" for k, _ in headers)]
         if scope["method"] == "GET" and scope["path"] == "/status":
-            await _status_now(self.share, send, close=unread[0])
+            await _status_now(self.share, self.offload, send, close=unread[0])
             return
 
         async def receive_counted() -> Message:
@@ -160,9 +166,9 @@ class _Guard:
 _CLOSE = (b"connection", b"close")
 
 
-async def _status_now(share: StatusShare, send: Send, *, close: bool) -> None:
+async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close: bool) -> None:
     try:
-        data = await share.snapshot()
+        data = await share.snapshot(offload)
         code = 200
     except BbvError as err:
         data, code = encode({"error": str(err)}), status_of(err)
@@ -185,11 +191,13 @@ def build_app(
     live_poll_s: float | None = None,
     live_heartbeat_s: float | None = None,
     console: Path | None = None,
+    offload: Offload = run_in_threadpool,
 ) -> ASGIApp:
     """The application; ``stopping`` set ends the live streams (the server is going).
 
     ``live_poll_s`` and ``live_heartbeat_s`` default to :data:`LIVE_POLL_S` and
-    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any.
+    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any;
+    ``offload`` runs every call into the target on a worker thread.
     """
     poll_s = LIVE_POLL_S if live_poll_s is None else live_poll_s
     heartbeat_s = LIVE_HEARTBEAT_S if live_heartbeat_s is None else live_heartbeat_s
@@ -220,7 +228,7 @@ def build_app(
         """A command on a worker thread; the next status is a fresh build, whatever the
         outcome (a refused command may still have changed something)."""
         try:
-            answer = await run_in_threadpool(fn, *args)
+            answer = await offload(fn, *args)
         finally:
             share.invalidate()
         return json_response(200, answer)
@@ -285,7 +293,7 @@ def build_app(
         responses={200: {"model": models.StatusAnswer, "description": "the engine now"}},
     )
     async def status() -> Response:
-        return json_response(200, await share.snapshot())
+        return json_response(200, await share.snapshot(offload))
 
     @app.get(
         "/metrics",
@@ -296,7 +304,7 @@ def build_app(
     async def metrics() -> Response:
         if not isinstance(target, MetricsTarget):
             return json_response(404, {"error": "this engine serves no metrics"})
-        body, content_type = await run_in_threadpool(target.metrics)
+        body, content_type = await offload(target.metrics)
         return Response(body, media_type=content_type)
 
     @app.get(
@@ -317,7 +325,7 @@ def build_app(
             which = None if day is None else date.fromisoformat(day)
         except ValueError as err:
             raise ControlError(f"day {day!r} is no date: {err}") from err
-        svg = await run_in_threadpool(target.timeline_svg, which)
+        svg = await offload(target.timeline_svg, which)
         return Response(svg, media_type="image/svg+xml")
 
     @app.get(
@@ -333,7 +341,7 @@ def build_app(
     ) -> Response:
         if not isinstance(target, LogTarget):
             return json_response(404, {"error": "this engine serves no log"})
-        entries = await run_in_threadpool(target.log_entries, limit, camera, kind)
+        entries = await offload(target.log_entries, limit, camera, kind)
         return json_response(200, {"entries": entries})
 
     @app.get(
@@ -344,7 +352,7 @@ def build_app(
     )
     async def live() -> StreamingResponse:
         return StreamingResponse(
-            _live(share, stopping, poll_s, heartbeat_s),
+            _live(share, offload, stopping, poll_s, heartbeat_s),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -442,11 +450,11 @@ def build_app(
             return RedirectResponse("/console/", status_code=307)
 
     app.openapi_schema = _without_422(app.openapi())
-    return _Guard(app, token, share)
+    return _Guard(app, token, share, offload)
 
 
 async def _live(
-    share: StatusShare, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
+    share: StatusShare, offload: Offload, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
 ) -> AsyncIterator[bytes]:
     """``event: status`` at once and whenever the snapshot changes; a heartbeat comment
     every ``heartbeat_s``; the end as soon as ``stopping`` is set."""
@@ -454,7 +462,7 @@ async def _live(
     last: bytes | None = None
     beat = loop.time()
     while not stopping.is_set():
-        data = await share.snapshot()
+        data = await share.snapshot(offload)
         if data != last:
             last = data
             yield b"event: status\ndata: " + data.rstrip(b"\n") + b"\n\n"

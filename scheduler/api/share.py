@@ -5,10 +5,8 @@ from __future__ import annotations
 import asyncio
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
-
-from starlette.concurrency import run_in_threadpool
 
 from scheduler.clock import Clock
 
@@ -60,15 +58,16 @@ class StatusShare:
                 self._snap = (data, began, generation)
             return data
 
-    async def snapshot(self) -> bytes:
-        """A fresh snapshot: the one at hand, the build in flight, or a new build."""
+    async def snapshot(self, offload: Callable[[Callable[[], bytes]], Awaitable[bytes]]) -> bytes:
+        """A fresh snapshot: the one at hand, the build in flight, or a new build (run
+        by ``offload`` on a worker thread)."""
         data = self.fresh()
         if data is not None:
             return data
         building = self._building
         if building is None or building[0].done() or building[1] != self._generation:
             # A build begun before a command does not answer a request after it.
-            future = asyncio.ensure_future(run_in_threadpool(self.get))
+            future = asyncio.ensure_future(offload(self.get))
             building = self._building = (future, self._generation)
         return await asyncio.shield(building[0])
 
