@@ -72,9 +72,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 M = TypeVar("M", bound=BaseModel)
-T = TypeVar("T")
-# Runs a blocking call on a worker thread: the server's own pool (scheduler.api.server),
-# else Starlette's.
+# Runs a blocking call on a worker thread (Starlette's pool unless told otherwise).
 Offload = Callable[..., Awaitable[Any]]
 Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
 
