@@ -646,7 +646,7 @@ def test_events_reach_the_target_with_their_name_and_state(
         (("POST", "/events/ghost", {}), 404, "no alarm fires on event 'ghost'"),
         (("POST", "/events/door", {"state": "maybe"}), 400, 'state must be "on" or "off"'),
         (("POST", "/events/", {}), 404, "no POST /events; see docs/api.md"),
-        (("POST", "/events/a/b", {}), 400, "an event name is one path segment"),
+        (("POST", "/events/a/b", {}), 404, "no POST /events/a/b; see docs/api.md"),
         (("GET", "/events/door", None), 405, "no GET /events/door"),
     ],
 )
