@@ -31,7 +31,8 @@ turns each into one line and a non-zero exit. Library errors are wrapped with
      │    └── NotFoundError                no such tour, job or revision
      │         └── NoDatabaseError         nothing was ever stored at that URL
      └── EngineError                       the daemon and its control API
-          └── ControlError                 the control API refused or is unreachable
+          ├── ControlError                 the control API refused or is unreachable
+          └── MqttError                    the MQTT bridge cannot start (credentials, TLS)
 """
 
 from __future__ import annotations
@@ -153,3 +154,7 @@ class EngineError(BbvError):
 
 class ControlError(EngineError):
     """The control API refused a request or could not be reached."""
+
+
+class MqttError(EngineError):
+    """The MQTT bridge cannot start: a credential variable unset, a TLS file unreadable."""

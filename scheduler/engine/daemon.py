@@ -31,8 +31,10 @@ from scheduler.clock import SystemClock
 if TYPE_CHECKING:
     from scheduler.bus.lease import Lease
     from scheduler.engine.earlyoff import EarlyLeases
+    from scheduler.engine.runtime import Engine
+    from scheduler.integrations.mqtt import MqttBridge
     from scheduler.store import Journal
-    from scheduler.tour.model import Bus
+    from scheduler.tour.model import Bus, Site
 
 log = logging.getLogger("scheduler.engine")
 
@@ -277,7 +279,12 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         cleanups.append(recorder.stop)
         records = Records(store, recorder, engine=engine_id)
 
+        more_faults: list[Callable[[], str | None]] = []
+
         def faults() -> list[str]:
+            return [line for check in more_faults if (line := check())] + db_faults()
+
+        def db_faults() -> list[str]:
             stalled = recorder.stalled_s()
             if recorder.fault is None and stalled is not None:
                 # A frozen server raises nothing: the write in hand is what shows it.
@@ -331,6 +338,9 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             stop.set()
 
         engine.on_halt = halt
+        bridge = _mqtt_bridge(engine, bundle.site)
+        if bridge is not None:
+            more_faults.append(bridge.fault)
         server = None
         if api_at is not None:
             server = ControlServer(engine, *api_at, token=options.api_token)
@@ -341,10 +351,14 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             if server is not None:
                 log.info("control API on %s", server.url)
             try:
+                if bridge is not None:
+                    bridge.start()
                 _wait(engine, stop, options, console, render)
             finally:
                 why = "taken over" if taken else (got[0] if got else "duration over")
                 log.info("stopping (%s)", why)
+                if bridge is not None:
+                    bridge.stop()  # offline first: no command arrives while the engine stops
                 engine.stop(reason=why)
         if taken:
             exit_code = EXIT_TAKEN_OVER
@@ -359,6 +373,20 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
             logging.getLogger(name).removeHandler(handler)
             logging.getLogger(name).setLevel(level)
     return exit_code
+
+
+def _mqtt_bridge(engine: Engine, site: Site) -> MqttBridge | None:
+    """The site's MQTT bridge, its credentials and TLS files checked; None without an
+    ``mqtt`` section (and then paho is never imported)."""
+    config = site.mqtt
+    if config is None:
+        return None
+    from scheduler.engine.metrics import MqttCollector
+    from scheduler.integrations.mqtt import MqttBridge
+
+    bridge = MqttBridge(config, engine, clock=engine.clock, site=site)
+    engine.metric_set().add(MqttCollector(bridge.counts, config.broker))
+    return bridge
 
 
 def _note_lines(

@@ -331,12 +331,76 @@ class EngineCollector(Collector):
         return family
 
 
+class MqttCounts:
+    """What the MQTT bridge counts (:mod:`scheduler.integrations.mqtt`), for its collector.
+
+    Plain ints and a bool, written by the bridge's threads and read at each scrape.
+    """
+
+    __slots__ = ("commands_refused", "connected", "connects", "received", "sent")
+
+    def __init__(self) -> None:
+        self.connected = False
+        self.connects = 0
+        self.received = 0
+        self.sent = 0
+        self.commands_refused = 0
+
+
+class MqttCollector(Collector):
+    """The MQTT bridge's metrics (see docs/metrics.md)."""
+
+    def __init__(self, counts: MqttCounts, broker: str) -> None:
+        self._counts, self._broker = counts, broker
+
+    def collect(self) -> Iterator[Metric]:
+        counts, broker = self._counts, [self._broker]
+        up = GaugeMetricFamily(
+            "bbv_mqtt_connected",
+            "1 while the MQTT bridge is connected to its broker, else 0.",
+            labels=["broker"],
+        )
+        up.add_metric(broker, 1.0 if counts.connected else 0.0)
+        connects = CounterMetricFamily(
+            "bbv_mqtt_connects",
+            "Connections the MQTT bridge made to its broker.",
+            labels=["broker"],
+        )
+        connects.add_metric(broker, counts.connects)
+        received = CounterMetricFamily(
+            "bbv_mqtt_messages_received",
+            "MQTT messages the bridge received (commands, alarm triggers, discovery sweeps).",
+            labels=["broker"],
+        )
+        received.add_metric(broker, counts.received)
+        sent = CounterMetricFamily(
+            "bbv_mqtt_messages_published",
+            "MQTT messages the bridge published (state, availability, discovery, errors).",
+            labels=["broker"],
+        )
+        sent.add_metric(broker, counts.sent)
+        refused = CounterMetricFamily(
+            "bbv_mqtt_commands_refused",
+            "MQTT commands refused (bad payload, or refused by the engine as the API would).",
+            labels=["broker"],
+        )
+        refused.add_metric(broker, counts.commands_refused)
+        yield from (up, connects, received, sent, refused)
+
+
 class EngineMetrics:
     """One engine's metrics registry, rendered for ``GET /metrics``."""
 
     def __init__(self, engine: Engine) -> None:
         self.registry = CollectorRegistry()
         self.registry.register(EngineCollector(engine))
+        self._extra: list[Collector] = []
+
+    def add(self, collector: Collector) -> None:
+        """Serve ``collector``'s metrics too (an integration's, such as MQTT's)."""
+        if collector not in self._extra:
+            self._extra.append(collector)
+            self.registry.register(collector)
 
     def render(self) -> tuple[bytes, str]:
         """The text exposition of every metric, and its content type."""

@@ -1048,11 +1048,15 @@ class Engine:
         """The Prometheus text of this engine's metrics, and its content type
         (``GET /metrics``; see docs/metrics.md). The bus units count as they go; the
         registry is made at the first scrape."""
+        return self.metric_set().render()
+
+    def metric_set(self) -> EngineMetrics:
+        """This engine's metrics registry (made at first use); integrations add theirs."""
         if self._metrics is None:
             from scheduler.engine.metrics import EngineMetrics
 
             self._metrics = EngineMetrics(self)
-        return self._metrics.render()
+        return self._metrics
 
     def status(self) -> dict[str, Any]:
         """What ``GET /status`` and ``bbv status`` show."""

@@ -42,11 +42,13 @@ and ``priority`` (0-99, higher wins among routines of the same class).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import timedelta
 from functools import cached_property, lru_cache
 from typing import Annotated, Any, ClassVar, Literal
+from urllib.parse import urlsplit
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError, available_timezones
 
 from pydantic import (
@@ -86,6 +88,7 @@ from scheduler.tour.fields import (
     ZoomSpeed,
     bbv_error,
     format_duration,
+    shown,
     suggest,
 )
 from scheduler.tour.schedule import Place, Schedule
@@ -109,6 +112,8 @@ __all__ = [
     "MaintenanceJob",
     "Mark",
     "MoveStep",
+    "Mqtt",
+    "MqttTls",
     "Origin",
     "PatrolStep",
     "RelayJob",
@@ -305,6 +310,141 @@ class Defaults(_Model):
         return _limits(value)
 
 
+_MQTT_SCHEMES = {"mqtt": 1883, "mqtts": 8883}
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _topic_prefix(value: object) -> object:
+    if value is None:
+        return None
+    if (
+        not isinstance(value, str)
+        or not value
+        or value.startswith("/")
+        or value.endswith("/")
+        or "//" in value
+        or any(ch in value for ch in "+#\0")
+        or not value.isprintable()
+    ):
+        raise bbv_error(
+            f"topic_prefix must be MQTT topic levels such as bbv/harbour (no +, #, leading, "
+            f"trailing or doubled /), got {shown(value)}"
+        )
+    return value
+
+
+def _env_name(value: object) -> object:
+    if value is None:
+        return None
+    if not isinstance(value, str) or not _ENV_NAME.fullmatch(value):
+        raise bbv_error(
+            f"an environment variable name such as BBV_MQTT_PASSWORD, got {shown(value)}"
+        )
+    return value
+
+
+EnvName = Annotated[str, BeforeValidator(_env_name)]
+
+
+class MqttTls(_Model):
+    """TLS to the broker (``mqtts://``): the CA to trust, a client certificate, checks."""
+
+    ca_file: str | None = Field(default=None, description="CA bundle; none: the system's")
+    cert_file: str | None = Field(default=None, description="client certificate (PEM)")
+    key_file: str | None = Field(default=None, description="the client certificate's key")
+    verify: bool = Field(default=True, description="check the broker's certificate and name")
+
+    @model_validator(mode="after")
+    def _pair(self) -> MqttTls:
+        if self.key_file is not None and self.cert_file is None:
+            raise bbv_error("tls.key_file needs tls.cert_file")
+        return self
+
+
+class Mqtt(_Model):
+    """The engine's MQTT bridge: the broker, credentials by environment, the topics."""
+
+    broker: str = Field(examples=["mqtt://127.0.0.1:1883", "mqtts://broker.lan:8883"])
+    username_env: EnvName | None = Field(
+        default=None, description="environment variable holding the user name"
+    )
+    password_env: EnvName | None = Field(
+        default=None, description="environment variable holding the password"
+    )
+    tls: MqttTls | None = Field(default=None, description="TLS options (mqtts://)")
+    topic_prefix: Annotated[str | None, BeforeValidator(_topic_prefix)] = Field(
+        default=None, description="first topic levels; none: bbv/<site name>"
+    )
+    discovery: bool = Field(default=True, description="publish Home Assistant discovery")
+    discovery_prefix: Annotated[str, BeforeValidator(_topic_prefix)] = "homeassistant"
+    keepalive: PositiveDuration = Field(default=timedelta(seconds=30))
+    button_pulse: PositiveDuration = Field(
+        default=timedelta(seconds=5),
+        description="how long a wash or wipe button keeps its output on (at most its limit)",
+    )
+
+    @field_validator("broker")
+    @classmethod
+    def _valid_broker(cls, value: str) -> str:
+        parse_broker(value)
+        return value
+
+    @field_validator("keepalive")
+    @classmethod
+    def _keepalive_range(cls, value: timedelta) -> timedelta:
+        if not timedelta(seconds=5) <= value <= timedelta(minutes=30):
+            raise bbv_error(f"keepalive must be 5s to 30m, got {format_duration(value)}")
+        return value
+
+    @model_validator(mode="after")
+    def _tls_scheme(self) -> Mqtt:
+        if self.password_env is not None and self.username_env is None:
+            raise bbv_error("password_env needs username_env (MQTT sends a password with a user)")
+        if self.tls is not None and parse_broker(self.broker)[0] != "mqtts":
+            raise bbv_error(f"tls options need an mqtts:// broker, not {self.broker}")
+        return self
+
+    @property
+    def secure(self) -> bool:
+        return parse_broker(self.broker)[0] == "mqtts"
+
+    @property
+    def host(self) -> str:
+        return parse_broker(self.broker)[1]
+
+    @property
+    def port(self) -> int:
+        return parse_broker(self.broker)[2]
+
+    def prefix_for(self, site: str) -> str:
+        return self.topic_prefix or f"bbv/{site}"
+
+
+def parse_broker(url: str) -> tuple[str, str, int]:
+    """``mqtt://host[:port]`` or ``mqtts://host[:port]`` -> (scheme, host, port)."""
+    bad = bbv_error(
+        "broker must be mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (credentials come from "
+        f"username_env and password_env), got {shown(url)}"
+    )
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        raise bbv_error(f"broker port must be 1-65535, in {shown(url)}") from None
+    if (
+        parts.scheme not in _MQTT_SCHEMES
+        or not parts.hostname
+        or parts.path not in ("", "/")
+        or parts.query
+        or parts.fragment
+        or "@" in parts.netloc
+    ):
+        raise bad
+    if port == 0:
+        raise bbv_error(f"broker port must be 1-65535, in {shown(url)}")
+    return parts.scheme, parts.hostname, port or _MQTT_SCHEMES[parts.scheme]
+
+
 @lru_cache(maxsize=1)
 def _zone_names() -> tuple[str, ...]:
     return tuple(sorted(available_timezones()))
@@ -319,6 +459,7 @@ class Site(_Model):
     buses: dict[Name, Bus] = Field(min_length=1)
     cameras: dict[Name, Camera] = Field(min_length=1)
     defaults: Defaults = Field(default_factory=Defaults)
+    mqtt: Mqtt | None = Field(default=None, description="the MQTT bridge; none: no bridge")
 
     @field_validator("timezone")
     @classmethod
