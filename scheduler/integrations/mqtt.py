@@ -169,6 +169,8 @@ class MqttBridge:
         self._queue: queue.Queue[tuple[str, str, Action] | None] = queue.Queue(QUEUE_MAX)
         self._client: paho.Client | None = None
         self._threads: list[threading.Thread] = []
+        #: notified at every connect and disconnect (tests and benches wait on it)
+        self.changed = threading.Condition()
         self.since: str | None = None  # when the connection was last lost (or never made)
         self.last_error: str | None = None
 
@@ -246,6 +248,15 @@ class MqttBridge:
     def connected(self) -> bool:
         return self.counts.connected
 
+    def wait_connected(self, connected: bool = True, timeout: float | None = None) -> bool:
+        """Wait until the bridge is (or is not) connected; whether it came to that."""
+        with self.changed:
+            return self.changed.wait_for(lambda: self.counts.connected is connected, timeout)
+
+    def _notify(self) -> None:
+        with self.changed:
+            self.changed.notify_all()
+
     def fault(self) -> str | None:
         """One line for ``bbv status`` while the bridge is not connected; None when it is."""
         if self.counts.connected or self._client is None:
@@ -286,6 +297,7 @@ class MqttBridge:
         log.info("mqtt: connected to %s", self.config.broker)
         self._fresh.set()
         self._kick.set()
+        self._notify()
 
     def _on_disconnect(
         self,
@@ -304,6 +316,7 @@ class MqttBridge:
             log.warning(
                 "mqtt: lost %s (%s): reconnecting, the engine drives on", self.config.broker, reason
             )
+        self._notify()
 
     def _on_message(self, _client: paho.Client, _userdata: Any, msg: MQTTMessage) -> None:
         self.counts.received += 1

@@ -207,13 +207,10 @@ def _move(camera: str, payload: str) -> Manual:
     if [w.lower() for w in words] == ["stop"]:
         return Manual(camera, Stop())
     duration = None
-    if len(words) > 1:
-        try:
-            duration = _seconds(words[-1])
-        except ControlError:
-            pass  # not a duration: a direction or speed, for parse_command to judge
-        else:
-            words = words[:-1]
+    # A direction or speed= never starts with a digit; a duration always does.
+    if len(words) > 1 and words[-1][:1].isdigit():
+        duration = _seconds(words[-1])
+        words = words[:-1]
     if not words:
         raise ControlError("move takes directions and a duration, such as left 2s, or stop")
     return Manual(camera, parse_command(["move", *words]), duration)

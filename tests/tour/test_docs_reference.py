@@ -30,6 +30,8 @@ from scheduler.tour.model import (
     Location,
     MaintenanceJob,
     MoveStep,
+    Mqtt,
+    MqttTls,
     PatrolStep,
     RelayJob,
     Site,
@@ -52,6 +54,8 @@ SECTIONS: dict[type[BaseModel], tuple[str, ...]] = {
     Defaults: ("`defaults`",),
     Bus: ("`buses`",),
     Camera: ("`cameras`",),
+    Mqtt: ("`mqtt`",),
+    MqttTls: ("`tls`",),
     Tour: ("`tours`",),
     # A job takes every key of a tour; its own section lists those that differ.
     MaintenanceJob: ("`jobs`", "`tours`"),

@@ -1,0 +1,409 @@
+"""The MQTT bridge against a real broker, with a fake engine behind it.
+
+The shared Mosquitto on 127.0.0.1:1883 serves most tests, each under its own topic
+prefix (and discovery prefix); the tests that stop the broker start their own.
+Waits wake on messages and on the bridge's connection changes, never on timers.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mqttkit import (
+    SITE,
+    WAIT_S,
+    FakeTarget,
+    PrivateBroker,
+    Watcher,
+    shared_broker,
+    site,
+    unique_prefix,
+)
+from prometheus_client import CollectorRegistry, generate_latest
+from prometheus_client.parser import text_string_to_metric_families
+
+from scheduler.engine.metrics import MqttCollector
+from scheduler.errors import ControlError, MqttError
+from scheduler.integrations.mqtt import MqttBridge
+from scheduler.protocol import AuxOn, GotoPreset, Move, Pan
+from scheduler.tour.model import Mqtt
+
+HERE = Path(__file__).resolve().parent
+
+
+def config(host: str, port: int, prefix: str, **kw: Any) -> Mqtt:
+    return Mqtt(
+        broker=f"mqtt://{host}:{port}",
+        topic_prefix=prefix,
+        discovery_prefix=f"{prefix}/ha",
+        keepalive="5s",
+        **kw,
+    )
+
+
+@dataclass
+class Setup:
+    prefix: str
+    target: FakeTarget
+    bridge: MqttBridge
+    watcher: Watcher
+
+    def topic(self, rest: str) -> str:
+        return f"{self.prefix}/{rest}"
+
+    def state(self, camera: str) -> dict[str, Any]:
+        payload = self.watcher.wait_for(self.topic(f"camera/{camera}/state"))
+        state: dict[str, Any] = json.loads(payload)
+        return state
+
+
+def clear_retained(watcher: Watcher) -> None:
+    """Leave nothing retained on the shared broker."""
+    for topic, payload in list(watcher.latest.items()):
+        if payload:
+            watcher.publish(topic, b"", retain=True)
+
+
+@pytest.fixture
+def setup() -> Iterator[Setup]:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    target = FakeTarget(site())
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    bridge = MqttBridge(config(host, port, prefix), target, reconnect_s=(1, 2))
+    bridge.start()
+    # Its subscriptions went before its "online", on the same connection: in place now.
+    watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+    try:
+        yield Setup(prefix, target, bridge, watcher)
+    finally:
+        bridge.stop()
+        clear_retained(watcher)
+        watcher.close()
+
+
+def test_availability_and_each_camera_s_state_are_published_retained(setup: Setup) -> None:
+    assert setup.watcher.wait_for(setup.topic("availability")) == b"online"
+    gate = setup.state("gate")
+    assert (gate["camera"], gate["owner"], gate["bus_fault"]) == ("gate", None, False)
+    assert setup.state("yard")["address"] == 2
+    assert json.loads(setup.watcher.wait_for(setup.topic("pause/state"))) == {
+        "paused": False,
+        "cameras": {},
+    }
+    # A client that subscribes later is handed the retained state at once.
+    host, port = shared_broker()
+    late = Watcher(host, port, [setup.topic("camera/+/state"), setup.topic("availability")])
+    try:
+        late.wait_for(setup.topic("camera/yard/state"))
+        assert all(m.retain for m in late.messages)
+    finally:
+        late.close()
+
+
+def test_a_changed_state_is_published_again(setup: Setup) -> None:
+    setup.state("gate")
+    setup.target.cameras = [
+        {
+            "camera": "gate",
+            "bus": "main",
+            "address": 1,
+            "owner": "tour",
+            "run": "walk",
+            "step": 2,
+            "step_text": "goto 3",
+            "relays": ["lights"],
+        },
+    ]
+    payload = setup.watcher.wait_for(
+        setup.topic("camera/gate/state"), lambda p: json.loads(p)["tour"] == "walk"
+    )
+    assert json.loads(payload)["relays"] == ["lights"]
+    # yard is no longer in the status: its retained state is removed.
+    setup.watcher.wait_for(setup.topic("camera/yard/state"), lambda p: p == b"")
+
+
+def test_command_topics_reach_the_engine_in_order_with_their_actor(setup: Setup) -> None:
+    w = setup.watcher
+    w.publish(setup.topic("camera/gate/goto"), "3")
+    w.publish(setup.topic("camera/gate/aux/lights/set"), "ON 10s")
+    w.publish(setup.topic("camera/yard/move"), "left 2s")
+    w.publish(setup.topic("camera/gate/hold"), "10m")
+    w.publish(setup.topic("camera/gate/release"), "")
+    w.publish(setup.topic("pause/set"), "ON 30m")
+    w.publish(setup.topic("pause/set"), "OFF")
+    calls = setup.target.wait_calls(7)
+    actor = f"mqtt {setup.prefix}/camera/gate/goto"
+    assert calls == [
+        ("manual", "gate", GotoPreset(3), None, actor),
+        ("manual", "gate", AuxOn(1), 10.0, f"mqtt {setup.prefix}/camera/gate/aux/lights/set"),
+        ("manual", "yard", Move(pan=Pan.LEFT), 2.0, f"mqtt {setup.prefix}/camera/yard/move"),
+        ("hold", "gate", 600.0, f"mqtt {setup.prefix}/camera/gate/hold"),
+        ("release", "gate", f"mqtt {setup.prefix}/camera/gate/release"),
+        ("pause", None, 1800.0, f"mqtt {setup.prefix}/pause/set"),
+        ("unpause", None, f"mqtt {setup.prefix}/pause/set"),
+    ]
+
+
+def test_a_refused_command_is_published_on_the_error_topic_and_the_bridge_goes_on(
+    setup: Setup,
+) -> None:
+    w, error = setup.watcher, setup.topic("error")
+    setup.target.refuse = ControlError("gate: wash on for 1m refused: the site's wash limit is 10s")
+    w.publish(setup.topic("camera/gate/aux/wash/set"), "ON 1m")
+    refused = json.loads(w.wait_for(error))
+    assert refused == {
+        "topic": setup.topic("camera/gate/aux/wash/set"),
+        "payload": "ON 1m",
+        "error": "gate: wash on for 1m refused: the site's wash limit is 10s",
+    }
+    # A payload the bridge cannot read is refused without reaching the engine.
+    w.publish(setup.topic("camera/gate/goto"), "nowhere")
+    w.wait_for(error, lambda p: json.loads(p)["payload"] == "nowhere")
+    setup.target.refuse = None
+    w.publish(setup.topic("camera/gate/goto"), "2")
+    calls = setup.target.wait_calls(2)
+    assert calls[-1][:3] == ("manual", "gate", GotoPreset(2))
+    assert setup.bridge.counts.commands_refused == 2
+
+
+def test_discovery_configs_are_retained_and_removed_with_their_camera(setup: Setup) -> None:
+    w = setup.watcher
+    node = setup.prefix.replace("/", "_")
+    yard = setup.topic(f"ha/select/{node}/yard_preset/config")
+    doc = json.loads(w.wait_for(yard))
+    assert doc["command_topic"] == setup.topic("camera/yard/goto")
+    assert doc["availability_topic"] == setup.topic("availability")
+    # A reload without yard: its configs go (empty retained payloads), gate's stay.
+    without_yard = SITE.replace(
+        "    yard: {address: 2, home: 1, aux: {wiper: 2, floodlight: 4}}\n", ""
+    ).replace(", floodlight: 6h", "")
+    setup.target.site = site(without_yard)
+    setup.target.generation = "g2"
+    w.wait_for(yard, lambda p: p == b"")
+    w.wait_for(setup.topic(f"ha/button/{node}/yard_wiper/config"), lambda p: p == b"")
+    assert w.latest[setup.topic(f"ha/select/{node}/gate_preset/config")]
+
+
+def test_a_start_removes_the_configs_a_former_run_left_for_a_camera_gone() -> None:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    node = prefix.replace("/", "_")
+    ghost = f"{prefix}/ha/sensor/{node}/ghost_owner/config"
+    ghost_state = f"{prefix}/camera/ghost/state"
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    watcher.publish(ghost, '{"name": "Owner"}', retain=True)
+    watcher.publish(ghost_state, '{"camera": "ghost"}', retain=True)
+    bridge = MqttBridge(config(host, port, prefix), FakeTarget(site()), reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        watcher.wait_for(ghost, lambda p: p == b"")
+        watcher.wait_for(ghost_state, lambda p: p == b"")
+    finally:
+        bridge.stop()
+        clear_retained(watcher)
+        watcher.close()
+
+
+def test_a_retained_command_is_not_replayed() -> None:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    watcher.publish(f"{prefix}/camera/gate/goto", "7", retain=True)  # stale, from long ago
+    target = FakeTarget(site())
+    bridge = MqttBridge(config(host, port, prefix), target, reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+        watcher.publish(f"{prefix}/camera/gate/goto", "3")  # live
+        calls = target.wait_calls(1)
+        assert [c[2] for c in calls] == [GotoPreset(3)], "the stale goto 7 never ran"
+    finally:
+        bridge.stop()
+        clear_retained(watcher)
+        watcher.close()
+
+
+@dataclass(frozen=True)
+class Trig:
+    topic: str
+    on_payload: str
+    off_payload: str | None
+    event: str
+
+
+class Alarmed(FakeTarget):
+    triggers: list[Trig]
+
+    def mqtt_triggers(self) -> list[Trig]:
+        return list(self.triggers)
+
+    def event(self, name: str, active: bool, actor: str) -> dict[str, Any]:
+        return self._call("event", name, active, actor)
+
+
+def test_alarm_trigger_topics_set_off_events_and_follow_a_reload() -> None:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    pir, door = f"{prefix}-alarms/pir", f"{prefix}-alarms/door"
+    target = Alarmed(site())
+    target.triggers = [Trig(pir, "ON", "OFF", "gate-pir")]
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    watcher.publish(pir, "ON", retain=True)  # a stale alarm state: not replayed
+    bridge = MqttBridge(config(host, port, prefix), target, reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+        watcher.publish(pir, "OFF")
+        watcher.publish(pir, "ON")
+        assert target.wait_calls(2) == [
+            ("event", "gate-pir", False, f"mqtt {pir}"),
+            ("event", "gate-pir", True, f"mqtt {pir}"),
+        ]
+        target.triggers = [Trig(door, "open", None, "door")]
+        target.generation = "g2"
+        # The new topic is subscribed once the bridge sees the reload: say it until heard.
+        with target.called:
+            for _ in range(int(WAIT_S / 0.1)):
+                watcher.publish(door, "open")
+                if target.called.wait_for(lambda: len(target.calls) > 2, 0.1):
+                    break
+        assert target.calls[2] == ("event", "door", True, f"mqtt {door}")
+        watcher.publish(pir, "ON")  # no longer a trigger
+        watcher.publish(f"{prefix}/camera/gate/goto", "5")
+        goto = ("manual", "gate", GotoPreset(5), None, f"mqtt {prefix}/camera/gate/goto")
+        with target.called:
+            assert target.called.wait_for(lambda: goto in target.calls, WAIT_S)
+        assert ("event", "gate-pir", True, f"mqtt {pir}") not in target.calls[2:]
+    finally:
+        bridge.stop()
+        watcher.publish(pir, b"", retain=True)
+        clear_retained(watcher)
+        watcher.close()
+
+
+def test_the_metrics_count_the_connection_and_the_messages(setup: Setup) -> None:
+    setup.watcher.publish(setup.topic("camera/gate/goto"), "3")
+    setup.target.wait_calls(1)
+    registry = CollectorRegistry()
+    registry.register(MqttCollector(setup.bridge.counts, setup.bridge.config.broker))
+    samples = {
+        s.name: s
+        for family in text_string_to_metric_families(generate_latest(registry).decode())
+        for s in family.samples
+    }
+    broker = setup.bridge.config.broker
+    assert samples["bbv_mqtt_connected"].value == 1.0
+    assert samples["bbv_mqtt_connected"].labels == {"broker": broker}
+    assert samples["bbv_mqtt_connects_total"].value == 1.0
+    assert samples["bbv_mqtt_messages_received_total"].value >= 1
+    assert samples["bbv_mqtt_messages_published_total"].value >= 3  # online, 2 states, ...
+    assert samples["bbv_mqtt_commands_refused_total"].value == 0
+
+
+def test_a_credential_variable_unset_is_one_line_at_start() -> None:
+    mqtt = Mqtt(broker="mqtt://127.0.0.1", username_env="BBV_TEST_MQTT_USER")
+    with pytest.raises(MqttError) as err:
+        MqttBridge(mqtt, FakeTarget(site()), env={})
+    assert str(err.value) == (
+        "mqtt: username_env names BBV_TEST_MQTT_USER, which is not set in the environment: "
+        "export BBV_TEST_MQTT_USER=... before bbv run"
+    )
+    tls = Mqtt(broker="mqtts://127.0.0.1", tls={"ca_file": "no-such-ca.pem"})
+    with pytest.raises(MqttError, match=r"tls\.ca_file no-such-ca\.pem is not a readable file"):
+        MqttBridge(tls, FakeTarget(site()), env={})
+
+
+def test_the_broker_going_and_coming_back(tmp_path: Path) -> None:
+    broker = PrivateBroker(tmp_path)
+    broker.start()
+    prefix = unique_prefix()
+    target = FakeTarget(site())
+    bridge = MqttBridge(config("127.0.0.1", broker.port, prefix), target, reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        assert bridge.wait_connected(True, WAIT_S)
+        broker.stop()
+        assert bridge.wait_connected(False, WAIT_S)
+        assert "not connected" in (bridge.fault() or "")
+        reads = len(target.calls)
+        broker.start()  # no persistence: everything retained is gone with the old one
+        assert bridge.wait_connected(True, WAIT_S + 2)
+        assert bridge.fault() is None
+        watcher = Watcher("127.0.0.1", broker.port, [f"{prefix}/#"])
+        try:
+            watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+            watcher.wait_for(f"{prefix}/camera/gate/state")
+            node = prefix.replace("/", "_")
+            watcher.wait_for(f"{prefix}/ha/select/{node}/gate_preset/config")
+            late = Watcher("127.0.0.1", broker.port, [f"{prefix}/#"])
+            try:  # republished retained: a client that comes later is handed them
+                late.wait_for(f"{prefix}/ha/select/{node}/gate_preset/config")
+                late.wait_for(f"{prefix}/camera/gate/state")
+                assert late.wait_for(f"{prefix}/availability") == b"online"
+                assert all(m.retain for m in late.messages)
+            finally:
+                late.close()
+            watcher.publish(f"{prefix}/camera/gate/goto", "4")
+            assert target.wait_calls(reads + 1)[-1][2] == GotoPreset(4)
+        finally:
+            watcher.close()
+        assert bridge.counts.connects == 2
+    finally:
+        bridge.stop()
+        broker.stop()
+
+
+KILLED = """\
+import sys
+sys.path.insert(0, {here!r})
+from mqttkit import FakeTarget, site
+from scheduler.integrations.mqtt import MqttBridge
+from scheduler.tour.model import Mqtt
+bridge = MqttBridge(Mqtt(broker="mqtt://127.0.0.1:{port}", topic_prefix={prefix!r},
+                         discovery=False, keepalive="5s"), FakeTarget(site()))
+bridge.start()
+bridge.wait_connected(True, 10)
+print("connected", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_the_last_will_says_offline_when_the_engine_dies(tmp_path: Path) -> None:
+    broker = PrivateBroker(tmp_path)
+    broker.start()
+    prefix = unique_prefix()
+    watcher = Watcher("127.0.0.1", broker.port, [f"{prefix}/availability"])
+    script = textwrap.dedent(KILLED).format(here=str(HERE), port=broker.port, prefix=prefix)
+    child = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "connected"
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=WAIT_S)
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"offline")
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        watcher.close()
+        broker.stop()
+
+
+def test_a_clean_stop_says_offline_itself(setup: Setup) -> None:
+    setup.watcher.wait_for(setup.topic("availability"), lambda p: p == b"online")
+    setup.bridge.stop()
+    setup.watcher.wait_for(setup.topic("availability"), lambda p: p == b"offline")
+    assert setup.bridge.fault() is None
