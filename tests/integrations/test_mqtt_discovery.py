@@ -6,7 +6,7 @@ from __future__ import annotations
 from datetime import timedelta
 from typing import Any
 
-from mqttkit import site
+from .mqttkit import site
 
 from scheduler.integrations.discovery import discovery_documents, node_id, our_configs
 from scheduler.integrations.mqtt_topics import Topics, topic_matches

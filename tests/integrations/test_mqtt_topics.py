@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
-from mqttkit import FakeTarget, site
+from .mqttkit import FakeTarget, site
 
 from scheduler.errors import BbvError
 from scheduler.integrations.mqtt_topics import (

@@ -1,0 +1,216 @@
+"""The bridge in front of a real engine: an MQTT goto reaches the simulated receiver,
+the engine refuses over MQTT what it refuses over the API, and ``bbv run`` starts and
+stops the bridge with the engine (offline on a clean stop)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from engine.test_processes import Child, spawn
+from scheduler.clock import SystemClock
+from scheduler.engine.recorder import Recorder, Records
+from scheduler.engine.runtime import Engine, EngineOptions
+from scheduler.engine.safety import MemoryJournal
+from scheduler.engine.testing import TextSource
+from scheduler.integrations.mqtt import MqttBridge
+from scheduler.protocol import AuxOn, Command, GotoPreset
+from scheduler.sim.line import SimLine, TraceEvent
+
+from .mqttkit import WAIT_S, Watcher, shared_broker, unique_prefix
+
+SITE = """\
+site:
+  name: mqtt-engine
+  timezone: UTC
+  location: {{latitude: 51.5, longitude: 0.0}}
+  defaults: {{relay_limits: {{wash: 10s}}}}
+  buses:
+    main: {{port: "{port}"}}
+  cameras:
+    gate: {{address: 1, home: 1, wash_preset: 20}}
+    quay: {{address: 2, home: 1, aux: [lights, wiper]}}
+  mqtt:
+    broker: "mqtt://{host}:{broker}"
+    topic_prefix: {prefix}
+    discovery_prefix: {prefix}/ha
+    keepalive: 5s
+{more}"""
+
+
+class Wire:
+    """What the simulated line's receivers acted on, waited for frame by frame."""
+
+    def __init__(self, line: SimLine) -> None:
+        self.seen: list[tuple[int, Command]] = []
+        self._cond = threading.Condition()
+        line.trace = self._trace
+
+    def _trace(self, event: TraceEvent) -> None:
+        # "ignored": a goto of a preset the receiver never saved still reached it.
+        if (
+            event.kind in ("command", "ignored")
+            and event.address is not None
+            and event.command is not None
+        ):
+            with self._cond:
+                self.seen.append((event.address, event.command))
+                self._cond.notify_all()
+
+    def wait(self, address: int, command: Command) -> None:
+        with self._cond:
+            assert self._cond.wait_for(lambda: (address, command) in self.seen, WAIT_S), (
+                f"{command} never reached {address}: {self.seen[-10:]}"
+            )
+
+
+@dataclass
+class Live:
+    prefix: str
+    engine: Engine
+    bridge: MqttBridge
+    watcher: Watcher
+    wire: Wire
+
+
+@pytest.fixture
+def live() -> Iterator[Live]:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    name = prefix.replace("/", "-")
+    line = SimLine.named(name)
+    wire = Wire(line)
+    text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
+    clock = SystemClock()
+    recorder = Recorder(clock)
+    recorder.start()
+    engine = Engine(
+        TextSource({"site.yaml": text}),
+        clock=clock,
+        journal=MemoryJournal(),
+        records=Records(None, recorder, engine="mqtt-test"),
+        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
+    )
+    engine.start()
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    assert engine.site.mqtt is not None
+    bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
+    bridge.start()
+    watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+    try:
+        yield Live(prefix, engine, bridge, watcher, wire)
+    finally:
+        bridge.stop()
+        engine.stop()
+        recorder.stop()
+        for topic, payload in list(watcher.latest.items()):
+            if payload:
+                watcher.publish(topic, b"", retain=True)
+        watcher.close()
+
+
+def test_a_goto_published_reaches_the_simulated_receiver(live: Live) -> None:
+    live.watcher.publish(f"{live.prefix}/camera/gate/goto", "4")
+    live.wire.wait(1, GotoPreset(4))
+    state = live.watcher.wait_for(
+        f"{live.prefix}/camera/gate/state",
+        lambda p: bool(p) and (json.loads(p)["last_frame"] or {}).get("command") == "goto 4",
+    )
+    assert json.loads(state)["owner"] == "manual"
+
+
+def test_the_engine_refuses_over_mqtt_what_it_refuses_over_the_api(live: Live) -> None:
+    w, error = live.watcher, f"{live.prefix}/error"
+    w.publish(f"{live.prefix}/camera/gate/aux/wash/set", "ON 1m")
+    refused = json.loads(w.wait_for(error))
+    assert "the site's wash limit is 10s" in refused["error"]
+    w.publish(f"{live.prefix}/camera/quay/aux/3/set", "ON")
+    refused = json.loads(w.wait_for(error, lambda p: b"quay" in p))
+    assert "quay has no wash output (aux 3) in the site file" in refused["error"]
+    w.publish(f"{live.prefix}/camera/quay/aux/lights/set", "ON 2s")  # declared: it goes
+    live.wire.wait(2, AuxOn(1))
+    assert (1, AuxOn(3)) not in live.wire.seen and (2, AuxOn(3)) not in live.wire.seen
+
+
+def test_a_pause_over_mqtt_is_published_retained(live: Live) -> None:
+    live.watcher.publish(f"{live.prefix}/pause/set", "ON 30m")
+    payload = live.watcher.wait_for(
+        f"{live.prefix}/pause/state", lambda p: json.loads(p)["paused"] is True
+    )
+    assert set(json.loads(payload)["cameras"]) == {"gate", "quay"}
+    assert set(live.engine.paused()) == {"gate", "quay"}
+    live.watcher.publish(f"{live.prefix}/pause/set", "OFF")
+    live.watcher.wait_for(f"{live.prefix}/pause/state", lambda p: json.loads(p)["paused"] is False)
+
+
+def _run(tmp_path: Path, text: str, env: dict[str, str] | None = None) -> Child:
+    folder = tmp_path / "site"
+    folder.mkdir()
+    (folder / "site.yaml").write_text(text)
+    args = ["run", "--tours", str(folder), "--db", f"sqlite:///{tmp_path / 'bbv.sqlite'}"]
+    args += ["--no-live", "--no-api", "--poll", "1s"]
+    return spawn(args, env={"XDG_DATA_HOME": str(tmp_path / "data"), **(env or {})})
+
+
+@pytest.mark.slow
+def test_bbv_run_bridges_the_site_and_says_offline_when_it_stops(tmp_path: Path) -> None:
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    name = prefix.replace("/", "-")
+    text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    child = _run(tmp_path, text)
+    try:
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online", timeout=30)
+        watcher.publish(f"{prefix}/camera/gate/goto", "3")
+        watcher.wait_for(
+            f"{prefix}/camera/gate/state",
+            lambda p: bool(p) and (json.loads(p)["last_frame"] or {}).get("command") == "goto 3",
+        )
+        child.proc.send_signal(signal.SIGTERM)
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"offline")
+        assert child.proc.wait(timeout=WAIT_S) == 0
+    finally:
+        child.stop()
+        for topic, payload in list(watcher.latest.items()):
+            if payload:
+                watcher.publish(topic, b"", retain=True)
+        watcher.close()
+
+
+def test_bbv_run_stops_at_once_on_an_unset_credential_variable(tmp_path: Path) -> None:
+    more = "    username_env: BBV_TEST_MQTT_NOBODY\n"
+    text = SITE.format(
+        port="sim://mqtt-unset", host="127.0.0.1", broker=1883, prefix="bbvtest/unset", more=more
+    )
+    child = _run(tmp_path, text)
+    assert child.proc.wait(timeout=30) != 0
+    child.wait_eof()
+    errors = [line for line in child.text().splitlines() if line.startswith("bbv: error:")]
+    assert errors == [
+        "bbv: error: mqtt: username_env names BBV_TEST_MQTT_NOBODY, which is not set in the "
+        "environment: export BBV_TEST_MQTT_NOBODY=... before bbv run"
+    ]
+    assert "Traceback" not in child.text()
+
+
+def test_paho_is_not_imported_without_a_bridge() -> None:
+    code = textwrap.dedent(
+        """\
+        import sys
+        import scheduler.cli, scheduler.cli.engine, scheduler.engine.daemon
+        import scheduler.engine.runtime, scheduler.engine.metrics, scheduler.tour.model
+        print(sorted(m for m in sys.modules if m.startswith(("paho", "scheduler.integrations"))))
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
