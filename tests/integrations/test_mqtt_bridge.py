@@ -18,6 +18,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from prometheus_client import CollectorRegistry, generate_latest
+from prometheus_client.parser import text_string_to_metric_families
+
+from scheduler.engine.metrics import MqttCollector
+from scheduler.errors import ControlError, MqttError
+from scheduler.integrations.mqtt import MqttBridge
+from scheduler.protocol import AuxOn, GotoPreset, Move, Pan
+from scheduler.tour.model import Mqtt
+
 from .mqttkit import (
     SITE,
     WAIT_S,
@@ -28,14 +37,6 @@ from .mqttkit import (
     site,
     unique_prefix,
 )
-from prometheus_client import CollectorRegistry, generate_latest
-from prometheus_client.parser import text_string_to_metric_families
-
-from scheduler.engine.metrics import MqttCollector
-from scheduler.errors import ControlError, MqttError
-from scheduler.integrations.mqtt import MqttBridge
-from scheduler.protocol import AuxOn, GotoPreset, Move, Pan
-from scheduler.tour.model import Mqtt
 
 HERE = Path(__file__).resolve().parent
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 from datetime import timedelta
 from typing import Any
 
-from .mqttkit import site
-
 from scheduler.integrations.discovery import discovery_documents, node_id, our_configs
 from scheduler.integrations.mqtt_topics import Topics, topic_matches
+
+from .mqttkit import site
 
 T = Topics("bbv/mqtt-site")
 DOCS = discovery_documents(site(), T, "homeassistant", timedelta(seconds=5))

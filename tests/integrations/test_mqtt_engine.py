@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
 from engine.test_processes import Child, spawn
+
 from scheduler.clock import SystemClock
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
-from .mqttkit import FakeTarget, site
 
 from scheduler.errors import BbvError
 from scheduler.integrations.mqtt_topics import (
@@ -27,6 +26,8 @@ from scheduler.integrations.mqtt_topics import (
     trigger_events,
 )
 from scheduler.protocol import AuxOff, AuxOn, GotoPreset, Move, Pan, Stop, Tilt
+
+from .mqttkit import FakeTarget, site
 
 T = Topics("bbv/yard")
 SITE = site()
