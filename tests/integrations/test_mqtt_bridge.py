@@ -367,7 +367,7 @@ def test_the_broker_going_and_coming_back(tmp_path: Path) -> None:
 KILLED = """\
 import sys
 sys.path.insert(0, {here!r})
-from .mqttkit import FakeTarget, site
+from mqttkit import FakeTarget, site
 from scheduler.integrations.mqtt import MqttBridge
 from scheduler.tour.model import Mqtt
 bridge = MqttBridge(Mqtt(broker="mqtt://127.0.0.1:{port}", topic_prefix={prefix!r},
