@@ -73,7 +73,7 @@ log = logging.getLogger(__name__)
 
 POLL_S = 0.5
 #: least time between two status reads, however many commands ask for one
-MIN_POLL_S = 0.05
+MIN_POLL_S = 0.1
 RECONNECT_MIN_S, RECONNECT_MAX_S = 1, 30
 #: commands and events waiting for the worker; past it a message is refused, not queued
 QUEUE_MAX = 10_000

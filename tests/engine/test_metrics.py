@@ -19,7 +19,13 @@ from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import LeaseState
 from scheduler.engine.control import ControlServer
-from scheduler.engine.metrics import LATENESS_BUCKETS, BusCounts, EngineMetrics
+from scheduler.engine.metrics import (
+    LATENESS_BUCKETS,
+    BusCounts,
+    EngineMetrics,
+    MqttCollector,
+    MqttCounts,
+)
 from scheduler.engine.runtime import Engine
 from scheduler.engine.testing import SITE, Rig, ScriptedLease
 from scheduler.protocol import AuxOff, AuxOn, Command, Move, Pan
@@ -343,6 +349,7 @@ def documented() -> dict[str, tuple[str, set[str]]]:
 def test_every_documented_metric_is_exposed_and_every_exposed_one_documented() -> None:
     r = rig(WALK)
     metrics = EngineMetrics(r.engine)
+    metrics.add(MqttCollector(MqttCounts(), "mqtt://127.0.0.1:1883"))  # as bbv run adds it
     r.run_until(at(10, 1))  # a wash has been on: every family has samples
     docs = documented()
     assert len(docs) >= 14

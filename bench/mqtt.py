@@ -1,0 +1,236 @@
+"""MQTT command to the wire: a ``goto`` published on a camera's command topic, until that
+frame is on the simulated line.
+
+The engine runs in this process in real time (system clock, its own threads, the
+arbiter) on an in-process simulated line ``sim://`` (software-paced, as a pty is),
+with the MQTT bridge connected to a broker (the Mosquitto on 127.0.0.1:1883 unless
+``--broker`` says). A separate MQTT client in this process publishes ``goto N`` on
+camera ``c96``'s goto topic and waits for that frame; the latency is the line's own
+stamp of the frame (its ``TraceEvent.at``, on the monotonic clock) minus the instant
+just before the publish call. ``--count`` messages (200) one after another, each
+after the previous frame arrived, in two phases:
+
+1. idle: nothing else on the bus;
+2. loaded: 95 other cameras walk presets with a dwell chosen for about 80 % of the
+   line's capacity (9600 8N1: 120 frames/s), so a goto waits for the frame on the
+   wire and goes ahead of the queued tour frames (the manual lane is above them).
+
+For each phase the same goto is also handed to the engine directly
+(``Engine.manual``, the call the bridge makes) as a baseline: the difference is the
+broker round trip and the bridge. Printed: p50, p99 and max in ms, and the bus
+utilisation the engine measured over the 10 s before the gotos began (the start-up
+stops in the idle phase, the tour in the loaded one).
+
+Run:  .venv/bin/python bench/mqtt.py [--count 200] [--broker mqtt://127.0.0.1:1883] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import paho.mqtt.client as paho
+from paho.mqtt.enums import CallbackAPIVersion
+
+from scheduler.bus.pacing import LineFormat
+from scheduler.bus.stats import percentile
+from scheduler.clock import SystemClock
+from scheduler.engine.recorder import Recorder, Records
+from scheduler.engine.runtime import Engine, EngineOptions
+from scheduler.engine.safety import MemoryJournal
+from scheduler.engine.sources import FileSource
+from scheduler.integrations.mqtt import MqttBridge
+from scheduler.protocol import GotoPreset
+from scheduler.sim.line import SimLine, TraceEvent
+from scheduler.tour.model import Mqtt
+
+CAMERAS = 96
+BENCH = 96  # the camera the gotos go to; the others walk in the loaded phase
+LOAD = 0.8
+WAIT_S = 5.0
+
+
+def site_text(port: str, loaded: bool) -> str:
+    fps = LineFormat().frames_per_second()
+    walkers = CAMERAS - 1
+    dwell_ms = round(walkers / (LOAD * fps) * 1000)
+    cams = "\n".join(f"    c{i}: {{address: {i}, home: 1}}" for i in range(1, CAMERAS + 1))
+    text = textwrap.dedent(
+        f"""\
+        site:
+          name: mqtt-bench
+          timezone: UTC
+          location: {{latitude: 51.5, longitude: 0.0}}
+          defaults: {{transit: 0s}}
+          buses:
+            main: {{port: "{port}"}}
+          cameras:
+        """
+    )
+    text += cams + "\n"
+    if loaded:
+        now = datetime.now(UTC)
+        start, end = now - timedelta(minutes=1), now + timedelta(hours=1)
+        names = ", ".join(f"c{i}" for i in range(1, CAMERAS) if i != BENCH)
+        text += textwrap.dedent(
+            f"""\
+            tours:
+              walk:
+                cameras: [{names}]
+                schedule: {{window: {{from: "{start:%H:%M}", to: "{end:%H:%M}"}}}}
+                dwell: {dwell_ms}ms
+                stagger: {max(1, dwell_ms // walkers)}ms
+                end: stay
+                steps: [{{goto: 1}}, {{goto: 2}}, {{goto: 3}}, {{goto: 4}}]
+            """
+        )
+    return text
+
+
+class Wire:
+    """The line's stamps of the gotos camera ``BENCH`` received."""
+
+    def __init__(self, line: SimLine) -> None:
+        self.gotos: list[tuple[float, int]] = []
+        self.cond = threading.Condition()
+        line.trace = self._trace
+
+    def _trace(self, event: TraceEvent) -> None:
+        if event.address == BENCH and isinstance(event.command, GotoPreset):
+            with self.cond:
+                self.gotos.append((event.at, event.command.preset))
+                self.cond.notify_all()
+
+    def wait(self, preset: int, after: float) -> float:
+        def found() -> float | None:
+            return next((at for at, p in self.gotos if p == preset and at >= after), None)
+
+        with self.cond:
+            at = self.cond.wait_for(found, WAIT_S)
+        if at is None:
+            raise SystemExit(f"goto {preset} never reached camera {BENCH}")
+        return at
+
+
+def measure(count: int, send: Callable[[int], None], wire: Wire) -> list[float]:
+    out = []
+    for i in range(count):
+        preset = 5 + i % 8  # never the tour's presets, and a new one each time
+        began = time.monotonic()
+        send(preset)
+        out.append(wire.wait(preset, began) - began)
+        time.sleep(0.01)  # a breath between commands, as a person's clicks have
+    return out
+
+
+def summary(values: list[float]) -> dict[str, float]:
+    ms = [v * 1000 for v in values]
+    return {
+        "n": len(ms),
+        "p50_ms": round(percentile(ms, 50), 3),
+        "p99_ms": round(percentile(ms, 99), 3),
+        "max_ms": round(max(ms), 3),
+    }
+
+
+def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
+    name = f"mqtt-bench-{uuid.uuid4().hex[:8]}"
+    prefix = f"bbv-bench/{name}"
+    line = SimLine.named(name)
+    wire = Wire(line)
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "site.yaml").write_text(site_text(f"sim://{name}", loaded))
+        clock = SystemClock()
+        recorder = Recorder(clock)
+        recorder.start()
+        engine = Engine(
+            FileSource([Path(tmp)]),
+            clock=clock,
+            journal=MemoryJournal(),
+            records=Records(None, recorder, engine="mqtt-bench"),
+            options=EngineOptions(engine_id="mqtt-bench", home_on_stop=False),
+        )
+        engine.start()
+        config = Mqtt(broker=broker, topic_prefix=prefix, discovery=False)
+        bridge = MqttBridge(config, engine)
+        bridge.start()
+        client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+        client.connect(config.host, config.port)
+        client.loop_start()
+        try:
+            if not bridge.wait_connected(True, WAIT_S):
+                raise SystemExit(f"the bridge could not connect to {broker}")
+            # The start-up stops (two per camera) go first, then the tour settles in.
+            # The start-up stops (two per camera) leave the 10 s the utilisation is measured
+            # over, and the tour fills it.
+            time.sleep(2 * CAMERAS / LineFormat().frames_per_second() + 10.0)
+            topic = f"{prefix}/camera/c{BENCH}/goto"
+            before = engine.status()["buses"][0]  # the last 10 s: the tour alone
+
+            def publish(preset: int) -> None:
+                client.publish(topic, str(preset), qos=0)
+
+            def direct(preset: int) -> None:
+                engine.manual(f"c{BENCH}", GotoPreset(preset), None, actor="bench")
+
+            via_mqtt = measure(count, publish, wire)
+            baseline = measure(count, direct, wire)
+            return {
+                "phase": "loaded" if loaded else "idle",
+                "mqtt": summary(via_mqtt),
+                "direct": summary(baseline),
+                "utilisation": before["utilisation"],
+                "frames_per_s": before["frames_per_s"],
+                "drops": before["drops"],
+                "tour_lateness_p99_ms": before["scheduled_lateness_p99_ms"],
+            }
+        finally:
+            client.disconnect()
+            client.loop_stop()
+            bridge.stop()
+            engine.stop()
+            recorder.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--count", type=int, default=200)
+    parser.add_argument("--broker", default="mqtt://127.0.0.1:1883")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    logging.getLogger("scheduler").setLevel(logging.WARNING)
+    results = [phase(False, args.count, args.broker), phase(True, args.count, args.broker)]
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return 0
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"goto published on MQTT -> that frame on the wire; {args.count} messages per phase")
+    print(f"machine load average (1, 5, 15 min) at the end: {load} on {os.cpu_count()} cores")
+    print(f"{'phase':<8} {'path':<7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  bus")
+    for r in results:
+        load = (
+            f"{r['utilisation'] * 100:.0f} % ({r['frames_per_s']:.0f} frames/s, {r['drops']} drops)"
+        )
+        for path in ("mqtt", "direct"):
+            s = r[path]
+            print(
+                f"{r['phase']:<8} {path:<7} {s['p50_ms']:>8.2f} {s['p99_ms']:>8.2f} "
+                f"{s['max_ms']:>8.2f}  {load}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
