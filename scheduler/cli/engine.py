@@ -450,6 +450,10 @@ def status_tables(status: dict[str, Any], *, utc: bool = False) -> list[Any]:
         "",
         FittedTable(_BUS_COLUMNS, bus_rows),
     ]
+    for name, link in sorted((status.get("links") or {}).items()):
+        state, broker = link.get("state", "?"), link.get("broker", "?")
+        to = "to" if state == "connected" else "from"
+        out.append(f"{name}: {state} {to} {broker} since {at(link.get('since'))}")
     faults: list[str] = status.get("faults") or []
     out.extend(f"fault: {fault}" for fault in faults)
     return out

@@ -341,6 +341,7 @@ def run_engine(options: RunOptions, render: Render | None = None) -> int:
         bridge = _mqtt_bridge(engine, bundle.site)
         if bridge is not None:
             more_faults.append(bridge.fault)
+            engine.links["mqtt"] = bridge.link
         server = None
         if api_at is not None:
             server = ControlServer(engine, *api_at, token=options.api_token)

@@ -200,6 +200,9 @@ class Engine:
         self._metrics: EngineMetrics | None = None
         self._threads = True
         self.on_halt: Callable[[str], None] = lambda _why: None
+        #: what each link at the engine's edge (``mqtt``) says of itself, for the status;
+        #: read under the engine's lock, so each must answer from its own state at once
+        self.links: dict[str, Callable[[], dict[str, Any]]] = {}
 
     @property
     def buses(self) -> dict[str, BusUnit]:

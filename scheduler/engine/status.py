@@ -13,11 +13,15 @@
                   "scheduled_lateness_n", "lateness_p50_ms", "lateness_p99_ms",
                   "lateness_max_ms", "drops", "drops_by_reason", "late_sent",
                   "port_losses", "pacing", "lease"}],
-     "faults":  ["..."]}
+     "faults":  ["..."],
+     "links":   {"mqtt": {"state", "broker", "prefix", "since", "error"}}}
+
+``links`` has an entry per link at the engine's edge (the MQTT bridge, when the site
+has one), ``state`` ``connected`` or ``disconnected``.
 
 Instants are ISO 8601 in UTC; ``owner`` is ``tour``, ``maintenance``, ``pause``,
-``manual``, ``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours' and jobs'
-frames left against their due times (recent frames, not those held behind the
+``manual``, ``safety`` or null (idle). ``scheduled_lateness_*`` is how late the tours'
+and jobs' frames left against their due times (recent frames, not those held behind the
 start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
 manual frames queued behind one another included. ``pacing`` says who keeps the
 frames a slot apart: ``uart`` (a serial port's transmit buffer) or ``software`` (the
@@ -34,7 +38,7 @@ from scheduler.engine.runner import RunnerState
 from scheduler.protocol import describe
 
 if TYPE_CHECKING:
-    from collections.abc import Mapping
+    from collections.abc import Callable, Mapping
 
     from scheduler.clock import Clock
     from scheduler.engine.buses import BusUnit
@@ -73,6 +77,9 @@ class StatusSource(Protocol):
     def paused(self) -> dict[str, str | None]: ...
 
     def extra_faults(self) -> list[str]: ...
+
+    @property
+    def links(self) -> Mapping[str, Callable[[], dict[str, Any]]]: ...
 
 
 def _iso(value: datetime | None) -> str | None:
@@ -203,4 +210,5 @@ def build_status(engine: StatusSource) -> dict[str, Any]:
         "cameras": cameras,
         "buses": buses,
         "faults": faults,
+        "links": {name: read() for name, read in engine.links.items()},
     }

@@ -171,7 +171,7 @@ class MqttBridge:
         self._threads: list[threading.Thread] = []
         #: notified at every connect and disconnect (tests and benches wait on it)
         self.changed = threading.Condition()
-        self.since: str | None = None  # when the connection was last lost (or never made)
+        self.since: str | None = None  # when the connection was last made or lost
         self.last_error: str | None = None
 
     # --- life cycle ---------------------------------------------------------------------
@@ -257,6 +257,16 @@ class MqttBridge:
         with self.changed:
             self.changed.notify_all()
 
+    def link(self) -> dict[str, Any]:
+        """The bridge's entry in the status's ``links`` (read under the engine's lock)."""
+        return {
+            "state": "connected" if self.counts.connected else "disconnected",
+            "broker": self.config.broker,
+            "prefix": self.topics.prefix,
+            "since": self.since,
+            "error": self.last_error,
+        }
+
     def fault(self) -> str | None:
         """One line for ``bbv status`` while the bridge is not connected; None when it is."""
         if self.counts.connected or self._client is None:
@@ -281,6 +291,7 @@ class MqttBridge:
         self.counts.connected = True
         self.counts.connects += 1
         self.last_error = None
+        self.since = self._clock.now().isoformat(timespec="seconds")
         fresh = SubscribeOptions(qos=1, noLocal=True, retainHandling=2)
         # The sweeps take the retained configs and states a former run left, to remove
         # those of cameras no longer on the site.

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from engine.test_processes import Child, spawn
+from engine.test_processes import Child, free_port, spawn
 
+from scheduler.cli.engine import status_tables
 from scheduler.clock import SystemClock
+from scheduler.engine.control import ControlClient
 from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
@@ -152,12 +154,30 @@ def test_a_pause_over_mqtt_is_published_retained(live: Live) -> None:
     live.watcher.wait_for(f"{live.prefix}/pause/state", lambda p: json.loads(p)["paused"] is False)
 
 
-def _run(tmp_path: Path, text: str, env: dict[str, str] | None = None) -> Child:
+def test_the_status_shows_the_link(live: Live) -> None:
+    live.engine.links["mqtt"] = live.bridge.link
+    status = live.engine.status()
+    link = status["links"]["mqtt"]
+    assert (link["state"], link["broker"], link["prefix"]) == (
+        "connected",
+        live.bridge.config.broker,
+        live.prefix,
+    )
+    lines = [r for r in status_tables(status) if isinstance(r, str) and r.startswith("mqtt:")]
+    assert len(lines) == 1 and lines[0].startswith(
+        f"mqtt: connected to {live.bridge.config.broker}"
+    )
+
+
+def _run(
+    tmp_path: Path, text: str, env: dict[str, str] | None = None, api: int | None = None
+) -> Child:
     folder = tmp_path / "site"
     folder.mkdir()
     (folder / "site.yaml").write_text(text)
     args = ["run", "--tours", str(folder), "--db", f"sqlite:///{tmp_path / 'bbv.sqlite'}"]
-    args += ["--no-live", "--no-api", "--poll", "1s"]
+    args += ["--no-live", "--poll", "1s"]
+    args += ["--api", f"127.0.0.1:{api}"] if api else ["--no-api"]
     return spawn(args, env={"XDG_DATA_HOME": str(tmp_path / "data"), **(env or {})})
 
 
@@ -168,9 +188,12 @@ def test_bbv_run_bridges_the_site_and_says_offline_when_it_stops(tmp_path: Path)
     name = prefix.replace("/", "-")
     text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
     watcher = Watcher(host, port, [f"{prefix}/#"])
-    child = _run(tmp_path, text)
+    api = free_port()
+    child = _run(tmp_path, text, api=api)
     try:
         watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online", timeout=30)
+        link = ControlClient(port=api).status()["links"]["mqtt"]
+        assert (link["state"], link["prefix"]) == ("connected", prefix)
         watcher.publish(f"{prefix}/camera/gate/goto", "3")
         watcher.wait_for(
             f"{prefix}/camera/gate/state",
