@@ -48,7 +48,6 @@ from dataclasses import dataclass, field
 from datetime import timedelta
 from functools import cached_property, lru_cache
 from typing import Annotated, Any, ClassVar, Literal
-from urllib.parse import urlsplit
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError, available_timezones
 
 from pydantic import (
@@ -312,6 +311,9 @@ class Defaults(_Model):
 
 _MQTT_SCHEMES = {"mqtt": 1883, "mqtts": 8883}
 _ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_BROKER = re.compile(
+    r"(?P<scheme>mqtts?)://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)(?::(?P<port>[0-9]{1,5}))?/?"
+)
 
 
 def _topic_prefix(value: object) -> object:
@@ -422,27 +424,16 @@ class Mqtt(_Model):
 
 def parse_broker(url: str) -> tuple[str, str, int]:
     """``mqtt://host[:port]`` or ``mqtts://host[:port]`` -> (scheme, host, port)."""
-    bad = bbv_error(
-        "broker must be mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (credentials come from "
-        f"username_env and password_env), got {shown(url)}"
-    )
-    parts = urlsplit(url)
-    try:
-        port = parts.port
-    except ValueError:
-        raise bbv_error(f"broker port must be 1-65535, in {shown(url)}") from None
-    if (
-        parts.scheme not in _MQTT_SCHEMES
-        or not parts.hostname
-        or parts.path not in ("", "/")
-        or parts.query
-        or parts.fragment
-        or "@" in parts.netloc
-    ):
-        raise bad
-    if port == 0:
+    match = _BROKER.fullmatch(url) if isinstance(url, str) else None
+    if match is None:
+        raise bbv_error(
+            "broker must be mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (credentials come from "
+            f"username_env and password_env), got {shown(url)}"
+        )
+    scheme, host, port = match["scheme"], match["host"].strip("[]"), match["port"]
+    if port is not None and not 1 <= int(port) <= 65535:
         raise bbv_error(f"broker port must be 1-65535, in {shown(url)}")
-    return parts.scheme, parts.hostname, port or _MQTT_SCHEMES[parts.scheme]
+    return scheme, host, _MQTT_SCHEMES[scheme] if port is None else int(port)
 
 
 @lru_cache(maxsize=1)
