@@ -4,11 +4,12 @@ frame is on the simulated line.
 The engine runs in this process in real time (system clock, its own threads, the
 arbiter) on an in-process simulated line ``sim://`` (software-paced, as a pty is),
 with the MQTT bridge connected to a broker (the Mosquitto on 127.0.0.1:1883 unless
-``--broker`` says). A separate MQTT client in this process publishes ``goto N`` on
-camera ``c96``'s goto topic and waits for that frame; the latency is the line's own
-stamp of the frame (its ``TraceEvent.at``, on the monotonic clock) minus the instant
-just before the publish call. ``--count`` messages (200) one after another, each
-after the previous frame arrived, in two phases:
+``--broker`` says). An MQTT client in a separate process (as Home Assistant is one:
+it competes for no interpreter lock with the engine) publishes ``goto N`` on camera
+``c96``'s goto topic; the latency is the line's own stamp of that frame (its
+``TraceEvent.at``, on the system's monotonic clock) minus the instant just before the
+publish call. ``--count`` messages (200), each after the previous frame arrived, in
+two phases:
 
 1. idle: nothing else on the bus;
 2. loaded: 95 other cameras walk presets with a dwell chosen for about 80 % of the
@@ -19,7 +20,7 @@ For each phase the same goto is also handed to the engine directly
 (``Engine.manual``, the call the bridge makes) as a baseline: the difference is the
 broker round trip and the bridge. Printed: p50, p99 and max in ms, and the bus
 utilisation the engine measured over the 10 s before the gotos began (the start-up
-stops in the idle phase, the tour in the loaded one).
+stops are out of it by then: the idle bus carries nothing; the loaded one, the tour).
 
 Run:  .venv/bin/python bench/mqtt.py [--count 200] [--broker mqtt://127.0.0.1:1883] [--json]
 """
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import os
 import sys
 import tempfile
@@ -38,6 +40,7 @@ import time
 import uuid
 from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -124,12 +127,27 @@ class Wire:
         return at
 
 
-def measure(count: int, send: Callable[[int], None], wire: Wire) -> list[float]:
+def _publisher(host: str, port: int, topic: str, conn: Connection) -> None:
+    """Child process: publish each preset the parent sends, answering the instant
+    (``time.monotonic``, the clock the line stamps with) just before the publish."""
+    client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+    client.connect(host, port)
+    client.loop_start()
+    conn.send(None)  # connected
+    while (preset := conn.recv()) is not None:
+        began = time.monotonic()
+        client.publish(topic, str(preset), qos=0)
+        conn.send(began)
+    client.disconnect()
+    client.loop_stop()
+
+
+def measure(count: int, send: Callable[[int], float], wire: Wire) -> list[float]:
+    """Latencies of ``count`` gotos; ``send`` sends one and says when it began."""
     out = []
     for i in range(count):
         preset = 5 + i % 8  # never the tour's presets, and a new one each time
-        began = time.monotonic()
-        send(preset)
+        began = send(preset)
         out.append(wire.wait(preset, began) - began)
         time.sleep(0.01)  # a breath between commands, as a person's clicks have
     return out
@@ -166,9 +184,13 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
         config = Mqtt(broker=broker, topic_prefix=prefix, discovery=False)
         bridge = MqttBridge(config, engine)
         bridge.start()
-        client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
-        client.connect(config.host, config.port)
-        client.loop_start()
+        topic = f"{prefix}/camera/c{BENCH}/goto"
+        ours, theirs = multiprocessing.Pipe()
+        child = multiprocessing.Process(
+            target=_publisher, args=(config.host, config.port, topic, theirs), daemon=True
+        )
+        child.start()
+        ours.recv()
         try:
             if not bridge.wait_connected(True, WAIT_S):
                 raise SystemExit(f"the bridge could not connect to {broker}")
@@ -176,14 +198,17 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
             # The start-up stops (two per camera) leave the 10 s the utilisation is measured
             # over, and the tour fills it.
             time.sleep(2 * CAMERAS / LineFormat().frames_per_second() + 10.0)
-            topic = f"{prefix}/camera/c{BENCH}/goto"
             before = engine.status()["buses"][0]  # the last 10 s: the tour alone
 
-            def publish(preset: int) -> None:
-                client.publish(topic, str(preset), qos=0)
+            def publish(preset: int) -> float:
+                ours.send(preset)
+                began: float = ours.recv()
+                return began
 
-            def direct(preset: int) -> None:
+            def direct(preset: int) -> float:
+                began = time.monotonic()
                 engine.manual(f"c{BENCH}", GotoPreset(preset), None, actor="bench")
+                return began
 
             via_mqtt = measure(count, publish, wire)
             baseline = measure(count, direct, wire)
@@ -197,8 +222,8 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
                 "tour_lateness_p99_ms": before["scheduled_lateness_p99_ms"],
             }
         finally:
-            client.disconnect()
-            client.loop_stop()
+            ours.send(None)
+            child.join(timeout=WAIT_S)
             bridge.stop()
             engine.stop()
             recorder.stop()
