@@ -22,23 +22,32 @@ broker round trip and the bridge. Printed: p50, p99 and max in ms, and the bus
 utilisation the engine measured over the 10 s before the gotos began (the start-up
 stops are out of it by then: the idle bus carries nothing; the loaded one, the tour).
 
-Run:  .venv/bin/python bench/mqtt.py [--count 200] [--broker mqtt://127.0.0.1:1883] [--json]
+``--private`` runs both phases again against a Mosquitto of the bench's own with
+``set_tcp_nodelay true``: Mosquitto's default leaves Nagle's algorithm on, and a
+message it forwards can wait for the bridge's delayed ACK (40 ms).
+
+Run:  .venv/bin/python bench/mqtt.py [--count 200] [--broker mqtt://127.0.0.1:1883]
+                                     [--private] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import multiprocessing
 import os
+import shutil
+import socket
+import subprocess
 import sys
 import tempfile
 import textwrap
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime, timedelta
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -54,14 +63,14 @@ from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
 from scheduler.engine.sources import FileSource
-from scheduler.integrations.mqtt import MqttBridge
+from scheduler.integrations.mqtt import MqttBridge, no_delay
 from scheduler.protocol import GotoPreset
 from scheduler.sim.line import SimLine, TraceEvent
 from scheduler.tour.model import Mqtt
 
 CAMERAS = 96
 BENCH = 96  # the camera the gotos go to; the others walk in the loaded phase
-LOAD = 0.8
+LOAD = 0.72
 WAIT_S = 5.0
 
 
@@ -131,6 +140,7 @@ def _publisher(host: str, port: int, topic: str, conn: Connection) -> None:
     """Child process: publish each preset the parent sends, answering the instant
     (``time.monotonic``, the clock the line stamps with) just before the publish."""
     client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+    client.on_socket_open = no_delay  # as the bridge does (see its docstring)
     client.connect(host, port)
     client.loop_start()
     conn.send(None)  # connected
@@ -229,14 +239,56 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
             recorder.stop()
 
 
+@contextlib.contextmanager
+def private_broker() -> Iterator[str]:
+    """``mosquitto`` on a free port with ``set_tcp_nodelay true``; its URL."""
+    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = int(sock.getsockname()[1])
+    with tempfile.TemporaryDirectory() as tmp:
+        conf = Path(tmp) / "mosquitto.conf"
+        conf.write_text(
+            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            "set_tcp_nodelay true\n"
+        )
+        proc = subprocess.Popen([binary, "-c", str(conf)], stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while True:
+                try:
+                    socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                    break
+                except OSError:
+                    if time.monotonic() > deadline:
+                        raise SystemExit(f"mosquitto did not start on port {port}") from None
+                    time.sleep(0.02)
+            yield f"mqtt://127.0.0.1:{port}"
+        finally:
+            proc.terminate()
+            proc.wait(timeout=WAIT_S)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--count", type=int, default=200)
     parser.add_argument("--broker", default="mqtt://127.0.0.1:1883")
+    parser.add_argument(
+        "--private",
+        action="store_true",
+        help="also run against a mosquitto of its own with set_tcp_nodelay true",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     logging.getLogger("scheduler").setLevel(logging.WARNING)
-    results = [phase(False, args.count, args.broker), phase(True, args.count, args.broker)]
+    results = []
+    for loaded in (False, True):
+        results.append({"broker": args.broker, **phase(loaded, args.count, args.broker)})
+    if args.private:
+        with private_broker() as url:
+            for loaded in (False, True):
+                row = phase(loaded, args.count, url)
+                results.append({"broker": "private, set_tcp_nodelay true", **row})
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
@@ -244,7 +296,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"goto published on MQTT -> that frame on the wire; {args.count} messages per phase")
     print(f"machine load average (1, 5, 15 min) at the end: {load} on {os.cpu_count()} cores")
     print(f"{'phase':<8} {'path':<7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  bus")
+    broker = None
     for r in results:
+        if r["broker"] != broker:
+            broker = r["broker"]
+            print(f"broker {broker}:")
         load = (
             f"{r['utilisation'] * 100:.0f} % ({r['frames_per_s']:.0f} frames/s, {r['drops']} drops)"
         )

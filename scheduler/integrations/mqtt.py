@@ -33,6 +33,7 @@ import contextlib
 import logging
 import os
 import queue
+import socket
 import ssl
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -129,6 +130,21 @@ def _check_files(config: Mqtt) -> None:
             raise MqttError(f"mqtt: tls.{field} {path} is not a readable file")
 
 
+def no_delay(_client: paho.Client, _userdata: Any, sock: Any) -> None:
+    """TCP_NODELAY on the broker connection (paho leaves Nagle's algorithm on).
+
+    Nagle's algorithm holds a small message sent while the last is unacknowledged until
+    the peer's delayed ACK, up to 40 ms on Linux; states and errors are small and go
+    in bursts. The broker's side of the connection matters as much for commands: with
+    Mosquitto's default (``set_tcp_nodelay false``) a published goto reached the wire
+    in 50 ms at p99 on a loaded bus, 11 ms with it on (bench/mqtt.py, docs/mqtt.md).
+    """
+    setsockopt = getattr(sock, "setsockopt", None)  # a websocket wrapper has none
+    if setsockopt is not None:
+        with contextlib.suppress(OSError):
+            setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
 class MqttBridge:
     """One site's bridge between its engine and a broker (see the module docstring)."""
 
@@ -184,6 +200,7 @@ class MqttBridge:
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
+        client.on_socket_open = no_delay
         client.will_set(self.topics.availability, "offline", qos=1, retain=True)
         creds = self._credentials
         if creds.username is not None:
