@@ -169,7 +169,8 @@ class MqttBridge:
         self._poll_s, self._reconnect_s = poll_s, reconnect_s
         site = site or target.site  # before the engine starts, the caller has the site
         self.topics = Topics(config.prefix_for(site.name))
-        self._client_id = client_id or f"bbv-{site.name}-{os.getpid()}"
+        # Unique per process: a broker drops the older of two connections with one id.
+        self._client_id = client_id or f"bbv-{site.name}-{socket.gethostname()}-{os.getpid()}"
         self.counts = MqttCounts()
         self._site = site
         self._docs: dict[str, bytes] = self._discovery(site)
@@ -199,6 +200,7 @@ class MqttBridge:
         )
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
+        client.on_connect_fail = self._on_connect_fail
         client.on_message = self._on_message
         client.on_socket_open = no_delay
         client.will_set(self.topics.availability, "offline", qos=1, retain=True)
@@ -326,6 +328,9 @@ class MqttBridge:
         self._fresh.set()
         self._kick.set()
         self._notify()
+
+    def _on_connect_fail(self, _client: paho.Client, _userdata: Any) -> None:
+        self.last_error = "no answer from the broker"
 
     def _on_disconnect(
         self,

@@ -169,6 +169,37 @@ def test_the_status_shows_the_link(live: Live) -> None:
     )
 
 
+def test_the_engine_drives_on_without_a_broker() -> None:
+    name = f"mqtt-nobroker-{unique_prefix().split('/')[1]}"
+    wire = Wire(SimLine.named(name))
+    text = SITE.format(
+        port=f"sim://{name}", host="127.0.0.1", broker=free_port(), prefix="bbvtest/x", more=""
+    )
+    clock = SystemClock()
+    recorder = Recorder(clock)
+    recorder.start()
+    engine = Engine(
+        TextSource({"site.yaml": text}),
+        clock=clock,
+        journal=MemoryJournal(),
+        records=Records(None, recorder, engine="mqtt-test"),
+        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
+    )
+    engine.start()
+    assert engine.site.mqtt is not None
+    bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        engine.manual("gate", GotoPreset(6), None, actor="test")
+        wire.wait(1, GotoPreset(6))
+        assert not bridge.connected
+        assert (bridge.fault() or "").startswith(f"mqtt: not connected to {bridge.config.broker}")
+    finally:
+        bridge.stop()
+        engine.stop()
+        recorder.stop()
+
+
 def _run(
     tmp_path: Path, text: str, env: dict[str, str] | None = None, api: int | None = None
 ) -> Child:
