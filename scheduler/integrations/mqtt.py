@@ -37,7 +37,7 @@ import socket
 import ssl
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -97,26 +97,26 @@ class BridgeTarget(Commands, Protocol):
 @dataclass(frozen=True)
 class Credentials:
     username: str | None
-    password: str | None
+    password: str | None = field(repr=False)  # never in a log line
 
 
 def credentials(config: Mqtt, env: Mapping[str, str]) -> Credentials:
     """The user name and password from the variables the site names."""
     values: dict[str, str | None] = {}
-    for field, name in (
+    for key, name in (
         ("username_env", config.username_env),
         ("password_env", config.password_env),
     ):
         if name is None:
-            values[field] = None
+            values[key] = None
             continue
         value = env.get(name)
         if value is None:
             raise MqttError(
-                f"mqtt: {field} names {name}, which is not set in the environment: "
+                f"mqtt: {key} names {name}, which is not set in the environment: "
                 f"export {name}=... before bbv run"
             )
-        values[field] = value
+        values[key] = value
     return Credentials(values["username_env"], values["password_env"])
 
 
@@ -124,10 +124,10 @@ def _check_files(config: Mqtt) -> None:
     tls = config.tls
     if tls is None:
         return
-    for field in ("ca_file", "cert_file", "key_file"):
-        path = getattr(tls, field)
+    for key in ("ca_file", "cert_file", "key_file"):
+        path = getattr(tls, key)
         if path is not None and not Path(path).is_file():
-            raise MqttError(f"mqtt: tls.{field} {path} is not a readable file")
+            raise MqttError(f"mqtt: tls.{key} {path} is not a readable file")
 
 
 def no_delay(_client: paho.Client, _userdata: Any, sock: Any) -> None:
@@ -306,6 +306,7 @@ class MqttBridge:
         if reason.is_failure:
             self.last_error = str(reason)
             log.warning("mqtt: %s refused the connection: %s", self.config.broker, reason)
+            self._notify()
             return
         self.counts.connected = True
         self.counts.connects += 1
@@ -331,6 +332,7 @@ class MqttBridge:
 
     def _on_connect_fail(self, _client: paho.Client, _userdata: Any) -> None:
         self.last_error = "no answer from the broker"
+        self._notify()
 
     def _on_disconnect(
         self,

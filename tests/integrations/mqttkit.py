@@ -62,7 +62,7 @@ def free_port() -> int:
 class PrivateBroker:
     """``mosquitto -p PORT`` of the test's own, started and stopped at will (same port)."""
 
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, extra: str = "") -> None:
         binary = shutil.which("mosquitto") or (
             "/usr/sbin/mosquitto" if os.access("/usr/sbin/mosquitto", os.X_OK) else None
         )
@@ -70,8 +70,12 @@ class PrivateBroker:
             pytest.skip("the mosquitto binary is not installed (needed for a private broker)")
         self.binary, self.port = binary, free_port()
         self.conf = tmp / "mosquitto.conf"
+        anonymous = "false" if "password_file" in extra else "true"
+        # Started as root, mosquitto becomes user mosquitto, who cannot read the test's files.
+        if os.geteuid() == 0:
+            extra = "user root\n" + extra
         self.conf.write_text(
-            f"listener {self.port} {HOST}\nallow_anonymous true\npersistence false\n"
+            f"listener {self.port} {HOST}\nallow_anonymous {anonymous}\npersistence false\n" + extra
         )
         self.proc: subprocess.Popen[bytes] | None = None
 

@@ -8,6 +8,7 @@ Waits wake on messages and on the bridge's connection changes, never on timers.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -33,6 +34,7 @@ from .mqttkit import (
     FakeTarget,
     PrivateBroker,
     Watcher,
+    free_port,
     shared_broker,
     site,
     unique_prefix,
@@ -408,3 +410,127 @@ def test_a_clean_stop_says_offline_itself(setup: Setup) -> None:
     setup.bridge.stop()
     setup.watcher.wait_for(setup.topic("availability"), lambda p: p == b"offline")
     assert setup.bridge.fault() is None
+
+
+def _openssl(*args: str) -> None:
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed (needed to make the test's certificates)")
+    subprocess.run(["openssl", *args], check=True, capture_output=True)
+
+
+def certificates(tmp: Path) -> tuple[Path, Path, Path]:
+    """A CA, and a server certificate it signed for 127.0.0.1: (ca, cert, key)."""
+    ca_key, ca, key, csr, cert = (tmp / n for n in ("ca.key", "ca.pem", "s.key", "s.csr", "s.pem"))
+    _openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=test CA",
+        "-keyout",
+        str(ca_key),
+        "-out",
+        str(ca),
+    )
+    _openssl(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=127.0.0.1",
+        "-keyout",
+        str(key),
+        "-out",
+        str(csr),
+    )
+    ext = tmp / "san.cnf"
+    ext.write_text("subjectAltName=IP:127.0.0.1\n")
+    _openssl(
+        "x509",
+        "-req",
+        "-in",
+        str(csr),
+        "-CA",
+        str(ca),
+        "-CAkey",
+        str(ca_key),
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        str(ext),
+        "-out",
+        str(cert),
+    )
+    return ca, cert, key
+
+
+def test_tls_with_the_site_s_ca_and_a_refusal_without_it(tmp_path: Path) -> None:
+    ca, cert, key = certificates(tmp_path)
+    tls_port = free_port()
+    broker = PrivateBroker(
+        tmp_path,
+        f"listener {tls_port} 127.0.0.1\ncafile {ca}\ncertfile {cert}\nkeyfile {key}\n",
+    )
+    broker.start()
+    prefix = unique_prefix()
+    good = Mqtt(
+        broker=f"mqtts://127.0.0.1:{tls_port}",
+        topic_prefix=prefix,
+        tls={"ca_file": str(ca)},
+        discovery=False,
+        keepalive="5s",
+    )
+    bridge = MqttBridge(good, FakeTarget(site()), reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        assert bridge.wait_connected(True, WAIT_S), bridge.fault()
+    finally:
+        bridge.stop()
+    # The system's CAs do not know the test's CA: verification refuses the broker.
+    strict = Mqtt(
+        broker=f"mqtts://127.0.0.1:{tls_port}", topic_prefix=prefix, discovery=False, keepalive="5s"
+    )
+    refused = MqttBridge(strict, FakeTarget(site()), reconnect_s=(1, 2))
+    refused.start()
+    try:
+        with refused.changed:
+            assert refused.changed.wait_for(lambda: refused.last_error is not None, WAIT_S)
+        assert not refused.connected
+    finally:
+        refused.stop()
+        broker.stop()
+
+
+def test_credentials_come_from_the_environment(tmp_path: Path) -> None:
+    passwd = tmp_path / "passwd"
+    if shutil.which("mosquitto_passwd") is None:
+        pytest.skip("mosquitto_passwd is not installed (needed for a broker with users)")
+    subprocess.run(["mosquitto_passwd", "-b", "-c", str(passwd), "engine", "s3cret"], check=True)
+    broker = PrivateBroker(tmp_path, f"password_file {passwd}\n")
+    broker.start()
+    prefix = unique_prefix()
+    mqtt = config("127.0.0.1", broker.port, prefix, username_env="U", password_env="P")
+    try:
+        bridge = MqttBridge(mqtt, FakeTarget(site()), env={"U": "engine", "P": "s3cret"})
+        bridge.start()
+        try:
+            assert bridge.wait_connected(True, WAIT_S), bridge.fault()
+        finally:
+            bridge.stop()
+        wrong = MqttBridge(mqtt, FakeTarget(site()), env={"U": "engine", "P": "guess"})
+        wrong.start()
+        try:
+            with wrong.changed:
+                assert wrong.changed.wait_for(lambda: wrong.last_error is not None, WAIT_S)
+            assert not wrong.connected
+            assert "s3cret" not in repr(wrong.__dict__) and "guess" not in (wrong.fault() or "")
+        finally:
+            wrong.stop()
+    finally:
+        broker.stop()
