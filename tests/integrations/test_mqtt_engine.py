@@ -154,6 +154,24 @@ def test_a_pause_over_mqtt_is_published_retained(live: Live) -> None:
     live.watcher.wait_for(f"{live.prefix}/pause/state", lambda p: json.loads(p)["paused"] is False)
 
 
+def test_a_camera_gone_in_a_reload_takes_its_configs_and_state_with_it(live: Live) -> None:
+    w, node = live.watcher, live.prefix.replace("/", "_")
+    quay = f"{live.prefix}/ha/select/{node}/quay_preset/config"
+    w.wait_for(quay)
+    w.wait_for(f"{live.prefix}/camera/quay/state")
+    source = live.engine.source
+    assert isinstance(source, TextSource)
+    text = source.texts["site.yaml"].replace(
+        "    quay: {address: 2, home: 1, aux: [lights, wiper]}\n", ""
+    )
+    source.change("site.yaml", text)
+    live.engine.reload()
+    w.wait_for(quay, lambda p: p == b"")
+    w.wait_for(f"{live.prefix}/ha/switch/{node}/quay_aux_lights/config", lambda p: p == b"")
+    w.wait_for(f"{live.prefix}/camera/quay/state", lambda p: p == b"")
+    assert w.latest[f"{live.prefix}/ha/select/{node}/gate_preset/config"], "gate stays"
+
+
 def test_the_status_shows_the_link(live: Live) -> None:
     live.engine.links["mqtt"] = live.bridge.link
     status = live.engine.status()
