@@ -152,6 +152,17 @@ def _publisher(host: str, port: int, topic: str, conn: Connection) -> None:
     client.loop_stop()
 
 
+def forget(host: str, port: int, topics: list[str]) -> None:
+    """Remove what the bench's bridge left retained on the broker."""
+    client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+    client.connect(host, port)
+    client.loop_start()
+    for info in [client.publish(t, b"", qos=1, retain=True) for t in topics]:
+        info.wait_for_publish(WAIT_S)
+    client.disconnect()
+    client.loop_stop()
+
+
 def measure(count: int, send: Callable[[int], float], wire: Wire) -> list[float]:
     """Latencies of ``count`` gotos; ``send`` sends one and says when it began."""
     out = []
@@ -237,6 +248,9 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
             bridge.stop()
             engine.stop()
             recorder.stop()
+            topics = [f"{prefix}/availability", f"{prefix}/pause/state"]
+            topics += [f"{prefix}/camera/c{i}/state" for i in range(1, CAMERAS + 1)]
+            forget(config.host, config.port, topics)
 
 
 @contextlib.contextmanager

@@ -248,3 +248,22 @@ class FakeTarget:
 
     def unpause(self, cameras: list[str] | None, actor: str) -> dict[str, Any]:
         return self._call("unpause", cameras, actor)
+
+
+def clear_prefix(host: str, port: int, prefix: str) -> None:
+    """Remove every retained message under ``prefix`` from the broker.
+
+    The broker hands a new subscription its retained messages before anything
+    published after the subscription, so once a marker published afterwards has come
+    back, every retained message under the prefix is in hand.
+    """
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    try:
+        marker = f"{prefix}/cleanup-{uuid.uuid4().hex[:6]}"
+        watcher.publish(marker, b"x")
+        watcher.wait_for(marker)
+        for msg in list(watcher.messages):
+            if msg.retain and msg.payload:
+                watcher.publish(msg.topic, b"", retain=True)
+    finally:
+        watcher.close()

@@ -34,6 +34,7 @@ from .mqttkit import (
     FakeTarget,
     PrivateBroker,
     Watcher,
+    clear_prefix,
     free_port,
     shared_broker,
     site,
@@ -69,11 +70,14 @@ class Setup:
         return state
 
 
-def clear_retained(watcher: Watcher) -> None:
-    """Leave nothing retained on the shared broker."""
+def clear_retained(watcher: Watcher, prefix: str | None = None) -> None:
+    """Leave nothing retained on the shared broker: what the watcher saw, and under
+    ``prefix`` whatever else is there."""
     for topic, payload in list(watcher.latest.items()):
         if payload:
             watcher.publish(topic, b"", retain=True)
+    if prefix is not None:
+        clear_prefix(*shared_broker(), prefix)
 
 
 @pytest.fixture
@@ -90,7 +94,7 @@ def setup() -> Iterator[Setup]:
         yield Setup(prefix, target, bridge, watcher)
     finally:
         bridge.stop()
-        clear_retained(watcher)
+        clear_retained(watcher, prefix)
         watcher.close()
 
 
@@ -213,7 +217,7 @@ def test_a_start_removes_the_configs_a_former_run_left_for_a_camera_gone() -> No
         watcher.wait_for(ghost_state, lambda p: p == b"")
     finally:
         bridge.stop()
-        clear_retained(watcher)
+        clear_retained(watcher, prefix)
         watcher.close()
 
 
@@ -232,7 +236,7 @@ def test_a_retained_command_is_not_replayed() -> None:
         assert [c[2] for c in calls] == [GotoPreset(3)], "the stale goto 7 never ran"
     finally:
         bridge.stop()
-        clear_retained(watcher)
+        clear_retained(watcher, prefix)
         watcher.close()
 
 
@@ -290,7 +294,7 @@ def test_alarm_trigger_topics_set_off_events_and_follow_a_reload() -> None:
     finally:
         bridge.stop()
         watcher.publish(pir, b"", retain=True)
-        clear_retained(watcher)
+        clear_retained(watcher, prefix)
         watcher.close()
 
 

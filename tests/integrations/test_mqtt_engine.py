@@ -28,7 +28,7 @@ from scheduler.integrations.mqtt import MqttBridge
 from scheduler.protocol import AuxOn, Command, GotoPreset
 from scheduler.sim.line import SimLine, TraceEvent
 
-from .mqttkit import WAIT_S, Watcher, shared_broker, unique_prefix
+from .mqttkit import WAIT_S, Watcher, clear_prefix, shared_broker, unique_prefix
 
 SITE = """\
 site:
@@ -114,10 +114,8 @@ def live() -> Iterator[Live]:
         bridge.stop()
         engine.stop()
         recorder.stop()
-        for topic, payload in list(watcher.latest.items()):
-            if payload:
-                watcher.publish(topic, b"", retain=True)
         watcher.close()
+        clear_prefix(host, port, prefix)
 
 
 def test_a_goto_published_reaches_the_simulated_receiver(live: Live) -> None:
@@ -253,10 +251,8 @@ def test_bbv_run_bridges_the_site_and_says_offline_when_it_stops(tmp_path: Path)
         assert child.proc.wait(timeout=WAIT_S) == 0
     finally:
         child.stop()
-        for topic, payload in list(watcher.latest.items()):
-            if payload:
-                watcher.publish(topic, b"", retain=True)
         watcher.close()
+        clear_prefix(host, port, prefix)
 
 
 def test_bbv_run_stops_at_once_on_an_unset_credential_variable(tmp_path: Path) -> None:
