@@ -152,6 +152,13 @@ def _publisher(host: str, port: int, topic: str, conn: Connection) -> None:
     client.loop_stop()
 
 
+def answer(conn: Connection) -> Any:
+    """The publisher's next answer, or the bench stops saying why."""
+    if not conn.poll(WAIT_S):
+        raise SystemExit("the publisher process did not answer")
+    return conn.recv()
+
+
 def forget(host: str, port: int, topics: list[str]) -> None:
     """Remove what the bench's bridge left retained on the broker."""
     client = paho.Client(CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
@@ -206,12 +213,16 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
         bridge = MqttBridge(config, engine)
         bridge.start()
         topic = f"{prefix}/camera/c{BENCH}/goto"
-        ours, theirs = multiprocessing.Pipe()
-        child = multiprocessing.Process(
+        # Spawned, not forked: a fork of this process, its engine and paho threads running,
+        # can inherit a lock some thread held and hang.
+        spawn = multiprocessing.get_context("spawn")
+        ours, theirs = spawn.Pipe()
+        child = spawn.Process(
             target=_publisher, args=(config.host, config.port, topic, theirs), daemon=True
         )
         child.start()
-        ours.recv()
+        theirs.close()  # the child's end: a child that dies makes recv() fail, not hang
+        answer(ours)
         try:
             if not bridge.wait_connected(True, WAIT_S):
                 raise SystemExit(f"the bridge could not connect to {broker}")
@@ -223,7 +234,7 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
 
             def publish(preset: int) -> float:
                 ours.send(preset)
-                began: float = ours.recv()
+                began: float = answer(ours)
                 return began
 
             def direct(preset: int) -> float:
@@ -243,7 +254,8 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
                 "tour_lateness_p99_ms": before["scheduled_lateness_p99_ms"],
             }
         finally:
-            ours.send(None)
+            with contextlib.suppress(OSError):
+                ours.send(None)
             child.join(timeout=WAIT_S)
             bridge.stop()
             engine.stop()
