@@ -137,7 +137,7 @@ def no_delay(_client: paho.Client, _userdata: Any, sock: Any) -> None:
     the peer's delayed ACK, up to 40 ms on Linux; states and errors are small and go
     in bursts. The broker's side of the connection matters as much for commands: with
     Mosquitto's default (``set_tcp_nodelay false``) a published goto reached the wire
-    in 50 ms at p99 on a loaded bus, 11 ms with it on (bench/mqtt.py, docs/mqtt.md).
+    in 51 ms at p99 on a loaded bus, 9-14 ms with it on (bench/mqtt.py, docs/mqtt.md).
     """
     setsockopt = getattr(sock, "setsockopt", None)  # a websocket wrapper has none
     if setsockopt is not None:
