@@ -226,6 +226,9 @@ class Engine:
         #: when the engine's thread sleeps until (monotonic; -inf while it ticks)
         self._sleep_until = -math.inf
         self.on_halt: Callable[[str], None] = lambda _why: None
+        #: what each link at the engine's edge (``mqtt``) says of itself, for the status;
+        #: read under the engine's lock, so each must answer from its own state at once
+        self.links: dict[str, Callable[[], dict[str, Any]]] = {}
 
     @property
     def buses(self) -> dict[str, BusUnit]:
@@ -1275,11 +1278,15 @@ class Engine:
         """The Prometheus text of this engine's metrics, and its content type
         (``GET /metrics``; see docs/metrics.md). The bus units count as they go; the
         registry is made at the first scrape."""
+        return self.metric_set().render()
+
+    def metric_set(self) -> EngineMetrics:
+        """This engine's metrics registry (made at first use); integrations add theirs."""
         if self._metrics is None:
             from scheduler.engine.metrics import EngineMetrics
 
             self._metrics = EngineMetrics(self)
-        return self._metrics.render()
+        return self._metrics
 
     def status(self) -> dict[str, Any]:
         """What ``GET /status`` and ``bbv status`` show."""
