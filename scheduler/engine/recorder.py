@@ -343,6 +343,19 @@ class StoreJournalLike(RelayJournal, Protocol):
         limit: int = 100,
     ) -> Sequence[Any]: ...
 
+    def audit_log(
+        self, *, camera: str | None = None, since: datetime | None = None, limit: int = 100
+    ) -> Sequence[Any]: ...
+
+    def relay_history(
+        self,
+        *,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
 
 class RecordedJournal:
     """The relay journal through the recorder: ON written before sending, OFF after.
@@ -416,6 +429,11 @@ class Records:
         self._recorder = recorder
         self.engine = engine
         self.audited: list[dict[str, Any]] = []  # what went to the audit log (also in memory)
+
+    @property
+    def journal(self) -> StoreJournalLike | None:
+        """The store the records go to, for reading them back (None: no database)."""
+        return self._journal
 
     def run_started(
         self,

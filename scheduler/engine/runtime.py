@@ -36,7 +36,7 @@ import socket
 import threading
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from datetime import datetime, timedelta
+from datetime import date, datetime, timedelta
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
@@ -1060,6 +1060,32 @@ class Engine:
 
         with self._lock:
             return build_status(self)
+
+    def timeline_svg(self, day: date | None) -> str:
+        """The day's timeline picture (``GET /timeline.svg``; None: today), drawn off
+        the lock (see :mod:`scheduler.engine.console`)."""
+        from scheduler.engine.console import timeline_svg
+
+        with self._lock:
+            bundle = self.bundle
+        return timeline_svg(bundle, day, self.clock.now())
+
+    def log_entries(self, limit: int, camera: str | None, kind: str | None) -> list[dict[str, Any]]:
+        """The newest audit and relay journal entries (``GET /log``), read off the lock."""
+        from scheduler.engine.console import log_entries
+
+        with self._lock:
+            site = self.site
+            name = None if camera is None else self.resolve_camera(camera)
+            remembered = list(self.records.audited)
+        return log_entries(
+            self.records.journal,
+            limit=limit,
+            camera=name,
+            kind=kind,
+            site=site,
+            remembered=remembered,
+        )
 
     def cameras_of_bus(self, bus: str) -> Iterable[tuple[str, int]]:
         return ((n, c.address) for n, c in self.site.cameras.items() if c.bus == bus)

@@ -6,7 +6,9 @@
                  "generation", "runners", "paused": {camera: until or null}},
      "cameras": [{"camera", "bus", "address", "owner", "holder", "run", "step",
                   "step_text", "next_step_at", "next_step_text", "relays", "moving",
-                  "last_frame": {"at", "command", "tag"}, "manual_until", "waiting"}],
+                  "last_frame": {"at", "command", "tag"}, "manual_until", "waiting",
+                  "description", "home", "wash_preset",
+                  "outputs": [{"name", "aux", "limit", "limit_s"}]}],
      "buses":   [{"bus", "port", "port_state", "frames_per_s", "line_limit",
                   "utilisation", "queue", "scheduled_lateness_p50_ms",
                   "scheduled_lateness_p99_ms", "scheduled_lateness_max_ms",
@@ -21,7 +23,11 @@ frames left against their due times (recent frames, not those held behind the
 start-up burst); ``lateness_*`` is the arbiter's figure over every lane, stops and
 manual frames queued behind one another included. ``pacing`` says who keeps the
 frames a slot apart: ``uart`` (a serial port's transmit buffer) or ``software`` (the
-arbiter's timed wake-ups, on ptys and network ports).
+arbiter's timed wake-ups, on ptys and network ports). ``home``, ``wash_preset`` (null
+when the site declares none) and ``outputs`` (each output the site declares on the
+camera, by aux number, with the longest time it may stay on: ``limit`` in the duration
+grammar, ``limit_s`` in seconds) are the camera's declaration, for a client that offers
+its presets and relays.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from scheduler.engine.runner import RunnerState
 from scheduler.protocol import describe
+from scheduler.tour.duration import format_duration
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -42,7 +49,7 @@ if TYPE_CHECKING:
     from scheduler.engine.runner import Runner
     from scheduler.engine.runtime import EngineOptions
     from scheduler.engine.sources import DefinitionSource, Loaded
-    from scheduler.tour.model import Site
+    from scheduler.tour.model import Camera, Site
 
 
 class StatusSource(Protocol):
@@ -81,6 +88,21 @@ def _iso(value: datetime | None) -> str | None:
 
 def _ms(seconds: float) -> float | None:
     return None if math.isnan(seconds) else round(seconds * 1000, 3)
+
+
+def _outputs(site: Site, cam: Camera) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for name, aux in sorted(cam.aux.items(), key=lambda item: item[1]):
+        limit = site.relay_limit(name)
+        out.append(
+            {
+                "name": name,
+                "aux": aux,
+                "limit": format_duration(limit),
+                "limit_s": limit.total_seconds(),
+            }
+        )
+    return out
 
 
 def build_status(engine: StatusSource) -> dict[str, Any]:
@@ -144,6 +166,10 @@ def build_status(engine: StatusSource) -> dict[str, Any]:
                 "last_frame": last,
                 "manual_until": manual_until,
                 "waiting": [c.holder for c in engine.ownership.claims(name)[1:]],
+                "description": cam.description,
+                "home": cam.home,
+                "wash_preset": cam.wash_preset,
+                "outputs": _outputs(site, cam),
             }
         )
     buses: list[dict[str, Any]] = []

@@ -7,7 +7,8 @@ site's time zone, so a DST day shows its 23 or 25 hours. Hovering a band shows t
 routine, the step and its times. An event too short to see at the picture's scale
 (a wash or a wipe in a 12-hour picture is a tenth of a pixel) is drawn at least
 ``MIN_EVENT_PX`` wide and marked by a tick across its row, drawn over the bands and
-naming its kind. The legend lists only what the picture shows.
+naming its kind. The legend lists only what the picture shows. Given ``now`` inside
+the picture, a red line (``id="now"``) marks it across every row.
 """
 
 from __future__ import annotations
@@ -64,8 +65,10 @@ def render_svg(
     end: datetime,
     *,
     cameras: Sequence[str] | None = None,
+    now: datetime | None = None,
 ) -> str:
-    """The SVG text of ``schedules`` between ``start`` and ``end``."""
+    """The SVG text of ``schedules`` between ``start`` and ``end`` (a "now" line at
+    ``now`` when it falls between them)."""
     site = bundle.site
     zone = site.zone
     names = list(cameras) if cameras is not None else list(site.cameras)
@@ -131,6 +134,8 @@ def render_svg(
         )
     out.extend(body)
     out.extend(drawn.marks)  # last, so that no band covers them
+    if now is not None and start <= now <= end:
+        out.extend(_now_line(now, zone, x, rows_h))
     out.extend(_legend(legend, legend_y))
     out.append("</svg>")
     return "\n".join(out) + "\n"
@@ -199,6 +204,18 @@ def _ticks(start: datetime, end: datetime, zone: tzinfo, x: _X, rows_h: int) -> 
             )
         cursor += pace
     return out
+
+
+def _now_line(now: datetime, zone: tzinfo, x: _X, rows_h: int) -> list[str]:
+    px = x(now)
+    label = escape(_local(now, zone, "now %H:%M"))
+    return [
+        f'<g id="now" class="now" data-at="{escape(now.astimezone(UTC).isoformat())}">'
+        f'<line x1="{px:.1f}" y1="{TOP - 8}" x2="{px:.1f}" y2="{TOP + rows_h}" '
+        f'stroke="#e5322d" stroke-width="2"/>'
+        f'<text x="{px + 4:.1f}" y="{TOP - 1}" fill="#e5322d" font-size="11" '
+        f'font-weight="600">{label}</text></g>'
+    ]
 
 
 def _plan(

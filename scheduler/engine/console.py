@@ -1,0 +1,166 @@
+"""What the operator console reads of the engine beyond its status: the day's timeline
+picture (``GET /timeline.svg``) and the newest journal entries (``GET /log``).
+
+Both are worked out off the engine's lock: the engine hands over its loaded bundle (or
+its journal) under the lock, and the compiling, drawing and database reading happen
+here, on the caller's thread, so a slow picture or a slow database never holds up a
+frame.
+
+The timeline is what ``bbv tour preview --svg`` draws for one local day of the site
+(midnight to midnight in its zone: 23 or 25 hours on a DST day), with a "now" line
+when the day is today. The log is the audit log and the relay journal as ``bbv log``
+reads them, newest first, one JSON object per entry::
+
+    {"kind": "audit", "id", "at", "camera", "actor", "source", "action", "detail"}
+    {"kind": "relay", "id", "at", "camera", "bus", "address", "aux", "output", "tag",
+     "expected_off_by", "off_at", "off_reason"}
+
+``at`` is when the command was given, or when the relay went ON. Instants are ISO 8601.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import UTC, date, datetime, time, timedelta
+from typing import Any, Protocol
+
+from scheduler.errors import UsageError
+from scheduler.tour.model import Bundle, Site
+from scheduler.tour.svg import render_svg
+from scheduler.tour.timeline import plans
+
+__all__ = ["KINDS", "MAX_LIMIT", "LogReader", "day_span", "log_entries", "timeline_svg"]
+
+#: the journals ``GET /log`` reads (``kind``); none given: both, merged by time
+KINDS = ("audit", "relay")
+#: the most entries one ``GET /log`` answers
+MAX_LIMIT = 1000
+
+
+class LogReader(Protocol):
+    """What the log reads of the store's Journal (``scheduler.store.Journal`` is one)."""
+
+    def audit_log(
+        self, *, camera: str | None = None, since: datetime | None = None, limit: int = 100
+    ) -> Sequence[Any]: ...
+
+    def relay_history(
+        self,
+        *,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
+
+def day_span(day: date, site: Site) -> tuple[datetime, datetime]:
+    """The local day ``day`` of ``site`` as UTC instants, midnight to midnight."""
+    zone = site.zone
+    start = datetime.combine(day, time(0), tzinfo=zone).astimezone(UTC)
+    end = datetime.combine(day + timedelta(days=1), time(0), tzinfo=zone).astimezone(UTC)
+    return start, end
+
+
+def timeline_svg(bundle: Bundle, day: date | None, now: datetime) -> str:
+    """The SVG of every tour and job of ``bundle`` over the local day ``day`` (None:
+    today at ``now``), with a now line when ``now`` falls in it."""
+    if day is None:
+        day = now.astimezone(bundle.site.zone).date()
+    start, end = day_span(day, bundle.site)
+    return render_svg(bundle, plans(bundle, start, end), start, end, now=now)
+
+
+def log_entries(
+    reader: LogReader | None,
+    *,
+    limit: int,
+    camera: str | None = None,
+    kind: str | None = None,
+    site: Site | None = None,
+    remembered: Sequence[dict[str, Any]] = (),
+) -> list[dict[str, Any]]:
+    """The newest ``limit`` entries of the journal ``kind`` (None: audit and relay
+    merged), of ``camera`` only if given, newest first. ``site`` names the relay
+    outputs; with no ``reader`` (an engine without a database) the audit entries are
+    the ``remembered`` ones (the engine's last thousand) and there is no relay journal.
+    """
+    if not 1 <= limit <= MAX_LIMIT:
+        raise UsageError(f"limit must be 1-{MAX_LIMIT}, got {limit}")
+    if kind is not None and kind not in KINDS:
+        raise UsageError(f"kind must be {' or '.join(KINDS)}, got {kind!r}")
+    out: list[dict[str, Any]] = []
+    if kind in (None, "audit"):
+        if reader is None:
+            out.extend(_remembered(remembered, camera, limit))
+        else:
+            out.extend(_audit(e) for e in reader.audit_log(camera=camera, limit=limit))
+    if kind in (None, "relay") and reader is not None:
+        out.extend(_relay(e, site) for e in reader.relay_history(camera=camera, limit=limit))
+    # ISO 8601 in UTC with the same precision sorts as text; the id breaks ties.
+    out.sort(key=lambda e: (e["at"], e["kind"], e["id"]), reverse=True)
+    return out[:limit]
+
+
+def _iso(value: datetime | None) -> str | None:
+    if value is None:
+        return None
+    if value.tzinfo is None:  # SQLite gives back naive UTC
+        value = value.replace(tzinfo=UTC)
+    return value.astimezone(UTC).isoformat(timespec="milliseconds")
+
+
+def _audit(entry: Any) -> dict[str, Any]:
+    return {
+        "kind": "audit",
+        "id": entry.id,
+        "at": _iso(entry.at),
+        "camera": entry.camera,
+        "actor": entry.actor,
+        "source": entry.source,
+        "action": entry.action,
+        "detail": entry.detail,
+    }
+
+
+def _relay(entry: Any, site: Site | None) -> dict[str, Any]:
+    cam = None if site is None or entry.camera is None else site.cameras.get(entry.camera)
+    return {
+        "kind": "relay",
+        "id": entry.id,
+        "at": _iso(entry.since),
+        "camera": entry.camera,
+        "bus": entry.bus,
+        "address": entry.address,
+        "aux": entry.aux,
+        "output": None if cam is None else cam.aux_name(entry.aux),
+        "tag": entry.tag,
+        "expected_off_by": _iso(entry.expected_off_by),
+        "off_at": _iso(entry.off_at),
+        "off_reason": entry.off_reason,
+    }
+
+
+def _remembered(
+    entries: Sequence[dict[str, Any]], camera: str | None, limit: int
+) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for index in range(len(entries) - 1, -1, -1):
+        entry = entries[index]
+        if camera is not None and entry.get("camera") != camera:
+            continue
+        out.append(
+            {
+                "kind": "audit",
+                "id": index + 1,
+                "at": _iso(entry.get("at")),
+                "camera": entry.get("camera"),
+                "actor": entry.get("actor"),
+                "source": "api",
+                "action": entry.get("action"),
+                "detail": entry.get("detail"),
+            }
+        )
+        if len(out) == limit:
+            break
+    return out
