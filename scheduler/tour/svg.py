@@ -8,7 +8,9 @@ routine, the step and its times. An event too short to see at the picture's scal
 (a wash or a wipe in a 12-hour picture is a tenth of a pixel) is drawn at least
 ``MIN_EVENT_PX`` wide and marked by a tick across its row, drawn over the bands and
 naming its kind. The legend lists only what the picture shows. Given ``now`` inside
-the picture, a red line (``id="now"``) marks it across every row.
+the picture, a red line (``id="now"``) marks it across every row. The root's ``data-``
+attributes say where the time axis lies (its instants, the plot's x range, the rows'
+y range, where the legend starts), for a viewer that zooms into the rows.
 """
 
 from __future__ import annotations
@@ -104,7 +106,12 @@ def render_svg(
     out: list[str] = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" '
         f'viewBox="0 0 {WIDTH} {height}" font-family="system-ui, -apple-system, Segoe UI, '
-        'Helvetica, Arial, sans-serif" font-size="12">',
+        'Helvetica, Arial, sans-serif" font-size="12" '
+        # Where the time axis lies, for a viewer that zooms the rows (the console).
+        f'data-start="{start.astimezone(UTC).isoformat()}" '
+        f'data-end="{end.astimezone(UTC).isoformat()}" data-plot-x0="{LABEL_W}" '
+        f'data-plot-x1="{WIDTH - RIGHT_PAD}" data-rows-y0="{TOP}" '
+        f'data-rows-y1="{TOP + rows_h}" data-legend-y="{legend_y - 20}">',
         "<style>"
         ".title{font-size:16px;font-weight:600;fill:#1b2330}"
         ".sub{fill:#5b6577}.cam{font-weight:600;fill:#1b2330}.hint{fill:#8a93a3;font-size:11px}"
@@ -304,9 +311,15 @@ def _motion(
         drawn.mark(x0, y, fill=colour, kind=spans[0].verb if spans else plan.kind, tip=title)
     return [
         f'<rect class="band" x="{x0:.1f}" y="{y + 4}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
-        f'height="16" rx="3" fill="{colour}" fill-opacity="0.9">'
+        f'height="16" rx="3" fill="{colour}" fill-opacity="0.9"{_true_width(x0, x1)}>'
         f"<title>{escape(title)}</title></rect>"
     ]
+
+
+def _true_width(x0: float, x1: float) -> str:
+    """For an event drawn wider than it lasts, its width as timed (``data-w``), so a
+    viewer zooming in can draw it as it is."""
+    return f' data-w="{x1 - x0:.4f}"' if x1 - x0 < MIN_EVENT_PX else ""
 
 
 def _in_view(first: datetime, last: datetime, start: datetime, end: datetime) -> bool:
@@ -346,7 +359,8 @@ def _relay(
         drawn.mark(x0, y, fill=fill, kind=span.label.partition(" on")[0], tip=tip)
     return [
         f'<rect class="relay" x="{x0:.1f}" y="{y + 24}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
-        f'height="7" rx="2" fill="{fill}"><title>{escape(tip)}</title></rect>'
+        f'height="7" rx="2" fill="{fill}"{_true_width(x0, x1)}>'
+        f"<title>{escape(tip)}</title></rect>"
     ]
 
 

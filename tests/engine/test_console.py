@@ -15,7 +15,7 @@ from scheduler.protocol import GotoPreset
 from scheduler.store import Journal, open_database
 from scheduler.testing import FakeClock
 from scheduler.tour.loader import load_paths
-from scheduler.tour.svg import LABEL_W, RIGHT_PAD, WIDTH
+from scheduler.tour.svg import LABEL_W, MIN_EVENT_PX, RIGHT_PAD, WIDTH
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 SVG = "{http://www.w3.org/2000/svg}"
@@ -47,6 +47,26 @@ def test_today_has_a_now_line_where_now_is() -> None:
     # The picture is the preview's: every tour of the day is in it.
     assert "day-watch" in svg
     assert "night-perimeter" in svg
+
+
+def test_an_event_drawn_wider_than_it_lasts_carries_its_timed_width() -> None:
+    # A viewer zooming into the day draws the hourly 6 s wipe as timed, not 4 px wide.
+    svg = ET.fromstring(timeline_svg(load_paths([TOURS]), date(2026, 1, 6), T0))
+    wipes = [
+        r
+        for r in svg.iter(f"{SVG}rect")
+        if r.get("class") == "relay" and "wiper-sweep" in (r.findtext(f"{SVG}title") or "")
+    ]
+    assert len(wipes) == 24 * 5  # every hour, on each of the five cameras
+    for wipe in wipes:
+        assert float(wipe.get("width", "0")) == MIN_EVENT_PX
+        assert float(wipe.get("data-w", "0")) == pytest.approx(6 / 86_400 * PLOT_W, abs=1e-4)
+    lights = [
+        r for r in svg.iter(f"{SVG}rect") if "yard-lights" in (r.findtext(f"{SVG}title") or "")
+    ]
+    assert lights and all(r.get("data-w") is None for r in lights)
+    axis = (svg.get("data-start"), svg.get("data-end"), svg.get("data-plot-x0"))
+    assert axis == ("2026-01-06T00:00:00+00:00", "2026-01-07T00:00:00+00:00", str(LABEL_W))
 
 
 def test_another_day_has_no_now_line() -> None:
