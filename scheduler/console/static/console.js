@@ -7,6 +7,8 @@
 // at the latest MOVE_BOUND after the last renewal, on the engine's own timer.
 const MOVE_BOUND = "20s";
 const RENEW_MS = 10000;
+// Who the audit log says sent the page's commands (the engine adds the address).
+const ACTOR = "console";
 const POLL_MS = 1000;
 const SSE_RETRY_MS = 5000;
 const LOG_REFRESH_MS = 5000;
@@ -93,6 +95,15 @@ function lock(why) {
   document.body.classList.add("locked");
   stopLive();
   stopPolling();
+  // Nothing of the site shows, or drives, until the token is given again.
+  for (const card of page.cards.values()) card.node.remove();
+  page.cards.clear();
+  page.status = null;
+  document.querySelector("#log tbody").replaceChildren();
+  document.getElementById("tl-labels").replaceChildren();
+  document.getElementById("tl-canvas").replaceChildren();
+  document.getElementById("tl-legend").replaceChildren();
+  page.timeline.svg = null;
   const dialog = document.getElementById("login");
   if (!dialog.open) dialog.showModal();
   if (!was && why) document.getElementById("login-msg").textContent = why;
@@ -500,7 +511,7 @@ function send(card, path, body) {
       return;
     }
     try {
-      const reply = await api("POST", path, body);
+      const reply = await api("POST", path, { ...body, actor: ACTOR });
       message(card, (reply && reply.message) || "done", false);
       scheduleLog(500);
       poll();
@@ -571,7 +582,7 @@ async function pauseAll(event) {
 async function topCommand(path, body) {
   if (page.locked) return;
   try {
-    const reply = await api("POST", path, body);
+    const reply = await api("POST", path, { ...body, actor: ACTOR });
     showTop(reply.message || "done");
     scheduleLog(500);
     poll();
