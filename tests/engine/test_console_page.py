@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -129,8 +129,20 @@ def test_a_move_pressed_and_released_ends_in_a_stop_on_the_line(
     assert stopped - moved < 5
 
 
-def test_a_move_whose_release_is_lost_stops_when_the_window_loses_focus(
-    console: str, page: Page, line: Sim
+@pytest.mark.parametrize(
+    "lose",
+    [
+        # The pointer slides off the button before it is let go.
+        lambda page: page.mouse.move(5, 5),
+        # The operator alt-tabs away holding the button: the pointerup never comes.
+        lambda page: page.evaluate("window.dispatchEvent(new Event('blur'))"),
+        # The tab goes to the background (another tab, the screen locks).
+        lambda page: page.evaluate("document.dispatchEvent(new Event('visibilitychange'))"),
+    ],
+    ids=["pointer-leaves", "window-blurs", "tab-hidden"],
+)
+def test_a_move_whose_release_is_lost_still_ends_in_a_stop(
+    console: str, page: Page, line: Sim, lose: Callable[[Page], object]
 ) -> None:
     page.goto(console)
     up = card(page, "quay").get_by_role("button", name="move up", exact=True)
@@ -138,9 +150,9 @@ def test_a_move_whose_release_is_lost_stops_when_the_window_loses_focus(
     pressed = time.monotonic()
     page.mouse.down()
     moved = line.wait_command(2, "move up pan-speed=0x20 tilt-speed=0x20", 5, after=pressed)
-    # The pointerup never comes (the operator alt-tabbed away holding the button).
-    page.evaluate("window.dispatchEvent(new Event('blur'))")
-    line.wait_command(2, "stop", 5, after=moved)
+    lose(page)
+    stopped = line.wait_command(2, "stop", 5, after=moved)
+    assert stopped - moved < 5  # not the move's own 20 s bound
     page.mouse.up()
 
 

@@ -10,6 +10,7 @@ const RENEW_MS = 10000;
 // Who the audit log says sent the page's commands (the engine adds the address).
 const ACTOR = "console";
 const POLL_MS = 1000;
+const REQUEST_TIMEOUT_MS = 8000;
 const SSE_RETRY_MS = 5000;
 const LOG_REFRESH_MS = 5000;
 const TIMELINE_REFRESH_MS = 60000;
@@ -21,7 +22,8 @@ const MIN_EVENT_PX = 4;
 
 const page = {
   status: null,
-  locked: true,
+  locked: true, // nothing drives while locked: before the first status, and after a 401
+  needsLogin: false,
   loggedIn: false,
   live: null,
   pollTimer: null,
@@ -66,7 +68,14 @@ function errorOf(data, res) {
 }
 
 async function api(method, path, body) {
-  const init = { method, credentials: "same-origin", headers: { Accept: "application/json" } };
+  const init = {
+    method,
+    credentials: "same-origin",
+    headers: { Accept: "application/json" },
+    // A command the engine has not answered by then is reported, and the camera's
+    // next command (a stop) is not held behind it.
+    signal: AbortSignal.timeout(REQUEST_TIMEOUT_MS),
+  };
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
@@ -90,8 +99,9 @@ async function api(method, path, body) {
 // --- login -------------------------------------------------------------------------
 
 function lock(why) {
-  const was = page.locked;
+  const was = page.needsLogin;
   page.locked = true;
+  page.needsLogin = true;
   document.body.classList.add("locked");
   stopLive();
   stopPolling();
@@ -112,6 +122,7 @@ function lock(why) {
 
 function unlock() {
   page.locked = false;
+  page.needsLogin = false;
   document.body.classList.remove("locked");
   const dialog = document.getElementById("login");
   if (dialog.open) dialog.close();
@@ -164,6 +175,10 @@ async function connect() {
     }
     return;
   }
+  connected();
+}
+
+function connected() {
   unlock();
   startLive();
   refreshLog();
@@ -210,7 +225,7 @@ function stopLive() {
 }
 
 function startPolling() {
-  if (page.pollTimer || page.locked) return;
+  if (page.pollTimer || page.needsLogin) return;
   setConn("polling", "polling");
   page.pollTimer = setInterval(poll, POLL_MS);
 }
@@ -225,8 +240,11 @@ async function poll() {
   page.polling = true;
   try {
     render(await api("GET", "/status"));
-    if (!page.live) setConn("polling", "polling");
-    if (page.locked) unlock();
+    if (page.locked) {
+      connected(); // the engine is back (or was never reached at first)
+    } else if (!page.live) {
+      setConn("polling", "polling");
+    }
   } catch (err) {
     if (err.status !== 401) setConn("off", "offline");
   } finally {
@@ -320,6 +338,7 @@ function renderPaused(paused) {
 function renderCards(cameras, faults) {
   const grid = document.getElementById("grid");
   const seen = new Set();
+  let index = 0;
   for (const cam of cameras) {
     seen.add(cam.camera);
     let card = page.cards.get(cam.camera);
@@ -327,7 +346,10 @@ function renderCards(cameras, faults) {
       card = makeCard(cam);
       page.cards.set(cam.camera, card);
     }
-    grid.append(card.node); // keeps the status order
+    // In the status's order; moved only when out of it (moving a card would take the
+    // focus from a box being typed in).
+    if (grid.children[index] !== card.node) grid.insertBefore(card.node, grid.children[index] || null);
+    index += 1;
     updateCard(card, cam, faults);
   }
   for (const [name, card] of page.cards) {
@@ -536,12 +558,11 @@ function holdToMove(card, button) {
     if (event.button !== undefined && event.button !== 0) return;
     event.preventDefault();
     if (held) return;
-    if (event.pointerId !== undefined && button.setPointerCapture) {
-      try {
-        button.setPointerCapture(event.pointerId);
-      } catch {
-        // a synthetic pointer has nothing to capture
-      }
+    // A touch captures its pointer implicitly: let go of it, so that sliding off the
+    // button is a pointerleave (a stop) there too. The release itself is caught by
+    // the window wherever it lands.
+    if (event.pointerId !== undefined && button.hasPointerCapture?.(event.pointerId)) {
+      button.releasePointerCapture(event.pointerId);
     }
     held = true;
     button.classList.add("pressed");
@@ -557,7 +578,7 @@ function holdToMove(card, button) {
     command(card, { command: "stop" });
   };
   button.addEventListener("pointerdown", start);
-  for (const type of ["pointerup", "pointercancel", "pointerleave", "lostpointercapture", "blur"]) {
+  for (const type of ["pointerup", "pointercancel", "pointerleave", "blur"]) {
     button.addEventListener(type, end);
   }
   // The release may land anywhere, or nowhere (the window loses focus, the tab hides).
