@@ -1,5 +1,5 @@
-"""Take the README's pictures of the operator console: ``docs/console-grid.png`` and
-``docs/console-timeline.png``.
+"""Take the README's pictures of the operator console: ``docs/console-grid.png``,
+``docs/console-timeline.png`` and ``docs/console-timeline-zoomed.png``.
 
 Runs ``bbv run`` on the example site (``tours/``, its simulated line) with a database
 and a data directory of its own, opens the console in headless Chromium (Debian's
@@ -26,6 +26,15 @@ from playwright.sync_api import FloatRect, Page, expect, sync_playwright
 ROOT = Path(__file__).resolve().parents[1]
 BBV = Path(sys.executable).parent / "bbv"
 WAIT_MS = 15_000
+# The page's own zoom (console.js), then its first wash brought to the left of the view.
+ZOOM_ON_WASH = """() => {
+  zoomTo(96);
+  const scroll = document.getElementById("tl-scroll");
+  const wash = [...scroll.querySelectorAll("rect")].find(
+    (r) => (r.querySelector("title")?.textContent || "").startsWith("nightly-wash"));
+  const box = wash.getBoundingClientRect();
+  scroll.scrollLeft += box.left - scroll.getBoundingClientRect().left - 80;
+}"""
 
 
 def free_port() -> int:
@@ -93,14 +102,19 @@ def main() -> int:
                 expect(page.locator("#tl-canvas svg")).to_have_count(1, timeout=WAIT_MS)
                 expect(page.locator("#log tbody tr").first).to_be_visible(timeout=WAIT_MS)
                 grid = args.out / "console-grid.png"
-                page.screenshot(path=str(grid), clip=_clip(page, "#top", "#grid"))
+                page.screenshot(path=str(grid), full_page=True, clip=_clip(page, "#top", "#grid"))
                 timeline = args.out / "console-timeline.png"
                 page.locator("#timeline-panel").screenshot(path=str(timeline))
+                # Zoomed in on the night's wash cycle: seconds-long washes and wipes.
+                page.evaluate(ZOOM_ON_WASH)
+                expect(page.locator("#tl-zoom")).to_have_text("96×")
+                zoomed = args.out / "console-timeline-zoomed.png"
+                page.locator("#timeline-panel").screenshot(path=str(zoomed))
                 browser.close()
         finally:
             engine.terminate()
             engine.wait(timeout=15)
-    print(f"wrote {grid} and {timeline}")
+    print(f"wrote {grid}, {timeline} and {zoomed}")
     return 0
 
 

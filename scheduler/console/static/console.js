@@ -753,6 +753,7 @@ function drawTimeline(keep) {
   };
   const labels = view([0, 0, x0, legendY], x0 * scale, legendY * scale);
   labels.querySelector("#now")?.remove();
+  for (const spill of labels.querySelectorAll(".tick-label, .title, .sub")) spill.remove();
   document.getElementById("tl-labels").replaceChildren(labels);
   const legend = view([0, legendY, width, height - legendY], width * scale, (height - legendY) * scale);
   legend.querySelector("#now")?.remove();
