@@ -99,6 +99,23 @@ def test_the_page_shows_the_cameras_live(console: str, page: Page) -> None:
     expect(page.locator("#tl-labels")).to_contain_text("gate")
 
 
+def test_without_the_event_stream_the_page_polls_the_status(
+    console: str, page: Page, line: Sim
+) -> None:
+    # A proxy in the way that does not pass Server-Sent Events through.
+    page.route("**/live", lambda route: route.fulfill(status=502, body="bad gateway"))
+    page.goto(console)
+    expect(page.locator("#conn")).to_have_text("polling", timeout=WAIT_MS)
+    expect(page.locator(".card .name")).to_have_text(["gate", "quay"])
+    # The walk's steps still show as they reach the line: the goto on gate's card
+    # changes from one poll to the next.
+    last = card(page, "gate").locator(".last")
+    expect(last).to_contain_text("goto", timeout=WAIT_MS)
+    first = last.inner_text().split(" · ")[0]
+    other = "goto 3" if first == "goto 2" else "goto 2"
+    expect(last).to_contain_text(other, timeout=WAIT_MS)
+
+
 def test_a_goto_clicked_in_the_page_reaches_the_receiver(
     console: str, page: Page, line: Sim
 ) -> None:

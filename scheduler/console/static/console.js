@@ -180,6 +180,7 @@ async function connect() {
 
 function connected() {
   unlock();
+  showTop("");
   startLive();
   refreshLog();
   loadTimeline();
