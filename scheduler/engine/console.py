@@ -8,8 +8,17 @@ frame.
 
 The timeline is what ``bbv tour preview --svg`` draws for one local day of the site
 (midnight to midnight in its zone: 23 or 25 hours on a DST day), with a "now" line
-when the day is today. The log is the audit log and the relay journal as ``bbv log``
-reads them, newest first, one JSON object per entry::
+when the day is today. A day of 96 cameras walking a 32-preset tour is 460,000
+commands: 7 s of CPU to compile and draw, and drawn on a thread of the engine's
+process it held the tours' frames back (scheduled lateness p99 299 ms against 20 ms
+quiet, ``bench/console.py``: the interpreter's lock, and the collector's passes over
+everything the drawing keeps alive). So a picture is drawn in a process of its own
+(spawned for it, gone after), and kept (:class:`Drawings`: the last few, by
+definitions and day): only the now line is added per request, and a console asks
+again every minute.
+
+The log is the audit log and the relay journal as ``bbv log`` reads them, newest
+first, one JSON object per entry::
 
     {"kind": "audit", "id", "at", "camera", "actor", "source", "action", "detail"}
     {"kind": "relay", "id", "at", "camera", "bus", "address", "aux", "output", "tag",
@@ -20,16 +29,34 @@ reads them, newest first, one JSON object per entry::
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import multiprocessing
+import os
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from datetime import UTC, date, datetime, time, timedelta
+from multiprocessing.connection import Connection
 from typing import Any, Protocol
 
-from scheduler.errors import UsageError
+from scheduler.errors import EngineError, UsageError
+from scheduler.tour.collector import collector_paused
 from scheduler.tour.model import Bundle, Site
-from scheduler.tour.svg import render_svg
+from scheduler.tour.svg import render_svg, with_now_line
 from scheduler.tour.timeline import plans
 
-__all__ = ["KINDS", "MAX_LIMIT", "LogReader", "day_span", "log_entries", "timeline_svg"]
+__all__ = [
+    "KINDS",
+    "MAX_LIMIT",
+    "Drawings",
+    "LogReader",
+    "day_span",
+    "draw_apart",
+    "draw_day",
+    "drawings",
+    "log_entries",
+    "timeline_svg",
+]
 
 #: the journals ``GET /log`` reads (``kind``); none given: both, merged by time
 KINDS = ("audit", "relay")
@@ -62,13 +89,103 @@ def day_span(day: date, site: Site) -> tuple[datetime, datetime]:
     return start, end
 
 
-def timeline_svg(bundle: Bundle, day: date | None, now: datetime) -> str:
-    """The SVG of every tour and job of ``bundle`` over the local day ``day`` (None:
-    today at ``now``), with a now line when ``now`` falls in it."""
-    if day is None:
-        day = now.astimezone(bundle.site.zone).date()
+#: how long a drawing may take in its own process (the bench day takes about 8 s)
+DRAW_TIMEOUT_S = 120.0
+
+
+def draw_day(bundle: Bundle, day: date) -> str:
+    """The picture of ``day`` for ``bundle``, without a now line (in this process)."""
     start, end = day_span(day, bundle.site)
-    return render_svg(bundle, plans(bundle, start, end), start, end, now=now)
+    # Plans are rows of ints the cyclic collector need not scan (see collector.py).
+    with collector_paused():
+        return render_svg(bundle, plans(bundle, start, end), start, end)
+
+
+def draw_apart(bundle: Bundle, day: date) -> str:
+    """:func:`draw_day` in a process spawned for it: the caller's process spends
+    nothing but the wait (and the picture's text)."""
+    context = multiprocessing.get_context("spawn")  # a fork would copy the engine's threads
+    receive, send = context.Pipe(duplex=False)
+    child = context.Process(
+        target=_draw_into, args=(send, bundle, day), name="bbv-timeline", daemon=True
+    )
+    child.start()
+    send.close()
+    try:
+        if not receive.poll(DRAW_TIMEOUT_S):
+            raise EngineError(f"the timeline of {day} was not drawn within {DRAW_TIMEOUT_S:g} s")
+        try:
+            drawn, text = receive.recv()
+        except EOFError:
+            raise EngineError(f"the timeline of {day} was not drawn: its process died") from None
+    finally:
+        receive.close()
+        if child.is_alive():
+            child.kill()
+        child.join()
+    if not drawn:
+        raise EngineError(f"the timeline of {day} was not drawn: {text}")
+    return str(text)
+
+
+def _draw_into(send: Connection, bundle: Bundle, day: date) -> None:
+    # Behind the engine for the CPU: on a small host the drawing has a core to itself
+    # only when the engine does not want it.
+    with contextlib.suppress(OSError):
+        os.nice(10)
+    try:
+        send.send((True, draw_day(bundle, day)))
+    except Exception as err:  # the engine's process says what it was
+        send.send((False, f"{type(err).__name__}: {err}"))
+    finally:
+        send.close()
+
+
+class Drawings:
+    """The last ``keep`` day pictures drawn, by definitions (the bundle itself, which
+    an entry holds) and day, each drawn by ``draw`` (:func:`draw_apart`; tests and
+    benches may draw in process). One picture is drawn at a time: two consoles
+    opening at once wait for one drawing rather than make two."""
+
+    def __init__(self, keep: int = 4, *, draw: Callable[[Bundle, date], str] = draw_apart) -> None:
+        self._keep = keep
+        self._draw = draw
+        self._lock = threading.Lock()
+        self._drawn: OrderedDict[tuple[int, date], tuple[Bundle, str]] = OrderedDict()
+        self.drawn = 0  # how many pictures were drawn (not found kept)
+
+    def day(self, bundle: Bundle, day: date) -> str:
+        """The picture of ``day`` for ``bundle``, without a now line."""
+        key = (id(bundle), day)
+        with self._lock:
+            found = self._drawn.get(key)
+            if found is not None and found[0] is bundle:
+                self._drawn.move_to_end(key)
+                return found[1]
+            svg = self._draw(bundle, day)
+            self.drawn += 1
+            self._drawn[key] = (bundle, svg)
+            while len(self._drawn) > self._keep:
+                self._drawn.popitem(last=False)
+            return svg
+
+
+#: the drawings of every engine of this process (an entry holds its own bundle)
+drawings = Drawings()
+
+
+def timeline_svg(
+    bundle: Bundle, day: date | None, now: datetime, *, kept: Drawings | None = None
+) -> str:
+    """The SVG of every tour and job of ``bundle`` over the local day ``day`` (None:
+    today at ``now``), with a now line when ``now`` falls in it; drawn once per
+    definitions and day (in ``kept``, by default :data:`drawings`)."""
+    site = bundle.site
+    if day is None:
+        day = now.astimezone(site.zone).date()
+    svg = (kept or drawings).day(bundle, day)
+    start, end = day_span(day, site)
+    return with_now_line(svg, now, start=start, end=end, zone=site.zone, rows=len(site.cameras))
 
 
 def log_entries(

@@ -7,8 +7,9 @@ site's time zone, so a DST day shows its 23 or 25 hours. Hovering a band shows t
 routine, the step and its times. An event too short to see at the picture's scale
 (a wash or a wipe in a 12-hour picture is a tenth of a pixel) is drawn at least
 ``MIN_EVENT_PX`` wide and marked by a tick across its row, drawn over the bands and
-naming its kind. The legend lists only what the picture shows. Given ``now`` inside
-the picture, a red line (``id="now"``) marks it across every row. The root's ``data-``
+naming its kind. The legend lists only what the picture shows. :func:`with_now_line`
+marks an instant inside the picture by a red line (``id="now"``) across every row, on a
+picture drawn earlier (a drawing may be kept; now moves on). The root's ``data-``
 attributes say where the time axis lies (its instants, the plot's x range, the rows'
 y range, where the legend starts), for a viewer that zooms into the rows.
 """
@@ -24,7 +25,7 @@ from scheduler.tour.compiler import FrameSchedule, StepSpan
 from scheduler.tour.model import Bundle, RelayJob, Routine
 from scheduler.tour.schedule import Schedule
 
-__all__ = ["render_svg"]
+__all__ = ["render_svg", "with_now_line"]
 
 WIDTH = 1280
 LABEL_W = 190
@@ -67,22 +68,14 @@ def render_svg(
     end: datetime,
     *,
     cameras: Sequence[str] | None = None,
-    now: datetime | None = None,
 ) -> str:
-    """The SVG text of ``schedules`` between ``start`` and ``end`` (a "now" line at
-    ``now`` when it falls between them)."""
+    """The SVG text of ``schedules`` between ``start`` and ``end``."""
     site = bundle.site
     zone = site.zone
     names = list(cameras) if cameras is not None else list(site.cameras)
     plans = list(schedules)
-    seconds = max((end - start).total_seconds(), 1.0)
-    plot_w = WIDTH - LABEL_W - RIGHT_PAD
     colour = {r.name: _PALETTE[i % len(_PALETTE)] for i, r in enumerate(bundle.routines())}
-
-    def x(instant: datetime) -> float:
-        offset = (instant - start).total_seconds()
-        return LABEL_W + max(0.0, min(seconds, offset)) / seconds * plot_w
-
+    x = _axis(start, end)
     row_of = {name: i for i, name in enumerate(names)}
     drawn = _Drawn()
     body: list[str] = []
@@ -141,8 +134,6 @@ def render_svg(
         )
     out.extend(body)
     out.extend(drawn.marks)  # last, so that no band covers them
-    if now is not None and start <= now <= end:
-        out.extend(_now_line(now, zone, x, rows_h))
     out.extend(_legend(legend, legend_y))
     out.append("</svg>")
     return "\n".join(out) + "\n"
@@ -213,16 +204,37 @@ def _ticks(start: datetime, end: datetime, zone: tzinfo, x: _X, rows_h: int) -> 
     return out
 
 
-def _now_line(now: datetime, zone: tzinfo, x: _X, rows_h: int) -> list[str]:
-    px = x(now)
+def _axis(start: datetime, end: datetime) -> _X:
+    """Where an instant lies across the plot of ``start`` to ``end`` (clipped to it)."""
+    seconds = max((end - start).total_seconds(), 1.0)
+    plot_w = WIDTH - LABEL_W - RIGHT_PAD
+
+    def x(instant: datetime) -> float:
+        offset = (instant - start).total_seconds()
+        return LABEL_W + max(0.0, min(seconds, offset)) / seconds * plot_w
+
+    return x
+
+
+def with_now_line(
+    svg: str, now: datetime, *, start: datetime, end: datetime, zone: tzinfo, rows: int
+) -> str:
+    """``svg`` (a picture of ``start`` to ``end`` with ``rows`` rows, drawn by
+    :func:`render_svg`) with a line at ``now`` across its rows, labelled in ``zone``;
+    as it is when ``now`` is outside it."""
+    if not start <= now <= end:
+        return svg
+    px = _axis(start, end)(now)
     label = escape(_local(now, zone, "now %H:%M"))
-    return [
+    line = (
         f'<g id="now" class="now" data-at="{escape(now.astimezone(UTC).isoformat())}">'
-        f'<line x1="{px:.1f}" y1="{TOP - 8}" x2="{px:.1f}" y2="{TOP + rows_h}" '
+        f'<line x1="{px:.1f}" y1="{TOP - 8}" x2="{px:.1f}" y2="{TOP + ROW_H * rows}" '
         f'stroke="#e5322d" stroke-width="2"/>'
         f'<text x="{px + 4:.1f}" y="{TOP - 1}" fill="#e5322d" font-size="11" '
-        f'font-weight="600">{label}</text></g>'
-    ]
+        f'font-weight="600">{label}</text></g>\n'
+    )
+    closing = svg.rindex("</svg>")
+    return svg[:closing] + line + svg[closing:]
 
 
 def _plan(

@@ -8,7 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from scheduler.engine.console import day_span, log_entries, timeline_svg
+from scheduler.engine.console import (
+    Drawings,
+    day_span,
+    draw_apart,
+    draw_day,
+    log_entries,
+    timeline_svg,
+)
 from scheduler.engine.testing import Rig, example_texts
 from scheduler.errors import NotFoundError, UsageError
 from scheduler.protocol import GotoPreset
@@ -67,6 +74,38 @@ def test_an_event_drawn_wider_than_it_lasts_carries_its_timed_width() -> None:
     assert lights and all(r.get("data-w") is None for r in lights)
     axis = (svg.get("data-start"), svg.get("data-end"), svg.get("data-plot-x0"))
     assert axis == ("2026-01-06T00:00:00+00:00", "2026-01-07T00:00:00+00:00", str(LABEL_W))
+
+
+def test_a_day_is_drawn_once_and_the_now_line_moves_on_it() -> None:
+    bundle = load_paths([TOURS])
+    kept = Drawings(draw=draw_day)
+    day = date(2026, 1, 6)
+    at_three = timeline_svg(bundle, day, datetime(2026, 1, 6, 15, 0, tzinfo=UTC), kept=kept)
+    at_four = timeline_svg(bundle, day, datetime(2026, 1, 6, 16, 0, tzinfo=UTC), kept=kept)
+    assert kept.drawn == 1
+    lines = [_now_line(svg) for svg in (at_three, at_four)]
+    assert ["".join(g.itertext()) for g in lines if g is not None] == ["now 15:00", "now 16:00"]
+    # Without its now line the picture is the one drawn, byte for byte.
+    assert _without_now(at_three) == _without_now(at_four) == draw_day(bundle, day)
+    # Other definitions (a reload) or another day: drawn anew; the oldest of more
+    # than it keeps goes.
+    timeline_svg(load_paths([TOURS]), day, T0, kept=kept)
+    assert kept.drawn == 2
+    for n in range(1, 5):
+        timeline_svg(bundle, day + timedelta(days=n), T0, kept=kept)
+    assert kept.drawn == 6
+    timeline_svg(bundle, day, T0, kept=kept)
+    assert kept.drawn == 7
+
+
+def _without_now(svg: str) -> str:
+    start = svg.find('<g id="now"')
+    return svg if start < 0 else svg[:start] + svg[svg.index("</g>\n", start) + 5 :]
+
+
+def test_a_picture_drawn_in_a_process_of_its_own_is_the_one_drawn_here() -> None:
+    bundle = load_paths([TOURS])
+    assert draw_apart(bundle, date(2026, 1, 6)) == draw_day(bundle, date(2026, 1, 6))
 
 
 def test_another_day_has_no_now_line() -> None:
