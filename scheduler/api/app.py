@@ -19,11 +19,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import date
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
+from urllib.parse import quote
 
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
@@ -71,6 +72,10 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 M = TypeVar("M", bound=BaseModel)
+T = TypeVar("T")
+# Runs a blocking call on a worker thread: the server's own pool (scheduler.api.server),
+# else Starlette's.
+Offload = Callable[..., Awaitable[Any]]
 Endpoint = TypeVar("Endpoint", bound=Callable[..., Any])
 
 
@@ -114,11 +119,16 @@ def docs_assets_dir() -> Path | None:
 
 
 class _Guard:
-    """ASGI middleware: the token and the length before routing, and ``Connection:
-    close`` on an answer given before its request's body was read to its end."""
+    """ASGI middleware: the token and the length before routing, ``Connection: close``
+    on an answer given before its request's body was read to its end, and ``GET
+    /status`` answered here, from the shared snapshot: the one request a control room
+    repeats all day skips the framework's routing and handlers (the route below
+    documents it and serves the same bytes)."""
 
-    def __init__(self, app: ASGIApp, token: str | None) -> None:
-        self.app, self.token = app, token
+    def __init__(
+        self, app: ASGIApp, token: str | None, share: StatusShare, offload: Offload
+    ) -> None:
+        self.app, self.token, self.share, self.offload = app, token, share, offload
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -134,6 +144,9 @@ class _Guard:
             return
         length, _ = declared_length(headers)
         unread = [bool(length) or any(k == "transfer-encoding" for k, _ in headers)]
+        if scope["method"] == "GET" and scope["path"] == "/status":
+            await _status_now(self.share, self.offload, send, close=unread[0])
+            return
 
         async def receive_counted() -> Message:
             message = await receive()
@@ -153,17 +166,41 @@ class _Guard:
 _CLOSE = (b"connection", b"close")
 
 
+async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close: bool) -> None:
+    try:
+        data = await share.snapshot(offload)
+        code = 200
+    except BbvError as err:
+        data, code = encode({"error": str(err)}), status_of(err)
+    except Exception as err:
+        log.error("control API: GET /status failed", exc_info=err)
+        data, code = encode({"error": f"internal error: {type(err).__name__}: {err}"}), 500
+    headers = [(b"content-type", b"application/json"), (b"content-length", b"%d" % len(data))]
+    if close:  # an unread body would be taken for the next request
+        headers.append(_CLOSE)
+    await send({"type": "http.response.start", "status": code, "headers": headers})
+    await send({"type": "http.response.body", "body": data})
+
+
 def build_app(
     target: ControlTarget,
     share: StatusShare,
     *,
     token: str | None,
     stopping: asyncio.Event,
-    live_poll_s: float = LIVE_POLL_S,
-    live_heartbeat_s: float = LIVE_HEARTBEAT_S,
+    live_poll_s: float | None = None,
+    live_heartbeat_s: float | None = None,
     console: Path | None = None,
+    offload: Offload = run_in_threadpool,
 ) -> ASGIApp:
-    """The application; ``stopping`` set ends the live streams (the server is going)."""
+    """The application; ``stopping`` set ends the live streams (the server is going).
+
+    ``live_poll_s`` and ``live_heartbeat_s`` default to :data:`LIVE_POLL_S` and
+    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any;
+    ``offload`` runs every call into the target on a worker thread.
+    """
+    poll_s = LIVE_POLL_S if live_poll_s is None else live_poll_s
+    heartbeat_s = LIVE_HEARTBEAT_S if live_heartbeat_s is None else live_heartbeat_s
     assets = docs_assets_dir()
     app = FastAPI(
         title="bbv-scheduler control API",
@@ -191,7 +228,7 @@ def build_app(
         """A command on a worker thread; the next status is a fresh build, whatever the
         outcome (a refused command may still have changed something)."""
         try:
-            answer = await run_in_threadpool(fn, *args)
+            answer = await offload(fn, *args)
         finally:
             share.invalidate()
         return json_response(200, answer)
@@ -256,10 +293,7 @@ def build_app(
         responses={200: {"model": models.StatusAnswer, "description": "the engine now"}},
     )
     async def status() -> Response:
-        data = share.fresh()  # no thread hop for a fresh snapshot
-        if data is None:
-            data = await run_in_threadpool(share.get)
-        return json_response(200, data)
+        return json_response(200, await share.snapshot(offload))
 
     @app.get(
         "/metrics",
@@ -270,7 +304,7 @@ def build_app(
     async def metrics() -> Response:
         if not isinstance(target, MetricsTarget):
             return json_response(404, {"error": "this engine serves no metrics"})
-        body, content_type = await run_in_threadpool(target.metrics)
+        body, content_type = await offload(target.metrics)
         return Response(body, media_type=content_type)
 
     @app.get(
@@ -280,11 +314,18 @@ def build_app(
         responses={200: {"content": {"image/svg+xml": {"schema": {"type": "string"}}}}},
     )
     async def timeline(
-        day: Annotated[date | None, Query(description="YYYY-MM-DD; today if left out")] = None,
+        day: Annotated[
+            str | None,
+            Query(pattern=r"^[0-9]{4}-[0-9]{2}-[0-9]{2}$", description="YYYY-MM-DD; or today"),
+        ] = None,
     ) -> Response:
         if not isinstance(target, TimelineTarget):
             return json_response(404, {"error": "this engine serves no timeline"})
-        svg = await run_in_threadpool(target.timeline_svg, day)
+        try:
+            which = None if day is None else date.fromisoformat(day)
+        except ValueError as err:
+            raise ControlError(f"day {day!r} is no date: {err}") from err
+        svg = await offload(target.timeline_svg, which)
         return Response(svg, media_type="image/svg+xml")
 
     @app.get(
@@ -300,7 +341,7 @@ def build_app(
     ) -> Response:
         if not isinstance(target, LogTarget):
             return json_response(404, {"error": "this engine serves no log"})
-        entries = await run_in_threadpool(target.log_entries, limit, camera, kind)
+        entries = await offload(target.log_entries, limit, camera, kind)
         return json_response(200, {"entries": entries})
 
     @app.get(
@@ -311,7 +352,7 @@ def build_app(
     )
     async def live() -> StreamingResponse:
         return StreamingResponse(
-            _live(share, stopping, live_poll_s, live_heartbeat_s),
+            _live(share, offload, stopping, poll_s, heartbeat_s),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -373,7 +414,8 @@ def build_app(
         body = await body_of(request, models.LoginBody)
         if token is not None and not same_token(body.token, token):
             return json_response(401, {"error": "wrong API token"})
-        cookie = f"{COOKIE}={body.token}; HttpOnly; SameSite=Strict; Path=/"
+        # Percent-encoded, so that any token fits a cookie (a usual one is unchanged).
+        cookie = f"{COOKIE}={quote(body.token, safe='')}; HttpOnly; SameSite=Strict; Path=/"
         return json_response(200, {"ok": True}, {"Set-Cookie": cookie})
 
     @post("/logout", models.Body, models.OkAnswer, "forget the token cookie")
@@ -408,11 +450,11 @@ def build_app(
             return RedirectResponse("/console/", status_code=307)
 
     app.openapi_schema = _without_422(app.openapi())
-    return _Guard(app, token)
+    return _Guard(app, token, share, offload)
 
 
 async def _live(
-    share: StatusShare, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
+    share: StatusShare, offload: Offload, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
 ) -> AsyncIterator[bytes]:
     """``event: status`` at once and whenever the snapshot changes; a heartbeat comment
     every ``heartbeat_s``; the end as soon as ``stopping`` is set."""
@@ -420,9 +462,7 @@ async def _live(
     last: bytes | None = None
     beat = loop.time()
     while not stopping.is_set():
-        data = share.fresh()
-        if data is None:
-            data = await run_in_threadpool(share.get)
+        data = await share.snapshot(offload)
         if data != last:
             last = data
             yield b"event: status\ndata: " + data.rstrip(b"\n") + b"\n\n"
