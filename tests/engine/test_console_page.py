@@ -99,6 +99,30 @@ def test_the_page_shows_the_cameras_live(console: str, page: Page) -> None:
     expect(page.locator("#tl-labels")).to_contain_text("gate")
 
 
+def test_the_timeline_zooms_with_its_buttons_and_the_wheel(console: str, page: Page) -> None:
+    page.goto(console)
+    plot = page.locator("#tl-canvas svg")
+    expect(plot).to_have_count(1, timeout=WAIT_MS)
+    whole = float(plot.get_attribute("width") or "0")
+    page.locator("#tl-zoom-in").click()
+    page.locator("#tl-zoom-in").click()
+    expect(page.locator("#tl-zoom")).to_have_text("4×")
+    assert float(plot.get_attribute("width") or "0") == pytest.approx(4 * whole)
+    # The labels stay put beside the rows that zoom.
+    assert page.locator("#tl-labels svg").bounding_box() is not None
+    page.locator("#tl-scroll").hover()
+    page.mouse.wheel(0, -100)
+    expect(page.locator("#tl-zoom")).to_have_text("8×")
+    page.locator("#tl-now").click()
+    now = page.locator("#tl-canvas #now line")
+    scroll = page.locator("#tl-scroll").bounding_box()
+    line = now.bounding_box()
+    assert scroll is not None and line is not None
+    assert scroll["x"] <= line["x"] <= scroll["x"] + scroll["width"], "now is in view"
+    page.locator("#tl-fit").click()
+    expect(page.locator("#tl-zoom")).to_have_text("1×")
+
+
 def test_without_the_event_stream_the_page_polls_the_status(
     console: str, page: Page, line: Sim
 ) -> None:
