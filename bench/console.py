@@ -10,13 +10,16 @@
    Scheduled-frame lateness (frame start minus due time, tour frames, from the
    arbiter's events) for ``--seconds`` each:
      - quiet: nothing else runs;
-     - in process: a thread of the engine's process draws the 96-camera day over
-       and over, never kept, on that thread (how it would be drawn without a
-       process of its own);
-     - apart: the same, each drawing in a process spawned for it, as the engine
-       draws (the worst case: every request a new day or new definitions);
+     - apart: a thread of the engine's process asks for the 96-camera day over and
+       over, never kept, each drawn in a process of its own as the engine draws it
+       (the worst case: every request a new day or new definitions);
      - kept: ten requests a second for the kept picture (what consoles refreshing
-       every minute cost once the day is drawn, many times over).
+       every minute cost once the day is drawn, many times over);
+     - busy core: no drawing, but another process spinning at nice +10: what any
+       competitor for the CPU costs on this host, against which to read "apart";
+     - in process: the day drawn over and over on that thread itself (how it would
+       be drawn without a process of its own). Last, because what it leaves in the
+       heap weighs on whatever runs after it.
 
 Run:  .venv/bin/python bench/console.py [--seconds 10] [--repeat 20] [--json]
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -48,6 +52,8 @@ from scheduler.tour.timeline import plans
 
 CAMERAS = 96
 DWELL_S = 1.5
+PICTURES = ("apart", "kept", "in process")
+SPIN = "import os\nos.nice(10)\nwhile True:\n    pass\n"
 
 
 def bench_bundle() -> Bundle:
@@ -114,9 +120,10 @@ def timing(seconds: float) -> dict[str, Any]:
                     timeline_svg(bundle, day, datetime.now(UTC), kept=Drawings(draw=ways[work]))
                 done[0] += 1
 
-        thread = threading.Thread(target=draw, daemon=True) if work else None
+        thread = threading.Thread(target=draw, daemon=True) if work in PICTURES else None
         with guard:
             lateness.clear()
+        hog = subprocess.Popen([sys.executable, "-c", SPIN]) if work == "busy core" else None
         if thread is not None:
             thread.start()
         time.sleep(seconds)
@@ -125,6 +132,9 @@ def timing(seconds: float) -> dict[str, Any]:
         stop.set()
         if thread is not None:
             thread.join()
+        if hog is not None:
+            hog.kill()
+            hog.wait()
         return {
             "lateness_p50_ms": round(pct(taken, 50), 3),
             "lateness_p99_ms": round(pct(taken, 99), 3),
@@ -145,10 +155,12 @@ def timing(seconds: float) -> dict[str, Any]:
             time.sleep(2 * CAMERAS / LineFormat().frames_per_second() + DWELL_S + 2.0)
             return {
                 "seconds": seconds,
+                # In process last: what it leaves in the heap must not weigh on the others.
                 "quiet": phase(None),
-                "in process": phase("in process"),
                 "apart": phase("apart"),
                 "kept": phase("kept"),
+                "busy core": phase("busy core"),
+                "in process": phase("in process"),
             }
         finally:
             engine.stop()
@@ -171,9 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  first request {d['first_s']:.2f} s, kept {d['kept_ms']:.2f} ms, {d['svg_mb']} MB")
     t = result["timing"]
     print(f"scheduled lateness, {CAMERAS} cameras at a {DWELL_S} s dwell, {t['seconds']:g} s each:")
-    for name in ("quiet", "in process", "apart", "kept"):
+    for name in ("quiet", "apart", "kept", "busy core", "in process"):
         p = t[name]
-        extra = f", {p['pictures']} pictures" if name != "quiet" else ""
+        extra = f", {p['pictures']} pictures" if name in PICTURES else ""
         print(
             f"  {name:10} p50 {p['lateness_p50_ms']:.3f} ms  p99 {p['lateness_p99_ms']:.3f} ms  "
             f"max {p['lateness_max_ms']:.3f} ms  ({p['frames']} frames{extra})"

@@ -11,6 +11,8 @@
     sources     definitions from the database or from files, and their generation
     recorder    runs, audit and relay journal writes off the wire's threads
     status      the status dict of ``GET /status``
+    console     what the operator console reads: the day's timeline, the journals
+    drawing     a day's timeline picture, drawn in a process of its own
     control     the HTTP control API (server and client)
     daemon      ``bbv run``: database, leases, API, signals, live view
     testing     a fake-clock rig: engine + arbiters + simulated line

@@ -2,20 +2,16 @@
 picture (``GET /timeline.svg``) and the newest journal entries (``GET /log``).
 
 Both are worked out off the engine's lock: the engine hands over its loaded bundle (or
-its journal) under the lock, and the compiling, drawing and database reading happen
-here, on the caller's thread, so a slow picture or a slow database never holds up a
-frame.
+its journal) under the lock; the database is read on the caller's thread, and the
+picture drawn in another process, so a slow picture or a slow database never holds up
+a frame.
 
 The timeline is what ``bbv tour preview --svg`` draws for one local day of the site
 (midnight to midnight in its zone: 23 or 25 hours on a DST day), with a "now" line
-when the day is today. A day of 96 cameras walking a 32-preset tour is 460,000
-commands: 7 s of CPU to compile and draw, and drawn on a thread of the engine's
-process it held the tours' frames back (scheduled lateness p99 299 ms against 20 ms
-quiet, ``bench/console.py``: the interpreter's lock, and the collector's passes over
-everything the drawing keeps alive). So a picture is drawn in a process of its own
-(spawned for it, gone after), and kept (:class:`Drawings`: the last few, by
-definitions and day): only the now line is added per request, and a console asks
-again every minute.
+when the day is today. A picture takes seconds for a large site, so it is drawn in a
+process of its own (:mod:`scheduler.engine.drawing`) and kept (:class:`Drawings`: the
+last few, by definitions and day): a request adds the now line to the kept picture,
+and a console asks again every minute.
 
 The log is the audit log and the relay journal as ``bbv log`` reads them, newest
 first, one JSON object per entry::
@@ -29,21 +25,16 @@ first, one JSON object per entry::
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing
-import os
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from datetime import UTC, date, datetime, time, timedelta
-from multiprocessing.connection import Connection
+from datetime import UTC, date, datetime
 from typing import Any, Protocol
 
-from scheduler.errors import EngineError, UsageError
-from scheduler.tour.collector import collector_paused
+from scheduler.engine.drawing import day_span, draw_apart, draw_day
+from scheduler.errors import UsageError
 from scheduler.tour.model import Bundle, Site
-from scheduler.tour.svg import render_svg, with_now_line
-from scheduler.tour.timeline import plans
+from scheduler.tour.svg import with_now_line
 
 __all__ = [
     "KINDS",
@@ -79,66 +70,6 @@ class LogReader(Protocol):
         open_only: bool = False,
         limit: int = 100,
     ) -> Sequence[Any]: ...
-
-
-def day_span(day: date, site: Site) -> tuple[datetime, datetime]:
-    """The local day ``day`` of ``site`` as UTC instants, midnight to midnight."""
-    zone = site.zone
-    start = datetime.combine(day, time(0), tzinfo=zone).astimezone(UTC)
-    end = datetime.combine(day + timedelta(days=1), time(0), tzinfo=zone).astimezone(UTC)
-    return start, end
-
-
-#: how long a drawing may take in its own process (the bench day takes about 8 s)
-DRAW_TIMEOUT_S = 120.0
-
-
-def draw_day(bundle: Bundle, day: date) -> str:
-    """The picture of ``day`` for ``bundle``, without a now line (in this process)."""
-    start, end = day_span(day, bundle.site)
-    # Plans are rows of ints the cyclic collector need not scan (see collector.py).
-    with collector_paused():
-        return render_svg(bundle, plans(bundle, start, end), start, end)
-
-
-def draw_apart(bundle: Bundle, day: date) -> str:
-    """:func:`draw_day` in a process spawned for it: the caller's process spends
-    nothing but the wait (and the picture's text)."""
-    context = multiprocessing.get_context("spawn")  # a fork would copy the engine's threads
-    receive, send = context.Pipe(duplex=False)
-    child = context.Process(
-        target=_draw_into, args=(send, bundle, day), name="bbv-timeline", daemon=True
-    )
-    child.start()
-    send.close()
-    try:
-        if not receive.poll(DRAW_TIMEOUT_S):
-            raise EngineError(f"the timeline of {day} was not drawn within {DRAW_TIMEOUT_S:g} s")
-        try:
-            drawn, text = receive.recv()
-        except EOFError:
-            raise EngineError(f"the timeline of {day} was not drawn: its process died") from None
-    finally:
-        receive.close()
-        if child.is_alive():
-            child.kill()
-        child.join()
-    if not drawn:
-        raise EngineError(f"the timeline of {day} was not drawn: {text}")
-    return str(text)
-
-
-def _draw_into(send: Connection, bundle: Bundle, day: date) -> None:
-    # Behind the engine for the CPU: on a small host the drawing has a core to itself
-    # only when the engine does not want it.
-    with contextlib.suppress(OSError):
-        os.nice(10)
-    try:
-        send.send((True, draw_day(bundle, day)))
-    except Exception as err:  # the engine's process says what it was
-        send.send((False, f"{type(err).__name__}: {err}"))
-    finally:
-        send.close()
 
 
 class Drawings:

@@ -17,7 +17,7 @@ from scheduler.engine.console import (
     timeline_svg,
 )
 from scheduler.engine.testing import Rig, example_texts
-from scheduler.errors import NotFoundError, UsageError
+from scheduler.errors import EngineError, NotFoundError, UsageError
 from scheduler.protocol import GotoPreset
 from scheduler.store import Journal, open_database
 from scheduler.testing import FakeClock
@@ -106,6 +106,13 @@ def _without_now(svg: str) -> str:
 def test_a_picture_drawn_in_a_process_of_its_own_is_the_one_drawn_here() -> None:
     bundle = load_paths([TOURS])
     assert draw_apart(bundle, date(2026, 1, 6)) == draw_day(bundle, date(2026, 1, 6))
+
+
+def test_a_drawing_that_does_not_finish_in_time_is_refused_in_one_line() -> None:
+    with pytest.raises(
+        EngineError, match=r"^the timeline of 2026-01-06 was not drawn within 0.01 s$"
+    ):
+        draw_apart(load_paths([TOURS]), date(2026, 1, 6), timeout_s=0.01)
 
 
 def test_another_day_has_no_now_line() -> None:
