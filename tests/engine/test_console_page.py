@@ -99,7 +99,7 @@ def test_the_page_shows_the_cameras_live(console: str, page: Page) -> None:
     expect(page.locator("#tl-labels")).to_contain_text("gate")
 
 
-def test_the_timeline_zooms_with_its_buttons_and_the_wheel(console: str, page: Page) -> None:
+def test_the_timeline_zooms_and_shows_another_day(console: str, page: Page) -> None:
     page.goto(console)
     plot = page.locator("#tl-canvas svg")
     expect(plot).to_have_count(1, timeout=WAIT_MS)
@@ -121,6 +121,12 @@ def test_the_timeline_zooms_with_its_buttons_and_the_wheel(console: str, page: P
     assert scroll["x"] <= line["x"] <= scroll["x"] + scroll["width"], "now is in view"
     page.locator("#tl-fit").click()
     expect(page.locator("#tl-zoom")).to_have_text("1×")
+    # Another day: its picture, no now line; today again: the now line is back.
+    page.locator("#tl-day").fill("2026-01-05")
+    expect(page.locator("#tl-canvas")).to_contain_text("Mon 05 Jan 2026", timeout=WAIT_MS)
+    expect(page.locator("#tl-canvas #now")).to_have_count(0)
+    page.locator("#tl-today").click()
+    expect(page.locator("#tl-canvas #now")).to_have_count(1, timeout=WAIT_MS)
 
 
 def test_without_the_event_stream_the_page_polls_the_status(

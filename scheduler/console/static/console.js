@@ -33,7 +33,9 @@ const page = {
   offsetMs: 0, // engine clock minus this browser's
   zone: undefined,
   logTimer: null,
-  timeline: { svg: null, zoom: 1, day: "", loadedAt: 0 },
+  logEntries: [],
+  // follow: the picture is today's, whatever day today is (until a day is picked)
+  timeline: { svg: null, zoom: 1, follow: true, loadedAt: 0 },
 };
 
 class ApiError extends Error {
@@ -292,12 +294,11 @@ function spanText(ms) {
 }
 
 function localDay(date) {
-  // YYYY-MM-DD of ``date`` in the site's zone.
+  // YYYY-MM-DD of ``date`` in the site's zone (en-CA writes dates that way).
   try {
-    const parts = new Intl.DateTimeFormat("en-CA", {
+    return new Intl.DateTimeFormat("en-CA", {
       timeZone: page.zone, year: "numeric", month: "2-digit", day: "2-digit",
     }).format(date);
-    return parts;
   } catch {
     return date.toISOString().slice(0, 10);
   }
@@ -690,7 +691,8 @@ function renderLog() {
 async function loadTimeline() {
   if (page.locked) return;
   const tl = page.timeline;
-  const picked = document.getElementById("tl-day").value;
+  const input = document.getElementById("tl-day");
+  const picked = tl.follow ? "" : input.value;
   const params = picked ? `?day=${encodeURIComponent(picked)}` : "";
   const msg = document.getElementById("tl-msg");
   let text;
@@ -726,8 +728,8 @@ async function loadTimeline() {
   const scroll = document.getElementById("tl-scroll");
   const keep = tl.svg ? { left: scroll.scrollLeft, width: scroll.scrollWidth } : null;
   tl.svg = svg;
-  tl.day = picked;
   tl.loadedAt = Date.now();
+  if (tl.follow) input.value = localDay(engineNow());
   drawTimeline(keep);
 }
 
@@ -872,9 +874,12 @@ function wire() {
     document.getElementById(id).addEventListener("change", refreshLog);
   }
   document.getElementById("log-text").addEventListener("input", renderLog);
-  document.getElementById("tl-day").addEventListener("change", loadTimeline);
+  document.getElementById("tl-day").addEventListener("change", (event) => {
+    page.timeline.follow = !event.target.value;
+    loadTimeline();
+  });
   document.getElementById("tl-today").addEventListener("click", () => {
-    document.getElementById("tl-day").value = "";
+    page.timeline.follow = true;
     loadTimeline();
   });
   document.getElementById("tl-zoom-in").addEventListener("click", () => zoomStep(1));
@@ -896,9 +901,8 @@ function wire() {
   setInterval(tick, 1000);
   setInterval(() => {
     // Today's picture moves its now line; another day's stays as it is.
-    if (!page.timeline.day && Date.now() - page.timeline.loadedAt >= TIMELINE_REFRESH_MS) loadTimeline();
+    if (page.timeline.follow && Date.now() - page.timeline.loadedAt >= TIMELINE_REFRESH_MS) loadTimeline();
   }, 5000);
-  document.getElementById("tl-day").placeholder = localDay(new Date());
   connect();
 }
 
