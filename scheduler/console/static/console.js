@@ -768,6 +768,11 @@ function drawTimeline(keep) {
     for (const old of plot.querySelectorAll(".tick, .tick-label")) old.remove();
     plot.append(...finerTicks(svg, tl.zoom * scale));
   }
+  // The label of a tick on the plot's left edge would be cut in half there (the
+  // title says which day it is).
+  for (const label of plot.querySelectorAll(".tick-label")) {
+    if (Number(label.getAttribute("x")) <= x0 + 1) label.remove();
+  }
   // Stretched across, text and rounded corners would be too: each is squeezed back.
   for (const text of plot.querySelectorAll("text")) {
     const x = Number(text.getAttribute("x") || 0);
