@@ -695,6 +695,11 @@ async function loadTimeline() {
   const picked = tl.follow ? "" : input.value;
   const params = picked ? `?day=${encodeURIComponent(picked)}` : "";
   const msg = document.getElementById("tl-msg");
+  // A large site's day takes the engine seconds to draw the first time.
+  if (!tl.svg || picked) {
+    msg.textContent = "drawing the day…";
+    msg.className = "msg";
+  }
   let text;
   try {
     const res = await fetch(`/timeline.svg${params}`, { credentials: "same-origin" });
