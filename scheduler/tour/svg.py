@@ -7,7 +7,11 @@ site's time zone, so a DST day shows its 23 or 25 hours. Hovering a band shows t
 routine, the step and its times. An event too short to see at the picture's scale
 (a wash or a wipe in a 12-hour picture is a tenth of a pixel) is drawn at least
 ``MIN_EVENT_PX`` wide and marked by a tick across its row, drawn over the bands and
-naming its kind. The legend lists only what the picture shows.
+naming its kind. The legend lists only what the picture shows. :func:`with_now_line`
+marks an instant inside the picture by a red line (``id="now"``) across every row, on a
+picture drawn earlier (a drawing may be kept; now moves on). The root's ``data-``
+attributes say where the time axis lies (its instants, the plot's x range, the rows'
+y range, where the legend starts), for a viewer that zooms into the rows.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from scheduler.tour.compiler import FrameSchedule, StepSpan
 from scheduler.tour.model import Bundle, RelayJob, Routine
 from scheduler.tour.schedule import Schedule
 
-__all__ = ["render_svg"]
+__all__ = ["render_svg", "with_now_line"]
 
 WIDTH = 1280
 LABEL_W = 190
@@ -70,14 +74,8 @@ def render_svg(
     zone = site.zone
     names = list(cameras) if cameras is not None else list(site.cameras)
     plans = list(schedules)
-    seconds = max((end - start).total_seconds(), 1.0)
-    plot_w = WIDTH - LABEL_W - RIGHT_PAD
     colour = {r.name: _PALETTE[i % len(_PALETTE)] for i, r in enumerate(bundle.routines())}
-
-    def x(instant: datetime) -> float:
-        offset = (instant - start).total_seconds()
-        return LABEL_W + max(0.0, min(seconds, offset)) / seconds * plot_w
-
+    x = _axis(start, end)
     row_of = {name: i for i, name in enumerate(names)}
     drawn = _Drawn()
     body: list[str] = []
@@ -101,7 +99,12 @@ def render_svg(
     out: list[str] = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" '
         f'viewBox="0 0 {WIDTH} {height}" font-family="system-ui, -apple-system, Segoe UI, '
-        'Helvetica, Arial, sans-serif" font-size="12">',
+        'Helvetica, Arial, sans-serif" font-size="12" '
+        # Where the time axis lies, for a viewer that zooms the rows (the console).
+        f'data-start="{start.astimezone(UTC).isoformat()}" '
+        f'data-end="{end.astimezone(UTC).isoformat()}" data-plot-x0="{LABEL_W}" '
+        f'data-plot-x1="{WIDTH - RIGHT_PAD}" data-rows-y0="{TOP}" '
+        f'data-rows-y1="{TOP + rows_h}" data-legend-y="{legend_y - 20}">',
         "<style>"
         ".title{font-size:16px;font-weight:600;fill:#1b2330}"
         ".sub{fill:#5b6577}.cam{font-weight:600;fill:#1b2330}.hint{fill:#8a93a3;font-size:11px}"
@@ -201,6 +204,39 @@ def _ticks(start: datetime, end: datetime, zone: tzinfo, x: _X, rows_h: int) -> 
     return out
 
 
+def _axis(start: datetime, end: datetime) -> _X:
+    """Where an instant lies across the plot of ``start`` to ``end`` (clipped to it)."""
+    seconds = max((end - start).total_seconds(), 1.0)
+    plot_w = WIDTH - LABEL_W - RIGHT_PAD
+
+    def x(instant: datetime) -> float:
+        offset = (instant - start).total_seconds()
+        return LABEL_W + max(0.0, min(seconds, offset)) / seconds * plot_w
+
+    return x
+
+
+def with_now_line(
+    svg: str, now: datetime, *, start: datetime, end: datetime, zone: tzinfo, rows: int
+) -> str:
+    """``svg`` (a picture of ``start`` to ``end`` with ``rows`` rows, drawn by
+    :func:`render_svg`) with a line at ``now`` across its rows, labelled in ``zone``;
+    as it is when ``now`` is outside it."""
+    if not start <= now <= end:
+        return svg
+    px = _axis(start, end)(now)
+    label = escape(_local(now, zone, "now %H:%M"))
+    line = (
+        f'<g id="now" class="now" data-at="{escape(now.astimezone(UTC).isoformat())}">'
+        f'<line x1="{px:.1f}" y1="{TOP - 8}" x2="{px:.1f}" y2="{TOP + ROW_H * rows}" '
+        f'stroke="#e5322d" stroke-width="2"/>'
+        f'<text x="{px + 4:.1f}" y="{TOP - 1}" fill="#e5322d" font-size="11" '
+        f'font-weight="600">{label}</text></g>\n'
+    )
+    closing = svg.rindex("</svg>")
+    return svg[:closing] + line + svg[closing:]
+
+
 def _plan(
     plan: FrameSchedule,
     row_of: dict[str, int],
@@ -287,9 +323,15 @@ def _motion(
         drawn.mark(x0, y, fill=colour, kind=spans[0].verb if spans else plan.kind, tip=title)
     return [
         f'<rect class="band" x="{x0:.1f}" y="{y + 4}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
-        f'height="16" rx="3" fill="{colour}" fill-opacity="0.9">'
+        f'height="16" rx="3" fill="{colour}" fill-opacity="0.9"{_true_width(x0, x1)}>'
         f"<title>{escape(title)}</title></rect>"
     ]
+
+
+def _true_width(x0: float, x1: float) -> str:
+    """For an event drawn wider than it lasts, its width as timed (``data-w``), so a
+    viewer zooming in can draw it as it is."""
+    return f' data-w="{x1 - x0:.4f}"' if x1 - x0 < MIN_EVENT_PX else ""
 
 
 def _in_view(first: datetime, last: datetime, start: datetime, end: datetime) -> bool:
@@ -329,7 +371,8 @@ def _relay(
         drawn.mark(x0, y, fill=fill, kind=span.label.partition(" on")[0], tip=tip)
     return [
         f'<rect class="relay" x="{x0:.1f}" y="{y + 24}" width="{max(x1 - x0, MIN_EVENT_PX):.1f}" '
-        f'height="7" rx="2" fill="{fill}"><title>{escape(tip)}</title></rect>'
+        f'height="7" rx="2" fill="{fill}"{_true_width(x0, x1)}>'
+        f"<title>{escape(tip)}</title></rect>"
     ]
 
 
