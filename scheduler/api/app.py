@@ -42,12 +42,14 @@ from scheduler.api.guard import COOKIE, Refusal, declared_length, refusal, same_
 from scheduler.api.share import StatusShare
 from scheduler.engine.control import (
     ControlTarget,
+    LiveLogTarget,
     LogTarget,
     MetricsTarget,
     TimelineTarget,
     encode,
     status_of,
 )
+from scheduler.engine.feed import missed
 from scheduler.errors import BbvError, ControlError
 
 log = logging.getLogger("scheduler.engine.control")
@@ -344,13 +346,32 @@ def build_app(
 
     @app.get(
         "/live",
-        summary="Server-Sent Events: `status` (the JSON of GET /status) when it changes",
+        summary=(
+            "Server-Sent Events: `status` (the JSON of GET /status) when it changes; "
+            "`log` (an entry of GET /log, `id:` its seq) as it is recorded"
+        ),
         response_class=StreamingResponse,
         responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}}}},
     )
-    async def live() -> StreamingResponse:
+    async def live(
+        request: Request,
+        after: Annotated[
+            int | None,
+            Query(ge=0, description="the seq of the last log entry seen (or Last-Event-ID)"),
+        ] = None,
+    ) -> StreamingResponse:
+        seen = _last_event_id(request.headers.get("last-event-id"))
+        logs = target if isinstance(target, LiveLogTarget) else None
         return StreamingResponse(
-            _live(share, offload, stopping, poll_s, heartbeat_s),
+            _live(
+                share,
+                offload,
+                stopping,
+                poll_s,
+                heartbeat_s,
+                logs=logs,
+                after=seen if seen is not None else after,
+            ),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -451,15 +472,44 @@ def build_app(
     return _Guard(app, token, share, offload)
 
 
+def _last_event_id(text: str | None) -> int | None:
+    """The seq a reconnecting EventSource says it saw last (anything else: none)."""
+    if text is None or not text.strip().isdigit():
+        return None
+    return int(text.strip())
+
+
 async def _live(
-    share: StatusShare, offload: Offload, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
+    share: StatusShare,
+    offload: Offload,
+    stopping: asyncio.Event,
+    poll_s: float,
+    heartbeat_s: float,
+    *,
+    logs: LiveLogTarget | None = None,
+    after: int | None = None,
 ) -> AsyncIterator[bytes]:
-    """``event: status`` at once and whenever the snapshot changes; a heartbeat comment
-    every ``heartbeat_s``; the end as soon as ``stopping`` is set."""
+    """``event: status`` at once and whenever the snapshot changes; ``event: log`` for
+    every entry of ``logs`` recorded after ``after`` (None: from now), its ``id:`` its
+    seq, preceded by ``event: missed`` when entries after ``after`` are no longer kept;
+    a heartbeat comment every ``heartbeat_s``; the end as soon as ``stopping`` is set."""
     loop = asyncio.get_running_loop()
     last: bytes | None = None
     beat = loop.time()
+    seq = after
     while not stopping.is_set():
+        if logs is not None:
+            entries, newest = await offload(logs.log_since, seq)
+            if missed(seq, entries, newest):
+                gap = encode({"after": seq, "first": entries[0]["seq"] if entries else None})
+                yield b"event: missed\ndata: " + gap.rstrip(b"\n") + b"\n\n"
+            for entry in entries:
+                data = encode(entry).rstrip(b"\n")
+                yield b"id: %d\nevent: log\ndata: %s\n\n" % (entry["seq"], data)
+            if seq is None:
+                # Where the feed stands: a reconnect resumes there (Last-Event-ID).
+                yield b"id: %d\n\n" % newest
+            seq = newest
         data = await share.snapshot(offload)
         if data != last:
             last = data

@@ -28,10 +28,11 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from datetime import UTC, date, datetime
+from datetime import date, datetime
 from typing import Any, Protocol
 
 from scheduler.engine.drawing import day_span, draw_apart, draw_day
+from scheduler.engine.feed import audit_entry, iso, relay_entry
 from scheduler.errors import UsageError
 from scheduler.tour.model import Bundle, Site
 from scheduler.tour.svg import with_now_line
@@ -41,11 +42,13 @@ __all__ = [
     "MAX_LIMIT",
     "Drawings",
     "LogReader",
+    "audit_entry",
     "day_span",
     "draw_apart",
     "draw_day",
     "drawings",
     "log_entries",
+    "relay_entry",
     "timeline_svg",
 ]
 
@@ -150,43 +153,33 @@ def log_entries(
     return out[:limit]
 
 
-def _iso(value: datetime | None) -> str | None:
-    if value is None:
-        return None
-    if value.tzinfo is None:  # SQLite gives back naive UTC
-        value = value.replace(tzinfo=UTC)
-    return value.astimezone(UTC).isoformat(timespec="milliseconds")
-
-
 def _audit(entry: Any) -> dict[str, Any]:
-    return {
-        "kind": "audit",
-        "id": entry.id,
-        "at": _iso(entry.at),
-        "camera": entry.camera,
-        "actor": entry.actor,
-        "source": entry.source,
-        "action": entry.action,
-        "detail": entry.detail,
-    }
+    return audit_entry(
+        id=entry.id,
+        at=entry.at,
+        camera=entry.camera,
+        actor=entry.actor,
+        source=entry.source,
+        action=entry.action,
+        detail=entry.detail,
+    )
 
 
 def _relay(entry: Any, site: Site | None) -> dict[str, Any]:
     cam = None if site is None or entry.camera is None else site.cameras.get(entry.camera)
-    return {
-        "kind": "relay",
-        "id": entry.id,
-        "at": _iso(entry.since),
-        "camera": entry.camera,
-        "bus": entry.bus,
-        "address": entry.address,
-        "aux": entry.aux,
-        "output": None if cam is None else cam.aux_name(entry.aux),
-        "tag": entry.tag,
-        "expected_off_by": _iso(entry.expected_off_by),
-        "off_at": _iso(entry.off_at),
-        "off_reason": entry.off_reason,
-    }
+    return relay_entry(
+        id=entry.id,
+        since=entry.since,
+        camera=entry.camera,
+        bus=entry.bus,
+        address=entry.address,
+        aux=entry.aux,
+        output=None if cam is None else cam.aux_name(entry.aux),
+        tag=entry.tag,
+        expected_off_by=entry.expected_off_by,
+        off_at=entry.off_at,
+        off_reason=entry.off_reason,
+    )
 
 
 def _remembered(
@@ -201,7 +194,7 @@ def _remembered(
             {
                 "kind": "audit",
                 "id": index + 1,
-                "at": _iso(entry.get("at")),
+                "at": iso(entry.get("at")),
                 "camera": entry.get("camera"),
                 "actor": entry.get("actor"),
                 "source": "api",

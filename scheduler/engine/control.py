@@ -138,6 +138,17 @@ class LogTarget(Protocol):
         ...
 
 
+@runtime_checkable
+class LiveLogTarget(Protocol):
+    """A target whose log entries ``GET /live`` streams as they are recorded (others
+    stream the status only)."""
+
+    def log_since(self, seq: int | None) -> tuple[list[dict[str, Any]], int]:
+        """The entries recorded after number ``seq``, oldest first, each with its
+        ``seq`` (None: none), and the newest number."""
+        ...
+
+
 def status_of(err: BbvError) -> int:
     """The HTTP status of an error the engine raised on purpose."""
     if isinstance(err, NotFoundError):

@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -32,6 +33,7 @@ from typing import Any, Protocol, TypeVar
 
 from scheduler.bus.place import BusPlace
 from scheduler.clock import Clock
+from scheduler.engine.feed import LogFeed, audit_entry, first_seq
 from scheduler.engine.safety import OnEntry, OpenRelay, RelayJournal
 from scheduler.errors import DatabaseUnavailableError, StoreError
 
@@ -427,12 +429,19 @@ class Records:
     """Runs and audit entries of one engine, written through the recorder."""
 
     def __init__(
-        self, journal: StoreJournalLike | None, recorder: Recorder, *, engine: str
+        self,
+        journal: StoreJournalLike | None,
+        recorder: Recorder,
+        *,
+        engine: str,
+        feed: LogFeed | None = None,
     ) -> None:
         self._journal = journal
         self._recorder = recorder
         self.engine = engine
         self.audited: list[dict[str, Any]] = []  # what went to the audit log (also in memory)
+        #: the recent audit entries and relay changes, for live streams
+        self.feed = feed if feed is not None else LogFeed(start=first_seq(time.time()))
 
     @property
     def journal(self) -> StoreJournalLike | None:
@@ -498,6 +507,17 @@ class Records:
         entry = {"actor": actor, "action": action, "camera": camera, "detail": detail, "at": at}
         self.audited.append(entry)
         del self.audited[:-1000]
+        self.feed.add(
+            audit_entry(
+                id=None,
+                at=at,
+                camera=camera,
+                actor=actor,
+                source=source,
+                action=action,
+                detail=detail,
+            )
+        )
         journal = self._journal
         if journal is None:
             return

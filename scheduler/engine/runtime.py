@@ -54,6 +54,7 @@ from scheduler.engine.agenda import Agenda
 from scheduler.engine.alarms import AlarmBook, Change, MqttTrigger, fired_by, mqtt_triggers
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, open_bus
 from scheduler.engine.control import EngineStoppingError
+from scheduler.engine.fedjournal import fed
 from scheduler.engine.lines import Lines
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
@@ -187,8 +188,8 @@ class Engine:
         self.source = source
         self.clock = clock
         self.options = options or EngineOptions()
-        self._journal = journal
         self.records = records
+        self._journal = fed(journal, records.feed, self._aux_name)
         self._triggers = triggers
         self._arbiter_factory = arbiter_factory
         self._leases = dict(leases or {})
@@ -1320,6 +1321,15 @@ class Engine:
             site=site,
             remembered=remembered,
         )
+
+    def log_since(self, seq: int | None) -> tuple[list[dict[str, Any]], int]:
+        """The audit entries and relay changes recorded after ``seq`` (``GET /live``;
+        None: none, only the newest number), from memory (:mod:`scheduler.engine.feed`)."""
+        return self.records.feed.since(seq)
+
+    def _aux_name(self, camera: str | None, aux: int) -> str | None:
+        cam = None if camera is None else self.site.cameras.get(camera)
+        return None if cam is None else cam.aux_name(aux)
 
     def cameras_of_bus(self, bus: str) -> Iterable[tuple[str, int]]:
         return ((n, c.address) for n, c in self.site.cameras.items() if c.bus == bus)

@@ -6,6 +6,7 @@ from datetime import date
 from typing import Any
 
 from scheduler.engine.control import CameraBusyError
+from scheduler.engine.feed import LogFeed
 from scheduler.errors import NotFoundError
 from scheduler.protocol import Command
 
@@ -16,6 +17,7 @@ class FullEngine:
     def __init__(self) -> None:
         self.calls: list[tuple[Any, ...]] = []
         self.state: dict[str, Any] = {"cameras": [], "buses": [], "n": 0}
+        self.feed = LogFeed(start=100, keep=5)
 
     def status(self) -> dict[str, Any]:
         return dict(self.state)
@@ -69,6 +71,9 @@ class FullEngine:
     def timeline_svg(self, day: date | None) -> str:
         self.calls.append(("timeline", day))
         return f'<svg xmlns="http://www.w3.org/2000/svg"><title>{day}</title></svg>'
+
+    def log_since(self, seq: int | None) -> tuple[list[dict[str, Any]], int]:
+        return self.feed.since(seq)
 
     def log_entries(self, limit: int, camera: str | None, kind: str | None) -> list[dict[str, Any]]:
         self.calls.append(("log", limit, camera, kind))

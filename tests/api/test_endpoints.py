@@ -181,6 +181,63 @@ def test_live_beats_while_nothing_changes(monkeypatch: pytest.MonkeyPatch) -> No
         sock.close()
 
 
+_LOG = re.compile(rb"id: (\d+)\nevent: log\ndata: ([^\n]*)\n\n")
+
+
+def read_until(sock: socket.socket, seen: bytearray, pattern: bytes, logs: int = 0) -> None:
+    """Until ``pattern`` is in what the stream sent, and ``logs`` whole log events."""
+    while pattern not in seen or len(_LOG.findall(seen)) < logs:
+        chunk = sock.recv(65536)
+        assert chunk, "the stream ended"
+        seen += chunk
+
+
+def test_live_sends_log_entries_as_recorded_and_resumes_after_the_last_seen() -> None:
+    engine = FullEngine()
+    engine.feed.add({"kind": "audit", "action": "before"})  # 101: older than the page
+    with serving(engine) as server:
+        sock = open_live(server)
+        seen = bytearray()
+        read_until(sock, seen, b"event: status")
+        assert b"id: 101\n\n" in seen, "where the feed stands, for a reconnect"
+        assert b"event: log" not in seen, "a new page is sent what is recorded from now"
+        engine.feed.add({"kind": "audit", "action": "goto 3"})
+        engine.feed.add({"kind": "relay", "aux": 1})
+        read_until(sock, seen, b"id: 103\n", logs=2)
+        sent = [(int(n), json.loads(d)) for n, d in _LOG.findall(seen)]
+        assert [(n, e["seq"], e["kind"]) for n, e in sent] == [
+            (102, 102, "audit"),
+            (103, 103, "relay"),
+        ]
+        assert sent[0][1]["action"] == "goto 3"
+        sock.close()
+        # The browser reconnects with the last id it saw: nothing lost, nothing twice.
+        engine.feed.add({"kind": "audit", "action": "hold"})
+        again = open_live(server, "Last-Event-ID: 102\r\n")
+        seen = bytearray()
+        read_until(again, seen, b"event: status", logs=2)
+        assert [int(n) for n, _ in _LOG.findall(seen)] == [103, 104]
+        assert b"event: missed" not in seen
+        again.close()
+
+
+def test_live_says_when_a_page_missed_entries_no_longer_kept() -> None:
+    engine = FullEngine()  # keeps 5
+    for n in range(8):
+        engine.feed.add({"kind": "audit", "n": n})  # 101..108; 101-103 are gone
+    with serving(engine) as server:
+        for how in ("Last-Event-ID: 101\r\n", ""):
+            sock = socket.create_connection(server.address, timeout=BOUND_S)
+            path = "/live" if how else "/live?after=101"
+            sock.sendall(f"GET {path} HTTP/1.1\r\nHost: bbv\r\n{how}\r\n".encode())
+            seen = bytearray()
+            read_until(sock, seen, b"event: status", logs=5)
+            assert b'event: missed\ndata: {"after": 101, "first": 104}\n\n' in seen
+            assert [int(n) for n, _ in _LOG.findall(seen)] == [104, 105, 106, 107, 108]
+            assert seen.index(b"event: missed") < seen.index(b"event: log")
+            sock.close()
+
+
 def test_stop_ends_live_streams_and_idle_connections_within_a_second() -> None:
     server = ControlServer(FullEngine(), "127.0.0.1", 0)
     server.start()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from scheduler.bus.place import BusPlace
 from scheduler.engine.console import (
     Drawings,
     day_span,
@@ -18,7 +19,7 @@ from scheduler.engine.console import (
 )
 from scheduler.engine.testing import Rig, example_texts
 from scheduler.errors import EngineError, NotFoundError, UsageError
-from scheduler.protocol import GotoPreset
+from scheduler.protocol import AuxOn, GotoPreset
 from scheduler.store import Journal, open_database
 from scheduler.testing import FakeClock
 from scheduler.tour.loader import load_paths
@@ -128,17 +129,16 @@ def journal(tmp_path: Path) -> Journal:
     db = open_database(f"sqlite:///{tmp_path / 'bbv.sqlite'}")
     journal = Journal(db, clock=clock)
     at = clock.now()
+    main = BusPlace("harbour-yard", "sim://harbour", "main")
     journal.audit(actor="ops", action="goto 4", source="api", camera="gate", at=at)
-    journal.record_on(
-        "main", 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop"
-    )
+    journal.record_on(main, 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop")
     journal.audit(
         actor="ops", action="hold", source="api", camera="quay", at=at + timedelta(seconds=2)
     )
     journal.record_on(
-        "main", 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
+        main, 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
     )
-    journal.record_off("main", 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
+    journal.record_off(main, 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
     return journal
 
 
@@ -218,3 +218,21 @@ def test_status_declares_each_cameras_presets_and_outputs_with_their_limits() ->
     flood = cameras["workshop"]["outputs"][-1]
     assert (flood["name"], flood["aux"], flood["limit"]) == ("floodlight", 4, "6h")
     assert cameras["gate"]["description"] == "main gate and barrier"
+
+
+def test_the_engine_feeds_its_commands_and_relay_changes_in_the_shape_of_the_log() -> None:
+    rig = Rig(example_texts(), T0)
+    _, start = rig.engine.log_since(None)
+    rig.engine.manual("gate", AuxOn(2), 10.0, actor="ops@desk")  # the wiper, for 10 s
+    rig.run(12)
+    entries, last = rig.engine.log_since(start)
+    assert [e["seq"] for e in entries] == list(range(start + 1, last + 1))
+    audit = [e for e in entries if e["kind"] == "audit"]
+    relays = [e for e in entries if e["kind"] == "relay" and e["camera"] == "gate"]
+    assert (audit[0]["camera"], audit[0]["actor"]) == ("gate", "ops@desk")
+    assert audit[0].keys() - {"seq"} == rig.engine.log_entries(1, None, "audit")[0].keys()
+    on, off = relays
+    assert (on["output"], on["off_at"], off["output"]) == ("wiper", None, "wiper")
+    assert off["at"] == on["at"], "the OFF is its ON's entry, now closed"
+    assert off["off_reason"] == "off" and off["off_at"] > on["at"]
+    assert rig.engine.log_since(last) == ([], last)
