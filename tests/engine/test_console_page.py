@@ -144,6 +144,12 @@ def test_without_the_event_stream_the_page_polls_the_status(
     first = last.inner_text().split(" · ")[0]
     other = "goto 3" if first == "goto 2" else "goto 2"
     expect(last).to_contain_text(other, timeout=WAIT_MS)
+    # The log is polled too: a command given elsewhere shows within a poll.
+    page.evaluate(
+        """() => fetch('/hold', {method: 'POST', headers: {'Content-Type':
+        'application/json'}, body: JSON.stringify({camera: 'quay', actor: 'desk two'})})"""
+    )
+    expect(page.locator("#log tbody")).to_contain_text("by desk two", timeout=WAIT_MS)
 
 
 def test_a_goto_clicked_in_the_page_reaches_the_receiver(
@@ -159,6 +165,40 @@ def test_a_goto_clicked_in_the_page_reaches_the_receiver(
     expect(quay.locator(".owner")).to_have_text("manual", timeout=WAIT_MS)
     # The audit log in the page shows who sent it.
     expect(page.locator("#log tbody")).to_contain_text("goto 7 by console", timeout=WAIT_MS)
+
+
+def test_the_log_shows_commands_and_relays_as_recorded_from_the_stream(
+    console: str, page: Page
+) -> None:
+    page.goto(console)
+    expect(page.locator("#conn")).to_have_text("live", timeout=WAIT_MS)
+    log = page.locator("#log tbody")
+    expect(log.locator("tr")).not_to_have_count(0, timeout=WAIT_MS)
+    # From here the page reads no log: what it shows next came over the stream.
+    read: list[str] = []
+    page.on("request", lambda request: read.append(request.url) if "/log" in request.url else None)
+    quay = card(page, "quay")
+    quay.locator("input[name=preset]").fill("5")
+    quay.get_by_role("button", name="goto", exact=True).click()
+    expect(log.locator("tr").first).to_contain_text("goto 5 by console", timeout=WAIT_MS)
+    quay.locator("input[name=for-wiper]").fill("2s")
+    quay.locator("[data-output=wiper][data-state=on]").click()
+    wiper = log.locator("tr", has_text="wiper ON (manual:quay:)")
+    expect(wiper).to_contain_text("still ON", timeout=WAIT_MS)
+    # Its OFF closes the same row rather than adding one.
+    expect(wiper).to_contain_text("(off)", timeout=WAIT_MS)
+    expect(wiper).to_have_count(1)
+    assert read == [], f"the page read the log: {read}"
+    # The journal filter applies to what the stream brings too.
+    page.locator("#log-kind").select_option("relay")
+    expect(log).not_to_contain_text("by console", timeout=WAIT_MS)
+    quay.get_by_role("button", name="hold", exact=True).click()
+    expect(quay.locator(".msg")).to_contain_text("held", timeout=WAIT_MS)
+    quay.locator("input[name=for-wiper]").fill("1s")
+    quay.locator("[data-output=wiper][data-state=on]").click()
+    # The stream is in order: the hold's entry came before this ON, and was left out.
+    expect(log.locator("tr", has_text="wiper ON (manual:quay:)")).to_have_count(2, timeout=WAIT_MS)
+    expect(log).not_to_contain_text("by console")
 
 
 def test_a_move_pressed_and_released_ends_in_a_stop_on_the_line(

@@ -34,6 +34,10 @@ const page = {
   zone: undefined,
   logTimer: null,
   logEntries: [],
+  // The log's live part: the seq of the last entry the stream sent (a new stream
+  // starts after it), and whether the stream is up (else the log is polled).
+  logSeq: null,
+  logLive: false,
   // follow: the picture is today's, whatever day today is (until a day is picked)
   timeline: { svg: null, zoom: 1, follow: true, loadedAt: 0 },
 };
@@ -194,8 +198,16 @@ function startLive() {
     startPolling();
     return;
   }
-  const source = new EventSource("/live", { withCredentials: true });
+  // A stream opened anew (not the browser's own reconnect, which sends Last-Event-ID)
+  // resumes after the last log entry this page was sent.
+  const url = page.logSeq === null ? "/live" : `/live?after=${page.logSeq}`;
+  const source = new EventSource(url, { withCredentials: true });
   page.live = source;
+  source.onopen = () => {
+    page.logLive = true;
+    // Nothing to resume from: what was recorded before this stream is read once.
+    if (page.logSeq === null) refreshLog();
+  };
   source.addEventListener("status", (event) => {
     stopPolling();
     setConn("live", "live");
@@ -205,8 +217,25 @@ function startLive() {
       showTop(`a status the page could not read: ${err.message}`, true);
     }
   });
-  source.addEventListener("log", () => scheduleLog(300));
+  source.addEventListener("log", (event) => {
+    try {
+      const entry = JSON.parse(event.data);
+      page.logSeq = entry.seq;
+      liveLog(entry);
+    } catch (err) {
+      showTop(`a log entry the page could not read: ${err.message}`, true);
+    }
+  });
+  source.addEventListener("missed", () => {
+    // The engine no longer keeps some entries this page was not sent: read the log.
+    logMessage("the live log missed some entries (the page was away): read again", false);
+    refreshLog(true);
+  });
   source.onerror = () => {
+    if (page.logLive) {
+      page.logLive = false;
+      scheduleLog(LOG_REFRESH_MS); // the log is polled until the stream is back
+    }
     // Reconnecting (CONNECTING) or given up (CLOSED: a 401, a 404, no server):
     // either way the page polls meanwhile, and tries the stream again later.
     startPolling();
@@ -223,6 +252,7 @@ function startLive() {
 function stopLive() {
   if (page.live) page.live.close();
   page.live = null;
+  page.logLive = false;
   if (page.sseRetry) clearTimeout(page.sseRetry);
   page.sseRetry = null;
 }
@@ -537,7 +567,7 @@ function send(card, path, body) {
     try {
       const reply = await api("POST", path, { ...body, actor: ACTOR });
       message(card, (reply && reply.message) || "done", false);
-      scheduleLog(500);
+      if (!page.logLive) scheduleLog(500); // live: the stream brings its audit entry
       poll();
     } catch (err) {
       message(card, err.message, true);
@@ -607,7 +637,7 @@ async function topCommand(path, body) {
   try {
     const reply = await api("POST", path, { ...body, actor: ACTOR });
     showTop(reply.message || "done");
-    scheduleLog(500);
+    if (!page.logLive) scheduleLog(500);
     poll();
   } catch (err) {
     showTop(err.message, true);
@@ -631,26 +661,76 @@ function scheduleLog(ms) {
   page.logTimer = setTimeout(refreshLog, ms);
 }
 
-async function refreshLog() {
+// The log as GET /log reads it, again every LOG_REFRESH_MS while the stream is down
+// (while it is up, live entries come from it). keepMsg: a message shown stays.
+async function refreshLog(keepMsg = false) {
   if (page.logTimer) clearTimeout(page.logTimer);
-  page.logTimer = setTimeout(refreshLog, LOG_REFRESH_MS);
+  page.logTimer = page.logLive ? null : setTimeout(refreshLog, LOG_REFRESH_MS);
   if (page.locked) return;
   const params = new URLSearchParams({ limit: document.getElementById("log-limit").value });
   const kind = document.getElementById("log-kind").value;
   const camera = document.getElementById("log-camera").value;
   if (kind) params.set("kind", kind);
   if (camera) params.set("camera", camera);
-  const msg = document.getElementById("log-msg");
   try {
     const data = await api("GET", `/log?${params}`);
-    page.logEntries = data.entries || [];
-    msg.textContent = "";
-    msg.className = "msg";
+    // An entry the stream sent that is not yet written to the database stays.
+    const read = data.entries || [];
+    const keys = new Set(read.map(logKey));
+    const pending = page.logEntries.filter((e) => e.id === null && !keys.has(logKey(e)) && logFilters(e));
+    page.logEntries = trimLog([...pending, ...read]);
+    if (!keepMsg) logMessage("", false);
     renderLog();
   } catch (err) {
-    msg.textContent = err.message;
-    msg.className = "msg error";
+    logMessage(err.message, true);
   }
+}
+
+function logMessage(text, error) {
+  const msg = document.getElementById("log-msg");
+  msg.textContent = text;
+  msg.className = error ? "msg error" : "msg";
+}
+
+// What an entry is whether the stream or the database gave it (the stream's has no
+// id yet): an audit entry by its time and words, a relay's by its line and its ON.
+function logKey(entry) {
+  if (entry.kind === "relay") return `relay ${entry.bus} ${entry.address} ${entry.aux} ${entry.at}`;
+  if (entry.kind === "run") return `run ${entry.run} ${entry.name} ${entry.camera} ${entry.at}`;
+  return `audit ${entry.at} ${entry.camera} ${entry.actor} ${entry.action}`;
+}
+
+// Whether an entry passes the journal and camera filters (GET /log applies them to
+// what it reads).
+function logFilters(entry) {
+  const kind = document.getElementById("log-kind").value;
+  const camera = document.getElementById("log-camera").value;
+  return (!kind || entry.kind === kind) && (!camera || entry.camera === camera);
+}
+
+function newestFirst(a, b) {
+  return a.at < b.at ? 1 : a.at > b.at ? -1 : 0;
+}
+
+function trimLog(entries) {
+  const limit = Number(document.getElementById("log-limit").value);
+  return entries.sort(newestFirst).slice(0, limit);
+}
+
+// An entry the stream sent: in its place if the log shows it already (a relay's OFF
+// closes its ON), else at the top; the journal and camera filters apply to it too.
+function liveLog(entry) {
+  if (!logFilters(entry)) return;
+  const key = logKey(entry);
+  const at = page.logEntries.findIndex((e) => logKey(e) === key);
+  if (at >= 0) {
+    const known = page.logEntries[at];
+    page.logEntries[at] = { ...entry, id: entry.id ?? known.id };
+  } else {
+    page.logEntries.unshift(entry);
+  }
+  page.logEntries = trimLog(page.logEntries);
+  renderLog();
 }
 
 function logText(entry) {
@@ -881,7 +961,7 @@ function wire() {
   document.getElementById("pause-all").addEventListener("submit", pauseAll);
   document.querySelector("#pause-all [name=resume]").addEventListener("click", () => topCommand("/resume", {}));
   for (const id of ["log-kind", "log-camera", "log-limit"]) {
-    document.getElementById(id).addEventListener("change", refreshLog);
+    document.getElementById(id).addEventListener("change", () => refreshLog());
   }
   document.getElementById("log-text").addEventListener("input", renderLog);
   document.getElementById("tl-day").addEventListener("change", (event) => {
