@@ -330,14 +330,14 @@ def build_app(
 
     @app.get(
         "/log",
-        summary="the audit and relay logs, newest first",
+        summary="the audit log, relay journal and runs, newest first",
         response_class=Response,
         responses={200: {"model": models.LogAnswer, "description": "the entries"}},
     )
     async def log_entries(
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
         camera: Annotated[str | None, Query(max_length=64)] = None,
-        kind: Literal["audit", "relay"] | None = None,
+        kind: Literal["audit", "relay", "run"] | None = None,
     ) -> Response:
         if not isinstance(target, LogTarget):
             return json_response(404, {"error": "this engine serves no log"})

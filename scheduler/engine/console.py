@@ -13,14 +13,18 @@ process of its own (:mod:`scheduler.engine.drawing`) and kept (:class:`Drawings`
 last few, by definitions and day): a request adds the now line to the kept picture,
 and a console asks again every minute.
 
-The log is the audit log and the relay journal as ``bbv log`` reads them, newest
-first, one JSON object per entry::
+The log is the audit log, the relay journal and the runs as ``bbv log`` reads them,
+newest first, one JSON object per entry::
 
     {"kind": "audit", "id", "at", "camera", "actor", "source", "action", "detail"}
     {"kind": "relay", "id", "at", "camera", "bus", "address", "aux", "output", "tag",
      "expected_off_by", "off_at", "off_reason"}
+    {"kind": "run", "id", "at", "camera", "run", "name", "revision", "bus", "address",
+     "ended_at", "outcome", "detail"}
 
-``at`` is when the command was given, or when the relay went ON. Instants are ISO 8601.
+``at`` is when the command was given, when the relay went ON, or when the run (``run``:
+tour or job) started. Instants are ISO 8601. The same entries, as the engine records
+them, are in its live feed (:mod:`scheduler.engine.feed`).
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from datetime import date, datetime
 from typing import Any, Protocol
 
 from scheduler.engine.drawing import day_span, draw_apart, draw_day
-from scheduler.engine.feed import audit_entry, iso, relay_entry
+from scheduler.engine.feed import audit_entry, iso, relay_entry, run_entry
 from scheduler.errors import UsageError
 from scheduler.tour.model import Bundle, Site
 from scheduler.tour.svg import with_now_line
@@ -52,8 +56,8 @@ __all__ = [
     "timeline_svg",
 ]
 
-#: the journals ``GET /log`` reads (``kind``); none given: both, merged by time
-KINDS = ("audit", "relay")
+#: the journals ``GET /log`` reads (``kind``); none given: all, merged by time
+KINDS = ("audit", "relay", "run")
 #: the most entries one ``GET /log`` answers
 MAX_LIMIT = 1000
 
@@ -68,6 +72,17 @@ class LogReader(Protocol):
     def relay_history(
         self,
         *,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
+    def runs(
+        self,
+        *,
+        site: str | None = None,
+        name: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
         open_only: bool = False,
@@ -131,15 +146,16 @@ def log_entries(
     site: Site | None = None,
     remembered: Sequence[dict[str, Any]] = (),
 ) -> list[dict[str, Any]]:
-    """The newest ``limit`` entries of the journal ``kind`` (None: audit and relay
-    merged), of ``camera`` only if given, newest first. ``site`` names the relay
-    outputs; with no ``reader`` (an engine without a database) the audit entries are
-    the ``remembered`` ones (the engine's last thousand) and there is no relay journal.
+    """The newest ``limit`` entries of the journal ``kind`` (None: audit, relays and
+    runs merged), of ``camera`` only if given, newest first. ``site`` names the relay
+    outputs and picks its runs; with no ``reader`` (an engine without a database) the
+    audit entries are the ``remembered`` ones (the engine's last thousand) and there
+    are no relays or runs.
     """
     if not 1 <= limit <= MAX_LIMIT:
         raise UsageError(f"limit must be 1-{MAX_LIMIT}, got {limit}")
     if kind is not None and kind not in KINDS:
-        raise UsageError(f"kind must be {' or '.join(KINDS)}, got {kind!r}")
+        raise UsageError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     out: list[dict[str, Any]] = []
     if kind in (None, "audit"):
         if reader is None:
@@ -148,6 +164,9 @@ def log_entries(
             out.extend(_audit(e) for e in reader.audit_log(camera=camera, limit=limit))
     if kind in (None, "relay") and reader is not None:
         out.extend(_relay(e, site) for e in reader.relay_history(camera=camera, limit=limit))
+    if kind in (None, "run") and reader is not None:
+        where = None if site is None else site.name
+        out.extend(_run(e) for e in reader.runs(site=where, camera=camera, limit=limit))
     # ISO 8601 in UTC with the same precision sorts as text; the id breaks ties.
     out.sort(key=lambda e: (e["at"], e["kind"], e["id"]), reverse=True)
     return out[:limit]
@@ -179,6 +198,22 @@ def _relay(entry: Any, site: Site | None) -> dict[str, Any]:
         expected_off_by=entry.expected_off_by,
         off_at=entry.off_at,
         off_reason=entry.off_reason,
+    )
+
+
+def _run(entry: Any) -> dict[str, Any]:
+    return run_entry(
+        id=entry.id,
+        started_at=entry.started_at,
+        camera=entry.camera,
+        run=entry.kind,
+        name=entry.name,
+        revision=entry.revision,
+        bus=entry.bus,
+        address=entry.address,
+        ended_at=entry.ended_at,
+        outcome=entry.outcome,
+        detail=entry.detail,
     )
 
 

@@ -15,7 +15,7 @@ at ``/openapi.json`` and a docs page at ``/docs``)::
     POST /events/N  {"state": "on"}                           ("off"; optional: "on")
     POST /login     {"token": "..."}                          sets the bbv_token cookie
     POST /logout    {}                                        clears it
-    GET  /timeline.svg?day=YYYY-MM-DD, GET /log?limit=N&camera=C&kind=audit|relay
+    GET  /timeline.svg?day=YYYY-MM-DD, GET /log?limit=N&camera=C&kind=audit|relay|run
                     if the target has them (TimelineTarget, LogTarget); else 404
 
 The server binds 127.0.0.1 by default. Binding any other address needs a token
@@ -134,7 +134,7 @@ class LogTarget(Protocol):
     """A target that also serves ``GET /log`` (others answer it 404)."""
 
     def log_entries(self, limit: int, camera: str | None, kind: str | None) -> list[dict[str, Any]]:
-        """The newest ``limit`` entries, of one camera and one kind (audit, relay) if given."""
+        """The newest ``limit`` entries, of one camera and one kind (audit, relay, run) if given."""
         ...
 
 

@@ -1,6 +1,7 @@
 """The engine's recent log entries in memory, numbered, for ``GET /live``.
 
-Every audit entry and relay journal change is added here as the engine records it
+Every audit entry, relay journal change and run start or end is added here as the
+engine records it
 (in the JSON shape of ``GET /log``, :mod:`scheduler.engine.console`, with ``id`` null
 until the database has numbered the row, and ``seq``: its place in the feed). A live
 stream asks for the entries after the last one it sent (:meth:`LogFeed.since`): no
@@ -84,6 +85,38 @@ def relay_entry(
         "expected_off_by": iso(expected_off_by),
         "off_at": iso(off_at),
         "off_reason": off_reason,
+    }
+
+
+def run_entry(
+    *,
+    id: int | None,
+    started_at: datetime | None,
+    camera: str,
+    run: str,
+    name: str,
+    revision: int | None,
+    bus: str | None,
+    address: int | None,
+    ended_at: datetime | None,
+    outcome: str | None,
+    detail: str | None,
+) -> dict[str, Any]:
+    """One run of a tour or job (``run``) on a camera, as ``GET /log`` and ``GET /live``
+    give it: ``ended_at`` null while it runs."""
+    return {
+        "kind": "run",
+        "id": id,
+        "at": iso(started_at),
+        "camera": camera,
+        "run": run,
+        "name": name,
+        "revision": revision,
+        "bus": bus,
+        "address": address,
+        "ended_at": iso(ended_at),
+        "outcome": outcome,
+        "detail": detail,
     }
 
 

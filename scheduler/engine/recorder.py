@@ -33,7 +33,7 @@ from typing import Any, Protocol, TypeVar
 
 from scheduler.bus.place import BusPlace
 from scheduler.clock import Clock
-from scheduler.engine.feed import LogFeed, audit_entry, first_seq
+from scheduler.engine.feed import LogFeed, audit_entry, first_seq, iso, run_entry
 from scheduler.engine.safety import OnEntry, OpenRelay, RelayJournal
 from scheduler.errors import DatabaseUnavailableError, StoreError
 
@@ -423,6 +423,8 @@ class RunHandle:
     """A run being recorded; ``id`` is filled in once the start is written."""
 
     id: int | None = None
+    #: the run as the log feed was given it at its start
+    shown: dict[str, Any] | None = None
 
 
 class Records:
@@ -460,7 +462,21 @@ class Records:
         revision: int | None,
         at: datetime,
     ) -> RunHandle:
-        handle = RunHandle()
+        shown = run_entry(
+            id=None,
+            started_at=at,
+            camera=camera,
+            run=kind,
+            name=name,
+            revision=revision,
+            bus=bus,
+            address=address,
+            ended_at=None,
+            outcome=None,
+            detail=None,
+        )
+        self.feed.add(shown)
+        handle = RunHandle(shown=shown)
         journal = self._journal
         if journal is None:
             return handle
@@ -484,6 +500,10 @@ class Records:
     def run_ended(
         self, handle: RunHandle, *, outcome: str, at: datetime, detail: str | None = None
     ) -> None:
+        if handle.shown is not None:
+            self.feed.add(
+                {**handle.shown, "ended_at": iso(at), "outcome": outcome, "detail": detail}
+            )
         journal = self._journal
         if journal is None:
             return

@@ -7,7 +7,7 @@
      "cameras": [{"camera", "bus", "address", "owner", "holder", "run", "step",
                   "step_text", "next_step_at", "next_step_text", "relays", "moving",
                   "last_frame": {"at", "command", "tag"}, "manual_until", "waiting",
-                  "description", "home", "wash_preset",
+                  "description", "home", "wash_preset", "presets",
                   "outputs": [{"name", "aux", "limit", "limit_s"}]}],
      "buses":   [{"bus", "port", "port_state", "frames_per_s", "line_limit",
                   "utilisation", "queue", "scheduled_lateness_p50_ms",
@@ -31,7 +31,8 @@ arbiter's timed wake-ups, on ptys and network ports). ``home``, ``wash_preset`` 
 when the site declares none) and ``outputs`` (each output the site declares on the
 camera, by aux number, with the longest time it may stay on: ``limit`` in the duration
 grammar, ``limit_s`` in seconds) are the camera's declaration, for a client that offers
-its presets and relays.
+its presets and relays; ``presets`` are the preset numbers its tours, jobs and alarms go
+to (:mod:`scheduler.tour.presets`), in order.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ if TYPE_CHECKING:
     from scheduler.engine.runner import Runner
     from scheduler.engine.runtime import EngineOptions
     from scheduler.engine.sources import DefinitionSource, Loaded
-    from scheduler.tour.model import Camera, Site
+    from scheduler.tour.model import Bundle, Camera, Site
 
 
 class StatusSource(Protocol):
@@ -112,6 +113,26 @@ def _outputs(site: Site, cam: Camera) -> list[dict[str, Any]]:
     return out
 
 
+class _KeptPresets:
+    """Each camera's routines' presets (:func:`scheduler.tour.presets.camera_presets`),
+    worked out once per definitions: the status is built often, definitions change seldom."""
+
+    def __init__(self) -> None:
+        self._kept: tuple[Bundle, dict[str, list[int]]] | None = None
+
+    def of(self, bundle: Bundle) -> dict[str, list[int]]:
+        kept = self._kept
+        if kept is None or kept[0] is not bundle:
+            from scheduler.tour.presets import camera_presets
+
+            kept = (bundle, camera_presets(bundle))
+            self._kept = kept
+        return kept[1]
+
+
+_presets = _KeptPresets()
+
+
 def build_status(engine: StatusSource) -> dict[str, Any]:
     """Status of ``engine``; call with the engine's lock held."""
     clock = engine.clock
@@ -121,6 +142,8 @@ def build_status(engine: StatusSource) -> dict[str, Any]:
         return wall + timedelta(seconds=mono - now)
 
     site = engine.site
+    loaded = engine.loaded
+    presets = {} if loaded is None else _presets.of(loaded.bundle)
     cameras: list[dict[str, Any]] = []
     for name, cam in site.cameras.items():
         unit = engine.buses.get(cam.bus or "")
@@ -176,6 +199,7 @@ def build_status(engine: StatusSource) -> dict[str, Any]:
                 "description": cam.description,
                 "home": cam.home,
                 "wash_preset": cam.wash_preset,
+                "presets": presets.get(name, []),
                 "outputs": _outputs(site, cam),
             }
         )

@@ -171,12 +171,37 @@ def test_the_log_filters_by_camera_and_kind_and_stops_at_the_limit(journal: Jour
     assert [e["camera"] for e in log_entries(journal, limit=2)] == ["gate", "quay"]
 
 
+def test_the_log_reads_the_sites_runs_too(journal: Journal) -> None:
+    at = datetime(2026, 1, 6, 12, 0, 5, tzinfo=UTC)
+    run = journal.start_run(site="harbour-yard", kind="job", name="rinse", camera="gate", at=at)
+    journal.end_run(run, outcome="completed", at=at + timedelta(seconds=40))
+    journal.start_run(site="elsewhere", kind="tour", name="walk", camera="gate", at=at)
+    site = load_paths([TOURS]).site
+    (entry,) = log_entries(journal, limit=10, kind="run", site=site)
+    assert entry == {
+        "kind": "run",
+        "id": run,
+        "at": "2026-01-06T12:00:05.000+00:00",
+        "camera": "gate",
+        "run": "job",
+        "name": "rinse",
+        "revision": None,
+        "bus": None,
+        "address": None,
+        "ended_at": "2026-01-06T12:00:45.000+00:00",
+        "outcome": "completed",
+        "detail": None,
+    }
+    merged = log_entries(journal, limit=10, camera="gate", site=site)
+    assert [e["kind"] for e in merged] == ["run", "relay", "audit"], "merged by time"
+
+
 @pytest.mark.parametrize(
     ("limit", "kind", "message"),
     [
         (0, None, "limit must be 1-1000, got 0"),  # nothing asked for
         (1001, None, "limit must be 1-1000, got 1001"),  # above the bound
-        (10, "runs", "kind must be audit or relay, got 'runs'"),  # runs are not served
+        (10, "runs", "kind must be one of audit, relay, run, got 'runs'"),  # a kind misspelt
     ],
 )
 def test_the_log_refuses_what_it_does_not_serve(
@@ -211,6 +236,7 @@ def test_status_declares_each_cameras_presets_and_outputs_with_their_limits() ->
     cameras = {c["camera"]: c for c in rig.status()["cameras"]}
     assert (cameras["gate"]["home"], cameras["gate"]["wash_preset"]) == (1, 20)
     assert cameras["car-park"]["wash_preset"] is None
+    assert cameras["car-park"]["presets"] == [6, 7, 8, 9], "its tours' and alarms'"
     assert cameras["car-park"]["outputs"] == [
         {"name": "lights", "aux": 1, "limit": "18h", "limit_s": 64800.0},
         {"name": "wiper", "aux": 2, "limit": "1m", "limit_s": 60.0},

@@ -97,6 +97,8 @@ def test_the_page_shows_the_cameras_live(console: str, page: Page) -> None:
     expect(page.locator('#buses tr[data-bus="main"]')).to_contain_text("open")
     expect(page.locator("#tl-canvas svg #now")).to_have_count(1, timeout=WAIT_MS)
     expect(page.locator("#tl-labels")).to_contain_text("gate")
+    # The log has the runs too: the walk started on gate and runs on.
+    expect(page.locator("#log tbody")).to_contain_text("tour walk running", timeout=WAIT_MS)
 
 
 def test_the_timeline_zooms_and_shows_another_day(console: str, page: Page) -> None:
@@ -199,6 +201,21 @@ def test_the_log_shows_commands_and_relays_as_recorded_from_the_stream(
     # The stream is in order: the hold's entry came before this ON, and was left out.
     expect(log.locator("tr", has_text="wiper ON (manual:quay:)")).to_have_count(2, timeout=WAIT_MS)
     expect(log).not_to_contain_text("by console")
+
+
+def test_the_presets_a_cameras_tours_use_are_buttons(console: str, page: Page) -> None:
+    page.goto(console)
+    gate = card(page, "gate")
+    # home and wash, then the walk's 2 and 3; quay runs nothing: home only.
+    expect(gate.locator(".quick button")).to_have_text(
+        ["home 1", "wash 20", "2", "3"], timeout=WAIT_MS
+    )
+    expect(card(page, "quay").locator(".quick button")).to_have_text(["home 1"])
+    gate.locator('.quick [data-preset="3"]').click()
+    expect(gate.locator(".msg")).to_contain_text("gate: goto 3 sent", timeout=WAIT_MS)
+    expect(gate.locator(".owner")).to_have_text("manual", timeout=WAIT_MS)
+    gate.get_by_role("button", name="release", exact=True).click()
+    expect(gate.locator(".owner")).to_have_text("tour", timeout=WAIT_MS)
 
 
 def test_a_move_pressed_and_released_ends_in_a_stop_on_the_line(

@@ -8,7 +8,9 @@ from datetime import UTC, datetime, timedelta
 from scheduler.bus.place import BusPlace
 from scheduler.engine.fedjournal import FedDeferredJournal, FedJournal, fed
 from scheduler.engine.feed import LogFeed, first_seq, missed
+from scheduler.engine.recorder import Recorder, Records
 from scheduler.engine.safety import MemoryJournal, OnEntry
+from scheduler.testing import FakeClock
 
 T0 = datetime(2026, 3, 1, 12, 0, tzinfo=UTC)
 PLACE = BusPlace("site", "/dev/ttyS0", "north")
@@ -148,3 +150,36 @@ def test_a_deferred_on_is_fed_once_written_and_not_if_it_failed() -> None:
     assert [e["camera"] for e in feed.since(0)[0]] == ["cam1"]
     journal.record_on_later(OnEntry(PLACE, 4, 3, T0, "lights", "cam4"))
     assert [e["camera"] for e in feed.since(0)[0]] == ["cam1", "cam4"]
+
+
+def test_records_feed_a_run_at_its_start_and_again_at_its_end() -> None:
+    records = Records(None, Recorder(FakeClock(T0), inline=True), engine="e1")
+    start = records.feed.last
+    handle = records.run_started(
+        site="site",
+        kind="job",
+        name="rinse",
+        camera="cam1",
+        bus="north",
+        address=1,
+        revision=3,
+        at=T0,
+    )
+    records.run_ended(handle, outcome="completed", at=T0 + timedelta(seconds=40))
+    records.audit(actor="ops", action="hold", camera="cam1", detail=None, at=T0)
+    began, ended, audit = records.feed.since(start)[0]
+    assert (began["kind"], began["run"], began["name"], began["ended_at"]) == (
+        "run",
+        "job",
+        "rinse",
+        None,
+    )
+    assert {**began, "seq": 0} == {
+        **ended,
+        "seq": 0,
+        "ended_at": None,
+        "outcome": None,
+    }, "the end is the start's entry, closed"
+    assert (ended["ended_at"], ended["outcome"]) == ("2026-03-01T12:00:40.000+00:00", "completed")
+    assert (audit["kind"], audit["action"], audit["id"]) == ("audit", "hold", None)
+    assert start > first_seq(T0.timestamp()), "numbered from the engine's start"

@@ -442,7 +442,7 @@ function updateCard(card, cam, faults) {
   if (owner === "safety") camFaults.unshift("under safety control: commands refused");
   node.querySelector(".cam-faults").textContent = camFaults.join("; ");
   node.classList.toggle("faulty", camFaults.length > 0);
-  const key = JSON.stringify([cam.home, cam.wash_preset, cam.outputs]);
+  const key = JSON.stringify([cam.home, cam.wash_preset, cam.presets, cam.outputs]);
   if (key !== card.outputsKey) {
     card.outputsKey = key;
     buildQuick(card, cam);
@@ -469,14 +469,20 @@ function updateTimes(card) {
     : "none yet";
 }
 
+// The camera's home and wash presets, then every other preset its tours, jobs and
+// alarms go to (the status's presets), as buttons; the number box takes any other.
 function buildQuick(card, cam) {
-  const quick = card.node.querySelector(".quick");
   const buttons = [];
   if (cam.home) buttons.push(["home", cam.home]);
   if (cam.wash_preset) buttons.push(["wash", cam.wash_preset]);
-  quick.replaceChildren(
+  const named = new Set(buttons.map(([, preset]) => preset));
+  for (const preset of cam.presets || []) {
+    if (!named.has(preset)) buttons.push(["", preset]);
+  }
+  card.node.querySelector(".quick").replaceChildren(
     ...buttons.map(([label, preset]) => {
-      const b = el("button", { type: "button", "data-preset": String(preset), text: `${label} ${preset}` });
+      const text = label ? `${label} ${preset}` : String(preset);
+      const b = el("button", { type: "button", "data-preset": String(preset), title: `goto ${preset}`, text });
       b.addEventListener("click", () => command(card, { command: ["goto", String(preset)] }));
       return b;
     }),
@@ -736,6 +742,12 @@ function liveLog(entry) {
 function logText(entry) {
   if (entry.kind === "audit") {
     return `${entry.action} by ${entry.actor} (${entry.source})`;
+  }
+  if (entry.kind === "run") {
+    const end = entry.ended_at
+      ? `until ${clockText(entry.ended_at)} ${entry.outcome || ""}`.trimEnd()
+      : "running";
+    return `${entry.run} ${entry.name} ${end}${entry.detail ? ` (${entry.detail})` : ""}`;
   }
   const output = entry.output || `aux ${entry.aux}`;
   const off = entry.off_at
