@@ -1,10 +1,12 @@
 """Take the README's pictures of the operator console: ``docs/console-grid.png``,
-``docs/console-timeline.png`` and ``docs/console-timeline-zoomed.png``.
+``docs/console-timeline.png``, ``docs/console-timeline-zoomed.png`` and
+``docs/console-log.png``.
 
 Runs ``bbv run`` on the example site (``tours/``, its simulated line) with a database
 and a data directory of its own, opens the console in headless Chromium (Debian's
-``chromium``), takes one camera by hand from the page so the grid shows a manual
-owner, and saves the pictures. Usage::
+``chromium``), takes one camera by hand from the page (one of its preset buttons) so
+the grid shows a manual owner, runs its wiper a few seconds so the log shows a relay
+come and go, and saves the pictures. Usage::
 
     .venv/bin/python contrib/screenshots.py [--out docs]
 """
@@ -96,12 +98,17 @@ def main() -> int:
                 page.goto(f"http://127.0.0.1:{port}/console/")
                 expect(page.locator(".card")).to_have_count(5, timeout=WAIT_MS)
                 car_park = page.locator('.card[data-camera="car-park"]')
-                car_park.locator("input[name=preset]").fill("6")
-                car_park.get_by_role("button", name="goto", exact=True).click()
+                car_park.locator('.quick [data-preset="6"]').click()
                 expect(car_park.locator(".owner")).to_have_text("manual", timeout=WAIT_MS)
+                car_park.locator("input[name=for-wiper]").fill("3s")
+                car_park.locator("[data-output=wiper][data-state=on]").click()
+                log = page.locator("#log tbody")
+                # The wiper's ON, then its OFF, as the stream brings them.
+                expect(log).to_contain_text("wiper ON (manual:car-park:), OFF", timeout=WAIT_MS)
                 expect(page.locator("#tl-canvas svg")).to_have_count(1, timeout=WAIT_MS)
                 expect(page.locator("#log tbody tr").first).to_be_visible(timeout=WAIT_MS)
                 grid = args.out / "console-grid.png"
+                page.evaluate("window.scrollTo(0, 0)")  # the clicks scrolled; boxes are the page's
                 page.screenshot(path=str(grid), full_page=True, clip=_clip(page, "#top", "#grid"))
                 timeline = args.out / "console-timeline.png"
                 page.locator("#timeline-panel").screenshot(path=str(timeline))
@@ -110,11 +117,18 @@ def main() -> int:
                 expect(page.locator("#tl-zoom")).to_have_text("96×")
                 zoomed = args.out / "console-timeline-zoomed.png"
                 page.locator("#timeline-panel").screenshot(path=str(zoomed))
+                logs = args.out / "console-log.png"
+                page.evaluate("window.scrollTo(0, 0)")
+                rows = page.locator("#log tbody tr").count()
+                last = f"#log tbody tr:nth-child({min(rows, 14)})"
+                page.screenshot(
+                    path=str(logs), full_page=True, clip=_clip(page, "#log-panel", last)
+                )
                 browser.close()
         finally:
             engine.terminate()
             engine.wait(timeout=15)
-    print(f"wrote {grid}, {timeline} and {zoomed}")
+    print(f"wrote {grid}, {timeline}, {zoomed} and {logs}")
     return 0
 
 
