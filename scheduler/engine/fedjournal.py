@@ -4,11 +4,13 @@
 (a deferred journal's callback without error; an unjournaled ON once queued), an OFF
 once handed to the journal, as the updated entry of its ON (``off_at``,
 ``off_reason``). An OFF of a relay not known ON (no ON seen, none open in the journal
-when read) changes no journal entry and is not fed either.
+when read) changes no journal entry and is not fed either. Feeding never stands in
+the way of the journal: a failure to feed is logged, and the relay goes on as it would.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable, Sequence
 from datetime import datetime
@@ -17,6 +19,8 @@ from typing import Any
 from scheduler.bus.place import BusPlace
 from scheduler.engine.feed import LogFeed, iso, relay_entry
 from scheduler.engine.safety import DeferredJournal, OnEntry, OpenRelay, RelayJournal
+
+log = logging.getLogger(__name__)
 
 #: the name of a camera's aux output (None: unknown)
 AuxName = Callable[[str | None, int], str | None]
@@ -55,19 +59,24 @@ class FedJournal:
         with self._lock:
             on = self._on.pop((place, address, aux), None)
         if on is not None:
-            self._feed.add({**on, "off_at": iso(at), "off_reason": reason})
+            self._add({**on, "off_at": iso(at), "off_reason": reason})
 
     def open_entries(self, place: BusPlace | None = None) -> Sequence[OpenRelay]:
         entries = self._journal.open_entries(place)
-        with self._lock:
-            for e in entries:
-                known = BusPlace(e.site, e.line, e.bus)
-                key = (known, e.address, e.aux)
-                if key not in self._on:
-                    # Left ON by an engine before: fed when its OFF is.
-                    on = OnEntry(known, e.address, e.aux, e.since, e.tag, e.camera)
-                    self._on[key] = self._shape(on)
+        try:
+            self._remember(entries)
+        except Exception:
+            log.exception("could not feed the relays the journal shows ON")
         return entries
+
+    def _remember(self, entries: Sequence[OpenRelay]) -> None:
+        """Relays left ON by an engine before: fed when their OFF is."""
+        for e in entries:
+            known = BusPlace(e.site, e.line, e.bus)
+            key = (known, e.address, e.aux)
+            shaped = self._shape(OnEntry(known, e.address, e.aux, e.since, e.tag, e.camera))
+            with self._lock:
+                self._on.setdefault(key, shaped)
 
     def _shape(self, entry: OnEntry) -> dict[str, Any]:
         return relay_entry(
@@ -85,13 +94,23 @@ class FedJournal:
         )
 
     def _fed_on(self, entry: OnEntry) -> None:
-        shaped = self._shape(entry)
+        try:
+            shaped = self._shape(entry)
+        except Exception:
+            log.exception("could not feed %s", entry.what)
+            return
         key = (entry.place, entry.address, entry.aux)
         with self._lock:
             if key in self._on:
                 return  # the journal keeps an open entry as it is; so does the feed
             self._on[key] = shaped
-        self._feed.add(shaped)
+        self._add(shaped)
+
+    def _add(self, shaped: dict[str, Any]) -> None:
+        try:
+            self._feed.add(shaped)
+        except Exception:
+            log.exception("could not feed a relay change")
 
 
 class FedDeferredJournal(FedJournal):

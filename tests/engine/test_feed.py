@@ -183,3 +183,23 @@ def test_records_feed_a_run_at_its_start_and_again_at_its_end() -> None:
     assert (ended["ended_at"], ended["outcome"]) == ("2026-03-01T12:00:40.000+00:00", "completed")
     assert (audit["kind"], audit["action"], audit["id"]) == ("audit", "hold", None)
     assert start > first_seq(T0.timestamp()), "numbered from the engine's start"
+
+
+def test_a_failure_to_feed_never_stands_in_the_way_of_the_relay() -> None:
+    def broken(camera: str | None, aux: int) -> str | None:
+        raise RuntimeError("no site loaded")
+
+    inner = Deferred()
+    inner.record_on(PLACE, 5, 1, since=T0, tag="old")  # left ON before
+    journal = fed(inner, LogFeed(), broken)
+    assert isinstance(journal, FedDeferredJournal)
+    assert len(journal.open_entries()) == 1
+    called: list[BaseException | None] = []
+    journal.record_on_then(
+        OnEntry(PLACE, 1, 1, T0, "wash", "cam1"), deadline=1.0, then=called.append
+    )
+    (_, write), *_ = inner.pending
+    write(None)
+    assert called == [None], "the frame is sent all the same"
+    journal.record_off(PLACE, 5, 1, at=T0)
+    assert [h[0] for h in inner.history] == ["on", "off"]
