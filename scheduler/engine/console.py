@@ -72,6 +72,7 @@ class LogReader(Protocol):
     def relay_history(
         self,
         *,
+        site: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
         open_only: bool = False,
@@ -163,7 +164,10 @@ def log_entries(
         else:
             out.extend(_audit(e) for e in reader.audit_log(camera=camera, limit=limit))
     if kind in (None, "relay") and reader is not None:
-        out.extend(_relay(e, site) for e in reader.relay_history(camera=camera, limit=limit))
+        # One database may keep several sites: this site's relays only.
+        of_site = None if site is None else site.name
+        history = reader.relay_history(site=of_site, camera=camera, limit=limit)
+        out.extend(_relay(e, site) for e in history)
     if kind in (None, "run") and reader is not None:
         where = None if site is None else site.name
         out.extend(_run(e) for e in reader.runs(site=where, camera=camera, limit=limit))

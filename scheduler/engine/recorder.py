@@ -356,6 +356,7 @@ class StoreJournalLike(RelayJournal, Protocol):
     def relay_history(
         self,
         *,
+        site: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
         open_only: bool = False,

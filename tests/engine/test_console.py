@@ -27,6 +27,7 @@ from scheduler.tour.svg import LABEL_W, MIN_EVENT_PX, RIGHT_PAD, WIDTH
 
 TOURS = Path(__file__).resolve().parents[2] / "tours"
 SVG = "{http://www.w3.org/2000/svg}"
+MAIN = BusPlace("harbour-yard", "sim://main", "main")
 PLOT_W = WIDTH - LABEL_W - RIGHT_PAD
 
 
@@ -129,16 +130,18 @@ def journal(tmp_path: Path) -> Journal:
     db = open_database(f"sqlite:///{tmp_path / 'bbv.sqlite'}")
     journal = Journal(db, clock=clock)
     at = clock.now()
-    main = BusPlace("harbour-yard", "sim://harbour", "main")
     journal.audit(actor="ops", action="goto 4", source="api", camera="gate", at=at)
-    journal.record_on(main, 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop")
+    journal.record_on(MAIN, 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop")
     journal.audit(
         actor="ops", action="hold", source="api", camera="quay", at=at + timedelta(seconds=2)
     )
     journal.record_on(
-        main, 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
+        MAIN, 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
     )
-    journal.record_off(main, 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
+    journal.record_off(MAIN, 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
+    # Another site of the same database, with a bus of the same name: not this site's log.
+    elsewhere = BusPlace("marina", "sim://main", "main")
+    journal.record_on(elsewhere, 2, 3, since=at + timedelta(seconds=4), tag="x", camera="mast")
     return journal
 
 
@@ -163,12 +166,16 @@ def test_the_log_merges_audit_and_relays_newest_first(journal: Journal) -> None:
 
 
 def test_the_log_filters_by_camera_and_kind_and_stops_at_the_limit(journal: Journal) -> None:
-    gate = log_entries(journal, limit=10, camera="gate")
+    site = load_paths([TOURS]).site
+    gate = log_entries(journal, site=site, limit=10, camera="gate")
     assert [e["kind"] for e in gate] == ["relay", "audit"]
-    assert [e["camera"] for e in log_entries(journal, limit=10, kind="audit")] == ["quay", "gate"]
-    relays = log_entries(journal, limit=10, kind="relay", camera="workshop")
+    assert [e["camera"] for e in log_entries(journal, site=site, limit=10, kind="audit")] == [
+        "quay",
+        "gate",
+    ]
+    relays = log_entries(journal, site=site, limit=10, kind="relay", camera="workshop")
     assert [e["tag"] for e in relays] == ["r:flood"]
-    assert [e["camera"] for e in log_entries(journal, limit=2)] == ["gate", "quay"]
+    assert [e["camera"] for e in log_entries(journal, site=site, limit=2)] == ["gate", "quay"]
 
 
 def test_the_log_reads_the_sites_runs_too(journal: Journal) -> None:
