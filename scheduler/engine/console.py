@@ -13,14 +13,18 @@ process of its own (:mod:`scheduler.engine.drawing`) and kept (:class:`Drawings`
 last few, by definitions and day): a request adds the now line to the kept picture,
 and a console asks again every minute.
 
-The log is the audit log and the relay journal as ``bbv log`` reads them, newest
-first, one JSON object per entry::
+The log is the audit log, the relay journal and the runs as ``bbv log`` reads them,
+newest first, one JSON object per entry::
 
     {"kind": "audit", "id", "at", "camera", "actor", "source", "action", "detail"}
     {"kind": "relay", "id", "at", "camera", "bus", "address", "aux", "output", "tag",
      "expected_off_by", "off_at", "off_reason"}
+    {"kind": "run", "id", "at", "camera", "run", "name", "revision", "bus", "address",
+     "ended_at", "outcome", "detail"}
 
-``at`` is when the command was given, or when the relay went ON. Instants are ISO 8601.
+``at`` is when the command was given, when the relay went ON, or when the run (``run``:
+tour or job) started. Instants are ISO 8601. The same entries, as the engine records
+them, are in its live feed (:mod:`scheduler.engine.feed`).
 """
 
 from __future__ import annotations
@@ -28,10 +32,11 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from datetime import UTC, date, datetime
+from datetime import date, datetime
 from typing import Any, Protocol
 
 from scheduler.engine.drawing import day_span, draw_apart, draw_day
+from scheduler.engine.feed import audit_entry, iso, relay_entry, run_entry
 from scheduler.errors import UsageError
 from scheduler.tour.model import Bundle, Site
 from scheduler.tour.svg import with_now_line
@@ -41,16 +46,18 @@ __all__ = [
     "MAX_LIMIT",
     "Drawings",
     "LogReader",
+    "audit_entry",
     "day_span",
     "draw_apart",
     "draw_day",
     "drawings",
     "log_entries",
+    "relay_entry",
     "timeline_svg",
 ]
 
-#: the journals ``GET /log`` reads (``kind``); none given: both, merged by time
-KINDS = ("audit", "relay")
+#: the journals ``GET /log`` reads (``kind``); none given: all, merged by time
+KINDS = ("audit", "relay", "run")
 #: the most entries one ``GET /log`` answers
 MAX_LIMIT = 1000
 
@@ -66,6 +73,17 @@ class LogReader(Protocol):
         self,
         *,
         site: str | None = None,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
+    def runs(
+        self,
+        *,
+        site: str | None = None,
+        name: str | None = None,
         camera: str | None = None,
         since: datetime | None = None,
         open_only: bool = False,
@@ -129,15 +147,16 @@ def log_entries(
     site: Site | None = None,
     remembered: Sequence[dict[str, Any]] = (),
 ) -> list[dict[str, Any]]:
-    """The newest ``limit`` entries of the journal ``kind`` (None: audit and relay
-    merged), of ``camera`` only if given, newest first. ``site`` names the relay
-    outputs; with no ``reader`` (an engine without a database) the audit entries are
-    the ``remembered`` ones (the engine's last thousand) and there is no relay journal.
+    """The newest ``limit`` entries of the journal ``kind`` (None: audit, relays and
+    runs merged), of ``camera`` only if given, newest first. ``site`` names the relay
+    outputs and picks its runs; with no ``reader`` (an engine without a database) the
+    audit entries are the ``remembered`` ones (the engine's last thousand) and there
+    are no relays or runs.
     """
     if not 1 <= limit <= MAX_LIMIT:
         raise UsageError(f"limit must be 1-{MAX_LIMIT}, got {limit}")
     if kind is not None and kind not in KINDS:
-        raise UsageError(f"kind must be {' or '.join(KINDS)}, got {kind!r}")
+        raise UsageError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     out: list[dict[str, Any]] = []
     if kind in (None, "audit"):
         if reader is None:
@@ -149,48 +168,57 @@ def log_entries(
         of_site = None if site is None else site.name
         history = reader.relay_history(site=of_site, camera=camera, limit=limit)
         out.extend(_relay(e, site) for e in history)
+    if kind in (None, "run") and reader is not None:
+        where = None if site is None else site.name
+        out.extend(_run(e) for e in reader.runs(site=where, camera=camera, limit=limit))
     # ISO 8601 in UTC with the same precision sorts as text; the id breaks ties.
     out.sort(key=lambda e: (e["at"], e["kind"], e["id"]), reverse=True)
     return out[:limit]
 
 
-def _iso(value: datetime | None) -> str | None:
-    if value is None:
-        return None
-    if value.tzinfo is None:  # SQLite gives back naive UTC
-        value = value.replace(tzinfo=UTC)
-    return value.astimezone(UTC).isoformat(timespec="milliseconds")
-
-
 def _audit(entry: Any) -> dict[str, Any]:
-    return {
-        "kind": "audit",
-        "id": entry.id,
-        "at": _iso(entry.at),
-        "camera": entry.camera,
-        "actor": entry.actor,
-        "source": entry.source,
-        "action": entry.action,
-        "detail": entry.detail,
-    }
+    return audit_entry(
+        id=entry.id,
+        at=entry.at,
+        camera=entry.camera,
+        actor=entry.actor,
+        source=entry.source,
+        action=entry.action,
+        detail=entry.detail,
+    )
 
 
 def _relay(entry: Any, site: Site | None) -> dict[str, Any]:
     cam = None if site is None or entry.camera is None else site.cameras.get(entry.camera)
-    return {
-        "kind": "relay",
-        "id": entry.id,
-        "at": _iso(entry.since),
-        "camera": entry.camera,
-        "bus": entry.bus,
-        "address": entry.address,
-        "aux": entry.aux,
-        "output": None if cam is None else cam.aux_name(entry.aux),
-        "tag": entry.tag,
-        "expected_off_by": _iso(entry.expected_off_by),
-        "off_at": _iso(entry.off_at),
-        "off_reason": entry.off_reason,
-    }
+    return relay_entry(
+        id=entry.id,
+        since=entry.since,
+        camera=entry.camera,
+        bus=entry.bus,
+        address=entry.address,
+        aux=entry.aux,
+        output=None if cam is None else cam.aux_name(entry.aux),
+        tag=entry.tag,
+        expected_off_by=entry.expected_off_by,
+        off_at=entry.off_at,
+        off_reason=entry.off_reason,
+    )
+
+
+def _run(entry: Any) -> dict[str, Any]:
+    return run_entry(
+        id=entry.id,
+        started_at=entry.started_at,
+        camera=entry.camera,
+        run=entry.kind,
+        name=entry.name,
+        revision=entry.revision,
+        bus=entry.bus,
+        address=entry.address,
+        ended_at=entry.ended_at,
+        outcome=entry.outcome,
+        detail=entry.detail,
+    )
 
 
 def _remembered(
@@ -205,7 +233,7 @@ def _remembered(
             {
                 "kind": "audit",
                 "id": index + 1,
-                "at": _iso(entry.get("at")),
+                "at": iso(entry.get("at")),
                 "camera": entry.get("camera"),
                 "actor": entry.get("actor"),
                 "source": "api",

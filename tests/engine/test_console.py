@@ -19,7 +19,7 @@ from scheduler.engine.console import (
 )
 from scheduler.engine.testing import Rig, example_texts
 from scheduler.errors import EngineError, NotFoundError, UsageError
-from scheduler.protocol import GotoPreset
+from scheduler.protocol import AuxOn, GotoPreset
 from scheduler.store import Journal, open_database
 from scheduler.testing import FakeClock
 from scheduler.tour.loader import load_paths
@@ -178,12 +178,37 @@ def test_the_log_filters_by_camera_and_kind_and_stops_at_the_limit(journal: Jour
     assert [e["camera"] for e in log_entries(journal, site=site, limit=2)] == ["gate", "quay"]
 
 
+def test_the_log_reads_the_sites_runs_too(journal: Journal) -> None:
+    at = datetime(2026, 1, 6, 12, 0, 5, tzinfo=UTC)
+    run = journal.start_run(site="harbour-yard", kind="job", name="rinse", camera="gate", at=at)
+    journal.end_run(run, outcome="completed", at=at + timedelta(seconds=40))
+    journal.start_run(site="elsewhere", kind="tour", name="walk", camera="gate", at=at)
+    site = load_paths([TOURS]).site
+    (entry,) = log_entries(journal, limit=10, kind="run", site=site)
+    assert entry == {
+        "kind": "run",
+        "id": run,
+        "at": "2026-01-06T12:00:05.000+00:00",
+        "camera": "gate",
+        "run": "job",
+        "name": "rinse",
+        "revision": None,
+        "bus": None,
+        "address": None,
+        "ended_at": "2026-01-06T12:00:45.000+00:00",
+        "outcome": "completed",
+        "detail": None,
+    }
+    merged = log_entries(journal, limit=10, camera="gate", site=site)
+    assert [e["kind"] for e in merged] == ["run", "relay", "audit"], "merged by time"
+
+
 @pytest.mark.parametrize(
     ("limit", "kind", "message"),
     [
         (0, None, "limit must be 1-1000, got 0"),  # nothing asked for
         (1001, None, "limit must be 1-1000, got 1001"),  # above the bound
-        (10, "runs", "kind must be audit or relay, got 'runs'"),  # runs are not served
+        (10, "runs", "kind must be one of audit, relay, run, got 'runs'"),  # a kind misspelt
     ],
 )
 def test_the_log_refuses_what_it_does_not_serve(
@@ -218,6 +243,7 @@ def test_status_declares_each_cameras_presets_and_outputs_with_their_limits() ->
     cameras = {c["camera"]: c for c in rig.status()["cameras"]}
     assert (cameras["gate"]["home"], cameras["gate"]["wash_preset"]) == (1, 20)
     assert cameras["car-park"]["wash_preset"] is None
+    assert cameras["car-park"]["presets"] == [6, 7, 8, 9], "its tours' and alarms'"
     assert cameras["car-park"]["outputs"] == [
         {"name": "lights", "aux": 1, "limit": "18h", "limit_s": 64800.0},
         {"name": "wiper", "aux": 2, "limit": "1m", "limit_s": 60.0},
@@ -225,3 +251,21 @@ def test_status_declares_each_cameras_presets_and_outputs_with_their_limits() ->
     flood = cameras["workshop"]["outputs"][-1]
     assert (flood["name"], flood["aux"], flood["limit"]) == ("floodlight", 4, "6h")
     assert cameras["gate"]["description"] == "main gate and barrier"
+
+
+def test_the_engine_feeds_its_commands_and_relay_changes_in_the_shape_of_the_log() -> None:
+    rig = Rig(example_texts(), T0)
+    _, start = rig.engine.log_since(None)
+    rig.engine.manual("gate", AuxOn(2), 10.0, actor="ops@desk")  # the wiper, for 10 s
+    rig.run(12)
+    entries, last = rig.engine.log_since(start)
+    assert [e["seq"] for e in entries] == list(range(start + 1, last + 1))
+    audit = [e for e in entries if e["kind"] == "audit"]
+    relays = [e for e in entries if e["kind"] == "relay" and e["camera"] == "gate"]
+    assert (audit[0]["camera"], audit[0]["actor"]) == ("gate", "ops@desk")
+    assert audit[0].keys() - {"seq"} == rig.engine.log_entries(1, None, "audit")[0].keys()
+    on, off = relays
+    assert (on["output"], on["off_at"], off["output"]) == ("wiper", None, "wiper")
+    assert off["at"] == on["at"], "the OFF is its ON's entry, now closed"
+    assert off["off_reason"] == "off" and off["off_at"] > on["at"]
+    assert rig.engine.log_since(last) == ([], last)
