@@ -64,7 +64,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         (401, "no token, or the wrong one"),
         (404, "no such endpoint, camera or event"),
         (405, "a known endpoint, another method (Allow names it)"),
-        (409, "the camera is under safety control"),
+        (409, "the camera is under safety control, or the definitions are read only"),
         (411, "a body without a Content-Length"),
         (413, "a body above 64 KiB"),
         (503, "the engine takes no commands now, or a command was not delivered in time"),
@@ -404,6 +404,21 @@ def build_app(
         body = await body_of(request, models.EventBody)
         actor = actor_text(body.actor, request)
         return await call(target.event, name, body.state == "on", actor)
+
+    def switch(enabled: bool) -> Callable[[Request, str], Awaitable[Response]]:
+        async def handler(request: Request, name: str) -> Response:
+            if not 0 < len(name) <= models.MAX_EVENT_NAME or not name.isprintable():
+                raise ControlError(
+                    f"a tour name is printable text of at most {models.MAX_EVENT_NAME} characters"
+                )
+            body = await body_of(request, models.SwitchBody)
+            return await call(target.set_enabled, name, enabled, actor_text(body.actor, request))
+
+        return handler
+
+    for verb, on in (("enable", True), ("disable", False)):
+        summary = f"{verb} a tour, job or alarm where the definitions are kept"
+        post(f"/tours/{{name}}/{verb}", models.SwitchBody, models.SwitchAnswer, summary)(switch(on))
 
     # --- the browser's session -----------------------------------------------------------
 

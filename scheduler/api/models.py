@@ -159,6 +159,10 @@ class EventBody(Body):
     state: State = "on"
 
 
+class SwitchBody(Body):
+    pass
+
+
 class LoginBody(BaseModel):
     model_config = ConfigDict(extra="ignore")
 
@@ -193,6 +197,15 @@ class ReloadAnswer(_Open):
 
 
 class EventAnswer(_Open):
+    message: str | None = None
+
+
+class SwitchAnswer(_Open):
+    kind: str | None = None
+    name: str | None = None
+    enabled: bool | None = None
+    revision: int | None = None
+    changed: bool | None = None
     message: str | None = None
 
 

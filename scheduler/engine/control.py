@@ -13,6 +13,7 @@ at ``/openapi.json`` and a docs page at ``/docs``)::
     POST /pause     {"cameras": ["gate"], "for": "30m"}       (both optional: all, until resumed)
     POST /resume    {"cameras": ["gate"]}                     (optional: every paused camera)
     POST /events/N  {"state": "on"}                           ("off"; optional: "on")
+    POST /tours/N/enable, POST /tours/N/disable  {}           switch a tour, job or alarm
     POST /login     {"token": "..."}                          sets the bbv_token cookie
     POST /logout    {}                                        clears it
     GET  /timeline.svg?day=YYYY-MM-DD, GET /log?limit=N&camera=C&kind=audit|relay
@@ -76,6 +77,10 @@ class EngineStoppingError(ControlError):
     """The engine is shutting down and takes no more commands."""
 
 
+class ReadOnlySourceError(ControlError):
+    """The engine's definitions come from files it cannot change (``--tours``, ``--demo``)."""
+
+
 class NotDeliveredError(ControlError):
     """A manual command did not reach the wire in time and was dropped (never sent late)."""
 
@@ -110,6 +115,11 @@ class ControlTarget(Protocol):
         listens for it."""
         ...
 
+    def set_enabled(self, name: str, enabled: bool, actor: str) -> dict[str, Any]:
+        """Enable or disable a tour, job or alarm where the definitions are kept, then
+        reload; ReadOnlySourceError if they come from files."""
+        ...
+
 
 @runtime_checkable
 class MetricsTarget(Protocol):
@@ -142,7 +152,7 @@ def status_of(err: BbvError) -> int:
     """The HTTP status of an error the engine raised on purpose."""
     if isinstance(err, NotFoundError):
         return 404
-    if isinstance(err, CameraBusyError):
+    if isinstance(err, CameraBusyError | ReadOnlySourceError):
         return 409
     if isinstance(err, EngineStoppingError | NotDeliveredError):
         return 503
@@ -311,3 +321,7 @@ class ControlClient:
     def event(self, name: str, active: bool = True) -> dict[str, Any]:
         path = "/events/" + urllib.parse.quote(name, safe="")
         return self.request("POST", path, {"state": "on" if active else "off"})
+
+    def set_enabled(self, name: str, enabled: bool) -> dict[str, Any]:
+        path = "/tours/" + urllib.parse.quote(name, safe="")
+        return self.request("POST", f"{path}/{'enable' if enabled else 'disable'}", {})

@@ -53,14 +53,14 @@ from scheduler.engine import startpolicy
 from scheduler.engine.agenda import Agenda
 from scheduler.engine.alarms import AlarmBook, Change, MqttTrigger, fired_by, mqtt_triggers
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, open_bus
-from scheduler.engine.control import EngineStoppingError
+from scheduler.engine.control import EngineStoppingError, ReadOnlySourceError
 from scheduler.engine.lines import Lines
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
 from scheduler.engine.recorder import Records
 from scheduler.engine.runner import Runner, RunnerState, holder_of
 from scheduler.engine.safety import RelayJournal
-from scheduler.engine.sources import DefinitionSource, Loaded
+from scheduler.engine.sources import DefinitionSource, Loaded, switchable
 from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.topology import BusChanges, bus_changes
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
@@ -858,6 +858,47 @@ class Engine:
             self._wake.set()
         text = ", ".join(resumed) if resumed else "nothing was paused"
         return {"cameras": resumed, "message": f"resumed: {text}"}
+
+    def set_enabled(self, name: str, enabled: bool, actor: str = "api") -> dict[str, Any]:
+        """Enable or disable a tour, job or alarm where the definitions are kept, then
+        reload: ``POST /tours/NAME/enable|disable``, ``bbv tour enable|disable --api``
+        and the MQTT ``tour/NAME/set`` all come here. Files (``--tours``, ``--demo``)
+        are read only: refused, saying so."""
+        with self._lock:
+            self._check_running()
+        source = switchable(self.source)
+        if source is None:
+            raise ReadOnlySourceError(
+                f"the engine runs its definitions from {self.source.description}, which it "
+                f"cannot change: edit the files, or run from the database (bbv tour apply, "
+                f"then bbv run without --tours/--demo) to switch tours from here"
+            )
+        # The database write and the reload are off the lock, as a reload always is.
+        switched = source.set_enabled(name, enabled, actor)
+        if switched.changed:
+            self.reload()
+        word = "enabled" if enabled else "disabled"
+        self.records.audit(
+            actor=actor,
+            action=f"{'enable' if enabled else 'disable'} {switched.kind} {switched.name}",
+            camera=None,
+            detail={"revision": switched.revision, "changed": switched.changed},
+            at=self.clock.now(),
+        )
+        message = (
+            f"{word} {switched.kind} {switched.name} (revision {switched.revision})"
+            if switched.changed
+            else f"{switched.kind} {switched.name} was already {word} "
+            f"(revision {switched.revision})"
+        )
+        return {
+            "kind": switched.kind,
+            "name": switched.name,
+            "enabled": switched.enabled,
+            "revision": switched.revision,
+            "changed": switched.changed,
+            "message": message,
+        }
 
     # --- alarms ---------------------------------------------------------------------------
 

@@ -9,6 +9,10 @@ it moved.
 
 ``--config site.yaml`` puts a site file in front of either: :class:`SiteOverride`
 takes the site from the file and the tours and jobs from the other source.
+
+A source backed by the database can also switch a definition on or off
+(:class:`Switchable`: what ``POST /tours/NAME/enable`` and the MQTT switch go
+through); files cannot, and the engine says so.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import sysconfig
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, cast
+from typing import Any, Protocol, cast, runtime_checkable
 
 from scheduler.errors import NotFoundError, TourError
 from scheduler.tour.loader import bundle_from_documents, load_paths
@@ -55,6 +59,34 @@ class RepositoryLike(Protocol):
     def generation(self) -> int: ...
 
 
+class SwitchingRepository(RepositoryLike, Protocol):
+    """A repository that can also switch a definition (``TourRepository`` does)."""
+
+    def show(self, name: str, *, kind: str | None = None) -> Any: ...
+
+    def set_enabled(
+        self, name: str, enabled: bool, *, changed_by: str, kind: str | None = None
+    ) -> Any: ...
+
+
+@dataclass(frozen=True)
+class Switched:
+    """A definition switched on or off: its revision now, and whether that changed it."""
+
+    kind: str
+    name: str
+    enabled: bool
+    revision: int
+    changed: bool
+
+
+@runtime_checkable
+class Switchable(Protocol):
+    """A source whose definitions can be enabled and disabled (the database's)."""
+
+    def set_enabled(self, name: str, enabled: bool, changed_by: str) -> Switched: ...
+
+
 class StoreSource:
     """Enabled definitions from the database."""
 
@@ -70,6 +102,22 @@ class StoreSource:
         docs = [(cast(DefinitionKind, i.kind), dict(i.document)) for i in infos]
         revisions = {i.name: int(i.revision) for i in infos if i.kind != "site"}
         return docs, revisions
+
+    def set_enabled(self, name: str, enabled: bool, changed_by: str) -> Switched:
+        """Enable or disable a tour, job or alarm, as ``bbv tour enable|disable`` does."""
+        repo = self._repo
+        if not hasattr(repo, "set_enabled"):
+            raise NotFoundError(f"{self.description} cannot switch definitions")
+        switching = cast(SwitchingRepository, repo)
+        before = switching.show(name)
+        after = switching.set_enabled(name, enabled, changed_by=changed_by, kind=before.kind)
+        return Switched(
+            str(after.kind),
+            str(after.name),
+            bool(after.enabled),
+            int(after.revision),
+            after.revision != before.revision,
+        )
 
     def has_site(self) -> bool:
         return any(i.kind == "site" for i in self._repo.enabled_definitions())
@@ -132,6 +180,10 @@ class SiteOverride:
     def generation(self) -> str:
         return f"{_stamp([self.site_file])}+{self._routines.generation()}"
 
+    @property
+    def routines(self) -> StoreSource | FileSource:
+        return self._routines
+
     def load(self) -> Loaded:
         generation = self.generation()
         if isinstance(self._routines, FileSource):
@@ -142,6 +194,16 @@ class SiteOverride:
         routines = [(kind, doc) for kind, doc in docs if kind != "site"]
         site_doc: tuple[DefinitionKind, dict[str, Any]] = ("site", site.model_dump(mode="json"))
         return Loaded(bundle_from_documents([site_doc, *routines]), generation, revisions)
+
+
+def switchable(source: DefinitionSource) -> Switchable | None:
+    """What switches ``source``'s definitions on and off; None: they are read only
+    (files: ``--tours``, ``--demo``)."""
+    if isinstance(source, SiteOverride):
+        source = source.routines
+    if isinstance(source, FileSource):
+        return None
+    return source if isinstance(source, Switchable) else None
 
 
 def example_dir() -> Path:

@@ -18,8 +18,13 @@ Three threads, none of them the engine's:
   re-reads the alarm triggers.
 
 No stale command is replayed: the session is clean (MQTT 5, clean start, no session
-kept), command and trigger subscriptions ask the broker not to send retained
-messages, and a retained message that arrives anyway is ignored. The last will
+kept), command subscriptions ask the broker not to send retained messages, and a
+retained command that arrives anyway is ignored. Alarm triggers are subscribed with
+their retained message, which is taken as the panel's state: a retained ON of a
+trigger with an OFF payload (``while: active``) starts its alarm when the bridge has
+not already seen that state (at start, or after a reconnect that missed the change),
+and a retained OFF ends it; a retained message of a trigger without an OFF payload (a
+moment, not a state) and a redelivery of the state last taken are ignored. The last will
 publishes ``offline`` on the availability topic if the engine dies; a clean stop
 publishes it itself. Nothing is published while disconnected (paho would queue it
 and send stale states on reconnect); a reconnect republishes everything.
@@ -79,6 +84,8 @@ RECONNECT_MIN_S, RECONNECT_MAX_S = 1, 30
 #: commands and events waiting for the worker; past it a message is refused, not queued
 QUEUE_MAX = 10_000
 STOP_WAIT_S = 2.0
+#: alarm triggers come with their retained message: the panel's state (see above)
+TRIGGER_OPTIONS = SubscribeOptions(qos=1, noLocal=True, retainHandling=0)
 
 
 class BridgeTarget(Commands, Protocol):
@@ -176,6 +183,9 @@ class MqttBridge:
         self._docs: dict[str, bytes] = self._discovery(site)
         self._triggers: list[Trigger] = self._read_triggers()
         self._subscribed_triggers: set[str] = set()
+        #: the payload last taken on each trigger topic (a retained one equal to it is a
+        #: redelivery); read and written on paho's thread only
+        self._levels: dict[str, str] = {}
         self._published: dict[str, bytes] = {}
         self._states: set[str] = set()  # state topics published for cameras of the site
         self._generation: object = None
@@ -322,7 +332,7 @@ class MqttBridge:
             if self.config.discovery:
                 wanted.append((our_configs(self.config.discovery_prefix, self.topics), sweep))
             triggers = {t.topic for t in self._triggers}
-            wanted += [(t, fresh) for t in sorted(triggers)]
+            wanted += [(t, TRIGGER_OPTIONS) for t in sorted(triggers)]
             self._subscribed_triggers = triggers
         client.subscribe(wanted)
         log.info("mqtt: connected to %s", self.config.broker)
@@ -370,11 +380,19 @@ class MqttBridge:
             return
         events = trigger_events(self._triggers, topic, payload)
         if events:
+            level = payload.strip()
             if retained:
-                log.info(
-                    "mqtt: retained %r on %s ignored: no stale alarm is replayed", payload, topic
-                )
-                return
+                events = trigger_events(self._triggers, topic, payload, levels_only=True)
+                if not events or self._levels.get(topic) == level:
+                    log.info(
+                        "mqtt: retained %r on %s ignored: %s",
+                        payload,
+                        topic,
+                        "the state already taken" if events else "a moment, not a state",
+                    )
+                    return
+                log.info("mqtt: retained %r on %s taken as the alarm's state", payload, topic)
+            self._levels[topic] = level
             for event in events:
                 self._enqueue(topic, payload, event)
             return
@@ -535,5 +553,4 @@ class MqttBridge:
         if removed:
             client.unsubscribe(removed)
         if added:
-            fresh = SubscribeOptions(qos=1, noLocal=True, retainHandling=2)
-            client.subscribe([(t, fresh) for t in added])
+            client.subscribe([(t, TRIGGER_OPTIONS) for t in added])

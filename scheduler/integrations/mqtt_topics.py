@@ -12,6 +12,7 @@ Topics under the site's prefix (``bbv/<site>`` unless the site file says)::
     <prefix>/camera/<name>/release            (anything)
     <prefix>/camera/<name>/move               left | left up 2s | in 500ms | stop
     <prefix>/camera/<name>/aux/<output>/set   ON | ON 10s | OFF   (output: a name or 1-8)
+    <prefix>/tour/<name>/set                  ON | OFF: enable or disable a tour, job or alarm
 
 Parsing a message gives an :data:`Action` (or None: not a command topic), and
 :func:`perform` hands it to the engine's control interface, which checks it as it
@@ -76,12 +77,16 @@ class Topics:
     def aux_set(self, camera: str, output: str) -> str:
         return f"{self.camera(camera)}/aux/{output}/set"
 
+    def tour_set(self, name: str) -> str:
+        return f"{self.prefix}/tour/{name}/set"
+
     def subscriptions(self) -> list[str]:
         """The filters that take every command topic (one level of camera name)."""
         return [
             f"{self.prefix}/camera/+/+",
             f"{self.prefix}/camera/+/aux/+/set",
             self.pause_set,
+            self.tour_set("+"),
         ]
 
 
@@ -117,6 +122,14 @@ class Unpause:
 
 
 @dataclass(frozen=True)
+class Switch:
+    """A tour, job or alarm to enable (``enabled``) or disable where it is kept."""
+
+    name: str
+    enabled: bool
+
+
+@dataclass(frozen=True)
 class Event:
     """An alarm trigger's message: event ``name`` starts (``active``) or ends."""
 
@@ -124,7 +137,7 @@ class Event:
     active: bool
 
 
-Action = Manual | Hold | Release | Pause | Unpause | Event
+Action = Manual | Hold | Release | Pause | Unpause | Switch | Event
 
 
 class Trigger(Protocol):
@@ -163,6 +176,10 @@ class Commands(Protocol):
 
 class EventTarget(Protocol):
     def event(self, name: str, active: bool, actor: str) -> dict[str, Any]: ...
+
+
+class SwitchTarget(Protocol):
+    def set_enabled(self, name: str, enabled: bool, actor: str) -> dict[str, Any]: ...
 
 
 def shown(payload: str) -> str:
@@ -239,6 +256,19 @@ def _pause(payload: str) -> Pause | Unpause:
     return Pause(seconds) if on else Unpause()
 
 
+def _switch(topics: Topics, topic: str, payload: str) -> Switch | None:
+    head, tail = f"{topics.prefix}/tour/", "/set"
+    if not (topic.startswith(head) and topic.endswith(tail)):
+        return None
+    name = topic[len(head) : -len(tail)]
+    if not name or "/" in name:
+        raise ControlError(f"unknown command topic {topic!r}: a tour takes {head}<name>{tail}")
+    word = payload.strip().upper()
+    if word not in ("ON", "OFF"):
+        raise ControlError(f"tour {name} takes ON (enable) or OFF (disable), got {payload!r}")
+    return Switch(name, word == "ON")
+
+
 def parse_message(topics: Topics, site: Site, topic: str, payload: str) -> Action | None:
     """What a message on a command topic asks for; None: not a command topic of ours.
 
@@ -247,6 +277,9 @@ def parse_message(topics: Topics, site: Site, topic: str, payload: str) -> Actio
     """
     if topic == topics.pause_set:
         return _pause(payload)
+    switch = _switch(topics, topic, payload)
+    if switch is not None:
+        return switch
     head = f"{topics.prefix}/camera/"
     if not topic.startswith(head):
         return None
@@ -286,13 +319,22 @@ def topic_matches(pattern: str, topic: str) -> bool:
     return len(want) == len(got)
 
 
-def trigger_events(triggers: Iterable[Trigger], topic: str, payload: str) -> list[Event]:
+def trigger_events(
+    triggers: Iterable[Trigger], topic: str, payload: str, *, levels_only: bool = False
+) -> list[Event]:
     """The events a message on ``topic`` sets off: its ON payload starts a trigger's
-    event, its OFF payload (if it has one) ends it, anything else is ignored."""
+    event, its OFF payload (if it has one) ends it, anything else is ignored.
+
+    ``levels_only``: only of triggers with an OFF payload, whose messages are a state
+    (the zone is active, or not) rather than a moment (a beam was crossed); the bridge
+    takes a retained message as a state, never as a moment (docs/mqtt.md).
+    """
     text = payload.strip()
     out = []
     for trigger in triggers:
         if not topic_matches(trigger.topic, topic):
+            continue
+        if levels_only and trigger.off_payload is None:
             continue
         if text == trigger.on_payload:
             out.append(Event(trigger.event, True))
@@ -314,6 +356,12 @@ def perform(action: Action, target: Commands, actor: str) -> dict[str, Any]:
             return target.pause(None, seconds, actor)
         case Unpause():
             return target.unpause(None, actor)
+        case Switch(name, enabled):
+            switch = getattr(target, "set_enabled", None)
+            if switch is None:
+                raise ControlError(f"this engine cannot enable or disable tours ({name!r})")
+            switched: dict[str, Any] = switch(name, enabled, actor)
+            return switched
         case Event(name, active):
             event = getattr(target, "event", None)
             if event is None:

@@ -63,6 +63,13 @@ class FullEngine:
         self.calls.append(("event", name, active, actor))
         return {"event": name, "active": active, "message": f"{name} {'on' if active else 'off'}"}
 
+    def set_enabled(self, name: str, enabled: bool, actor: str) -> dict[str, Any]:
+        if name != "walk":
+            raise NotFoundError(f"no tour, job or alarm named {name!r}")
+        self.calls.append(("set_enabled", name, enabled, actor))
+        word = "enabled" if enabled else "disabled"
+        return {"name": name, "enabled": enabled, "message": f"{word} tour {name}"}
+
     def metrics(self) -> tuple[bytes, str]:
         return b"# metrics\n", "text/plain; version=0.0.4; charset=utf-8"
 

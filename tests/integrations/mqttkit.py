@@ -249,6 +249,9 @@ class FakeTarget:
     def unpause(self, cameras: list[str] | None, actor: str) -> dict[str, Any]:
         return self._call("unpause", cameras, actor)
 
+    def set_enabled(self, name: str, enabled: bool, actor: str) -> dict[str, Any]:
+        return self._call("set_enabled", name, enabled, actor)
+
 
 def clear_prefix(host: str, port: int, prefix: str) -> None:
     """Remove every retained message under ``prefix`` from the broker.

@@ -29,6 +29,7 @@ from scheduler.protocol import AuxOn, GotoPreset, Move, Pan
 from scheduler.tour.model import Mqtt
 
 from .mqttkit import (
+    HOST,
     SITE,
     WAIT_S,
     FakeTarget,
@@ -148,7 +149,8 @@ def test_command_topics_reach_the_engine_in_order_with_their_actor(setup: Setup)
     w.publish(setup.topic("camera/gate/release"), "")
     w.publish(setup.topic("pause/set"), "ON 30m")
     w.publish(setup.topic("pause/set"), "OFF")
-    calls = setup.target.wait_calls(7)
+    w.publish(setup.topic("tour/walk/set"), "OFF")
+    calls = setup.target.wait_calls(8)
     actor = f"mqtt {setup.prefix}/camera/gate/goto"
     assert calls == [
         ("manual", "gate", GotoPreset(3), None, actor),
@@ -158,6 +160,7 @@ def test_command_topics_reach_the_engine_in_order_with_their_actor(setup: Setup)
         ("release", "gate", f"mqtt {setup.prefix}/camera/gate/release"),
         ("pause", None, 1800.0, f"mqtt {setup.prefix}/pause/set"),
         ("unpause", None, f"mqtt {setup.prefix}/pause/set"),
+        ("set_enabled", "walk", False, f"mqtt {setup.prefix}/tour/walk/set"),
     ]
 
 
@@ -265,14 +268,15 @@ def test_alarm_trigger_topics_set_off_events_and_follow_a_reload() -> None:
     target = Alarmed(site())
     target.triggers = [Trig(pir, "ON", "OFF", "gate-pir")]
     watcher = Watcher(host, port, [f"{prefix}/#"])
-    watcher.publish(pir, "ON", retain=True)  # a stale alarm state: not replayed
+    watcher.publish(pir, "ON", retain=True)  # the zone is active on the panel at start
     bridge = MqttBridge(config(host, port, prefix), target, reconnect_s=(1, 2))
     bridge.start()
     try:
         watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
         watcher.publish(pir, "OFF")
         watcher.publish(pir, "ON")
-        assert target.wait_calls(2) == [
+        assert target.wait_calls(3) == [
+            ("event", "gate-pir", True, f"mqtt {pir}"),
             ("event", "gate-pir", False, f"mqtt {pir}"),
             ("event", "gate-pir", True, f"mqtt {pir}"),
         ]
@@ -282,20 +286,57 @@ def test_alarm_trigger_topics_set_off_events_and_follow_a_reload() -> None:
         with target.called:
             for _ in range(int(WAIT_S / 0.1)):
                 watcher.publish(door, "open")
-                if target.called.wait_for(lambda: len(target.calls) > 2, 0.1):
+                if target.called.wait_for(lambda: len(target.calls) > 3, 0.1):
                     break
-        assert target.calls[2] == ("event", "door", True, f"mqtt {door}")
+        assert target.calls[3] == ("event", "door", True, f"mqtt {door}")
         watcher.publish(pir, "ON")  # no longer a trigger
         watcher.publish(f"{prefix}/camera/gate/goto", "5")
         goto = ("manual", "gate", GotoPreset(5), None, f"mqtt {prefix}/camera/gate/goto")
         with target.called:
             assert target.called.wait_for(lambda: goto in target.calls, WAIT_S)
-        assert ("event", "gate-pir", True, f"mqtt {pir}") not in target.calls[2:]
+        assert ("event", "gate-pir", True, f"mqtt {pir}") not in target.calls[3:]
     finally:
         bridge.stop()
         watcher.publish(pir, b"", retain=True)
         clear_retained(watcher, prefix)
         watcher.close()
+
+
+def test_a_retained_trigger_is_a_state_taken_once_and_a_moment_never(tmp_path: Path) -> None:
+    """At start a retained ON of a trigger with an OFF starts its alarm, and a retained
+    message of a trigger without one (a moment) does not; the same retained state handed
+    over again at a reconnect is not taken again."""
+    # Persistence: the retained messages outlive the broker's restart below.
+    broker = PrivateBroker(tmp_path, f"persistence true\npersistence_location {tmp_path}/\n")
+    broker.start()
+    host, port = HOST, broker.port
+    prefix = unique_prefix()
+    pir, beam = f"{prefix}-alarms/pir", f"{prefix}-alarms/beam"
+    target = Alarmed(site())
+    target.triggers = [Trig(pir, "ON", "OFF", "gate-pir"), Trig(beam, "cut", None, "beam")]
+    panel = Watcher(host, port, [f"{prefix}/#"])
+    panel.publish(pir, "ON", retain=True)
+    panel.publish(beam, "cut", retain=True)
+    panel.close()
+    bridge = MqttBridge(config(host, port, prefix), target, reconnect_s=(1, 2))
+    bridge.start()
+    try:
+        assert target.wait_calls(1) == [("event", "gate-pir", True, f"mqtt {pir}")]
+        broker.stop()
+        assert bridge.wait_connected(False, timeout=WAIT_S)
+        broker.start()
+        assert bridge.wait_connected(timeout=WAIT_S)
+        panel = Watcher(host, port, [f"{prefix}/#"])
+        # A command behind the retained messages: once it is in, they were all handed over.
+        panel.publish(f"{prefix}/camera/gate/release", "")
+        release = ("release", "gate", f"mqtt {prefix}/camera/gate/release")
+        with target.called:
+            assert target.called.wait_for(lambda: release in target.calls, WAIT_S)
+        assert target.calls == [("event", "gate-pir", True, f"mqtt {pir}"), release]
+        panel.close()
+    finally:
+        bridge.stop()
+        broker.stop()
 
 
 def test_the_metrics_count_the_connection_and_the_messages(setup: Setup) -> None:

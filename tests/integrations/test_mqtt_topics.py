@@ -15,6 +15,7 @@ from scheduler.integrations.mqtt_topics import (
     Manual,
     Pause,
     Release,
+    Switch,
     Topics,
     Unpause,
     camera_states,
@@ -66,6 +67,8 @@ PARSED: list[tuple[str, str, object, str]] = [
     ("bbv/yard/pause/set", "ON", Pause(None), "pause until resumed"),
     ("bbv/yard/pause/set", "ON 30m", Pause(1800.0), "pause for a while"),
     ("bbv/yard/pause/set", "off", Unpause(), "resume"),
+    ("bbv/yard/tour/walk/set", "ON", Switch("walk", True), "a tour enabled"),
+    ("bbv/yard/tour/walk/set", " off ", Switch("walk", False), "disabled, any case and blanks"),
     (f"{C}/gate/state", "{}", None, "our own state: not a command"),
     ("bbv/other/camera/gate/goto", "3", None, "another prefix: not ours"),
 ]
@@ -77,6 +80,8 @@ def test_a_message_asks_for(topic: str, payload: str, action: object, why: str) 
 
 
 REFUSED: list[tuple[str, str, str, str]] = [
+    ("bbv/yard/tour/walk/set", "maybe", "tour walk takes ON (enable) or OFF", "a bad switch"),
+    ("bbv/yard/tour/a/b/set", "ON", "a tour takes bbv/yard/tour/<name>/set", "a name with a /"),
     (f"{C}/nobody/goto", "3", "no camera 'nobody'", "an unknown camera"),
     (
         f"{C}/gate/goto",
@@ -137,6 +142,9 @@ def test_trigger_payloads_start_and_end_their_events() -> None:
     assert trigger_events(triggers, "site/pir/gate", "maybe") == [], "neither: ignored"
     assert trigger_events(triggers, "site/door", "closed") == [], "no OFF payload: ignored"
     assert trigger_events(triggers, "site/door", "open") == [Event("door", True)]
+    # A retained message is a state: only a trigger with an OFF payload has one.
+    assert trigger_events(triggers, "site/pir/gate", "ON", levels_only=True) == [Event("pir", True)]
+    assert trigger_events(triggers, "site/door", "open", levels_only=True) == [], "a moment"
 
 
 def test_perform_calls_the_control_interface_with_the_actor() -> None:
@@ -146,12 +154,14 @@ def test_perform_calls_the_control_interface_with_the_actor() -> None:
     perform(Release("gate"), target, "mqtt t")
     perform(Pause(60.0), target, "mqtt t")
     perform(Unpause(), target, "mqtt t")
+    perform(Switch("walk", True), target, "mqtt t")
     assert target.calls == [
         ("manual", "gate", GotoPreset(3), None, "mqtt t"),
         ("hold", "gate", 5.0, "mqtt t"),
         ("release", "gate", "mqtt t"),
         ("pause", None, 60.0, "mqtt t"),
         ("unpause", None, "mqtt t"),
+        ("set_enabled", "walk", True, "mqtt t"),
     ]
 
 
