@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from zoneinfo import ZoneInfo
 
 from scheduler.cli.output import display_zone, emit, emit_json, format_time
+from scheduler.errors import UsageError
 
 if TYPE_CHECKING:
     from scheduler.store import TourRepository
@@ -242,10 +243,23 @@ def register_tour_commands(tsub: _SubParsers) -> None:
         ("enable", "let a tour or job run again", _enable),
         ("disable", "stop a tour or job from running (kept, and kept disabled by apply)", _disable),
     ):
-        parser = _add(tsub, verb, summary, f"example:\n  bbv tour {verb} night-perimeter", handler)
+        examples = (
+            f"examples:\n  bbv tour {verb} night-perimeter\n"
+            f"  bbv tour {verb} night-perimeter --api 127.0.0.1:7457   through the running engine"
+        )
+        parser = _add(tsub, verb, summary, examples, handler)
         parser.add_argument("name", metavar="NAME")
         _kind_option(parser)
         parser.add_argument("--json", action="store_true", help="one JSON object")
+        parser.add_argument(
+            "--api",
+            metavar="HOST:PORT",
+            help="through the engine's control API: it writes its database and reloads at "
+            "once (without: the database here, which an engine reads at its next poll)",
+        )
+        parser.add_argument(
+            "--api-token", metavar="TOKEN", help="API token (default $BBV_API_TOKEN)"
+        )
 
     remove = _add(
         tsub,
@@ -539,6 +553,8 @@ def _yaml(document: dict[str, Any]) -> str:
 
 
 def _set_enabled(args: argparse.Namespace, enabled: bool) -> int:
+    if getattr(args, "api", None):
+        return _set_enabled_live(args, enabled)
     with _repository(args) as repo:
         before = repo.show(args.name, kind=args.kind)
         after = repo.set_enabled(args.name, enabled, changed_by=_who(), kind=args.kind)
@@ -558,6 +574,20 @@ def _set_enabled(args: argparse.Namespace, enabled: bool) -> int:
         emit(f"{after.kind} {after.name} was already {word} (revision {after.revision})")
     else:
         emit(f"{word} {after.kind} {after.name} (revision {after.revision})")
+    return 0
+
+
+def _set_enabled_live(args: argparse.Namespace, enabled: bool) -> int:
+    """The switch through a running engine (``POST /tours/NAME/enable|disable``)."""
+    from scheduler.cli.engine import client_of
+
+    if args.kind is not None:
+        raise UsageError("--kind is for the database; the engine finds the name itself")
+    answer = client_of(args).set_enabled(args.name, enabled)
+    if args.json:
+        emit_json({"action": "enable" if enabled else "disable", **answer})
+    else:
+        emit(str(answer.get("message", "")))
     return 0
 
 

@@ -10,12 +10,12 @@ import subprocess
 import sys
 import textwrap
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from engine.test_processes import Child, free_port, spawn
+from engine.test_processes import Child, free_port, spawn, walk_routines
 
 from scheduler.cli.engine import status_tables
 from scheduler.clock import SystemClock
@@ -25,7 +25,7 @@ from scheduler.engine.runtime import Engine, EngineOptions
 from scheduler.engine.safety import MemoryJournal
 from scheduler.engine.testing import TextSource
 from scheduler.integrations.mqtt import MqttBridge
-from scheduler.protocol import AuxOn, Command, GotoPreset
+from scheduler.protocol import AuxOn, Command, GotoPreset, Stop
 from scheduler.sim.line import SimLine, TraceEvent
 
 from .mqttkit import WAIT_S, Watcher, clear_prefix, shared_broker, unique_prefix
@@ -282,3 +282,77 @@ def test_paho_is_not_imported_without_a_bridge() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_an_alarm_fires_during_a_pause_over_mqtt_and_the_resume_hands_back() -> None:
+    """Paused over MQTT, an MQTT alarm still takes its camera; its OFF gives the camera
+    back to the pause (the tour sends nothing), and the resume back to the tour."""
+    host, port = shared_broker()
+    prefix = unique_prefix()
+    name = prefix.replace("/", "-")
+    wire = Wire(SimLine.named(name))
+    pir = f"{prefix}-panel/pir"
+    routines = textwrap.dedent(walk_routines()) + textwrap.dedent(
+        f"""\
+        alarms:
+          gate-pir:
+            on: {{mqtt: {pir}, payload: "ON", off: "OFF"}}
+            cameras: [gate]
+            goto: 7
+            while: active
+            hold: 10m
+        """
+    )
+    text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
+    clock = SystemClock()
+    recorder = Recorder(clock)
+    recorder.start()
+    engine = Engine(
+        TextSource({"site.yaml": text, "routines.yaml": routines}),
+        clock=clock,
+        journal=MemoryJournal(),
+        records=Records(None, recorder, engine="mqtt-test"),
+        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
+    )
+    engine.start()
+    watcher = Watcher(host, port, [f"{prefix}/#"])
+    assert engine.site.mqtt is not None
+    bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
+    bridge.start()
+    state = f"{prefix}/camera/gate/state"
+
+    def owner(want: str) -> Callable[[bytes], bool]:
+        return lambda p: bool(p) and json.loads(p)["owner"] == want
+
+    try:
+        watcher.wait_for(f"{prefix}/availability", lambda p: p == b"online")
+        watcher.wait_for(state, owner("tour"))
+        watcher.publish(f"{prefix}/pause/set", "ON")
+        watcher.wait_for(state, owner("pause"))
+        watcher.publish(pir, "ON")
+        wire.wait(1, GotoPreset(7))
+        fired = wire.seen.index((1, GotoPreset(7)))
+        watcher.wait_for(state, owner("alarm"))
+        # A timed move of quay: its stop comes 1.5 s later, longer than a walk step.
+        moved = len(wire.seen)
+        watcher.publish(f"{prefix}/camera/quay/move", "left 1500ms")
+        with wire._cond:
+            assert wire._cond.wait_for(lambda: (2, Stop()) in wire.seen[moved:], WAIT_S)
+        watcher.publish(pir, "OFF")
+        watcher.wait_for(state, owner("pause"))
+        resumed = len(wire.seen)
+        watcher.publish(f"{prefix}/pause/set", "OFF")
+        watcher.wait_for(state, owner("tour"))
+        walk = ((1, GotoPreset(2)), (1, GotoPreset(3)))
+        assert not [s for s in wire.seen[fired:resumed] if s in walk], "the paused walk sent"
+        with wire._cond:  # the walk goes on at its next step
+            assert wire._cond.wait_for(
+                lambda: any(s in walk for s in wire.seen[resumed:]), WAIT_S
+            ), wire.seen[resumed:]
+    finally:
+        bridge.stop()
+        engine.stop()
+        recorder.stop()
+        watcher.publish(pir, b"", retain=True)
+        watcher.close()
+        clear_prefix(host, port, prefix)
