@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from scheduler.bus.place import BusPlace
 from scheduler.engine.console import (
     Drawings,
     day_span,
@@ -128,17 +129,17 @@ def journal(tmp_path: Path) -> Journal:
     db = open_database(f"sqlite:///{tmp_path / 'bbv.sqlite'}")
     journal = Journal(db, clock=clock)
     at = clock.now()
+    site = load_paths([TOURS]).site
+    main = BusPlace.of(site.name, "main", site.buses["main"].port)
     journal.audit(actor="ops", action="goto 4", source="api", camera="gate", at=at)
-    journal.record_on(
-        "main", 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop"
-    )
+    journal.record_on(main, 5, 4, since=at + timedelta(seconds=1), tag="r:flood", camera="workshop")
     journal.audit(
         actor="ops", action="hold", source="api", camera="quay", at=at + timedelta(seconds=2)
     )
     journal.record_on(
-        "main", 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
+        main, 1, 3, since=at + timedelta(seconds=3), tag="manual:gate:", camera="gate"
     )
-    journal.record_off("main", 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
+    journal.record_off(main, 1, 3, at=at + timedelta(seconds=13), reason="watchdog")
     return journal
 
 
