@@ -124,7 +124,7 @@ class _Guard:
     documents it and serves the same bytes)."""
 
     def __init__(
-        self, app: ASGIApp, token: str | None, share: StatusShare, offload: Offload
+        self, app: ASGIApp, token: str | None, share: StatusShare[Any], offload: Offload
     ) -> None:
         self.app, self.token, self.share, self.offload = app, token, share, offload
 
@@ -164,7 +164,9 @@ class _Guard:
 _CLOSE = (b"connection", b"close")
 
 
-async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close: bool) -> None:
+async def _status_now(
+    share: StatusShare[Any], offload: Offload, send: Send, *, close: bool
+) -> None:
     try:
         data = await share.snapshot(offload)
         code = 200
@@ -182,7 +184,7 @@ async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close
 
 def build_app(
     target: ControlTarget,
-    share: StatusShare,
+    share: StatusShare[Any],
     *,
     token: str | None,
     stopping: asyncio.Event,
@@ -452,7 +454,11 @@ def build_app(
 
 
 async def _live(
-    share: StatusShare, offload: Offload, stopping: asyncio.Event, poll_s: float, heartbeat_s: float
+    share: StatusShare[Any],
+    offload: Offload,
+    stopping: asyncio.Event,
+    poll_s: float,
+    heartbeat_s: float,
 ) -> AsyncIterator[bytes]:
     """``event: status`` at once and whenever the snapshot changes; a heartbeat comment
     every ``heartbeat_s``; the end as soon as ``stopping`` is set."""

@@ -27,18 +27,20 @@ interpreter lock and preempted stalls every thread), and a cap on requests a sec
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import gc
+import json
+import logging
+import os
 import socket
+import subprocess
+import sys
 import threading
+from multiprocessing.connection import Connection
+from typing import Any
 
-import uvicorn
-
-from scheduler.api.app import build_app
-from scheduler.api.gate import GateState, gate_for
+from scheduler.api.bridge import EngineSide, capabilities
 from scheduler.api.share import StatusShare
-from scheduler.clock import Clock
+from scheduler.clock import Clock, SystemClock
 from scheduler.engine.control import (
     LISTEN_BACKLOG,
     STATUS_MAX_AGE_S,
@@ -47,43 +49,12 @@ from scheduler.engine.control import (
 )
 from scheduler.errors import ControlError
 
-GRACE_S = 1  # uvicorn's graceful shutdown: what a command still running is given
-_frozen = threading.Event()
-
-
-def _freeze_heap() -> None:
-    """Once a process (see the module): collect what is garbage now, freeze the rest."""
-    if not _frozen.is_set():
-        _frozen.set()
-        gc.collect()
-        gc.freeze()
-
-
-class _Uvicorn(uvicorn.Server):
-    """Says when it is up, ends the live streams first when it goes down, and closes the
-    connections the gate refused (uvicorn does not know of them)."""
-
-    def __init__(self, config: uvicorn.Config, gate: GateState, stopping: asyncio.Event):
-        super().__init__(config)
-        self.ready = threading.Event()
-        self._gate, self._stopping = gate, stopping
-
-    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
-        try:
-            await super().startup(sockets)
-        finally:
-            self.ready.set()
-
-    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
-        self._stopping.set()
-        for member in list(self._gate.members):
-            if member.transport is not None and member not in self.server_state.connections:
-                member.transport.close()
-        await super().shutdown(sockets)
+START_WITHIN_S = 10.0  # the child imports FastAPI and uvicorn: ~0.3-0.6 s, more when loaded
+log = logging.getLogger("scheduler.engine.control")
 
 
 class ApiServer:
-    """One API server: ``start`` binds and serves on a thread, ``stop`` ends it."""
+    """One API server: ``start`` binds and starts the child, ``stop`` ends it."""
 
     def __init__(
         self,
@@ -98,37 +69,18 @@ class ApiServer:
     ) -> None:
         self._host, self._port = host, port
         self.share = StatusShare(target.status, encode, clock, STATUS_MAX_AGE_S)
-        self.gate = GateState(token, max_connections, request_timeout, clock)
-        self._stopping = asyncio.Event()
-        self._target, self._token = target, token
-        self._request_timeout = request_timeout
-        self._server: _Uvicorn | None = None
+        self._settings: dict[str, Any] = {
+            "token": token,
+            "max_connections": max_connections,
+            "request_timeout": request_timeout,
+            "optional": capabilities(target),
+            "status_max_age": STATUS_MAX_AGE_S if isinstance(clock, SystemClock) else 0.0,
+        }
+        self._target = target
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-
-    def _config(self) -> uvicorn.Config:
-        app = build_app(
-            self._target,
-            self.share,
-            token=self._token,
-            stopping=self._stopping,
-        )
-        request_timeout = self._request_timeout
-        return uvicorn.Config(
-            app,
-            http=gate_for(self.gate),
-            ws="none",
-            lifespan="off",
-            loop="asyncio",
-            interface="asgi3",
-            log_config=None,
-            access_log=False,
-            proxy_headers=False,
-            server_header=False,
-            backlog=LISTEN_BACKLOG,
-            timeout_keep_alive=max(1, round(request_timeout)),
-            timeout_graceful_shutdown=GRACE_S,
-        )
+        self._bridge: EngineSide | None = None
+        self._child: subprocess.Popen[bytes] | None = None
+        self._lock = threading.Lock()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -139,23 +91,52 @@ class ApiServer:
 
     def start(self) -> None:
         self._sock = _bind(self._host, self._port)
-        server = self._server = _Uvicorn(self._config(), self.gate, self._stopping)
-        _freeze_heap()
-        self._thread = threading.Thread(
-            target=server.run, args=([self._sock],), name="control-api", daemon=True
-        )
-        self._thread.start()
-        server.ready.wait(5)
-        if not server.started:
+        ours, theirs = socket.socketpair()
+        settings = {**self._settings, "log_level": log.getEffectiveLevel()}
+        try:
+            self._child = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "scheduler.api.child",
+                    str(self._sock.fileno()),
+                    str(theirs.fileno()),
+                    json.dumps(settings),
+                ],
+                pass_fds=(self._sock.fileno(), theirs.fileno()),
+                stdin=subprocess.DEVNULL,
+                close_fds=True,
+            )
+        except OSError as err:
+            ours.close()
+            self.stop(0)
+            raise ControlError(f"cannot start the control API's process: {err}") from err
+        finally:
+            theirs.close()
+        self._bridge = EngineSide(Connection(os.dup(ours.fileno())), self._target, self.share)
+        ours.close()
+        self._bridge.start()
+        try:
+            why = self._bridge.ready.result(START_WITHIN_S)
+        except TimeoutError:
+            why = f"it did not serve within {START_WITHIN_S:g} s"
+        if why is not None:
             self.stop(1.0)
-            raise ControlError(f"the control API on {self._host}:{self._port} did not start")
+            raise ControlError(f"the control API on {self._host}:{self._port} did not start: {why}")
 
     def stop(self, within: float) -> None:
-        if self._server is not None:
-            self._server.should_exit = True
-        if self._thread is not None:
-            self._thread.join(timeout=within)
-            self._thread = None
+        with self._lock:
+            bridge, child, self._bridge, self._child = self._bridge, self._child, None, None
+        if bridge is not None:
+            bridge.send(("stop",))
+        if child is not None:
+            try:
+                child.wait(within)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait(1.0)
+        if bridge is not None:
+            bridge.close(within)
         if self._sock is not None:
             with contextlib.suppress(OSError):
                 self._sock.close()

@@ -6,12 +6,14 @@ import asyncio
 import math
 import threading
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Generic, TypeVar
 
 from scheduler.clock import Clock
 
+T = TypeVar("T")
 
-class StatusShare:
+
+class StatusShare(Generic[T]):
     """One status build, encoded once, served to every request while it is fresh.
 
     A build holds the engine's lock (4.3 ms for 96 cameras); 200 clients asking back
@@ -30,8 +32,8 @@ class StatusShare:
 
     def __init__(
         self,
-        build: Callable[[], dict[str, Any]],
-        encode: Callable[[dict[str, Any]], bytes],
+        build: Callable[[], T],
+        encode: Callable[[T], bytes],
         clock: Clock,
         max_age: float,
     ) -> None:
