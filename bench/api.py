@@ -16,7 +16,9 @@ arbiter's own events, tour frames only) is measured twice for ``--seconds``:
 
 Printed: lateness p50 and p99 in both phases and the ratio of the p99s; for the
 loaded phase the requests made, the share answered 200 within 1 s, refusals (503),
-failures, answer times (p50, p99, max) and the rate; CPU share of this process.
+failures, answer times (p50, p99, max), the rate and the status builds a second the
+engine made; CPU share of this process (the API's child process is not counted: it
+is the HTTP server, the engine is this one).
 
 Run:  .venv/bin/python bench/api.py [--seconds 10] [--clients 200] [--cameras 96]
                                     [--dwell 1.5] [--json]
@@ -158,6 +160,22 @@ class Phase:
     lateness_ms: list[float]
     seconds: float
     cpu_share: float
+    builds: int  # status builds the engine made
+
+
+class _Counted:
+    """The engine as the API's target, counting its status builds."""
+
+    def __init__(self, engine: Any) -> None:
+        self._engine, self.builds = engine, 0
+
+    def status(self) -> dict[str, Any]:
+        self.builds += 1
+        answer: dict[str, Any] = self._engine.status()
+        return answer
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._engine, name)
 
 
 def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, Any]:
@@ -172,19 +190,20 @@ def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, A
     def phase() -> Phase:
         with guard:
             lateness.clear()
-        cpu0, t0 = cpu_s(), time.monotonic()
+        cpu0, t0, builds0 = cpu_s(), time.monotonic(), target.builds
         time.sleep(seconds)
-        cpu1, t1 = cpu_s(), time.monotonic()
+        cpu1, t1, builds1 = cpu_s(), time.monotonic(), target.builds
         with guard:
             taken = [x * 1000 for x in lateness]
-        return Phase(taken, t1 - t0, (cpu1 - cpu0) / (t1 - t0))
+        return Phase(taken, t1 - t0, (cpu1 - cpu0) / (t1 - t0), builds1 - builds0)
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         port = f"sim://api-bench?addresses=1-{cameras}"
         site_files(folder, port, cameras, dwell, open_now=True, seconds=3 * seconds + 30)
         engine, recorder = make_engine(folder)
-        server = ControlServer(engine, "127.0.0.1", 0)
+        target = _Counted(engine)
+        server = ControlServer(target, "127.0.0.1", 0)
         engine.start()
         server.start()
         try:
@@ -234,6 +253,7 @@ def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, A
             "in_flight_at_end": sum(1 for _, status in answers if status == -1),
             "answer_ms": stats([t * 1000 for t in ok]),
             "answers_per_s": round(len(ok) / loaded.seconds, 1),
+            "status_builds_per_s": round(loaded.builds / loaded.seconds, 1),
         },
         "lateness_p99_loaded_over_quiet": round(l99 / q99, 2) if q99 > 0 else math.inf,
         "rss_mb": round(rss, 1),
@@ -283,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         f"  answers   p50 {answer['p50']:.1f} ms   p99 {answer['p99']:.1f} ms   max "
         f"{answer['max']:.1f} ms   ({loaded['answers_per_s']}/s)"
     )
+    print(f"  builds    {loaded['status_builds_per_s']} status builds/s in the engine when loaded")
     print(f"  RSS       {result['rss_mb']} MB (peak {result['rss_peak_mb']} MB)")
     return 0
 

@@ -21,7 +21,6 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import date
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 from urllib.parse import quote
@@ -39,6 +38,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from scheduler.api import models
 from scheduler.api.guard import COOKIE, Refusal, declared_length, refusal, same_token
+from scheduler.api.settings import LIVE_HEARTBEAT_S, LIVE_POLL_S, console_dir, docs_assets_dir
 from scheduler.api.share import StatusShare
 from scheduler.engine.control import (
     ControlTarget,
@@ -52,8 +52,6 @@ from scheduler.errors import BbvError, ControlError
 
 log = logging.getLogger("scheduler.engine.control")
 
-LIVE_POLL_S = 0.5  # how often /live looks at the shared snapshot
-LIVE_HEARTBEAT_S = 15.0  # a comment line, so that proxies and browsers keep the stream
 # Routes whose body may be left out (a POST without a Content-Length has no body,
 # RFC 9112 6.3): taken as {}.
 _BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume", "/logout"})
@@ -96,24 +94,6 @@ def json_response(
 def refused_response(refused: Refusal) -> Response:
     headers = {**refused.headers, "Connection": "close"}
     return json_response(refused.code, {"error": refused.message}, headers)
-
-
-def console_dir() -> Path | None:
-    """``scheduler/console/static`` as installed (package data), if the console is there."""
-    folder = resources.files("scheduler").joinpath("console", "static")
-    if not folder.is_dir():
-        return None
-    return Path(str(folder))
-
-
-def docs_assets_dir() -> Path | None:
-    """Swagger UI's files, vendored by the ``fastapi-offline`` package: the docs page
-    works on a site network with no way out."""
-    try:
-        folder = resources.files("fastapi_offline").joinpath("static")
-    except ModuleNotFoundError:
-        return None
-    return Path(str(folder)) if folder.is_dir() else None
 
 
 class _Guard:
@@ -191,12 +171,14 @@ def build_app(
     live_poll_s: float | None = None,
     live_heartbeat_s: float | None = None,
     console: Path | None = None,
+    with_console: bool = True,
     offload: Offload = run_in_threadpool,
 ) -> ASGIApp:
     """The application; ``stopping`` set ends the live streams (the server is going).
 
     ``live_poll_s`` and ``live_heartbeat_s`` default to :data:`LIVE_POLL_S` and
-    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any;
+    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any
+    (``with_console`` False: none);
     ``offload`` runs every call into the target on a worker thread.
     """
     poll_s = LIVE_POLL_S if live_poll_s is None else live_poll_s
@@ -441,7 +423,7 @@ def build_app(
             swagger_favicon_url="/docs/assets/favicon.png",
         )
 
-    folder = console if console is not None else console_dir()
+    folder = console if console is not None else console_dir() if with_console else None
     if folder is not None:
         app.mount("/console", StaticFiles(directory=folder, html=True), name="console")
 

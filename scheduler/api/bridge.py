@@ -40,8 +40,7 @@ from scheduler.errors import BbvError, ControlError
 log = logging.getLogger("scheduler.engine.control")
 
 STATUS_METHOD = "status_bytes"
-# Calls that change nothing; every other makes the next status a fresh build.
-READS = frozenset({STATUS_METHOD, "metrics", "timeline_svg", "log_entries"})
+# Calls that may change something: each makes the next status a fresh build.
 COMMANDS = frozenset({"manual", "hold", "release", "reload", "pause", "unpause", "event"})
 OPTIONAL = {"metrics": MetricsTarget, "timeline_svg": TimelineTarget, "log_entries": LogTarget}
 WORKERS = 8  # calls into the target at once (commands may wait for the wire)
@@ -70,9 +69,11 @@ class EngineSide:
             self._conn.send(message)
 
     def close(self, within: float) -> None:
+        """Once the child is gone: its end closed, so the reader sees the end of the wire."""
+        if self._thread.is_alive():
+            self._thread.join(within)
         with contextlib.suppress(OSError):
             self._conn.close()
-        self._thread.join(within)
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _read(self) -> None:

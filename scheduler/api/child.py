@@ -27,6 +27,7 @@ import sys
 import threading
 from collections.abc import Callable
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import uvicorn
@@ -117,7 +118,16 @@ def serve(listen_fd: int, conn_fd: int, settings: dict[str, Any]) -> int:
         settings["token"], int(settings["max_connections"]), settings["request_timeout"], clock
     )
     stopping = asyncio.Event()
-    app = build_app(target, share, token=settings["token"], stopping=stopping)
+    app = build_app(
+        target,
+        share,
+        token=settings["token"],
+        stopping=stopping,
+        live_poll_s=float(settings["live_poll_s"]),
+        live_heartbeat_s=float(settings["live_heartbeat_s"]),
+        console=None if settings["console"] is None else Path(settings["console"]),
+        with_console=settings["console"] is not None,
+    )
     config = uvicorn.Config(
         app,
         http=gate_for(gate),

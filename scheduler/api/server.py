@@ -1,28 +1,26 @@
-"""uvicorn on its own thread, serving :func:`scheduler.api.app.build_app`.
+"""The API server: a child process serving HTTP, this process answering its calls.
 
-The socket is bound here, in the caller's thread, so that an address in use is a
-:class:`ControlError` from :meth:`ApiServer.start`, not a log line from another
-thread. uvicorn then runs its own event loop on the thread ``control-api`` (it
-installs no signal handlers off the main thread), with the connection gate
-(:mod:`.gate`) as its HTTP protocol, no lifespan, no access log and no proxy headers
-(a client's ``X-Forwarded-For`` must not name the actor's address).
+The engine's interpreter never runs the HTTP stack. Served in-process (uvicorn on a
+thread), 200 clients asking for the status back to back kept the event loop on the
+interpreter lock most of the time, and the bus's thread waited for it at each frame:
+tour-frame lateness p99 rose from under 1 ms to 9-10 ms (bench/api.py). So:
 
-:meth:`ApiServer.stop` ends the live streams, asks uvicorn to exit and waits for the
-thread: about 0.2 s (uvicorn looks at its exit flag every 0.1 s, then closes the
-connections); commands still running on worker threads are given
-``GRACE_S`` before uvicorn cancels them.
+- the socket is bound here, in the caller's thread, so that an address in use is a
+  :class:`ControlError` from :meth:`ApiServer.start`;
+- a child (``python -m scheduler.api.child``, :mod:`.child`) is handed the listening
+  socket and one end of a socket pair, and runs FastAPI on uvicorn, at a lower CPU
+  priority than the engine;
+- this process answers the child's calls into the target over the pair
+  (:mod:`.bridge`), and its records go to this process's log;
+- the status is built here at most every ``STATUS_MAX_AGE_S`` (the share) and the
+  child keeps each for as long, so the load costs the engine a handful of builds a
+  second and nothing else.
 
-The bus must not pay for the API (bench/api.py: tour-frame lateness with and without
-200 clients asking for the status back to back). Under that load each request leaves
-objects that live as long as it does and get promoted, which brings a full garbage
-collection every few seconds; a full pass over the engine's heap held the interpreter
-lock, and so every bus thread, 90-160 ms (gc callbacks, one run). So the heap built
-before the first server starts is frozen (``gc.freeze``, after a collection): frozen
-objects are not traversed, and full passes fell to a few ms of CPU.
-
-Tried and left out, for no gain that showed through the noise of a shared 2-vCPU
-machine: the event loop's thread at a lower CPU priority (a thread holding the
-interpreter lock and preempted stalls every thread), and a cap on requests a second.
+:meth:`ApiServer.start` waits for the child to serve (it imports FastAPI and uvicorn:
+a few tenths of a second); :meth:`ApiServer.stop` tells it to stop and waits
+(uvicorn ends the live streams, looks at its exit flag every 0.1 s, closes the
+connections; a command still running is given ``GRACE_S``), then kills it if it has
+not ended. The child also ends when this process does (its end of the pair closes).
 """
 
 from __future__ import annotations
@@ -38,6 +36,7 @@ import threading
 from multiprocessing.connection import Connection
 from typing import Any
 
+from scheduler.api import settings as api_settings
 from scheduler.api.bridge import EngineSide, capabilities
 from scheduler.api.share import StatusShare
 from scheduler.clock import Clock, SystemClock
@@ -50,6 +49,7 @@ from scheduler.engine.control import (
 from scheduler.errors import ControlError
 
 START_WITHIN_S = 10.0  # the child imports FastAPI and uvicorn: ~0.3-0.6 s, more when loaded
+KILL_MARGIN_S = 0.1  # stop: what is left of ``within`` to kill the child and reap it
 log = logging.getLogger("scheduler.engine.control")
 
 
@@ -92,7 +92,14 @@ class ApiServer:
     def start(self) -> None:
         self._sock = _bind(self._host, self._port)
         ours, theirs = socket.socketpair()
-        settings = {**self._settings, "log_level": log.getEffectiveLevel()}
+        console = api_settings.console_dir()  # read now: a test may point it elsewhere
+        settings = {
+            **self._settings,
+            "log_level": log.getEffectiveLevel(),
+            "live_poll_s": api_settings.LIVE_POLL_S,
+            "live_heartbeat_s": api_settings.LIVE_HEARTBEAT_S,
+            "console": None if console is None else str(console),
+        }
         try:
             self._child = subprocess.Popen(
                 [
@@ -131,7 +138,7 @@ class ApiServer:
             bridge.send(("stop",))
         if child is not None:
             try:
-                child.wait(within)
+                child.wait(max(0.0, within - KILL_MARGIN_S))
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait(1.0)

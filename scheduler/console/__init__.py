@@ -1,5 +1,5 @@
 """The operator console: a page the engine serves at ``/console/`` (``static/``, found
-by ``scheduler.api.app.console_dir``).
+by ``scheduler.api.settings.console_dir``).
 
 Plain HTML, CSS and JavaScript, nothing fetched from elsewhere, so it works on a site
 network with no internet. It reads ``GET /status`` (live over ``GET /live``, or polled

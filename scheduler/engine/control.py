@@ -23,8 +23,9 @@ The server binds 127.0.0.1 by default. Binding any other address needs a token
 ``Authorization: Bearer <token>`` or the ``bbv_token`` cookie; a token given on
 loopback is enforced too. Every error comes back as ``{"error": "..."}``.
 
-The server itself (FastAPI on uvicorn, :mod:`scheduler.api`) is imported only when
-:meth:`ControlServer.start` runs: ``bbv status`` and ``bbv control`` need only
+The server itself (FastAPI on uvicorn, :mod:`scheduler.api`) runs in a child process
+that :meth:`ControlServer.start` starts (:mod:`scheduler.api.server`); this process
+never imports the web framework: ``bbv status`` and ``bbv control`` need only
 :class:`ControlClient`, on ``urllib``, and start as fast as before.
 
 The server knows nothing of cameras: it parses, authenticates and hands each
@@ -65,7 +66,7 @@ MAX_CONNECTIONS = 256
 # (their connection attempts dropped and retried).
 LISTEN_BACKLOG = 512
 STATUS_MAX_AGE_S = 0.2  # how long one status build serves (scheduler.api.share)
-STOP_WITHIN_S = 1.0  # ControlServer.stop waits this long for the server's thread
+STOP_WITHIN_S = 1.0  # ControlServer.stop waits this long for the server's process
 
 
 class CameraBusyError(ControlError):
@@ -164,8 +165,8 @@ def _own_actor(text: str) -> str:
 
 
 class ControlServer:
-    """The API server (FastAPI on uvicorn) on its own thread; ``start`` binds, ``stop``
-    shuts it down within :data:`STOP_WITHIN_S`."""
+    """The API server (FastAPI on uvicorn, in a child process); ``start`` binds and
+    waits until it serves, ``stop`` shuts it down within :data:`STOP_WITHIN_S`."""
 
     def __init__(
         self,

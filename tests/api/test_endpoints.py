@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from scheduler.api import app as api_app
+from scheduler.api import settings as api_settings
 from scheduler.engine.control import STOP_WITHIN_S, ControlClient, ControlServer
 from scheduler.engine.testing import SITE, Rig
 from scheduler.errors import ControlError
@@ -169,7 +169,7 @@ def test_live_sends_the_status_at_once_and_when_it_changes() -> None:
 
 
 def test_live_beats_while_nothing_changes(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(api_app, "LIVE_HEARTBEAT_S", 0.05)
+    monkeypatch.setattr(api_settings, "LIVE_HEARTBEAT_S", 0.05)
     with serving(FullEngine()) as server:
         sock = open_live(server)
         seen = bytearray()
@@ -205,7 +205,7 @@ def test_the_console_is_served_without_the_token_and_the_root_leads_to_it(
 ) -> None:
     (tmp_path / "index.html").write_text("<h1>console</h1>")
     (tmp_path / "app.js").write_text("// app")
-    monkeypatch.setattr(api_app, "console_dir", lambda: tmp_path)
+    monkeypatch.setattr(api_settings, "console_dir", lambda: tmp_path)
     with serving(FullEngine(), token=TOKEN) as server:
         code, resp, raw = ask(server, "GET", "/console/")
         assert (code, raw) == (200, b"<h1>console</h1>")
@@ -220,7 +220,7 @@ def test_the_console_is_served_without_the_token_and_the_root_leads_to_it(
 
 
 def test_without_the_console_the_root_is_not_found(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(api_app, "console_dir", lambda: None)
+    monkeypatch.setattr(api_settings, "console_dir", lambda: None)
     with serving(FullEngine()) as server:
         code, _, raw = ask(server, "GET", "/")
     assert (code, json.loads(raw)) == (404, {"error": "no GET /; see docs/api.md"})
