@@ -129,17 +129,17 @@ class RemoteTarget:
     """In the child: a :class:`ControlTarget` whose every call runs in the engine.
 
     Calls come from worker threads; one reader thread hands each answer to its
-    caller. When the engine's end closes, every call waiting and every later one
-    raises :class:`EngineStoppingError` (503), and ``on_gone`` runs once.
+    caller. ``on_end`` runs when the engine says stop, and when the engine's end
+    closes (the engine is gone); then every call waiting and every later one raises
+    :class:`EngineStoppingError` (503).
     """
 
-    def __init__(self, conn: Connection, on_gone: Callable[[], None]) -> None:
-        self._conn, self._on_gone = conn, on_gone
+    def __init__(self, conn: Connection, on_end: Callable[[], None]) -> None:
+        self._conn, self._on_end = conn, on_end
         self._lock = threading.Lock()
         self._waiting: dict[int, Future[Any]] = {}
         self._numbers = itertools.count(1)
         self._gone = False
-        self.on_stop: Callable[[], None] = on_gone
 
     def send(self, message: tuple[Any, ...]) -> None:
         with self._lock, contextlib.suppress(OSError, ValueError):
@@ -153,7 +153,7 @@ class RemoteTarget:
             except (EOFError, OSError, ValueError):
                 break
             if message[0] == "stop":
-                self.on_stop()
+                self._on_end()
                 continue
             with self._lock:
                 future = self._waiting.pop(message[1], None)
@@ -164,7 +164,7 @@ class RemoteTarget:
             waiting, self._waiting = self._waiting, {}
         for future in waiting.values():
             future.set_result(None)
-        self._on_gone()
+        self._on_end()
 
     def call(self, method: str, *args: Any) -> Any:
         from scheduler.engine.control import EngineStoppingError
@@ -226,7 +226,7 @@ class RemoteTarget:
 
 
 def remote_target(
-    conn: Connection, optional: list[str], on_gone: Callable[[], None]
+    conn: Connection, optional: list[str], on_end: Callable[[], None]
 ) -> RemoteTarget:
     """A :class:`RemoteTarget` that also offers the optional methods the engine's target
     has (so the app answers 404 for exactly those it lacks)."""
@@ -240,7 +240,7 @@ def remote_target(
 
     methods = {name: forward(name) for name in optional if name in OPTIONAL}
     kind = type("RemoteTarget", (RemoteTarget,), methods)
-    target: RemoteTarget = kind(conn, on_gone)
+    target: RemoteTarget = kind(conn, on_end)
     return target
 
 

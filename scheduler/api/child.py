@@ -54,14 +54,15 @@ class _Forward(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            exc_text = self.formatter.formatException(record.exc_info) if record.exc_info else None
+            exc_text = _FORMAT.formatException(record.exc_info) if record.exc_info else None
             message = record.getMessage()
         except Exception:
             self.handleError(record)
             return
         self._target.send(("log", record.levelno, record.name, message, exc_text))
 
-    formatter = logging.Formatter()
+
+_FORMAT = logging.Formatter()
 
 
 class _Uvicorn(uvicorn.Server):
@@ -104,7 +105,6 @@ def serve(listen_fd: int, conn_fd: int, settings: dict[str, Any]) -> int:
             server.should_exit = True
 
     target = remote_target(conn, list(settings["optional"]), stop)
-    target.on_stop = stop
     root = logging.getLogger()
     root.setLevel(int(settings["log_level"]))
     root.addHandler(_Forward(target, int(settings["log_level"])))

@@ -89,6 +89,11 @@ class ApiServer:
         host, port = self._sock.getsockname()[:2]
         return (str(host), int(port))
 
+    @property
+    def pid(self) -> int | None:
+        """The child's process id while it runs."""
+        return None if self._child is None else self._child.pid
+
     def start(self) -> None:
         self._sock = _bind(self._host, self._port)
         ours, theirs = socket.socketpair()

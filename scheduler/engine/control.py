@@ -199,6 +199,11 @@ class ControlServer:
         host, port = self.address
         return f"http://{host}:{port}"
 
+    @property
+    def pid(self) -> int | None:
+        """The id of the process that serves HTTP, while it runs."""
+        return None if self._server is None else self._server.pid
+
     def start(self) -> None:
         """Bind and serve; :class:`ControlError` (one line) if the address cannot be had."""
         from scheduler.api.server import ApiServer  # FastAPI and uvicorn: only now

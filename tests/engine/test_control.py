@@ -5,14 +5,19 @@ from __future__ import annotations
 import http.client
 import json
 import logging
+import os
+import select
 import socket
 import struct
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, suppress
 from email.message import Message
 from email.parser import Parser
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -680,3 +685,61 @@ def test_an_event_needs_the_token_as_the_rest_of_the_api() -> None:
         assert target.calls == [("event", "door", True)]
     finally:
         server.stop()
+
+
+# --- the server's own process ---------------------------------------------------------------
+
+_ENGINE_THAT_DIES = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from api.fakes import FullEngine
+from scheduler.engine.control import ControlServer
+
+server = ControlServer(FullEngine(), "127.0.0.1", 0)
+server.start()
+print(server.address[1], server.pid, flush=True)
+sys.stdin.read()  # until killed
+"""
+
+
+def _wait_gone(pid: int, within: float) -> bool:
+    """Whether process ``pid`` (not ours to reap) ends within ``within`` seconds."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    try:
+        return bool(select.select([fd], [], [], within)[0])
+    finally:
+        os.close(fd)
+
+
+def test_the_server_runs_in_its_own_process_and_ends_with_the_engine() -> None:
+    tests = str(Path(__file__).resolve().parents[1])
+    engine = subprocess.Popen(
+        [sys.executable, "-c", _ENGINE_THAT_DIES, tests],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert engine.stdout is not None
+        port, pid = (int(word) for word in engine.stdout.readline().split())
+        assert pid not in (engine.pid, os.getpid())
+        assert ControlClient("127.0.0.1", port).status()["n"] == 0
+        engine.kill()  # no stop: the server's process must see the engine go
+        engine.wait(BOUND_S)
+        assert _wait_gone(pid, BOUND_S), "the server's process outlived its engine"
+    finally:
+        engine.kill()
+        engine.wait(BOUND_S)
+
+
+def test_stop_ends_the_servers_process() -> None:
+    server = ControlServer(FakeEngine(), "127.0.0.1", 0)
+    server.start()
+    pid = server.pid
+    assert pid is not None
+    server.stop()
+    assert server.pid is None
+    assert _wait_gone(pid, 0.0), "stop returned before the server's process ended"
