@@ -5,16 +5,20 @@ APScheduler, the arbiter) on the simulated line ``sim://`` (software-paced, as a
 is), with its control API on 127.0.0.1 at a free port: 96 cameras walking presets
 at a 1.5 s dwell, the site of ``bench/soak.py`` (its helpers build the site and the
 engine). Scheduled-frame lateness (frame start minus its due time, from the
-arbiter's own events, tour frames only) is measured twice for ``--seconds``:
+arbiter's own events, tour frames only) is measured for ``--seconds`` in each of:
 
 1. quiet: nothing asks the API anything;
 2. loaded: a separate process (so that it competes for no interpreter lock) keeps
    ``--clients`` requests in flight at all times, each a fresh connection sending
    ``GET /status`` and reading the answer to its end, then the next at once. It runs
    on one thread over a selector, so that the load is the server's work, not the
-   clients' threads.
+   clients' threads;
+3. elsewhere: the same clients against a control API that the engine has no part in
+   (another process serving a copy of the engine's status): what the clients and an
+   HTTP server cost the machine alone, the floor the loaded phase is to be read
+   against on a machine of few cores.
 
-Printed: lateness p50 and p99 in both phases and the ratio of the p99s; for the
+Printed: lateness p50 and p99 in each phase and the ratios of the p99s; for the
 loaded phase the requests made, the share answered 200 within 1 s, refusals (503),
 failures, answer times (p50, p99, max), the rate and the status builds a second the
 engine made; CPU share of this process (the API's child process is not counted: it
@@ -22,6 +26,8 @@ is the HTTP server, the engine is this one).
 
 Run:  .venv/bin/python bench/api.py [--seconds 10] [--clients 200] [--cameras 96]
                                     [--dwell 1.5] [--json]
+
+(three phases of ``--seconds`` each, after a start-up of a few seconds)
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import multiprocessing
 import multiprocessing.connection
 import selectors
 import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -152,6 +159,45 @@ class Clients:
         return results
 
 
+# A control API in a process of its own, serving what it reads on its stdin as the status.
+_ELSEWHERE = """
+import json, sys
+from scheduler.engine.control import ControlServer
+
+class Copy:
+    def status(self):
+        return STATUS
+
+STATUS = json.loads(sys.stdin.readline())
+server = ControlServer(Copy(), "127.0.0.1", 0)
+server.start()
+print(server.address[1], flush=True)
+sys.stdin.read()
+server.stop()
+"""
+
+
+class Elsewhere:
+    """A control API the engine has no part in, serving ``status``."""
+
+    def __init__(self, status: dict[str, Any]) -> None:
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", _ELSEWHERE],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._proc.stdin.write(json.dumps(status, default=str) + "\n")
+        self._proc.stdin.flush()
+        self.address = ("127.0.0.1", int(self._proc.stdout.readline()))
+
+    def close(self) -> None:
+        assert self._proc.stdin is not None
+        self._proc.stdin.close()
+        self._proc.wait(5)
+
+
 # --- the engine ------------------------------------------------------------------------------
 
 
@@ -218,6 +264,15 @@ def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, A
             finally:
                 answers = load.finish()
             rss, peak = rss_mb()
+            other = Elsewhere(engine.status())
+            try:
+                load = Clients(other.address, clients)
+                try:
+                    elsewhere = phase()
+                finally:
+                    load.finish()
+            finally:
+                other.close()
         finally:
             server.stop()
             engine.stop()
@@ -226,6 +281,7 @@ def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, A
     ok = [t for t, status in answers if status == 200]
     within = sum(1 for t in ok if t <= ANSWER_BOUND_S)
     q99, l99 = pct(quiet.lateness_ms, 99), pct(loaded.lateness_ms, 99)
+    e99 = pct(elsewhere.lateness_ms, 99)
 
     def stats(values: list[float]) -> dict[str, float | int]:
         return {
@@ -255,7 +311,9 @@ def run(seconds: float, clients: int, cameras: int, dwell: float) -> dict[str, A
             "answers_per_s": round(len(ok) / loaded.seconds, 1),
             "status_builds_per_s": round(loaded.builds / loaded.seconds, 1),
         },
+        "elsewhere": {"lateness_ms": stats(elsewhere.lateness_ms)},
         "lateness_p99_loaded_over_quiet": round(l99 / q99, 2) if q99 > 0 else math.inf,
+        "lateness_p99_loaded_over_elsewhere": round(l99 / e99, 2) if e99 > 0 else math.inf,
         "rss_mb": round(rss, 1),
         "rss_peak_mb": round(peak, 1),
     }
@@ -292,7 +350,16 @@ def main(argv: list[str] | None = None) -> int:
         f"  loaded    lateness p50 {lo['p50']:.3f} ms   p99 {lo['p99']:.3f} ms   "
         f"({lo['n']} frames), CPU {loaded['cpu_share'] * 100:.0f} % of a core"
     )
+    e = result["elsewhere"]["lateness_ms"]
+    print(
+        f"  elsewhere lateness p50 {e['p50']:.3f} ms   p99 {e['p99']:.3f} ms   "
+        f"({e['n']} frames), the same clients against another process's API"
+    )
     print(f"  ratio     loaded p99 / quiet p99 = {result['lateness_p99_loaded_over_quiet']:.2f}")
+    print(
+        f"  ratio     loaded p99 / elsewhere p99 = "
+        f"{result['lateness_p99_loaded_over_elsewhere']:.2f}"
+    )
     print(
         f"  requests  {loaded['requests']}: {loaded['share_within_1s'] * 100:.1f} % answered "
         f"200 within 1 s, {loaded['answered_200']} answered 200, {loaded['refused_503']} "
