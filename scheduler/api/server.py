@@ -16,8 +16,8 @@ tour-frame lateness p99 rose from under 1 ms to 9-10 ms (bench/api.py). So:
   child keeps each for as long, so the load costs the engine a handful of builds a
   second and nothing else.
 
-:meth:`ApiServer.start` waits for the child to serve (it imports FastAPI and uvicorn:
-a few tenths of a second); :meth:`ApiServer.stop` tells it to stop and waits
+:meth:`ApiServer.start` waits for the child to serve (it imports FastAPI and uvicorn
+and builds the app: about 0.6 s on a 2-vCPU machine); :meth:`ApiServer.stop` tells it to stop and waits
 (uvicorn ends the live streams, looks at its exit flag every 0.1 s, closes the
 connections; a command still running is given ``GRACE_S``), then kills it if it has
 not ended. The child also ends when this process does (its end of the pair closes).
