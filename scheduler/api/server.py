@@ -16,9 +16,15 @@ tour-frame lateness p99 rose from under 1 ms to 9-10 ms (bench/api.py). So:
   child keeps each for as long, so the load costs the engine a handful of builds a
   second and nothing else.
 
+So served, the same load left p99 at 4-6 ms against 10-14 ms in-process (three
+interleaved runs each, one 2-vCPU machine), the engine's process at 6-9 % of a core
+instead of 74-92 %, and 4.2-4.5 status builds a second. What is left is the
+machine's: the same clients against an API in another process that the engine has no
+part in cost the tours 4-147 ms at p99 in the same runs (bench/api.py's third phase).
+
 :meth:`ApiServer.start` waits for the child to serve (it imports FastAPI and uvicorn
-and builds the app: about 0.6 s on a 2-vCPU machine); :meth:`ApiServer.stop` tells it to stop and waits
-(uvicorn ends the live streams, looks at its exit flag every 0.1 s, closes the
+and builds the app: about 0.6 s on a 2-vCPU machine); :meth:`ApiServer.stop` tells
+it to stop and waits (uvicorn ends the live streams, looks at its exit flag every 0.1 s, closes the
 connections; a command still running is given ``GRACE_S``), then kills it if it has
 not ended. The child also ends when this process does (its end of the pair closes).
 """
