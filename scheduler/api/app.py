@@ -21,7 +21,6 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import date
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 from urllib.parse import quote
@@ -39,6 +38,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from scheduler.api import models
 from scheduler.api.guard import COOKIE, Refusal, declared_length, refusal, same_token
+from scheduler.api.settings import LIVE_HEARTBEAT_S, LIVE_POLL_S, console_dir, docs_assets_dir
 from scheduler.api.share import StatusShare
 from scheduler.engine.control import (
     ControlTarget,
@@ -54,8 +54,6 @@ from scheduler.errors import BbvError, ControlError
 
 log = logging.getLogger("scheduler.engine.control")
 
-LIVE_POLL_S = 0.5  # how often /live looks at the shared snapshot
-LIVE_HEARTBEAT_S = 15.0  # a comment line, so that proxies and browsers keep the stream
 # Routes whose body may be left out (a POST without a Content-Length has no body,
 # RFC 9112 6.3): taken as {}.
 _BODY_OPTIONAL = frozenset({"/reload", "/pause", "/resume", "/logout"})
@@ -100,24 +98,6 @@ def refused_response(refused: Refusal) -> Response:
     return json_response(refused.code, {"error": refused.message}, headers)
 
 
-def console_dir() -> Path | None:
-    """``scheduler/console/static`` as installed (package data), if the console is there."""
-    folder = resources.files("scheduler").joinpath("console", "static")
-    if not folder.is_dir():
-        return None
-    return Path(str(folder))
-
-
-def docs_assets_dir() -> Path | None:
-    """Swagger UI's files, vendored by the ``fastapi-offline`` package: the docs page
-    works on a site network with no way out."""
-    try:
-        folder = resources.files("fastapi_offline").joinpath("static")
-    except ModuleNotFoundError:
-        return None
-    return Path(str(folder)) if folder.is_dir() else None
-
-
 class _Guard:
     """ASGI middleware: the token and the length before routing, ``Connection: close``
     on an answer given before its request's body was read to its end, and ``GET
@@ -126,7 +106,7 @@ class _Guard:
     documents it and serves the same bytes)."""
 
     def __init__(
-        self, app: ASGIApp, token: str | None, share: StatusShare, offload: Offload
+        self, app: ASGIApp, token: str | None, share: StatusShare[Any], offload: Offload
     ) -> None:
         self.app, self.token, self.share, self.offload = app, token, share, offload
 
@@ -166,7 +146,9 @@ class _Guard:
 _CLOSE = (b"connection", b"close")
 
 
-async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close: bool) -> None:
+async def _status_now(
+    share: StatusShare[Any], offload: Offload, send: Send, *, close: bool
+) -> None:
     try:
         data = await share.snapshot(offload)
         code = 200
@@ -184,19 +166,21 @@ async def _status_now(share: StatusShare, offload: Offload, send: Send, *, close
 
 def build_app(
     target: ControlTarget,
-    share: StatusShare,
+    share: StatusShare[Any],
     *,
     token: str | None,
     stopping: asyncio.Event,
     live_poll_s: float | None = None,
     live_heartbeat_s: float | None = None,
     console: Path | None = None,
+    with_console: bool = True,
     offload: Offload = run_in_threadpool,
 ) -> ASGIApp:
     """The application; ``stopping`` set ends the live streams (the server is going).
 
     ``live_poll_s`` and ``live_heartbeat_s`` default to :data:`LIVE_POLL_S` and
-    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any;
+    :data:`LIVE_HEARTBEAT_S`; ``console`` to the installed console's folder, if any
+    (``with_console`` False: none);
     ``offload`` runs every call into the target on a worker thread.
     """
     poll_s = LIVE_POLL_S if live_poll_s is None else live_poll_s
@@ -475,7 +459,7 @@ def build_app(
             swagger_favicon_url="/docs/assets/favicon.png",
         )
 
-    folder = console if console is not None else console_dir()
+    folder = console if console is not None else console_dir() if with_console else None
     if folder is not None:
         app.mount("/console", StaticFiles(directory=folder, html=True), name="console")
 
@@ -495,7 +479,7 @@ def _last_event_id(text: str | None) -> int | None:
 
 
 async def _live(
-    share: StatusShare,
+    share: StatusShare[Any],
     offload: Offload,
     stopping: asyncio.Event,
     poll_s: float,

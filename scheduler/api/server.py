@@ -1,44 +1,51 @@
-"""uvicorn on its own thread, serving :func:`scheduler.api.app.build_app`.
+"""The API server: a child process serving HTTP, this process answering its calls.
 
-The socket is bound here, in the caller's thread, so that an address in use is a
-:class:`ControlError` from :meth:`ApiServer.start`, not a log line from another
-thread. uvicorn then runs its own event loop on the thread ``control-api`` (it
-installs no signal handlers off the main thread), with the connection gate
-(:mod:`.gate`) as its HTTP protocol, no lifespan, no access log and no proxy headers
-(a client's ``X-Forwarded-For`` must not name the actor's address).
+The engine's interpreter never runs the HTTP stack. Served in-process (uvicorn on a
+thread), 200 clients asking for the status back to back kept the event loop on the
+interpreter lock most of the time, and the bus's thread waited for it at each frame:
+tour-frame lateness p99 rose from under 1 ms to 9-10 ms (bench/api.py). So:
 
-:meth:`ApiServer.stop` ends the live streams, asks uvicorn to exit and waits for the
-thread: about 0.2 s (uvicorn looks at its exit flag every 0.1 s, then closes the
-connections); commands still running on worker threads are given
-``GRACE_S`` before uvicorn cancels them.
+- the socket is bound here, in the caller's thread, so that an address in use is a
+  :class:`ControlError` from :meth:`ApiServer.start`;
+- a child (``python -m scheduler.api.child``, :mod:`.child`) is handed the listening
+  socket and one end of a socket pair, and runs FastAPI on uvicorn, at a lower CPU
+  priority than the engine;
+- this process answers the child's calls into the target over the pair
+  (:mod:`.bridge`), and its records go to this process's log;
+- the status is built here at most every ``STATUS_MAX_AGE_S`` (the share) and the
+  child keeps each for as long, so the load costs the engine a handful of builds a
+  second and nothing else.
 
-The bus must not pay for the API (bench/api.py: tour-frame lateness with and without
-200 clients asking for the status back to back). Under that load each request leaves
-objects that live as long as it does and get promoted, which brings a full garbage
-collection every few seconds; a full pass over the engine's heap held the interpreter
-lock, and so every bus thread, 90-160 ms (gc callbacks, one run). So the heap built
-before the first server starts is frozen (``gc.freeze``, after a collection): frozen
-objects are not traversed, and full passes fell to a few ms of CPU.
+So served, the same load left p99 at 4-6 ms against 10-14 ms in-process (three
+interleaved runs each, one 2-vCPU machine), the engine's process at 6-9 % of a core
+instead of 74-92 %, and 4.2-4.5 status builds a second. What is left is the
+machine's: the same clients against an API in another process that the engine has no
+part in cost the tours 4-147 ms at p99 in the same runs (bench/api.py's third phase).
 
-Tried and left out, for no gain that showed through the noise of a shared 2-vCPU
-machine: the event loop's thread at a lower CPU priority (a thread holding the
-interpreter lock and preempted stalls every thread), and a cap on requests a second.
+:meth:`ApiServer.start` waits for the child to serve (it imports FastAPI and uvicorn
+and builds the app: about 0.6 s on a 2-vCPU machine); :meth:`ApiServer.stop` tells
+it to stop and waits (uvicorn ends the live streams, looks at its exit flag every 0.1 s, closes the
+connections; a command still running is given ``GRACE_S``), then kills it if it has
+not ended. The child also ends when this process does (its end of the pair closes).
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import gc
+import json
+import logging
+import os
 import socket
+import subprocess
+import sys
 import threading
+from multiprocessing.connection import Connection
+from typing import Any
 
-import uvicorn
-
-from scheduler.api.app import build_app
-from scheduler.api.gate import GateState, gate_for
+from scheduler.api import settings as api_settings
+from scheduler.api.bridge import EngineSide, capabilities
 from scheduler.api.share import StatusShare
-from scheduler.clock import Clock
+from scheduler.clock import Clock, SystemClock
 from scheduler.engine.control import (
     LISTEN_BACKLOG,
     STATUS_MAX_AGE_S,
@@ -47,43 +54,13 @@ from scheduler.engine.control import (
 )
 from scheduler.errors import ControlError
 
-GRACE_S = 1  # uvicorn's graceful shutdown: what a command still running is given
-_frozen = threading.Event()
-
-
-def _freeze_heap() -> None:
-    """Once a process (see the module): collect what is garbage now, freeze the rest."""
-    if not _frozen.is_set():
-        _frozen.set()
-        gc.collect()
-        gc.freeze()
-
-
-class _Uvicorn(uvicorn.Server):
-    """Says when it is up, ends the live streams first when it goes down, and closes the
-    connections the gate refused (uvicorn does not know of them)."""
-
-    def __init__(self, config: uvicorn.Config, gate: GateState, stopping: asyncio.Event):
-        super().__init__(config)
-        self.ready = threading.Event()
-        self._gate, self._stopping = gate, stopping
-
-    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
-        try:
-            await super().startup(sockets)
-        finally:
-            self.ready.set()
-
-    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
-        self._stopping.set()
-        for member in list(self._gate.members):
-            if member.transport is not None and member not in self.server_state.connections:
-                member.transport.close()
-        await super().shutdown(sockets)
+START_WITHIN_S = 10.0  # the child imports FastAPI and uvicorn: ~0.3-0.6 s, more when loaded
+KILL_MARGIN_S = 0.1  # stop: what is left of ``within`` to kill the child and reap it
+log = logging.getLogger("scheduler.engine.control")
 
 
 class ApiServer:
-    """One API server: ``start`` binds and serves on a thread, ``stop`` ends it."""
+    """One API server: ``start`` binds and starts the child, ``stop`` ends it."""
 
     def __init__(
         self,
@@ -98,37 +75,18 @@ class ApiServer:
     ) -> None:
         self._host, self._port = host, port
         self.share = StatusShare(target.status, encode, clock, STATUS_MAX_AGE_S)
-        self.gate = GateState(token, max_connections, request_timeout, clock)
-        self._stopping = asyncio.Event()
-        self._target, self._token = target, token
-        self._request_timeout = request_timeout
-        self._server: _Uvicorn | None = None
+        self._settings: dict[str, Any] = {
+            "token": token,
+            "max_connections": max_connections,
+            "request_timeout": request_timeout,
+            "optional": capabilities(target),
+            "status_max_age": STATUS_MAX_AGE_S if isinstance(clock, SystemClock) else 0.0,
+        }
+        self._target = target
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-
-    def _config(self) -> uvicorn.Config:
-        app = build_app(
-            self._target,
-            self.share,
-            token=self._token,
-            stopping=self._stopping,
-        )
-        request_timeout = self._request_timeout
-        return uvicorn.Config(
-            app,
-            http=gate_for(self.gate),
-            ws="none",
-            lifespan="off",
-            loop="asyncio",
-            interface="asgi3",
-            log_config=None,
-            access_log=False,
-            proxy_headers=False,
-            server_header=False,
-            backlog=LISTEN_BACKLOG,
-            timeout_keep_alive=max(1, round(request_timeout)),
-            timeout_graceful_shutdown=GRACE_S,
-        )
+        self._bridge: EngineSide | None = None
+        self._child: subprocess.Popen[bytes] | None = None
+        self._lock = threading.Lock()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -137,25 +95,66 @@ class ApiServer:
         host, port = self._sock.getsockname()[:2]
         return (str(host), int(port))
 
+    @property
+    def pid(self) -> int | None:
+        """The child's process id while it runs."""
+        return None if self._child is None else self._child.pid
+
     def start(self) -> None:
         self._sock = _bind(self._host, self._port)
-        server = self._server = _Uvicorn(self._config(), self.gate, self._stopping)
-        _freeze_heap()
-        self._thread = threading.Thread(
-            target=server.run, args=([self._sock],), name="control-api", daemon=True
-        )
-        self._thread.start()
-        server.ready.wait(5)
-        if not server.started:
+        ours, theirs = socket.socketpair()
+        console = api_settings.console_dir()  # read now: a test may point it elsewhere
+        settings = {
+            **self._settings,
+            "log_level": log.getEffectiveLevel(),
+            "live_poll_s": api_settings.LIVE_POLL_S,
+            "live_heartbeat_s": api_settings.LIVE_HEARTBEAT_S,
+            "console": None if console is None else str(console),
+        }
+        try:
+            self._child = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "scheduler.api.child",
+                    str(self._sock.fileno()),
+                    str(theirs.fileno()),
+                    json.dumps(settings),
+                ],
+                pass_fds=(self._sock.fileno(), theirs.fileno()),
+                stdin=subprocess.DEVNULL,
+                close_fds=True,
+            )
+        except OSError as err:
+            ours.close()
+            self.stop(0)
+            raise ControlError(f"cannot start the control API's process: {err}") from err
+        finally:
+            theirs.close()
+        self._bridge = EngineSide(Connection(os.dup(ours.fileno())), self._target, self.share)
+        ours.close()
+        self._bridge.start()
+        try:
+            why = self._bridge.ready.result(START_WITHIN_S)
+        except TimeoutError:
+            why = f"it did not serve within {START_WITHIN_S:g} s"
+        if why is not None:
             self.stop(1.0)
-            raise ControlError(f"the control API on {self._host}:{self._port} did not start")
+            raise ControlError(f"the control API on {self._host}:{self._port} did not start: {why}")
 
     def stop(self, within: float) -> None:
-        if self._server is not None:
-            self._server.should_exit = True
-        if self._thread is not None:
-            self._thread.join(timeout=within)
-            self._thread = None
+        with self._lock:
+            bridge, child, self._bridge, self._child = self._bridge, self._child, None, None
+        if bridge is not None:
+            bridge.send(("stop",))
+        if child is not None:
+            try:
+                child.wait(max(0.0, within - KILL_MARGIN_S))
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait(1.0)
+        if bridge is not None:
+            bridge.close(within)
         if self._sock is not None:
             with contextlib.suppress(OSError):
                 self._sock.close()
