@@ -38,6 +38,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from scheduler.api import models
 from scheduler.api.guard import COOKIE, Refusal, declared_length, refusal, same_token
+from scheduler.api.pace import Pace
 from scheduler.api.settings import LIVE_HEARTBEAT_S, LIVE_POLL_S, console_dir, docs_assets_dir
 from scheduler.api.share import StatusShare
 from scheduler.engine.control import (
@@ -109,6 +110,7 @@ class _Guard:
         self, app: ASGIApp, token: str | None, share: StatusShare[Any], offload: Offload
     ) -> None:
         self.app, self.token, self.share, self.offload = app, token, share, offload
+        self.pace = Pace()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -125,6 +127,12 @@ class _Guard:
         length, _ = declared_length(headers)
         unread = [bool(length) or any(k == "transfer-encoding" for k, _ in headers)]
         if scope["method"] == "GET" and scope["path"] == "/status":
+            wait = self.pace.turn(asyncio.get_running_loop().time())
+            if wait is None:
+                await _status_busy(send)
+                return
+            if wait > 0:
+                await asyncio.sleep(wait)
             await _status_now(self.share, self.offload, send, close=unread[0])
             return
 
@@ -144,6 +152,20 @@ class _Guard:
 
 
 _CLOSE = (b"connection", b"close")
+
+
+async def _status_busy(send: Send) -> None:
+    """The answer to a status request whose turn is too far off (see :mod:`.pace`)."""
+    data = encode(
+        {"error": "the control API is answering as many status requests as it may; retry"}
+    )
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", b"%d" % len(data)),
+        (b"retry-after", b"1"),
+    ]
+    await send({"type": "http.response.start", "status": 503, "headers": headers})
+    await send({"type": "http.response.body", "body": data})
 
 
 async def _status_now(
