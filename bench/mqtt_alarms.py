@@ -290,6 +290,9 @@ def run(events: int, flood_events: int, dwell: float, broker: str) -> dict[str, 
                 time.sleep(max(settle, 15.0 if open_now else 11.0))
                 out[phase] = latency(engine, wire, ours, panel, events)
                 if open_now:
+                    # The latency phase's gotos and hand-backs settle first: a baseline
+                    # taken at once still carried them (p99 60-80 ms before, 1-2 after).
+                    time.sleep(6.0)
                     taken()
                     time.sleep(3.0)
                     out["flood"] = flood(
