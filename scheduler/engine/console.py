@@ -33,10 +33,10 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from datetime import date, datetime
-from typing import Any, Protocol
+from typing import Any
 
 from scheduler.engine.drawing import day_span, draw_apart, draw_day
-from scheduler.engine.feed import audit_entry, iso, relay_entry, run_entry
+from scheduler.engine.feed import LogReader, audit_entry, iso, relay_entry, run_entry
 from scheduler.errors import UsageError
 from scheduler.tour.model import Bundle, Site
 from scheduler.tour.svg import with_now_line
@@ -60,35 +60,6 @@ __all__ = [
 KINDS = ("audit", "relay", "run")
 #: the most entries one ``GET /log`` answers
 MAX_LIMIT = 1000
-
-
-class LogReader(Protocol):
-    """What the log reads of the store's Journal (``scheduler.store.Journal`` is one)."""
-
-    def audit_log(
-        self, *, camera: str | None = None, since: datetime | None = None, limit: int = 100
-    ) -> Sequence[Any]: ...
-
-    def relay_history(
-        self,
-        *,
-        site: str | None = None,
-        camera: str | None = None,
-        since: datetime | None = None,
-        open_only: bool = False,
-        limit: int = 100,
-    ) -> Sequence[Any]: ...
-
-    def runs(
-        self,
-        *,
-        site: str | None = None,
-        name: str | None = None,
-        camera: str | None = None,
-        since: datetime | None = None,
-        open_only: bool = False,
-        limit: int = 100,
-    ) -> Sequence[Any]: ...
 
 
 class Drawings:

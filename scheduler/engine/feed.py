@@ -19,9 +19,38 @@ import threading
 from collections import deque
 from collections.abc import Sequence
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Protocol
 
 KEEP = 1000
+
+
+class LogReader(Protocol):
+    """What the log reads of the store's Journal (``scheduler.store.Journal`` is one)."""
+
+    def audit_log(
+        self, *, camera: str | None = None, since: datetime | None = None, limit: int = 100
+    ) -> Sequence[Any]: ...
+
+    def relay_history(
+        self,
+        *,
+        site: str | None = None,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
+
+    def runs(
+        self,
+        *,
+        site: str | None = None,
+        name: str | None = None,
+        camera: str | None = None,
+        since: datetime | None = None,
+        open_only: bool = False,
+        limit: int = 100,
+    ) -> Sequence[Any]: ...
 
 
 def iso(value: datetime | None) -> str | None:

@@ -33,7 +33,7 @@ from typing import Any, Protocol, TypeVar
 
 from scheduler.bus.place import BusPlace
 from scheduler.clock import Clock
-from scheduler.engine.feed import LogFeed, audit_entry, first_seq, iso, run_entry
+from scheduler.engine.feed import LogFeed, LogReader, audit_entry, first_seq, iso, run_entry
 from scheduler.engine.safety import OnEntry, OpenRelay, RelayJournal
 from scheduler.errors import DatabaseUnavailableError, StoreError
 
@@ -296,7 +296,7 @@ class Recorder:
             self.fault_since = None
 
 
-class StoreJournalLike(RelayJournal, Protocol):
+class StoreJournalLike(RelayJournal, LogReader, Protocol):
     """The store's Journal: the relay journal plus runs and audit."""
 
     def start_run(
@@ -337,31 +337,6 @@ class StoreJournalLike(RelayJournal, Protocol):
         detail: dict[str, Any] | None = None,
         at: datetime | None = None,
     ) -> int: ...
-
-    def runs(
-        self,
-        *,
-        site: str | None = None,
-        name: str | None = None,
-        camera: str | None = None,
-        since: datetime | None = None,
-        open_only: bool = False,
-        limit: int = 100,
-    ) -> Sequence[Any]: ...
-
-    def audit_log(
-        self, *, camera: str | None = None, since: datetime | None = None, limit: int = 100
-    ) -> Sequence[Any]: ...
-
-    def relay_history(
-        self,
-        *,
-        site: str | None = None,
-        camera: str | None = None,
-        since: datetime | None = None,
-        open_only: bool = False,
-        limit: int = 100,
-    ) -> Sequence[Any]: ...
 
 
 class RecordedJournal:
