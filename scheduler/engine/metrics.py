@@ -381,31 +381,29 @@ class MqttCollector(Collector):
             labels=["broker"],
         )
         up.add_metric(broker, 1.0 if counts.connected else 0.0)
-        connects = CounterMetricFamily(
-            "bbv_mqtt_connects",
-            "Connections the MQTT bridge made to its broker.",
-            labels=["broker"],
+        yield up
+        counters = (
+            ("connects", "Connections the MQTT bridge made to its broker.", counts.connects),
+            (
+                "messages_received",
+                "MQTT messages the bridge received (commands, alarm triggers, discovery sweeps).",
+                counts.received,
+            ),
+            (
+                "messages_published",
+                "MQTT messages the bridge published (state, availability, discovery, errors).",
+                counts.sent,
+            ),
+            (
+                "commands_refused",
+                "MQTT commands refused (bad payload, or refused by the engine as the API would).",
+                counts.commands_refused,
+            ),
         )
-        connects.add_metric(broker, counts.connects)
-        received = CounterMetricFamily(
-            "bbv_mqtt_messages_received",
-            "MQTT messages the bridge received (commands, alarm triggers, discovery sweeps).",
-            labels=["broker"],
-        )
-        received.add_metric(broker, counts.received)
-        sent = CounterMetricFamily(
-            "bbv_mqtt_messages_published",
-            "MQTT messages the bridge published (state, availability, discovery, errors).",
-            labels=["broker"],
-        )
-        sent.add_metric(broker, counts.sent)
-        refused = CounterMetricFamily(
-            "bbv_mqtt_commands_refused",
-            "MQTT commands refused (bad payload, or refused by the engine as the API would).",
-            labels=["broker"],
-        )
-        refused.add_metric(broker, counts.commands_refused)
-        yield from (up, connects, received, sent, refused)
+        for name, text, value in counters:
+            family = CounterMetricFamily(f"bbv_mqtt_{name}", text, labels=["broker"])
+            family.add_metric(broker, value)
+            yield family
 
 
 class EngineMetrics:
