@@ -43,10 +43,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from soak import make_engine, pct, rss_mb, site_files  # the soak bench beside this one
+from soak import (  # the soak bench beside this one
+    TourLateness,
+    make_engine,
+    pct,
+    rss_mb,
+    site_files,
+)
 
-from scheduler.bus.events import BusEvent, SentFrame
-from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.clock import SystemClock
 from scheduler.engine.control import ControlServer
@@ -208,21 +212,8 @@ def run(events: int, flood_events: int, cameras: int, dwell: float) -> dict[str,
     for phase, open_now in (("idle", False), ("loaded", True)):
         name = f"alarms-bench-{phase}"
         line = SimLine.named(name, range(1, cameras + 1), clock=SystemClock())
-        lateness: list[float] = []
-        guard = threading.Lock()
-
-        def listen(
-            event: BusEvent, into: list[float] = lateness, guard: threading.Lock = guard
-        ) -> None:
-            if isinstance(event, SentFrame) and event.lane is Lane.SCHEDULED and event.copy == 1:
-                with guard:
-                    into.append(event.lateness * 1000)
-
-        def taken(into: list[float] = lateness, guard: threading.Lock = guard) -> list[float]:
-            with guard:
-                values = list(into)
-                into.clear()
-            return values
+        tour = TourLateness()
+        listen, taken = tour, tour.taken
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)

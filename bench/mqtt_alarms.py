@@ -54,10 +54,14 @@ from typing import Any
 import paho.mqtt.client as paho
 from mqtt import forget, private_broker  # the MQTT goto bench beside this one
 from paho.mqtt.enums import CallbackAPIVersion
-from soak import make_engine, pct, rss_mb, site_files  # the soak bench beside this one
+from soak import (  # the soak bench beside this one
+    TourLateness,
+    make_engine,
+    pct,
+    rss_mb,
+    site_files,
+)
 
-from scheduler.bus.events import BusEvent, SentFrame
-from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
 from scheduler.engine.runtime import Engine
 from scheduler.integrations.mqtt import MqttBridge, no_delay
@@ -246,21 +250,8 @@ def run(events: int, flood_events: int, dwell: float, broker: str) -> dict[str, 
         prefix, panel = f"bbv-bench/{name}", f"bbv-bench/{name}-panel"
         line = SimLine.named(name, range(1, CAMERAS + 1))
         wire = Wire(line)
-        lateness: list[float] = []
-        guard = threading.Lock()
-
-        def listen(
-            event: BusEvent, into: list[float] = lateness, guard: threading.Lock = guard
-        ) -> None:
-            if isinstance(event, SentFrame) and event.lane is Lane.SCHEDULED and event.copy == 1:
-                with guard:
-                    into.append(event.lateness * 1000)
-
-        def taken(into: list[float] = lateness, guard: threading.Lock = guard) -> list[float]:
-            with guard:
-                values = list(into)
-                into.clear()
-            return values
+        tour = TourLateness()
+        listen, taken = tour, tour.taken
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)

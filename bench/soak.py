@@ -279,6 +279,26 @@ class SoakResult:
     due: list[tuple[float, bytes]]  # (seconds after the soak start, frame) for the bare loop
 
 
+class TourLateness:
+    """A bus listener the benches share: each tour frame's lateness in ms, as the
+    arbiter reports it (the first copy of each frame); :meth:`taken` hands over what
+    came since it was last called."""
+
+    def __init__(self) -> None:
+        self._values: list[float] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, event: BusEvent) -> None:
+        if isinstance(event, SentFrame) and event.lane is Lane.SCHEDULED and event.copy == 1:
+            with self._lock:
+                self._values.append(event.lateness * 1000)
+
+    def taken(self) -> list[float]:
+        with self._lock:
+            values, self._values = self._values, []
+        return values
+
+
 def soak_phase(seconds: float, cameras: int, dwell: float) -> SoakResult:
     pty = Pty.open()
     listener = Listener(pty)
