@@ -18,7 +18,9 @@ alarms added. Times on the line are the simulated receivers' own stamps
     HTTP server costs per request is ``bench/api.py``'s subject). Printed: the
     scheduled-frame lateness p99 (the arbiter's own figure, tour frames only) over the
     flood second and the two after it, against the same length of run just before
-    and again 1.5 s after, without events (two baselines: this machine's own noise);
+    and again 1.5 s after, without events (two baselines: this machine's own noise),
+    and against the four alarms fired on once each, together (:func:`once_each`:
+    what their gotos alone cost the tours, taking slots before them by rank);
     the cost of one ``Engine.event`` call; RSS; and whether each alarm's state
     afterwards is the one its last event asked for (on: it holds its camera, its goto
     the last frame to it on the line; off: the tour has it).
@@ -136,6 +138,22 @@ def latency(engine: Engine, line: SimLine, api: Api, events: int) -> dict[str, A
     }
 
 
+def once_each(fire: Callable[[bool], None], lateness: Callable[[], list[float]]) -> list[float]:
+    """The flood's reference: its alarms fired on once each, at the same moment, then
+    off; the tours' lateness over the 3 s after the ON. On a loaded bus their gotos
+    (manual lane, before the tours) leave a backlog the tours work off in the spare
+    slots: that is what the alarms cost, whatever number of events fired them."""
+    fire(True)
+    time.sleep(3.0)
+    taken = lateness()
+    fire(False)
+    # The tours take their cameras back at their next step, and no camera's next
+    # alarm goto is held back (one a second a camera).
+    time.sleep(3.0)
+    lateness()
+    return taken
+
+
 def flood(
     engine: Engine, line: SimLine, events: int, lateness: Callable[[], list[float]]
 ) -> dict[str, Any]:
@@ -143,6 +161,12 @@ def flood(
     rng = random.Random(7)
     plans = [[rng.random() < 0.5 for _ in range(per)] for _ in range(FLOOD_ALARMS)]
     before = lateness()  # scheduled lateness over the 3 s before (see run)
+
+    def fire(on: bool) -> None:
+        for k in range(FLOOD_ALARMS):
+            engine.event(f"flood{k}", on, actor="bench")
+
+    once = once_each(fire, lateness)
     sent = [0] * FLOOD_ALARMS
     errors: list[str] = []
     start = time.monotonic() + 0.05
@@ -200,6 +224,7 @@ def flood(
         "errors": errors[:3],
         "lateness_p99_ms_without": round(pct(before, 99), 3),
         "lateness_p99_ms_with": round(pct(during, 99), 3),
+        "lateness_p99_ms_once_each": round(pct(once, 99), 3),
         "lateness_p99_ms_without_after": round(pct(after, 99), 3),
         "lateness_n": [len(before), len(during), len(after)],
         "alarms_right": right,
@@ -280,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  flood   {f['events']} events in {f['seconds']:.2f} s over {FLOOD_ALARMS} alarms: "
         f"tour lateness p99 {f['lateness_p99_ms_with']:.3f} ms with, "
+        f"{f['lateness_p99_ms_once_each']:.3f} ms with each alarm fired once, "
         f"{f['lateness_p99_ms_without']:.3f} ms without just before, "
         f"{f['lateness_p99_ms_without_after']:.3f} ms without 1.5 s after "
         f"({'/'.join(str(n) for n in f['lateness_n'])} frames before/with/after, 3 s each)"

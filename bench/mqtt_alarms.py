@@ -19,7 +19,9 @@ monotonic clock the panel stamps its publishes with).
     four alarms on c50-c53 (random ON and OFF, paced evenly, QoS 1). Printed: the
     tour frames' lateness p99 (the arbiter's own figure) over the flood second and the
     two after it, against the same length of run just before and again after, without
-    events (two baselines: this machine's own noise); RSS; and whether each alarm's
+    events (two baselines: this machine's own noise), and against the four alarms
+    fired on once each, together (``bench/alarms.py``'s ``once_each``: what their
+    gotos alone cost the tours); RSS; and whether each alarm's
     state afterwards is the one its last message asked for (on: it holds its camera
     and its goto was the last frame to it; off: the tour has it).
 
@@ -52,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import paho.mqtt.client as paho
+from alarms import once_each  # the alarm bench beside this one
 from mqtt import forget, private_broker  # the MQTT goto bench beside this one
 from paho.mqtt.enums import CallbackAPIVersion
 from soak import (  # the soak bench beside this one
@@ -199,6 +202,14 @@ def flood(
     rng = random.Random(7)
     plans = [[rng.random() < 0.5 for _ in range(per)] for _ in range(FLOOD_ALARMS)]
     before = lateness()  # the tour's lateness over the 3 s before (see run)
+
+    def fire(on: bool) -> None:
+        at = time.monotonic() + 0.01
+        payload = "ON" if on else "OFF"
+        conn.send([(at, f"{panel}/flood{k}", payload) for k in range(FLOOD_ALARMS)])
+        answer(conn, WAIT_S)
+
+    once = once_each(fire, lateness)
     start = time.monotonic() + 0.05
     messages = sorted(
         (start + i / per + k / events, f"{panel}/flood{k}", "ON" if on else "OFF")
@@ -234,6 +245,7 @@ def flood(
         "seconds": round(took, 3),
         "lateness_p99_ms_without": round(pct(before, 99), 3),
         "lateness_p99_ms_with": round(pct(during, 99), 3),
+        "lateness_p99_ms_once_each": round(pct(once, 99), 3),
         "lateness_p99_ms_without_after": round(pct(after, 99), 3),
         "lateness_n": [len(before), len(during), len(after)],
         "alarms_right": right,
@@ -324,6 +336,7 @@ def report(result: dict[str, Any], events: int) -> None:
     print(
         f"  flood   {f['events']} messages in {f['seconds']:.2f} s over {FLOOD_ALARMS} alarms: "
         f"tour lateness p99 {f['lateness_p99_ms_with']:.3f} ms with, "
+        f"{f['lateness_p99_ms_once_each']:.3f} ms with each alarm fired once, "
         f"{f['lateness_p99_ms_without']:.3f} ms without just before, "
         f"{f['lateness_p99_ms_without_after']:.3f} ms without after "
         f"({'/'.join(str(n) for n in f['lateness_n'])} frames before/with/after, 3 s each)"

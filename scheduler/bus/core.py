@@ -8,8 +8,12 @@ the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it.
 Choosing the next frame: among the frames that are ready (not-before reached and the
 address's minimum gap passed), the most urgent lane wins, then the earliest deadline,
 then submission order. The line is never idle while a ready frame waits, and a stop in
-the safety lane waits behind at most the frame already on the wire. Pacing is
-:mod:`scheduler.bus.pacing`.
+the safety lane waits behind at most the frame already on the wire. One exception to
+lane order: a scheduled frame that is due and was just passed over for a more urgent
+frame is not passed over again for a manual one. A burst of operator or alarm commands
+(four alarms firing at once) then costs a tour frame one slot instead of the whole
+burst, while a lone manual frame still goes first; stops are never held back. Pacing
+is :mod:`scheduler.bus.pacing`.
 """
 
 from __future__ import annotations
@@ -119,6 +123,9 @@ class BusCore:
         self._due: float | None = None
         self._last_start: float | None = None
         self._address_last: dict[int, float] = {}
+        self._tour_passed_over = (
+            False  # the last slot went to a more urgent lane over a due tour frame
+        )
         self._seq = 0
         self._events: list[BusEvent] = []
         # Relay chains change only when an aux frame is queued or leaves; rebuilding them
@@ -208,6 +215,7 @@ class BusCore:
         self.queue.release(reach)
         promoted, blocked = self._relay_chains()
         best: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
+        due_tour: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
         soonest = math.inf
         for lane in _LANES:
             for item in self.queue.ready(lane):
@@ -219,8 +227,11 @@ class BusCore:
                     continue
                 lifted = promoted.get(id(item))
                 key = (int(lifted[0] if lifted else lane), item.deadline, item.seq)
+                candidate = (key, item, pacing.ready_time(item.not_before, free))
                 if best is None or key < best[0]:
-                    best = (key, item, pacing.ready_time(item.not_before, free))
+                    best = candidate
+                if key[0] == Lane.SCHEDULED and item.not_before <= now + EPSILON:
+                    due_tour = candidate
                 break  # the ready list is in EDF order: the rest of this lane can wait
         # A relay's first frame lifted to a more urgent lane competes there too, even if
         # its own lane's scan stopped before reaching it.
@@ -231,6 +242,12 @@ class BusCore:
             key = (int(lane), head.deadline, head.seq)
             if free <= reach and (best is None or key < best[0]):
                 best = (key, head, pacing.ready_time(head.not_before, free))
+        if best is not None and due_tour is not None:
+            if best[0][0] == Lane.MANUAL and self._tour_passed_over:
+                best = due_tour
+            self._tour_passed_over = best[0][0] < Lane.SCHEDULED
+        elif best is not None:
+            self._tour_passed_over = False
         if best is not None:
             _, item, ready = best
             self.queue.remove(item)

@@ -60,6 +60,60 @@ def test_more_urgent_lane_goes_first(
     assert [address for address, _ in line.commands()] == [2, 1], why
 
 
+def test_a_burst_of_manual_frames_lets_a_due_tour_frame_in_after_one_slot(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
+) -> None:
+    # Four alarms firing at once must not hold a tour frame back for the whole burst.
+    bus = make_bus()
+    t0 = clock.monotonic()
+    tour = bus.submit(60, GotoPreset(1), not_before=t0)
+    for address in (50, 51, 52, 53):
+        bus.submit(address, GotoPreset(9), lane=Lane.MANUAL)
+    drive(bus, clock, t0 + 0.1)
+    assert [address for address, _ in line.commands()] == [50, 60, 51, 52, 53]
+    assert tour.sent_at[0] - t0 == pytest.approx(FT)  # one slot late, not four
+
+
+def test_a_manual_frame_after_another_still_goes_first_when_the_tour_was_not_held_back(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
+) -> None:
+    # Two alarms a few milliseconds apart: the tour frame falls due between them and
+    # was never passed over, so the second alarm's goto keeps its priority.
+    bus = make_bus()
+    t0 = clock.monotonic()
+    bus.submit(50, GotoPreset(9), lane=Lane.MANUAL)
+    bus.submit(60, GotoPreset(1), not_before=t0 + 0.5 * FT)
+    drive(bus, clock, t0 + 0.5 * FT)
+    second = bus.submit(51, GotoPreset(9), lane=Lane.MANUAL)
+    drive(bus, clock, t0 + 0.1)
+    assert [address for address, _ in line.commands()] == [50, 51, 60]
+    assert second.sent_at[0] - t0 == pytest.approx(FT)
+
+
+def test_manual_frames_go_back_to_back_while_no_tour_frame_is_due(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
+) -> None:
+    bus = make_bus()
+    t0 = clock.monotonic()
+    bus.submit(60, GotoPreset(1), not_before=t0 + 10 * FT)
+    for address in (50, 51, 52):
+        bus.submit(address, GotoPreset(9), lane=Lane.MANUAL)
+    drive(bus, clock, t0 + 0.2)
+    assert [address for address, _ in line.commands()] == [50, 51, 52, 60]
+
+
+def test_stops_are_never_held_back_for_a_due_tour_frame(
+    make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
+) -> None:
+    bus = make_bus(redundancy={"stop": 1})
+    t0 = clock.monotonic()
+    bus.submit(60, GotoPreset(1), not_before=t0)
+    for address in (50, 51, 52):
+        bus.submit(address, Stop(), lane=Lane.SAFETY)
+    drive(bus, clock, t0 + 0.1)
+    assert [address for address, _ in line.commands()] == [50, 51, 52, 60]
+
+
 def test_earliest_deadline_first_within_a_lane(
     make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
 ) -> None:
