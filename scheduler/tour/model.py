@@ -184,6 +184,17 @@ class Location(_Model):
     elevation: float | None = Field(default=None, ge=0, le=9000)
 
 
+def _format_read_as_number(value: object) -> str | None:
+    """The format an unquoted ``8E1`` or ``7E2`` spelled, which YAML read as a number
+    (80.0, 700.0); None for any other value."""
+    if isinstance(value, float):
+        for data in range(5, 9):
+            for stop in (1, 2):
+                if value == data * 10.0**stop:
+                    return f"{data}E{stop}"
+    return None
+
+
 class Bus(_Model):
     """One RS422 line: the port URL (any pyserial URL, or sim://) and its framing."""
 
@@ -199,7 +210,9 @@ class Bus(_Model):
     @classmethod
     def _valid_format(cls, value: object) -> str:
         if not isinstance(value, str):
-            raise bbv_error(f"format must look like 8N1, got {value!r}")
+            spelled = _format_read_as_number(value)
+            hint = f": YAML reads an unquoted {spelled} as a number, quote it" if spelled else ""
+            raise bbv_error(f"format must look like 8N1, got {value!r}{hint}")
         try:
             return LineFormat.parse(value).label
         except LineFormatError as err:
