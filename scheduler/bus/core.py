@@ -10,10 +10,10 @@ address's minimum gap passed), the most urgent lane wins, then the earliest dead
 then submission order. The line is never idle while a ready frame waits, and a stop in
 the safety lane waits behind at most the frame already on the wire. One exception to
 lane order: a scheduled frame that is due and was just passed over for a more urgent
-frame is not passed over again for a manual one. A burst of operator or alarm commands
-(four alarms firing at once) then costs a tour frame one slot instead of the whole
-burst, while a lone manual frame still goes first; stops are never held back. Pacing
-is :mod:`scheduler.bus.pacing`.
+frame is not passed over again for a manual frame that was already waiting then. A
+burst of operator or alarm commands (four alarms firing at once) then costs a tour
+frame one slot instead of the whole burst, while a manual frame that comes on its own
+still goes first, and stops are never held back. Pacing is :mod:`scheduler.bus.pacing`.
 """
 
 from __future__ import annotations
@@ -123,9 +123,9 @@ class BusCore:
         self._due: float | None = None
         self._last_start: float | None = None
         self._address_last: dict[int, float] = {}
-        self._tour_passed_over = (
-            False  # the last slot went to a more urgent lane over a due tour frame
-        )
+        # The last slot went to a more urgent lane while a scheduled frame was due: the
+        # last submission then (manual frames up to it yield to that frame), else 0.
+        self._passed_over_upto = 0
         self._seq = 0
         self._events: list[BusEvent] = []
         # Relay chains change only when an aux frame is queued or leaves; rebuilding them
@@ -243,11 +243,11 @@ class BusCore:
             if free <= reach and (best is None or key < best[0]):
                 best = (key, head, pacing.ready_time(head.not_before, free))
         if best is not None and due_tour is not None:
-            if best[0][0] == Lane.MANUAL and self._tour_passed_over:
+            if best[0][0] == Lane.MANUAL and best[1].seq <= self._passed_over_upto:
                 best = due_tour
-            self._tour_passed_over = best[0][0] < Lane.SCHEDULED
+            self._passed_over_upto = self._seq if best[0][0] < Lane.SCHEDULED else 0
         elif best is not None:
-            self._tour_passed_over = False
+            self._passed_over_upto = 0
         if best is not None:
             _, item, ready = best
             self.queue.remove(item)

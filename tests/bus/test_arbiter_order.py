@@ -74,20 +74,21 @@ def test_a_burst_of_manual_frames_lets_a_due_tour_frame_in_after_one_slot(
     assert tour.sent_at[0] - t0 == pytest.approx(FT)  # one slot late, not four
 
 
-def test_a_manual_frame_after_another_still_goes_first_when_the_tour_was_not_held_back(
+def test_a_manual_frame_that_comes_on_its_own_still_goes_first(
     make_bus: Callable[..., BusArbiter], line: FakeLine, clock: FakeClock
 ) -> None:
-    # Two alarms a few milliseconds apart: the tour frame falls due between them and
-    # was never passed over, so the second alarm's goto keeps its priority.
+    # An alarm's goto passes a due tour frame over; a second alarm's goto submitted
+    # after that was no part of the burst, and keeps its priority.
     bus = make_bus()
     t0 = clock.monotonic()
+    tour = bus.submit(60, GotoPreset(1), not_before=t0)
     bus.submit(50, GotoPreset(9), lane=Lane.MANUAL)
-    bus.submit(60, GotoPreset(1), not_before=t0 + 0.5 * FT)
     drive(bus, clock, t0 + 0.5 * FT)
     second = bus.submit(51, GotoPreset(9), lane=Lane.MANUAL)
     drive(bus, clock, t0 + 0.1)
     assert [address for address, _ in line.commands()] == [50, 51, 60]
     assert second.sent_at[0] - t0 == pytest.approx(FT)
+    assert tour.sent_at[0] - t0 == pytest.approx(2 * FT)
 
 
 def test_manual_frames_go_back_to_back_while_no_tour_frame_is_due(
