@@ -150,6 +150,20 @@ def check_site(site: Site) -> list[Problem]:
         problems.append(
             Problem(("site", "cameras", "all"), "'all' means every camera; name it otherwise", True)
         )
+    homeless = [name for name, camera in site.cameras.items() if camera.home is None]
+    if site.defaults.on_pause == "home" and homeless:
+        # A pause would leave these where they are, unlike every other camera: say so
+        # now rather than at the pause.
+        shown = ", ".join(homeless[:5]) + (", ..." if len(homeless) > 5 else "")
+        one = len(homeless) == 1
+        problems.append(
+            Problem(
+                ("site", "defaults", "on_pause"),
+                f"on_pause: home, but camera{'' if one else 's'} {shown} "
+                f"{'has' if one else 'have'} no home preset; give "
+                f"{'it' if one else 'them'} home: or set on_pause: stay",
+            )
+        )
     outputs = {aux for camera in site.cameras.values() for aux in camera.aux}
     for key in site.defaults.relay_limits:
         if key in DEFAULT_RELAY_LIMITS or key in outputs:

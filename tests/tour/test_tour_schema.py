@@ -525,6 +525,21 @@ SITE_ROWS = [
         "site.cameras.gate.adress: unknown key 'adress'; did you mean 'address'?",
         "camera key typos",
     ),
+    (
+        {
+            **_site(gate={"address": 1, "home": 1}, quay={"address": 2}),
+            "defaults": {"on_pause": "home"},
+        },
+        "site.defaults.on_pause: on_pause: home, but camera quay has no home preset; give it "
+        "home: or set on_pause: stay",
+        "a pause sends cameras home: each needs one",
+    ),
+    (
+        {**_site(gate={"address": 1}, quay={"address": 2}), "defaults": {"on_pause": "home"}},
+        "site.defaults.on_pause: on_pause: home, but cameras gate, quay have no home preset; "
+        "give them home: or set on_pause: stay",
+        "several cameras without a home",
+    ),
 ]
 
 
