@@ -203,7 +203,7 @@ def flood(
     status = {c["camera"]: c for c in engine.status()["cameras"]}
     for k in range(FLOOD_ALARMS):
         camera, wanted = f"c{50 + k}", plans[k][-1]
-        on = engine.alarms.is_on(f"flood{k}")
+        on = engine.alarms.book.is_on(f"flood{k}")
         owner = status[camera]["owner"]
         last_alarm_goto = [
             r.at

@@ -257,8 +257,8 @@ class EngineCollector(Collector):
     @staticmethod
     def _alarm_families(engine: Engine, alarms: list[str]) -> Iterator[Metric]:
         # Copies made in one step each: an event may land meanwhile, on its own thread.
-        counts = dict(engine.alarm_activations)
-        active = set(engine.alarms.active)
+        counts = dict(engine.alarms.activations)
+        active = set(engine.alarms.book.active)
         activations = CounterMetricFamily(
             "bbv_alarm_activations",
             "Times each alarm started (and restarted, sending its gotos again).",

@@ -22,9 +22,8 @@ re-plans the triggers, and joins the new definitions where they stand. A bus who
 lease is contested (the database out of reach while a standby waits) is fenced until
 the lease is known to be this engine's again (:meth:`Engine.check_leases`).
 
-Alarms (:meth:`Engine.event`) claim their cameras at the alarm rank for their hold and
-send each its preset in the manual lane; what an event does to an alarm is
-:mod:`scheduler.engine.alarms`' to say. Manual control lives in
+Alarms (:meth:`Engine.event`) live in :mod:`scheduler.engine.alarmdesk` (what an
+event does to an alarm is :mod:`scheduler.engine.alarms`' to say), manual control in
 :mod:`scheduler.engine.manual`, the bus plumbing in
 :mod:`scheduler.engine.buses`. Tests drive the same engine single-threaded on a fake
 clock (:mod:`scheduler.engine.testing`): ``start(threads=False)``, then
@@ -51,7 +50,8 @@ from scheduler.bus.ticket import TicketState
 from scheduler.clock import Clock
 from scheduler.engine import startpolicy
 from scheduler.engine.agenda import Agenda
-from scheduler.engine.alarms import AlarmBook, Change, MqttTrigger, fired_by, mqtt_triggers
+from scheduler.engine.alarmdesk import AlarmDesk, alarm_of
+from scheduler.engine.alarms import MqttTrigger, mqtt_triggers
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, open_bus
 from scheduler.engine.control import EngineStoppingError, ReadOnlySourceError
 from scheduler.engine.fedjournal import fed
@@ -72,7 +72,6 @@ from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
 from scheduler.tour.fields import suggest
 from scheduler.tour.model import (
-    Alarm,
     Bundle,
     Bus,
     MaintenanceJob,
@@ -90,12 +89,6 @@ log = logging.getLogger(__name__)
 
 SAFETY = "safety"
 PAUSE = "pause"
-#: an alarm's claims are held by ``alarm:NAME``
-ALARM = "alarm"
-#: a camera gets at most one alarm goto this often: a contact chattering on and off
-#: (each ON a start) must not fill the line with gotos; the one held back goes at the
-#: end of the interval if an alarm still has the camera
-ALARM_GOTO_EVERY_S = 1.0
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
@@ -211,11 +204,7 @@ class Engine:
         self._agenda: Agenda[Runner] = Agenda()
         self._next_id = 1
         self.desk = ManualDesk(self)
-        self.alarms = AlarmBook()
-        #: alarm starts (and restarts that sent their gotos again), by alarm name
-        self.alarm_activations: dict[str, int] = {}
-        self._alarm_goto_at: dict[str, float] = {}  # camera -> its last alarm goto
-        self._alarm_goto_due: dict[str, float] = {}  # camera -> when a held-back one goes
+        self.alarms = AlarmDesk(self)
         self._loaded: Loaded | None = None
         self.state = "starting"
         self.started_wall: datetime | None = None
@@ -344,10 +333,7 @@ class Engine:
                     self.unit_of(runner.camera).arbiter.cancel(runner.prefix)
                     self._end_runner(runner, "stopped", reason, wall)
             self.desk.clear()
-            for name in sorted(self.alarms.active):
-                ended = self.alarms.drop(name, "the engine stopped")
-                if ended is not None:
-                    self._audit_alarm(ended, "engine")
+            self.alarms.stop_all()
             for unit in self.buses.values():
                 if self.lines.silent(unit.name):
                     # Another engine drives this line now, or may: send it nothing more
@@ -391,16 +377,11 @@ class Engine:
             self._sleep_until = self.clock.monotonic() + timeout
             self.clock.wait(self._wake, timeout)
 
-    def _wake_if_sooner(self) -> None:
+    def wake_if_sooner(self) -> None:
         """Wake the engine's thread if something (an alarm's end, a held-back goto, a
         runner handed back its camera) is now due before it would wake anyway: a
         flood of events then costs no wake-up per event (under the lock)."""
-        times = [
-            self.ownership.next_expiry(),
-            self.alarms.next_end(),
-            self._agenda.next_at(),
-            min(self._alarm_goto_due.values(), default=None),
-        ]
+        times = [self.ownership.next_expiry(), self.alarms.next_due(), self._agenda.next_at()]
         due = min((t for t in times if t is not None), default=None)
         if due is not None and due < self._sleep_until:
             self._wake.set()
@@ -428,12 +409,7 @@ class Engine:
             if expiry is not None and expiry <= now:
                 for change in self.ownership.expire(now):
                     self.apply(change, now)
-            ends = self.alarms.next_end()
-            if ends is not None and ends <= now:
-                for ended in self.alarms.expire(now):
-                    self._end_alarm(ended, "engine", now)
-            if self._alarm_goto_due:
-                self._held_back_gotos(now)
+            self.alarms.tick(now)
             self.desk.run_timers(now)
             self.lines.port_checks(now)
             self._drive_runners(now, wall)
@@ -445,8 +421,7 @@ class Engine:
             return closing if due is None or (closing is not None and closing < due) else due
 
     def _next_due(self, now: float, wall: datetime) -> float | None:
-        times: list[float | None] = [self.ownership.next_expiry(), self.alarms.next_end()]
-        times.append(min(self._alarm_goto_due.values(), default=None))
+        times: list[float | None] = [self.ownership.next_expiry(), self.alarms.next_due()]
         times += [
             u.guard.next_deadline()
             for u in self.buses.values()
@@ -700,10 +675,8 @@ class Engine:
             runner = self._runners.get((camera, after.holder))
             if runner is not None and runner.state in (RunnerState.WAITING, RunnerState.PAUSED):
                 self._play(runner, now)
-            elif after.holder.startswith(f"{ALARM}:"):
-                # An alarm that starts, or that manual control or safety hands back to
-                # while it is still on: its cameras go to their presets now.
-                self._alarm_goto(camera, after.holder.split(":", 1)[1], now)
+            else:
+                self.alarms.taken_over(camera, after.holder, now)
 
     def _lower_waits(self, camera: str, holder: str) -> bool:
         """Whether another runner has a claim on ``camera``: it takes the camera back
@@ -731,8 +704,9 @@ class Engine:
             return f"{claim.holder} control"
         if claim.holder == PAUSE:
             return "a pause"
-        if claim.holder.startswith(f"{ALARM}:"):
-            return f"alarm {claim.holder.split(':', 1)[1]}"
+        alarm = alarm_of(claim.holder)
+        if alarm is not None:
+            return f"alarm {alarm}"
         return claim.holder.split(":", 1)[1].split("@", 1)[0]
 
     def _owner_text(self, camera: str) -> str:
@@ -910,34 +884,7 @@ class Engine:
         recorder, coalesced), no wait for the wire; a repeat wakes no thread."""
         with self._lock:
             self._check_running()
-            alarms = self.bundle.alarms
-            found = fired_by(alarms, name)
-            if not found:
-                raise NotFoundError(self._no_alarm(name, alarms))
-            now = self.clock.monotonic()
-            limit_s = self.site.defaults.alarm_hold_limit.total_seconds()
-            done = []
-            for alarm in found:
-                change = (
-                    self.alarms.on(alarm, now, limit_s=limit_s)
-                    if active
-                    else self.alarms.off(alarm, now)
-                )
-                if change is None:
-                    done.append({"alarm": alarm.name, "what": "unchanged", "until": None})
-                    continue
-                if change.what == "end":
-                    self._end_alarm(change, actor, now)
-                else:
-                    self._hold_alarm(alarm, change, actor, now)
-                until = None if change.until is None else self.wall_of(change.until, now)
-                done.append(
-                    {
-                        "alarm": alarm.name,
-                        "what": change.what,
-                        "until": None if until is None else until.isoformat(),
-                    }
-                )
+            done = self.alarms.event(name, active, actor)
         words = "; ".join(
             f"{d['alarm']} {d['what']}"
             + (f" until {self.local(datetime.fromisoformat(d['until']))}" if d["until"] else "")
@@ -956,105 +903,6 @@ class Engine:
         goes on as ``event(trigger.event, payload == trigger.on_payload, actor)``."""
         with self._lock:
             return mqtt_triggers(self.bundle.alarms.values())
-
-    @staticmethod
-    def _no_alarm(name: str, alarms: Mapping[str, Alarm]) -> str:
-        events = sorted({*alarms, *(a.on.event for a in alarms.values() if a.on.event)})
-        if not events:
-            return f"no alarm fires on event {name!r}: the site has no enabled alarms"
-        return (
-            f"no alarm fires on event {name!r}{suggest(name, events)} (events: {', '.join(events)})"
-        )
-
-    def _alarm_cameras(self, alarm: Alarm) -> list[str]:
-        return self.bundle.cameras_of(alarm)
-
-    def _hold_alarm(self, alarm: Alarm, change: Change, actor: str, now: float) -> None:
-        """Claim (or renew) the alarm's cameras until its new end; gotos if it starts."""
-        holder = f"{ALARM}:{alarm.name}"
-        rank = Rank.ALARM_OVER_MANUAL if alarm.rank == "above-manual" else Rank.ALARM
-        for camera in self._alarm_cameras(alarm):
-            handover = self.ownership.claim(camera, rank, holder, now, until=change.until)
-            if handover is not None:
-                self.apply(handover, now)  # the alarm took the camera: apply sent its goto
-            elif change.sends_goto and self.ownership.drives(camera, holder):
-                self._alarm_goto(camera, alarm.name, now)  # a restart
-        if change.sends_goto:
-            self.alarm_activations[alarm.name] = self.alarm_activations.get(alarm.name, 0) + 1
-        self._wake_if_sooner()  # its end, or a held-back goto, may be sooner
-        if change.log:
-            self._audit_alarm(change, actor)
-
-    def _end_alarm(self, change: Change, actor: str, now: float) -> None:
-        """Release an alarm's cameras: what it preempted goes on at its next step."""
-        for handover in self.ownership.release_holder(f"{ALARM}:{change.alarm}"):
-            self.apply(handover, now)
-        self._audit_alarm(change, actor)
-        self._wake_if_sooner()  # a runner handed its camera back feeds soon
-
-    def _held_back_gotos(self, now: float) -> None:
-        for camera, due in sorted(self._alarm_goto_due.items()):
-            if due > now:
-                continue
-            del self._alarm_goto_due[camera]
-            owner = self.ownership.owner(camera)
-            if owner is not None and owner.holder.startswith(f"{ALARM}:"):
-                self._alarm_goto(camera, owner.holder.split(":", 1)[1], now)
-
-    def _alarm_goto(self, camera: str, name: str, now: float) -> None:
-        alarm = self.bundle.alarms.get(name)
-        active = self.alarms.active.get(name)
-        if alarm is None or active is None:
-            return
-        last = self._alarm_goto_at.get(camera)
-        if last is not None and now - last < ALARM_GOTO_EVERY_S:
-            self._alarm_goto_due[camera] = last + ALARM_GOTO_EVERY_S
-            return  # the caller wakes the engine's thread if that is sooner
-        self._alarm_goto_at[camera] = now
-        self._alarm_goto_due.pop(camera, None)
-        cam = self.site.cameras[camera]
-        ref = alarm.preset_for(camera)
-        preset = cam.home if ref == "home" else cam.wash_preset if ref == "wash" else ref
-        if not isinstance(preset, int):
-            return  # the loader refuses a preset the camera lacks; nothing to send
-        try:
-            # The manual lane, as an operator's goto; past the alarm's end it is moot.
-            self.unit_of(camera).guard.submit(
-                cam.address,
-                GotoPreset(preset),
-                lane=Lane.MANUAL,
-                latest=active.until,
-                tag=f"{ALARM}:{name}:{camera}",
-            )
-        except BbvError as err:
-            log.warning("alarm %s: goto %d on %s not sent: %s", name, preset, camera, err)
-
-    def _audit_alarm(self, change: Change, actor: str) -> None:
-        alarm = self.bundle.alarms.get(change.alarm)
-        cameras = ",".join(self._alarm_cameras(alarm)) if alarm is not None else ""
-        now = self.clock.monotonic()
-        until = None if change.until is None else self.wall_of(change.until, now)
-        words = {"start": "started", "extend": "extended", "restart": "restarted", "end": "ended"}
-        text = f"alarm {change.alarm} {words[change.what]}"
-        if until is not None:
-            text += f", holds until {self.local(until)}"
-        if change.what == "end":
-            text += f": {change.reason}"
-        if change.repeats > 1 or (change.what == "end" and change.repeats):
-            text += f" ({change.repeats} repeats)"
-        self.records.audit(
-            actor=actor,
-            action=text,
-            camera=cameras or None,
-            detail={
-                "alarm": change.alarm,
-                "what": change.what,
-                "until": None if until is None else until.isoformat(),
-                "repeats": change.repeats,
-                "reason": change.reason,
-            },
-            at=self.clock.now(),
-        )
 
     def paused(self) -> dict[str, str | None]:
         """Paused cameras and when their pause ends (ISO; None: until resumed)."""
@@ -1204,11 +1052,9 @@ class Engine:
         old_alarms = self._loaded.bundle.alarms if self._loaded is not None else {}
         self._loaded = loaded
         now = self.clock.monotonic()
-        for name in sorted(self.alarms.active):
+        for name in sorted(self.alarms.book.active):
             if new.alarms.get(name) != old_alarms.get(name):
-                ended = self.alarms.drop(name, "its definition changed or was disabled")
-                if ended is not None:
-                    self._end_alarm(ended, "engine", now)
+                self.alarms.drop(name, "its definition changed or was disabled", now)
         for name in sorted(old_cameras):
             cameras = old_cameras[name] | {n for n, _ in self.cameras_of_bus(name)}
             for camera in cameras - old_cameras[name]:

@@ -249,7 +249,7 @@ def test_a_flood_of_events_leaves_the_last_state() -> None:
         "alarm gate-pir ended: off",
         "alarm gate-pir started",
     ]
-    assert r.engine.alarm_activations == {"gate-pir": 501}
+    assert r.engine.alarms.activations == {"gate-pir": 501}
 
 
 def test_the_mqtt_triggers_are_the_alarms_fired_from_mqtt() -> None:
