@@ -35,10 +35,12 @@ How local times become instants (the rules the tests pin down):
 - One schedule's windows never overlap: should a sun-based window end after the next
   one starts, the two are merged into one.
 
-Cron uses APScheduler 3.11's ``CronTrigger``, evaluated in UTC on local wall-clock
-times: in a zone with DST, 3.11 returns the doubled hour's fire again and again (a fire
-time before ``now``), and moves gap times by the size of the gap. Day-of-week numbers
-follow crontab (0 or 7 = Sunday), not APScheduler 3's (0 = Monday).
+Cron means what APScheduler 3.11's ``CronTrigger`` makes of it evaluated in UTC on
+local wall-clock times (:mod:`scheduler.tour.cron` works the usual expressions out
+itself): in a zone with DST, 3.11 returns the doubled hour's fire again and again (a
+fire time before ``now``), and moves gap times by the size of the gap. Day-of-week
+numbers follow crontab (0 or 7 = Sunday), not APScheduler 3's (0 = Monday). The
+calendar as an APScheduler trigger is :class:`scheduler.tour.aptrigger.CalendarTrigger`.
 """
 
 from __future__ import annotations
@@ -50,17 +52,15 @@ from datetime import UTC, date, datetime, time, timedelta
 from functools import lru_cache
 from zoneinfo import ZoneInfo
 
-from apscheduler.triggers.base import BaseTrigger
-from apscheduler.triggers.cron import CronTrigger
 from astral import Observer
 from astral import sun as astral_sun
 
+from scheduler.tour.cron import check_cron, cron_walls
 from scheduler.tour.schedule import DayTime, Place, Schedule, SunEvent
 
 __all__ = [
     "HORIZON",
     "HORIZON_WITHOUT_CRON",
-    "CalendarTrigger",
     "Occurrence",
     "active_at",
     "check_cron",
@@ -81,8 +81,6 @@ HORIZON_WITHOUT_CRON = timedelta(days=366 * 2)
 # Largest distance between a local wall time and the instant of the same number in UTC
 # that matters here: the biggest DST shift (2 h) plus slack.
 _DST_SLACK = timedelta(hours=3)
-_CRON_FIELDS = ("minute", "hour", "day", "month", "day_of_week")
-_CRON_DAYS = ("sun", "mon", "tue", "wed", "thu", "fri", "sat")  # crontab numbering
 _ONE_US = timedelta(microseconds=1)
 
 
@@ -104,94 +102,6 @@ class Occurrence:
     def contains(self, instant: datetime) -> bool:
         """Whether a window is open at ``instant`` (``start <= instant < end``)."""
         return self.end is not None and self.start <= instant < self.end
-
-
-# --- cron ---------------------------------------------------------------------------
-
-
-def check_cron(expr: str) -> str:
-    """Validate a 5-field crontab expression; return it with single spaces.
-
-    Raises ValueError naming the field and saying what is allowed, or saying the
-    expression never fires (``0 0 30 2 *``).
-    """
-    fields = expr.split()
-    if len(fields) != 5:
-        raise ValueError(
-            f"cron {expr!r} has {len(fields)} field(s); write 5: "
-            "minute hour day-of-month month day-of-week, e.g. '0 3 * * *'"
-        )
-    try:
-        trigger = _cron_trigger(" ".join(fields))
-    except ValueError as err:
-        raise ValueError(str(err)) from None
-    if trigger.get_next_fire_time(None, datetime(2000, 1, 1, tzinfo=UTC)) is None:
-        raise ValueError(f"cron {expr!r} never fires (no such date)")
-    return " ".join(fields)
-
-
-def _crontab_weekdays(text: str) -> str:
-    """Crontab day-of-week (0/7 = Sunday, ranges may wrap) -> APScheduler 3 names."""
-    out: list[str] = []
-    for part in text.lower().split(","):
-        body, _, step_text = part.partition("/")
-        step = int(step_text) if step_text.isdigit() else None
-        if step_text and step is None:
-            raise ValueError(f"day-of-week step {step_text!r} is not a number")
-        if step == 0:
-            raise ValueError("day-of-week step must be 1 or more")
-        if body == "*":
-            first, last = 0, 6
-        elif "-" in body:
-            lo, _, hi = body.partition("-")
-            first, last = _crontab_day(lo), _crontab_day(hi)
-            if last < first:
-                last += 7
-        else:
-            if step is not None:
-                raise ValueError(f"day-of-week {part!r}: a step needs a range or *")
-            first = last = _crontab_day(body)
-        out.extend(_CRON_DAYS[d % 7] for d in range(first, last + 1, step or 1))
-    return ",".join(dict.fromkeys(out))
-
-
-def _crontab_day(word: str) -> int:
-    if word.isdigit() and 0 <= int(word) <= 7:
-        return int(word) % 7
-    if word[:3] in _CRON_DAYS and len(word) == 3:
-        return _CRON_DAYS.index(word)
-    raise ValueError(f"day-of-week {word!r}: use 0-7 (0 and 7 are Sunday) or sun, mon, ... sat")
-
-
-@lru_cache(maxsize=256)
-def _cron_trigger(expr: str) -> CronTrigger:
-    """A trigger in UTC, fed local wall-clock times (see the module docstring)."""
-    values = expr.split()
-    kwargs: dict[str, str] = {}
-    for name, value in zip(_CRON_FIELDS, values, strict=True):
-        try:
-            kwargs[name] = _crontab_weekdays(value) if name == "day_of_week" else value
-            CronTrigger(timezone=UTC, **{name: kwargs[name]})
-        except ValueError as err:
-            label = name.replace("_", "-")
-            if name == "day":
-                label = "day-of-month"
-            raise ValueError(f"cron {expr!r}: {label} field {value!r}: {err}") from None
-    return CronTrigger(timezone=UTC, **kwargs)
-
-
-def _cron_walls(expr: str, first: datetime, last: datetime) -> Iterable[datetime]:
-    """Naive wall-clock fire times in ``[first, last]``."""
-    trigger = _cron_trigger(expr)
-    now = first.replace(tzinfo=UTC)
-    stop = last.replace(tzinfo=UTC)
-    previous: datetime | None = None
-    while True:
-        fire = trigger.get_next_fire_time(previous, now)
-        if fire is None or fire > stop:
-            return
-        yield fire.replace(tzinfo=None)
-        previous, now = fire, fire + _ONE_US
 
 
 # --- local times and sun times ------------------------------------------------------
@@ -330,7 +240,7 @@ def _trigger_instants(
     if schedule.cron is not None:
         first = start.astimezone(zone).replace(tzinfo=None) - _DST_SLACK
         last = end.astimezone(zone).replace(tzinfo=None) + _DST_SLACK
-        found = [local_instant(w, zone) for w in _cron_walls(schedule.cron, first, last)]
+        found = [local_instant(w, zone) for w in cron_walls(schedule.cron, first, last)]
     elif schedule.at is not None:
         # A sun offset may move an event up to 6 h onto the day before or after.
         one = timedelta(days=1)
@@ -538,31 +448,3 @@ def active_at(schedule: Schedule, place: Place, instant: datetime) -> Occurrence
         if window.contains(instant.astimezone(UTC)):
             return window
     return None
-
-
-class CalendarTrigger(BaseTrigger):  # type: ignore[misc]  # APScheduler ships no types
-    """An APScheduler 3 trigger that fires at a schedule's occurrence starts.
-
-    Use it rather than ``CronTrigger(timezone=...)`` so that the engine fires exactly
-    when :func:`occurrences` says (3.11's CronTrigger repeats the doubled hour's fire).
-    A window already open at ``now`` is not a fire: the engine resumes it from
-    :func:`active_at`. Pure, as APScheduler's triggers are: it is given ``now``.
-    """
-
-    def __init__(self, schedule: Schedule, place: Place) -> None:
-        self.schedule, self.place = schedule, place
-
-    def get_next_fire_time(
-        self, previous_fire_time: datetime | None, now: datetime
-    ) -> datetime | None:
-        after = now if previous_fire_time is None else max(now, previous_fire_time + _ONE_US)
-        for occ in next_occurrences(self.schedule, self.place, after, 2):
-            if occ.start >= after:
-                return occ.start
-        return None
-
-    def __str__(self) -> str:
-        return f"calendar[{self.schedule.describe()} in {self.place.timezone}]"
-
-    def __repr__(self) -> str:
-        return f"<CalendarTrigger ({self.schedule.describe()!r}, {self.place.timezone!r})>"

@@ -580,7 +580,7 @@ def test_results_are_utc() -> None:
 
 
 def test_calendar_trigger_fires_once_in_the_repeat_hour() -> None:
-    from scheduler.tour.calendar import CalendarTrigger
+    from scheduler.tour.aptrigger import CalendarTrigger
 
     trigger = CalendarTrigger(Schedule.model_validate({"cron": "30 1 * * *"}), LONDON)
     now = instant("2026-10-24T12:00Z")
@@ -599,7 +599,7 @@ def test_calendar_trigger_fires_once_in_the_repeat_hour() -> None:
 
 
 def test_calendar_trigger_skips_an_open_window_and_ends() -> None:
-    from scheduler.tour.calendar import CalendarTrigger
+    from scheduler.tour.aptrigger import CalendarTrigger
 
     night = CalendarTrigger(Schedule.model_validate(NIGHT), LONDON)
     fire = night.get_next_fire_time(None, instant("2026-01-06T03:00Z"))

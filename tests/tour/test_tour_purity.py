@@ -24,6 +24,8 @@ PURE = [
     "problems",
     "duration",
     "documents",
+    "cron",
+    "aptrigger",
 ]
 FORBIDDEN = {
     "time",
