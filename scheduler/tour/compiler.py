@@ -160,6 +160,61 @@ SpanRow = tuple[int, int, int, int, int]
 _SAFETY_TYPES = (Stop, AuxOff)
 
 
+@dataclass(frozen=True, slots=True)
+class CameraRows:
+    """One camera's part of a plan, as columns of ints, in time order.
+
+    Its commands: ``times`` (offset, ms), ``which`` (index into the plan's
+    ``command_table``), ``steps`` (index into the routine's steps, or END_STEP) and
+    ``rounds``; its steps: ``span_starts``, ``span_ends`` (ms), ``span_steps`` and
+    ``span_rounds``. Columns a camera's plan has alike are one tuple (a walk of
+    presets: a command a step, at its start). ``times`` and ``span_starts`` are
+    sorted, so a stretch of them is a bisection.
+    """
+
+    times: tuple[int, ...] = ()
+    which: tuple[int, ...] = ()
+    steps: tuple[int, ...] = ()
+    rounds: tuple[int, ...] = ()
+    span_starts: tuple[int, ...] = ()
+    span_ends: tuple[int, ...] = ()
+    span_steps: tuple[int, ...] = ()
+    span_rounds: tuple[int, ...] = ()
+
+    @classmethod
+    def of(cls, events: Sequence[Event], spans: Sequence[SpanRow]) -> CameraRows:
+        """The columns of one camera's ``events`` and ``spans`` (each in time order)."""
+        times, _, which, steps, rounds = _columns(events)
+        starts, ends, _, span_steps, span_rounds = _columns(spans)
+        return cls(times, which, steps, rounds, starts, ends, span_steps, span_rounds)
+
+    def events(self, camera: int) -> Iterator[Event]:
+        """The commands as :data:`Event` rows of camera index ``camera``."""
+        # Not strict: ``repeat`` is endless; the columns are of one length.
+        return zip(self.times, repeat(camera), self.which, self.steps, self.rounds, strict=False)
+
+    def span_rows(self, camera: int) -> Iterator[SpanRow]:
+        """The steps as :data:`SpanRow` rows of camera index ``camera``."""
+        return zip(
+            self.span_starts,
+            self.span_ends,
+            repeat(camera),
+            self.span_steps,
+            self.span_rounds,
+            strict=False,
+        )
+
+
+_NO_ROWS = CameraRows()
+
+
+def _columns(rows: Sequence[tuple[int, ...]]) -> list[tuple[int, ...]]:
+    """Five-int rows as five columns."""
+    if not rows:
+        return [()] * 5
+    return list(zip(*rows, strict=True))
+
+
 class StreamTooDense(TourError):
     """A plan whose last commands, pulled back from the window's close, would move
     commands already handed out: compile it whole."""
@@ -175,14 +230,16 @@ class FrameSchedule:
     ``spans`` are the steps, by start. ``duration_s`` is the window length for a
     window occurrence, else when the last camera is done.
 
-    The plan is held in compact rows (``events``, ``span_rows``: tuples of ints, the
-    offsets in milliseconds, the rest indexes into ``camera_names`` and
-    ``command_table``); ``commands`` and ``spans`` are built from them on first use.
-    A day of 96 cameras is ~460,000 commands. A row of plain ints costs about an eighth
-    of a NamedTuple to build (0.04 us against 0.36 us, timeit) and, holding no
-    objects, drops out of the garbage collector's scans: with rows holding Command
-    objects the collector took about half of a day's compile (0.94 s with it on,
-    0.44 s off, measured on the bench site).
+    The plan is held per camera (``rows``, one :class:`CameraRows` for each of
+    ``camera_names``): columns of ints, the offsets in milliseconds, the rest indexes
+    into ``command_table`` and the routine's steps. ``events`` and ``span_rows`` (the
+    cameras' rows merged, as tuples of ints) and ``commands`` and ``spans`` (as
+    values) are built from them on first use. A day of 96 cameras is ~460,000
+    commands: its columns are a tuple a camera where its merged rows are 920,000
+    tuples, which cost a compile 0.13 s to build and 0.10 s to sort, and whose first
+    pass of the cyclic collector took 0.2-0.6 s more (cProfile, the bench site). What
+    reads a plan a camera at a time (the engine's tracks, the preview's counts) never
+    builds them.
     """
 
     source: str
@@ -197,8 +254,7 @@ class FrameSchedule:
     verbs: tuple[str, ...]
     end_labels: tuple[str, ...]
     command_table: tuple[Command, ...]
-    events: tuple[Event, ...]
-    span_rows: tuple[SpanRow, ...]
+    rows: tuple[CameraRows, ...]
 
     @property
     def end(self) -> datetime:
@@ -207,6 +263,25 @@ class FrameSchedule:
     def due(self, command: TimedCommand) -> datetime:
         """The wall-clock instant (UTC) a command is due."""
         return self.start + timedelta(milliseconds=round(command.offset_s * 1000))
+
+    @cached_property
+    def events(self) -> tuple[Event, ...]:
+        """Every command as ``(offset ms, camera index, command-table index, step,
+        round)``, by offset; ties in camera order, then in each camera's order."""
+        out: list[Event] = []
+        for camera, rows in enumerate(self.rows):
+            out.extend(rows.events(camera))
+        out.sort(key=_first)  # stable: the cameras' order stays at a tie
+        return tuple(out)
+
+    @cached_property
+    def span_rows(self) -> tuple[SpanRow, ...]:
+        """Every step as ``(start ms, end ms, camera index, step, round)``, by start."""
+        out: list[SpanRow] = []
+        for camera, rows in enumerate(self.rows):
+            out.extend(rows.span_rows(camera))
+        out.sort(key=_first)
+        return tuple(out)
 
     @cached_property
     def commands(self) -> tuple[TimedCommand, ...]:
@@ -247,25 +322,37 @@ class FrameSchedule:
 
     def cameras(self) -> list[str]:
         """The cameras this plan gives steps to, in the routine's order."""
-        used = {row[2] for row in self.span_rows}
-        return [name for i, name in enumerate(self.camera_names) if i in used]
+        names = zip(self.camera_names, self.rows, strict=True)
+        return [name for name, rows in names if rows.span_starts]
 
     def for_camera(self, camera: str) -> FrameSchedule:
         """The part of the plan for one camera."""
         index = self.camera_names.index(camera) if camera in self.camera_names else -1
-        return replace(
-            self,
-            events=tuple(e for e in self.events if e[1] == index),
-            span_rows=tuple(s for s in self.span_rows if s[2] == index),
-        )
+        rows = tuple(r if i == index else _NO_ROWS for i, r in enumerate(self.rows))
+        return replace(self, rows=rows)
+
+    def with_rows(self, events: Iterable[Event], spans: Iterable[SpanRow]) -> FrameSchedule:
+        """The plan with ``events`` and ``spans`` (each camera's in time order) instead
+        of its own rows: what is left of it after a resume, or nothing (none given)."""
+        per_event: list[list[Event]] = [[] for _ in self.camera_names]
+        per_span: list[list[SpanRow]] = [[] for _ in self.camera_names]
+        for event in events:
+            per_event[event[1]].append(event)
+        for span in spans:
+            per_span[span[2]].append(span)
+        rows = tuple(map(CameraRows.of, per_event, per_span))
+        return replace(self, rows=rows)
 
     def extents(self) -> dict[str, tuple[float, float]]:
         """``camera -> (start_s, end_s)``: from its first step to its end position."""
-        out: dict[int, tuple[int, int]] = {}
-        for start, end, camera, _, _ in self.span_rows:
-            lo, hi = out.get(camera, (start, end))
-            out[camera] = (min(lo, start), max(hi, end))
-        return {self.camera_names[c]: (lo / 1000, hi / 1000) for c, (lo, hi) in out.items()}
+        found = [
+            (min(rows.span_starts), index, max(rows.span_ends))
+            for index, rows in enumerate(self.rows)
+            if rows.span_starts
+        ]
+        # In the order the cameras' first steps start (a tie: the routine's order).
+        found.sort()
+        return {self.camera_names[i]: (lo / 1000, hi / 1000) for lo, i, hi in found}
 
     def step_spans(self, camera: str) -> dict[tuple[int, int], tuple[float, float]]:
         """``(round, step index) -> (start_s, end_s)`` for one camera."""
@@ -362,12 +449,10 @@ def compile_occurrence(
 ) -> FrameSchedule:
     """The plan of ``routine`` for one occurrence (see the module docstring)."""
     seed, window, names, stagger = _setup(site, routine, occurrence, seed)
-    events: list[Event] = []
-    spans: list[SpanRow] = []
-    table: dict[Command, int] = {}
     end_labels: list[str] = []
+    per_camera: list[CameraRows] = []
     finish = 0
-    rows = _Rows(events, spans, table)
+    rows = _Rows({})
     for index, name in enumerate(names):
         lead = index * stagger
         plan = _CameraPlan(site, routine, name, index, rows)
@@ -379,11 +464,7 @@ def compile_occurrence(
                 plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
             finish = max(finish, plan.t)
         end_labels.append(plan.end_label)
-    # Rows come camera by camera, each camera's in time order and spaced (no two of one
-    # camera at one instant); a stable sort on the offset alone keeps ties in camera
-    # order.
-    events.sort(key=_first)
-    spans.sort(key=_first)
+        per_camera.append(plan.out)
     duration = window if window is not None else finish
     return _schedule(
         site,
@@ -394,8 +475,7 @@ def compile_occurrence(
         duration_ms=duration,
         end_labels=end_labels,
         rows=rows,
-        events=events,
-        spans=spans,
+        per_camera=per_camera,
     )
 
 
@@ -409,8 +489,7 @@ def _schedule(
     duration_ms: int,
     end_labels: list[str],
     rows: _Rows,
-    events: list[Event],
-    spans: list[SpanRow],
+    per_camera: list[CameraRows] | None,
 ) -> FrameSchedule:
     """The :class:`FrameSchedule` of a compile (or, with no rows, a stream's header)."""
     labels: tuple[str, ...]
@@ -433,8 +512,7 @@ def _schedule(
         verbs=verbs,
         end_labels=tuple(end_labels),
         command_table=tuple(rows.table),
-        events=tuple(events),
-        span_rows=tuple(spans),
+        rows=tuple(per_camera) if per_camera is not None else (_NO_ROWS,) * len(names),
     )
 
 
@@ -546,7 +624,7 @@ def frame_times(
     draws alone: a look at a day's close needs no list of the day's frames.
     """
     seed, window, names, stagger = _setup(site, routine, occurrence, seed)
-    rows = _Rows([], [], {})
+    rows = _Rows({})
     times: list[list[int]] = []
     stops: list[list[int]] = []
     for index, name in enumerate(names):
@@ -578,10 +656,8 @@ _CHUNK_STEPS = 50_000
 
 @dataclass
 class _Rows:
-    """The rows of a plan being built, shared by its cameras."""
+    """What the cameras of a plan being built share: its command table."""
 
-    events: list[Event]
-    spans: list[SpanRow]
     table: dict[Command, int]
     # Prepared steps by what they read of a camera: cameras alike share one.
     prepared: dict[tuple[object, ...], list[_Prepared]] = field(default_factory=dict)
@@ -625,8 +701,8 @@ class _CameraPlan:
         self.index = index
         self.camera: Camera = site.cameras[name]
         self.rows = rows
-        self.events = rows.events
-        self.spans = rows.spans
+        #: the camera's rows, once worked out (not with ``times_only``)
+        self.out = _NO_ROWS
         self.times: list[int] | None = [] if times_only else None
         self.stops: list[int] | None = [] if times_only else None
         self.t = 0
@@ -635,6 +711,11 @@ class _CameraPlan:
     # -- relay schedules -------------------------------------------------------------
 
     def relay_hold(self, job: RelayJob, lead: int, window: int | None) -> None:
+        self._emit(*self._relay_rows(job, lead, window))
+
+    def _relay_rows(
+        self, job: RelayJob, lead: int, window: int | None
+    ) -> tuple[list[Event], list[SpanRow]]:
         number = self._aux(job.aux)
         if window is not None:
             end = window
@@ -645,7 +726,7 @@ class _CameraPlan:
         on, off = self.rows.command(AuxOn(number)), self.rows.command(AuxOff(number))
         rows: list[Event] = [(lead, self.index, on, 0, 0), (end, self.index, off, 0, 0)]
         spans: list[SpanRow] = [(lead, end, self.index, 0, 0)]
-        self._emit(*self._spaced(rows, spans, _NEVER if window is None else window))
+        return self._spaced(rows, spans, _NEVER if window is None else window)
 
     # -- step routines ---------------------------------------------------------------
 
@@ -692,20 +773,20 @@ class _CameraPlan:
                     self.times.append(self.t)
                 return
             firsts = [p[0] for p in prepared]
-            self.events.extend(
-                zip(
-                    starts,
-                    camera_index,
-                    map(firsts.__getitem__, order),
-                    order,
-                    rounds_of,
-                    strict=False,
-                )
-            )
-            self.spans.extend(zip(starts, ends, camera_index, order, rounds_of, strict=False))
+            which = list(map(firsts.__getitem__, order))
             if end is not None:
-                self.events.append((self.t, self.index, end, END_STEP, 0))
-                self.spans.append((self.t, self.t, self.index, END_STEP, 0))
+                # The end position: its command, and its span of no length, at the close.
+                for column, value in (
+                    (starts, self.t),
+                    (ends, self.t),
+                    (which, end),
+                    (order, END_STEP),
+                    (rounds_of, 0),
+                ):
+                    column.append(value)
+            # A command a step, at its start: the steps' columns are the commands'.
+            times, steps, rnds = tuple(starts), tuple(order), tuple(rounds_of)
+            self.out = CameraRows(times, tuple(which), steps, rnds, times, tuple(ends), steps, rnds)
             return
         rows = self._rows(prepared, order, rounds_of, starts, ends)
         if end is not None:
@@ -736,12 +817,7 @@ class _CameraPlan:
         self, job: RelayJob, lead: int, window: int
     ) -> Iterator[tuple[list[Event], list[SpanRow]]]:
         """:meth:`relay_hold` as one chunk (its two rows are worked out at once)."""
-        events, spans = self.events, self.spans
-        self.events, self.spans = [], []
-        self.relay_hold(job, lead, window)
-        rows, own = self.events, self.spans
-        self.events, self.spans = events, spans
-        return iter([(rows, own)])
+        return iter([self._relay_rows(job, lead, window)])
 
     def step_chunks(
         self,
@@ -934,8 +1010,9 @@ class _CameraPlan:
 
     def _emit(self, rows: list[Event], spans: list[SpanRow]) -> None:
         if self.times is None:
-            self.events.extend(rows)
-            self.spans.extend(spans)
+            # Spans by start, as the plan's merged rows have them (stable: the end
+            # position's after the step it shares an instant with).
+            self.out = CameraRows.of(rows, sorted(spans, key=_first))
             return
         assert self.stops is not None
         stops = self.rows.stop_indexes()

@@ -11,7 +11,7 @@ is :func:`scheduler.tour.track.position`, the same algorithm the engine's runner
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
 from scheduler.errors import TourError
@@ -81,16 +81,14 @@ def _point(plan: FrameSchedule, camera: str, instant: datetime) -> ResumePoint:
     instant = instant.astimezone(UTC)
     track: Track | None = split(plan).get(camera)
     if track is None:
-        empty = replace(plan.for_camera(camera), events=(), span_rows=())
+        empty = plan.with_rows((), ())
         return ResumePoint(camera, instant, None, None, None, empty)
     at = position(track, (instant - plan.start).total_seconds())
     running = None if at.running is None else track.span(at.running)
     if at.next is None:
-        empty = replace(plan, events=(), span_rows=())
+        empty = plan.with_rows((), ())
         return ResumePoint(camera, instant, running, None, None, empty)
     first = track.span(at.next)
-    remainder = replace(
-        plan, events=tuple(track.events[at.event :]), span_rows=tuple(track.spans[at.next :])
-    )
+    remainder = plan.with_rows(track.events[at.event :], track.spans[at.next :])
     due = plan.start + timedelta(milliseconds=round(first.start_s * 1000))
     return ResumePoint(camera, instant, running, first, due, remainder)

@@ -128,7 +128,7 @@ def stream_occurrence(
     seed, window, names, stagger = _setup(site, routine, occurrence, seed)
     assert window is not None
     horizon = max(1, round(horizon_s * 1000))
-    rows = _Rows([], [], {})
+    rows = _Rows({})
     cameras: dict[str, Iterator[Chunk]] = {}
     end_labels: list[str] = []
     for index, name in enumerate(names):
@@ -158,8 +158,7 @@ def stream_occurrence(
         duration_ms=window,
         end_labels=end_labels,
         rows=rows,
-        events=[],
-        spans=[],
+        per_camera=None,
     )
     return PlanStream(header, cameras)
 

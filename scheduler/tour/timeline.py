@@ -13,18 +13,17 @@ from __future__ import annotations
 
 from bisect import bisect_left, bisect_right
 from collections import Counter
-from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from itertools import accumulate, compress, islice, repeat
-from operator import add, eq, floordiv, itemgetter
+from itertools import accumulate, compress, repeat
+from operator import add, floordiv, itemgetter
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import AuxOff, AuxOn, Stop
 from scheduler.tour.calendar import Occurrence, occurrences
 from scheduler.tour.compiler import (
     END_STEP,
-    Event,
     FrameSchedule,
     TimedCommand,
     compile_occurrence,
@@ -261,13 +260,13 @@ def tally(
     seen: dict[str, set[str]] = {}
     for due in _due_counts(selected, schedules, start, end, cameras):
         plan, names = due.plan, due.plan.camera_names
-        held = len(due.blocked)
+        held = sum(map(len, due.blocked.values()))
         row = counts.setdefault(plan.source, [0, 0, 0])
         kinds.setdefault(plan.source, plan.kind)
         row[0] += 1
-        row[1] += sum(due.per_camera.values()) - held
+        row[1] += sum(last - first for first, last in due.ranges.values()) - held
         row[2] += held
-        seen.setdefault(plan.source, set()).update(names[c] for c in due.per_camera)
+        seen.setdefault(plan.source, set()).update(names[c] for c in due.ranges)
     return [
         Tally(source, kinds[source], runs, len(seen[source]), sent, held)
         for source, (runs, sent, held) in counts.items()
@@ -316,20 +315,17 @@ def camera_runs(
     spans: dict[tuple[str, str], list[tuple[int, int]]] = {}
     kinds: dict[str, str] = {}
     for due in _due_counts(selected, schedules, start, end, cameras):
-        plan = due.plan
-        events, names = plan.events, plan.camera_names
+        plan, names = due.plan, due.plan.camera_names
         base = _epoch_ms(plan.start)
-        wanted = due.per_camera.keys()
-        firsts = _first_of_each(events, range(due.first, due.last), wanted)
-        lasts = _first_of_each(events, range(due.last - 1, due.first - 1, -1), wanted)
-        held = Counter(events[i][1] for i in due.blocked)
         kinds.setdefault(plan.source, plan.kind)
-        for camera, count in due.per_camera.items():
+        for camera, (first, last) in due.ranges.items():
+            times = plan.rows[camera].times
+            held = len(due.blocked.get(camera, ()))
             key = (names[camera], plan.source)
-            spans.setdefault(key, []).append((base + firsts[camera], base + lasts[camera]))
+            spans.setdefault(key, []).append((base + times[first], base + times[last - 1]))
             row = found.setdefault(key, [0, 0])
-            row[0] += count - held[camera]
-            row[1] += held[camera]
+            row[0] += last - first - held
+            row[1] += held
     order = {camera: i for i, camera in enumerate(dict.fromkeys(c for c, _ in found))}
     out = [
         CameraRuns(
@@ -346,34 +342,16 @@ def camera_runs(
     return out
 
 
-def _first_of_each(
-    events: Sequence[Event], indexes: range, wanted: Collection[int]
-) -> dict[int, int]:
-    """``camera -> offset`` of the first event of each ``wanted`` camera along
-    ``indexes``, looking no further than the last of them is found (the cameras of one
-    plan start within a few steps of each other: a day of 96 cameras needs a few
-    hundred of its 460,000 rows, where a map over all of them took 30 ms)."""
-    out: dict[int, int] = {}
-    for index in indexes:
-        offset, camera = events[index][0], events[index][1]
-        if camera not in out and camera in wanted:
-            out[camera] = offset
-            if len(out) == len(wanted):
-                break
-    return out
-
-
 @dataclass(frozen=True)
 class _Due:
-    """One plan's commands due in a stretch: ``events[first:last]``, of which
-    ``per_camera`` counts those on the wanted cameras and ``blocked`` holds the indexes
-    :func:`arbitrate` holds back."""
+    """One plan's commands due in a stretch, on the wanted cameras with any:
+    ``ranges[camera] = (first, last)``, the slice of its ``rows[camera].times``
+    (cameras in the order their first is due), and ``blocked[camera]`` the indexes of
+    those :func:`arbitrate` holds back."""
 
     plan: FrameSchedule
-    first: int
-    last: int
-    per_camera: Counter[int]
-    blocked: set[int]
+    ranges: dict[int, tuple[int, int]]
+    blocked: dict[int, set[int]]
 
 
 def _due_counts(
@@ -388,17 +366,22 @@ def _due_counts(
     holds = _LazyHolds(schedules)
     for plan in selected:
         base = _epoch_us(plan.start)
-        events = plan.events
-        first = bisect_left(events, (_ms_up_from(lo_us - base),))
-        last = bisect_left(events, (_ms_up_from(hi_us - base),))
-        per_camera = Counter(map(_CAMERA, islice(events, first, last)))
-        names = plan.camera_names
-        if wanted is not None:
-            per_camera = Counter({c: n for c, n in per_camera.items() if names[c] in wanted})
-        if not per_camera:
+        lo, hi = _ms_up_from(lo_us - base), _ms_up_from(hi_us - base)
+        found: list[tuple[int, int, int, int]] = []
+        for camera, rows in enumerate(plan.rows):
+            if wanted is not None and plan.camera_names[camera] not in wanted:
+                continue
+            # A camera's commands are in time order: the stretch is a bisection.
+            times = rows.times
+            first, last = bisect_left(times, lo), bisect_left(times, hi)
+            if first < last:
+                found.append((times[first], camera, first, last))
+        if not found:
             continue
-        blocked = _blocked(plan, per_camera, holds, base=base, first=first, last=last)
-        yield _Due(plan, first, last, per_camera, blocked)
+        found.sort()  # as the plan's merged rows first reach each camera
+        ranges = {camera: (first, last) for _, camera, first, last in found}
+        blocked = _blocked(plan, ranges, holds, base=base)
+        yield _Due(plan, ranges, blocked)
 
 
 def _rank(plan: FrameSchedule) -> tuple[int, int, datetime]:
@@ -451,67 +434,56 @@ class _LazyHolds:
 
 def _blocked(
     plan: FrameSchedule,
-    per_camera: Counter[int],
+    ranges: dict[int, tuple[int, int]],
     holds: _LazyHolds,
     *,
     base: int,
-    first: int,
-    last: int,
-) -> set[int]:
-    """The indexes of ``plan``'s events ``first:last`` on the cameras of ``per_camera``
-    that :func:`arbitrate` holds back."""
-    events, spans = plan.events, plan.span_rows
-    if first >= last:
-        return set()
-    # A hold that opens after the last command cannot reach it (one that closed before
-    # the first still can: a long step may have begun in it).
-    latest = base + events[last - 1][0] * 1000
-    blocked: set[int] = set()
-    for camera in per_camera:
+) -> dict[int, set[int]]:
+    """Per camera of ``ranges``, the indexes of its commands ``first:last`` that
+    :func:`arbitrate` holds back (cameras with none left out)."""
+    out: dict[int, set[int]] = {}
+    for camera, (first, last) in ranges.items():
+        rows = plan.rows[camera]
+        times, steps, rounds = rows.times, rows.steps, rows.rounds
+        # A hold that opens after the last command cannot reach it (one that closed
+        # before the first still can: a long step may have begun in it).
+        latest = base + times[last - 1] * 1000
         returning = plan.end_labels[camera].startswith("end: return")
+        blocked: set[int] = set()
         for a_us, b_us, higher in holds.against(
             plan, plan.camera_names[camera], returning=returning
         ):
             if a_us > latest:
                 continue
             a, b = _ms_up_from(a_us - base), _ms_up_from(b_us - base)  # offsets in [a, b)
-            due = range(max(first, bisect_left(events, (a,))), min(last, bisect_left(events, (b,))))
+            due = range(max(first, bisect_left(times, a)), min(last, bisect_left(times, b)))
             if higher:
-                # A command due while a higher run holds the camera. (The rows are
-                # picked by C-level maps: a test per row in Python took 0.11 s of a
-                # 24-hour preview of the bench site, cProfile.)
-                blocked.update(_matching(events, due, _CAMERA, camera))
+                # A command due while a higher run holds the camera.
+                blocked.update(due)
                 # The rest of a step that started while it held the camera.
-                lo_s, hi_s = bisect_left(spans, (a,)), bisect_left(spans, (b,))
-                for began, planned_end, owner, step, rnd in spans[lo_s:hi_s]:
-                    if owner != camera or planned_end + _STEP_SLACK_MS < events[first][0]:
+                starts = rows.span_starts
+                for k in range(bisect_left(starts, a), bisect_left(starts, b)):
+                    began, reach = starts[k], rows.span_ends[k] + _STEP_SLACK_MS
+                    if reach < times[first]:
                         continue
-                    reach = bisect_left(events, (planned_end + _STEP_SLACK_MS + 1,))
-                    start_at = max(first, bisect_left(events, (began,)))
-                    rest = range(start_at, min(last, reach))
+                    step, rnd = rows.span_steps[k], rows.span_rounds[k]
+                    rest = range(
+                        max(first, bisect_left(times, began)),
+                        min(last, bisect_left(times, reach + 1)),
+                    )
                     blocked.update(
                         i
-                        for i in _matching(events, rest, _WHOSE, (camera, step, rnd))
-                        if events[i][0] != began
+                        for i in rest
+                        if steps[i] == step and rounds[i] == rnd and times[i] != began
                     )
             elif returning:
                 # The way back of a job is dropped when another run holds the camera.
-                blocked.update(_matching(events, due, _CAMERA_STEP, (camera, END_STEP)))
-    return blocked
+                blocked.update(i for i in due if steps[i] == END_STEP)
+        if blocked:
+            out[camera] = blocked
+    return out
 
 
-def _matching(
-    events: Sequence[Event], indexes: range, key: Callable[[Event], object], wanted: object
-) -> Iterator[int]:
-    """The indexes of ``indexes`` (a step-1 range) whose event's ``key`` is ``wanted``."""
-    keys = map(key, events[indexes.start : indexes.stop])
-    return compress(indexes, map(eq, keys, repeat(wanted)))
-
-
-_CAMERA = itemgetter(1)
-_CAMERA_STEP = itemgetter(1, 3)
-_WHOSE = itemgetter(1, 3, 4)  # camera, step, round
-_WHICH = itemgetter(2)
 _first = itemgetter(0)
 
 
@@ -562,21 +534,20 @@ def relay_times(
         }
         if not switch:
             continue  # the usual walk of presets: no output to look for row by row
-        base = _epoch_ms(plan.start)
-        since: dict[tuple[int, int], int] = {}
-        rows = compress(plan.events, map(switch.__contains__, map(_WHICH, plan.events)))
-        for offset, index, which, _, _ in rows:
-            number, on = switch[which]
-            key = (index, number)
-            if on:
-                since.setdefault(key, base + offset)
-            elif key in since:
-                spells.setdefault((plan.camera_names[index], number), []).append(
-                    (since.pop(key), base + offset)
-                )
-        plan_end = _epoch_ms(plan.end)
-        for (index, number), began in since.items():  # an ON the plan never turns off
-            spells.setdefault((plan.camera_names[index], number), []).append((began, plan_end))
+        base, plan_end = _epoch_ms(plan.start), _epoch_ms(plan.end)
+        for owner, rows in zip(plan.camera_names, plan.rows, strict=True):
+            which = rows.which
+            since: dict[int, int] = {}
+            for i in compress(range(len(which)), map(switch.__contains__, which)):
+                number, on = switch[which[i]]
+                if on:
+                    since.setdefault(number, base + rows.times[i])
+                elif number in since:
+                    spells.setdefault((owner, number), []).append(
+                        (since.pop(number), base + rows.times[i])
+                    )
+            for number, began in since.items():  # an ON the plan never turns off
+                spells.setdefault((owner, number), []).append((began, plan_end))
     site = bundle.site
     order = {name: i for i, name in enumerate(site.cameras)}
     out: list[RelayTime] = []
@@ -663,9 +634,10 @@ def bus_loads(
     return out
 
 
-# What one plan puts on one bus: its start (epoch ms), its name, the rows due in the
-# range, and those of them that are stops (sent STOP_COPIES times).
-_Part = tuple[int, str, Sequence[Event], Sequence[Event]]
+# What one camera of one plan puts on its bus: the plan's start (epoch ms), its name,
+# the times (ms from its start) of the commands due in the range, and those of them that
+# are stops (sent STOP_COPIES times).
+_Part = tuple[int, str, Sequence[int], Sequence[int]]
 
 
 def _due_rows(
@@ -676,23 +648,21 @@ def _due_rows(
     for plan in schedules:
         base = _epoch_ms(plan.start)
         stops = {i for i, c in enumerate(plan.command_table) if isinstance(c, Stop)}
-        # Rows are in time order: cut the range by bisection, not a test per row.
-        lo = bisect_left(plan.events, (start_ms - base,))
-        hi = bisect_left(plan.events, (end_ms - base,))
-        due: Sequence[Event] = plan.events[lo:hi]  # the plan itself when it is all due
-        buses = {bus_of.get(name) for name in plan.camera_names}
-        for bus in buses:
-            if bus not in per_bus:
+        lo, hi = start_ms - base, end_ms - base
+        for camera, rows in enumerate(plan.rows):
+            bus = bus_of.get(plan.camera_names[camera])
+            parts = per_bus.get(bus) if bus is not None else None
+            if parts is None or not rows.times:
                 continue
-            assert bus is not None
-            mine = due
-            if len(buses) > 1:
-                on_bus = {i for i, n in enumerate(plan.camera_names) if bus_of.get(n) == bus}
-                mine = [row for row in due if row[1] in on_bus]
-            # A plan without a Stop (the usual walk of presets) has none to look for: a
-            # test per row found none in the bench day's 465,000 rows in 0.05 s.
-            stopping = [r for r in mine if r[2] in stops] if stops else []
-            per_bus[bus].append((base, plan.source, mine, stopping))
+            # A camera's commands are in time order: the range is a bisection.
+            first, last = bisect_left(rows.times, lo), bisect_left(rows.times, hi)
+            due = rows.times[first:last]
+            # A plan without a Stop (the usual walk of presets) has none to look for.
+            stopping: Sequence[int] = ()
+            if stops:
+                which = rows.which[first:last]
+                stopping = list(compress(due, map(stops.__contains__, which)))
+            parts.append((base, plan.source, due, stopping))
     return per_bus
 
 
@@ -701,25 +671,24 @@ def _exact(
 ) -> BusLoad:
     # One int per frame, its ms from the earliest plan's start (fewer digits than epoch
     # ms: they add and sort faster), made by C-level maps; the sources of the busiest
-    # window are counted afterwards, by bisection in each plan's rows. Tagging every
+    # window are counted afterwards, by bisection in each camera's times. Tagging every
     # frame with its source instead took 0.11 s of a 96-camera day's 0.3 s (cProfile).
     origin = min((base for base, *_ in parts), default=0)
     items: list[int] = []
-    for base, _, rows, stops in parts:
+    for base, _, times, stops in parts:
         offset = base - origin
-        for part in (rows, *repeat(stops, STOP_COPIES - 1)):
-            times = map(_first, part)
-            items.extend(map(add, times, repeat(offset)) if offset else times)
+        for part in (times, *repeat(stops, STOP_COPIES - 1)):
+            items.extend(map(add, part, repeat(offset)) if offset else part)
     items.sort()
     peak, peak_first = busiest(items, window)
     if not items:
         return BusLoad(name, frames, seconds, capacity, 0, None, ())
     at = items[peak_first]
     counts: dict[str, int] = {}
-    for base, source, rows, stops in parts:
+    for base, source, times, stops in parts:
         lo = at + origin - base
-        for part in (rows, *repeat(stops, STOP_COPIES - 1)):
-            found = bisect_left(part, (lo + window,)) - bisect_left(part, (lo,))
+        for part in (times, *repeat(stops, STOP_COPIES - 1)):
+            found = bisect_left(part, lo + window) - bisect_left(part, lo)
             if found:
                 counts[source] = counts.get(source, 0) + found
     order = {source: i for i, source in enumerate(dict.fromkeys(p[1] for p in parts))}

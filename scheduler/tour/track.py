@@ -256,19 +256,15 @@ def stream_tracks(stream: PlanStream) -> dict[str, Track]:
 
 
 def split(plan: FrameSchedule) -> dict[str, Track]:
-    """Every camera's :class:`Track` of ``plan`` in one pass over its rows, in the
-    routine's camera order; cameras the plan gives no step are left out."""
-    events: list[list[Event]] = [[] for _ in plan.camera_names]
-    spans: list[list[SpanRow]] = [[] for _ in plan.camera_names]
-    for event in plan.events:
-        events[event[1]].append(event)
-    for row in plan.span_rows:
-        spans[row[2]].append(row)
+    """Every camera's :class:`Track` of ``plan``, in the routine's camera order; cameras
+    the plan gives no step are left out."""
     kinds = kinds_of(plan.command_table)
     return {
-        name: Track(plan, name, i, plan.addresses[i], events[i], spans[i], kinds)
-        for i, name in enumerate(plan.camera_names)
-        if spans[i]
+        name: Track(
+            plan, name, i, plan.addresses[i], list(rows.events(i)), list(rows.span_rows(i)), kinds
+        )
+        for i, (name, rows) in enumerate(zip(plan.camera_names, plan.rows, strict=True))
+        if rows.span_starts
     }
 
 
