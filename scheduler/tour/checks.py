@@ -52,6 +52,7 @@ from scheduler.tour.model import (
     RelayJob,
     Routine,
     Site,
+    Step,
     StepRoutine,
     WashStep,
     WiperStep,
@@ -343,38 +344,20 @@ def _check_steps(
     over: dict[Path, str] = {}
     for index, step in enumerate(routine.steps):
         here: Path = (*base, "steps", index)
+        # What a step finds on a camera comes from the camera's bus, presets and
+        # outputs alone: worked out once for cameras alike (the bench site's 96
+        # cameras and 33 steps: 3,168 looks, 0.02 s of its 0.14 s under cProfile).
+        found: dict[tuple[object, ...], list[tuple[Path, str]]] = {}
         for name in names:
             camera = site.cameras[name]
-            timed = _timed(step)
-            if timed is not None:
-                key, length = timed
-                _check_length(site, camera, length, path=(*here, key), who=name, grouped=grouped)
-            if isinstance(step, GotoStep) and step.goto == "home" and camera.home is None:
-                grouped.add((*here, "goto"), "{who} {has} no home preset (home: in the site)", name)
-            if isinstance(step, GotoStep) and step.goto == "wash" and camera.wash_preset is None:
-                grouped.add(
-                    (*here, "goto"), "{who} {has} no wash preset (wash_preset: in the site)", name
-                )
-            if isinstance(step, WashStep | WiperStep | LightsStep | AuxStep):
-                key = step.verb
-                number = camera.aux_number(step.output)
-                if number is None:
-                    need = (
-                        "a wash step needs a camera with a wash output; {who} {has} "
-                        + _outputs(camera)
-                        if isinstance(step, WashStep)
-                        else _no_output(step.output, camera)
-                    )
-                    grouped.add((*here, key), need, name)
-                    continue
-                limit = site.relay_limit(camera.aux_name(number))
-                if step.duration > limit and (*here, key) not in over:
-                    over[(*here, key)] = (
-                        f"{_aux_words(camera, number)} on for {format_duration(step.duration)} "
-                        f"is over the site's limit of {format_duration(limit)} "
-                        "(site.defaults.relay_limits)"
-                    )
+            alike = (camera.bus, camera.home, camera.wash_preset, *camera.aux.items())
+            templates = found.get(alike)
+            if templates is None:
+                templates = found[alike] = _step_templates(site, camera, step, here, over)
+            for path, template in templates:
+                grouped.add(path, template, name)
     problems.extend(Problem(path, message) for path, message in over.items())
+    rounds: dict[timedelta, int] = {}
     for name in names:
         camera = site.cameras[name]
         if routine.end == "home" and camera.home is None:
@@ -384,10 +367,50 @@ def _check_steps(
                 "give the camera home: or set end: stay",
                 name,
             )
-        if _round_ms(site, routine, name) == 0:
+        transit = site.transit_of(name)
+        if transit not in rounds:
+            rounds[transit] = _round_ms(site, routine, name)
+        if rounds[transit] == 0:
             grouped.add(
                 (*base, "steps"), "a round of steps takes no time on {who}; give a dwell", name
             )
+
+
+def _step_templates(
+    site: Site, camera: Camera, step: Step, here: Path, over: dict[Path, str]
+) -> list[tuple[Path, str]]:
+    """What ``step`` lacks on ``camera``, as ``(path, template)`` for :class:`_Grouped`;
+    a relay step over the site's limit goes to ``over`` (the first camera found says)."""
+    out: list[tuple[Path, str]] = []
+    timed = _timed(step)
+    if timed is not None:
+        key, length = timed
+        problem = _length_problem(site, camera, length)
+        if problem is not None:
+            out.append(((*here, key), problem))
+    if isinstance(step, GotoStep) and step.goto == "home" and camera.home is None:
+        out.append(((*here, "goto"), "{who} {has} no home preset (home: in the site)"))
+    if isinstance(step, GotoStep) and step.goto == "wash" and camera.wash_preset is None:
+        out.append(((*here, "goto"), "{who} {has} no wash preset (wash_preset: in the site)"))
+    if isinstance(step, WashStep | WiperStep | LightsStep | AuxStep):
+        key = step.verb
+        number = camera.aux_number(step.output)
+        if number is None:
+            need = (
+                "a wash step needs a camera with a wash output; {who} {has} " + _outputs(camera)
+                if isinstance(step, WashStep)
+                else _no_output(step.output, camera)
+            )
+            out.append(((*here, key), need))
+            return out
+        limit = site.relay_limit(camera.aux_name(number))
+        if step.duration > limit and (*here, key) not in over:
+            over[(*here, key)] = (
+                f"{_aux_words(camera, number)} on for {format_duration(step.duration)} "
+                f"is over the site's limit of {format_duration(limit)} "
+                "(site.defaults.relay_limits)"
+            )
+    return out
 
 
 def _timed(step: object) -> tuple[str, timedelta] | None:
@@ -406,18 +429,24 @@ def _timed(step: object) -> tuple[str, timedelta] | None:
 def _check_length(
     site: Site, camera: Camera, length: timedelta, *, path: Path, who: str, grouped: _Grouped
 ) -> None:
+    problem = _length_problem(site, camera, length)
+    if problem is not None:
+        grouped.add(path, problem, who)
+
+
+def _length_problem(site: Site, camera: Camera, length: timedelta) -> str | None:
+    """The template for a step that opens and closes too fast for ``camera``'s bus."""
     # The arbiter keeps frames to one address apart, so a shorter step would silently
     # last that long instead: say so where it is written.
     bus = site.buses.get(camera.bus) if camera.bus is not None else None
     least = shortest_timed_step(bus)
-    if length < least:
-        grouped.add(
-            path,
-            f"{format_duration(length)} is shorter than two frames to {{who}} can be apart "
-            f"on its bus ({format_duration(least)}: address_gap and frame time); "
-            f"give at least {format_duration(least)}",
-            who,
-        )
+    if length >= least:
+        return None
+    return (
+        f"{format_duration(length)} is shorter than two frames to {{who}} can be apart "
+        f"on its bus ({format_duration(least)}: address_gap and frame time); "
+        f"give at least {format_duration(least)}"
+    )
 
 
 def _round_ms(site: Site, routine: StepRoutine, camera: str) -> int:

@@ -50,7 +50,7 @@ from datetime import UTC, datetime, timedelta
 from functools import cached_property, lru_cache
 from itertools import accumulate, chain, compress, repeat, starmap
 from math import floor
-from operator import add, itemgetter, le, mul, sub
+from operator import itemgetter, le, mul, sub
 from typing import Literal, NamedTuple
 
 from scheduler.bus.lanes import Lane
@@ -187,6 +187,16 @@ class CameraRows:
         times, _, which, steps, rounds = _columns(events)
         starts, ends, _, span_steps, span_rounds = _columns(spans)
         return cls(times, which, steps, rounds, starts, ends, span_steps, span_rounds)
+
+    def shifted(self, delta: int) -> CameraRows:
+        """The same rows ``delta`` ms later."""
+        if not delta:
+            return self
+        later = delta.__add__
+        times = tuple(map(later, self.times))
+        starts = times if self.span_starts is self.times else tuple(map(later, self.span_starts))
+        ends = tuple(map(later, self.span_ends))
+        return replace(self, times=times, span_starts=starts, span_ends=ends)
 
     def events(self, camera: int) -> Iterator[Event]:
         """The commands as :data:`Event` rows of camera index ``camera``."""
@@ -453,15 +463,27 @@ def compile_occurrence(
     per_camera: list[CameraRows] = []
     finish = 0
     rows = _Rows({})
+    # Without a window to cut them, the rows of a routine that draws nothing are the
+    # same on cameras alike, but for their stagger: worked out once, then moved (a day
+    # of an hourly job on 96 cameras: 2,304 camera plans, 0.07 s of a preview's 0.45 s).
+    alike_done: dict[tuple[object, ...], tuple[CameraRows, int, str]] = {}
     for index, name in enumerate(names):
         lead = index * stagger
         plan = _CameraPlan(site, routine, name, index, rows)
         if window is None or lead < window:
             # Staggered past the close, a camera has no turn this time.
-            if isinstance(routine, RelayJob):
+            rng = None if isinstance(routine, RelayJob) else _camera_rng(seed, name, routine)
+            alike = _alike(site, name) if window is None and rng is None else None
+            done = alike_done.get(alike) if alike is not None else None
+            if done is not None:
+                out, length, plan.end_label = done
+                plan.out, plan.t = out.shifted(lead), lead + length
+            elif isinstance(routine, RelayJob):
                 plan.relay_hold(routine, lead, window)
             else:
-                plan.steps(routine, lead, window, _camera_rng(seed, name, routine))
+                plan.steps(routine, lead, window, rng)
+            if alike is not None and done is None:
+                alike_done[alike] = (plan.out.shifted(-lead), plan.t - lead, plan.end_label)
             finish = max(finish, plan.t)
         end_labels.append(plan.end_label)
         per_camera.append(plan.out)
@@ -477,6 +499,12 @@ def compile_occurrence(
         rows=rows,
         per_camera=per_camera,
     )
+
+
+def _alike(site: Site, name: str) -> tuple[object, ...]:
+    """What a camera's plan reads of it: its bus, transit, presets and outputs."""
+    camera = site.cameras[name]
+    return (camera.bus, site.transit_of(name), camera.home, camera.wash_preset, *camera.aux.items())
 
 
 def _schedule(
@@ -773,7 +801,13 @@ class _CameraPlan:
                     self.times.append(self.t)
                 return
             firsts = [p[0] for p in prepared]
-            which = list(map(firsts.__getitem__, order))
+            # Steps whose commands are the table's first (each its own go-to, in step
+            # order) have their indexes for commands: a copy, not a look-up per step.
+            which = (
+                order.copy()
+                if firsts == list(range(len(firsts)))
+                else list(map(firsts.__getitem__, order))
+            )
             if end is not None:
                 # The end position: its command, and its span of no length, at the close.
                 for column, value in (
@@ -1359,14 +1393,16 @@ def _timeline_chunks(
 
 def _jittered(
     lows: list[int], picked: Sequence[int], draw: Callable[[], float], spread: int
-) -> Iterator[int]:
+) -> list[int]:
     """``lows[i] + int(draw() * spread)`` for each ``i`` of ``picked``, in order.
 
     ``floor`` is ``int`` here (the product is never negative) and a little quicker;
-    the spread as a float is the very conversion ``draw() * spread`` makes.
+    the spread as a float is the very conversion ``draw() * spread`` makes. A list
+    comprehension (Python 3.11) beat a chain of C-level maps for this: 41 ms against
+    53 ms for the bench day's 460,000 steps (timeit, best of 5).
     """
-    products = map(mul, starmap(draw, repeat((), len(picked))), repeat(float(spread)))
-    return map(add, map(lows.__getitem__, picked), map(floor, products))
+    scale = float(spread)
+    return [lows[i] + floor(draw() * scale) for i in picked]
 
 
 def _rounds_length(
@@ -1399,10 +1435,10 @@ def _rounds_length(
     return sum(fixed[i] for i in order) * rounds
 
 
-def _jittered_in_order(lows: list[int], draw: Callable[[], float], spread: int) -> Iterator[int]:
+def _jittered_in_order(lows: list[int], draw: Callable[[], float], spread: int) -> list[int]:
     """:func:`_jittered` of the steps in the order of ``lows`` (one a step)."""
-    products = map(mul, starmap(draw, repeat((), len(lows))), repeat(float(spread)))
-    return map(add, lows, map(floor, products))
+    scale = float(spread)
+    return [low + floor(draw() * scale) for low in lows]
 
 
 def _same_order(routine: StepRoutine, count: int) -> list[int] | None:

@@ -35,6 +35,7 @@ from scheduler.tour.compiler import (
     derive_seed,
     frame_times,
 )
+from scheduler.tour.loader import load_texts
 from scheduler.tour.model import MaintenanceJob, RelayJob, Site, Tour
 
 SITE: Site = load({}).site
@@ -498,6 +499,85 @@ def test_frame_times_are_the_plans_times(case: tuple[Tour, Occurrence]) -> None:
         assert sorted(times.times[index]) == [round(c.offset_s * 1000) for c in mine]
         stops = [round(c.offset_s * 1000) for c in mine if isinstance(c.command, Stop)]
         assert sorted(times.stops[index]) == stops
+
+
+# Cameras alike (a1-a3), one with another home (b), one with another transit (d), one
+# on a bus of its own with an address gap (c): what a plan reads of a camera.
+ALIKE = load_texts(
+    {
+        "site.yaml": """\
+site:
+  name: alike
+  timezone: Europe/London
+  location: {latitude: 51.5, longitude: -0.12}
+  buses:
+    main: {port: "loop://"}
+    far: {port: "loop://far", address_gap: 80ms}
+  cameras:
+    a1: {address: 1, home: 1, wash_preset: 9, bus: main}
+    a2: {address: 2, home: 1, wash_preset: 9, bus: main}
+    b: {address: 3, home: 2, wash_preset: 9, bus: main}
+    a3: {address: 4, home: 1, wash_preset: 9, bus: main}
+    d: {address: 5, home: 1, wash_preset: 9, transit: 1s, bus: main}
+    c: {address: 1, home: 1, wash_preset: 9, bus: far}
+"""
+    }
+).site
+
+
+# A go-to at the camera's own transit (or the site's).
+SITE_TRANSIT = st.builds(lambda p, d: {"goto": p, "dwell": d}, st.integers(1, 32), _ms(0, 5000))
+
+
+@st.composite
+def plain_jobs(draw: st.DrawFn) -> MaintenanceJob | RelayJob:
+    """Jobs that draw nothing (no jitter, no random order), on every camera."""
+    stagger = f"{draw(st.integers(0, 5000))}ms"
+    if draw(st.integers(0, 4)) == 0:
+        body = {"name": "r", "cameras": "all", "aux": "lights", "for": "2s", "stagger": stagger}
+        return RelayJob.model_validate({**body, "schedule": {"cron": "0 3 * * *"}})
+    return MaintenanceJob.model_validate(
+        {
+            "name": "j",
+            "cameras": "all",
+            "schedule": {"cron": "0 3 * * *"},
+            "steps": draw(st.lists(st.one_of(STEPS, SITE_TRANSIT), min_size=1, max_size=6)),
+            "stagger": stagger,
+            "end": draw(st.sampled_from(["home", "stay", "return", 9])),
+            "repeat": draw(st.sampled_from([1, 3, "90s"])),
+            "direction": draw(st.sampled_from(["forward", "backward", "alternate"])),
+        }
+    )
+
+
+def _as_moved(plan: FrameSchedule, camera: str, by_ms: int) -> tuple[list[object], list[object]]:
+    """A camera's commands and steps, ``by_ms`` earlier, as values."""
+    part = plan.for_camera(camera)
+    commands = [
+        (round(c.offset_s * 1000) - by_ms, c.command, c.tag.step, c.tag.round, c.tag.label)
+        for c in part.commands
+    ]
+    spans = [
+        (round(s.start_s * 1000) - by_ms, round(s.end_s * 1000) - by_ms, s.step, s.round, s.label)
+        for s in part.spans
+    ]
+    return commands, spans
+
+
+@PROPERTY
+@given(plain_jobs())
+def test_a_job_on_each_camera_is_the_job_on_that_camera_alone_moved_by_its_stagger(
+    job: MaintenanceJob | RelayJob,
+) -> None:
+    # Cameras alike get one plan worked out once and moved: it must be each camera's own.
+    occurrence = Occurrence(T0)
+    plan = compile_occurrence(ALIKE, job, occurrence)
+    for index, name in enumerate(plan.camera_names):
+        alone = job.model_copy(update={"cameras": [name], "stagger": timedelta(0)})
+        own = compile_occurrence(ALIKE, alone, occurrence, seed=plan.seed)
+        lead = index * round(job.stagger.total_seconds() * 1000)
+        assert _as_moved(plan, name, lead) == _as_moved(own, name, 0), name
+        assert plan.end_labels[index] == own.end_labels[0]
 
 
 @st.composite
