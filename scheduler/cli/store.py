@@ -9,8 +9,6 @@ older one forward).
 from __future__ import annotations
 
 import argparse
-import getpass
-import socket
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -333,6 +331,10 @@ def _repository(args: argparse.Namespace, *, create: bool = False) -> Iterator[T
 
 def _who() -> str:
     """Who makes a change: ``user@host``."""
+    # Imported here: every bbv tour command loads this module to list its commands.
+    import getpass
+    import socket
+
     try:
         user = getpass.getuser()
     except (KeyError, OSError):

@@ -512,25 +512,43 @@ def _busy_cameras(bundle: Bundle, found: dict[str, list[Occurrence]]) -> dict[st
     busy: dict[str, list[_Interval]] = defaultdict(list)
     for index, routine in enumerate(bundle.routines()):
         repeatable = isinstance(routine, RelayJob) or not (routine.random or routine.jitter)
-        cache: dict[timedelta | None, list[tuple[str, int, int]]] = {}
+        # Runs of one length hold each camera for the same stretch after their start:
+        # worked out once, then laid at every start by C-level maps (an hourly job on
+        # 96 cameras over 14 days: 32,000 intervals, 0.016 s of a Python loop each).
+        starts_of: dict[timedelta | None, list[int]] = {}
         for occurrence in found[routine.name]:
             length = occurrence.duration
-            spans = cache.get(length) if repeatable else None
-            if spans is None:
-                extents = camera_extents(site, routine, occurrence)
-                # Seconds (from milliseconds) to microseconds, as timedelta(seconds=) rounds.
-                spans = [
-                    (camera, round(lo * 1_000_000), round(hi * 1_000_000))
-                    for camera, (lo, hi) in extents.items()
-                ]
-                cache[length] = spans
             start = _micros(occurrence.start)
-            for camera, lo, hi in spans:
+            if repeatable:
+                starts_of.setdefault(length, []).append(start)
+                continue
+            for camera, lo, hi in _spans(site, routine, occurrence):
                 busy[camera].append((start + lo, start + hi, index))
+        for length, starts in starts_of.items():
+            occurrence = next(o for o in found[routine.name] if o.duration == length)
+            for camera, lo, hi in _spans(site, routine, occurrence):
+                busy[camera].extend(
+                    zip(
+                        map(lo.__add__, starts),
+                        map(hi.__add__, starts),
+                        repeat(index),
+                        strict=False,
+                    )
+                )
     for intervals in busy.values():
         # Ties on (start, end) keep the routines' order, as a stable sort on both would.
         intervals.sort()
     return busy
+
+
+def _spans(site: Site, routine: Routine, occurrence: Occurrence) -> list[tuple[str, int, int]]:
+    """``(camera, start, end)`` of the stretches an occurrence holds each camera, in
+    microseconds from its start."""
+    # Seconds (from milliseconds) to microseconds, as timedelta(seconds=) rounds.
+    return [
+        (camera, round(lo * 1_000_000), round(hi * 1_000_000))
+        for camera, (lo, hi) in camera_extents(site, routine, occurrence).items()
+    ]
 
 
 def _class(routine: Routine) -> str:
@@ -660,8 +678,10 @@ def _relay_conflicts(bundle: Bundle, busy: dict[str, list[_Interval]]) -> list[P
     relays = [isinstance(r, RelayJob) for r in routines]
     reported: set[tuple[str, str]] = set()
     problems: list[Problem] = []
+    if not any(relays):
+        return problems
     for camera, intervals in busy.items():
-        if not any(relays[item[2]] for item in intervals):
+        if not any(map(relays.__getitem__, map(_ROUTINE, intervals))):
             continue
         switched: dict[int, set[int]] = {}
 

@@ -12,12 +12,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Iterable
-from typing import Any
-
-from ruamel.yaml import YAML
-from ruamel.yaml.comments import CommentedMap, CommentedSeq
-from ruamel.yaml.scalarint import HexCapsInt
-from ruamel.yaml.scalarstring import DoubleQuotedScalarString
+from typing import TYPE_CHECKING, Any
 
 from scheduler.tour.model import (
     Alarm,
@@ -31,6 +26,9 @@ from scheduler.tour.model import (
     definition_kind,
     section_of,
 )
+
+if TYPE_CHECKING:
+    from ruamel.yaml.comments import CommentedMap
 
 __all__ = ["definitions", "document_of", "to_yaml"]
 
@@ -119,6 +117,11 @@ def to_yaml(source: Bundle | Iterable[Definition]) -> str:
 
     Definitions are validated first (ValidationError as for files).
     """
+    # ruamel.yaml is imported by what writes YAML alone: reading and checking files
+    # has no use for it (0.012 s of every bbv tour command's start, -X importtime).
+    from ruamel.yaml import YAML
+    from ruamel.yaml.comments import CommentedMap
+
     if isinstance(source, Bundle):
         bundle = source
     else:
@@ -143,6 +146,8 @@ def to_yaml(source: Bundle | Iterable[Definition]) -> str:
 
 
 def _site_yaml(site: Site) -> CommentedMap:
+    from ruamel.yaml.comments import CommentedMap
+
     doc = site.model_dump(mode="json", by_alias=True, exclude_defaults=True)
     if len(site.buses) == 1:
         # The loader fills in the only bus; writing it on every camera is noise.
@@ -154,6 +159,8 @@ def _site_yaml(site: Site) -> CommentedMap:
 
 
 def _routine_yaml(routine: Tour | MaintenanceJob | RelayJob | Alarm) -> CommentedMap:
+    from ruamel.yaml.comments import CommentedMap
+
     doc = routine.model_dump(mode="json", by_alias=True, exclude_defaults=True)
     doc.pop("name", None)
     doc.pop("type", None)
@@ -169,6 +176,10 @@ def _routine_yaml(routine: Tour | MaintenanceJob | RelayJob | Alarm) -> Commente
 
 
 def _node(value: Any, key: str) -> Any:
+    from ruamel.yaml.comments import CommentedMap, CommentedSeq
+    from ruamel.yaml.scalarint import HexCapsInt
+    from ruamel.yaml.scalarstring import DoubleQuotedScalarString
+
     if isinstance(value, dict):
         ordered = key in (_ROUTINE, "site")
         keys = sorted(value, key=lambda k: _RANK.get(k, len(_RANK))) if ordered else value
