@@ -17,7 +17,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from itertools import accumulate, compress, repeat
-from operator import add, floordiv, itemgetter
+from operator import add, floordiv, ge, itemgetter, sub
 
 from scheduler.bus.pacing import DEFAULT_REDUNDANCY
 from scheduler.protocol import AuxOff, AuxOn, Stop
@@ -389,47 +389,62 @@ def _rank(plan: FrameSchedule) -> tuple[int, int, datetime]:
 
 
 class _LazyHolds:
-    """The holds of :func:`arbitrate` (epoch µs), a run's extents worked out only when
-    a lower run on one of its cameras asks for them: a day's tour plan has 460,000
-    spans, and its extents alone took 0.35 s of a 24-hour preview (cProfile), while
-    nothing on its cameras ranks below it."""
+    """The holds of :func:`arbitrate` (epoch µs), a run's hold on a camera worked out
+    only when a lower run on that camera asks for it (a day's tour plan has 460,000
+    spans, and nothing on its cameras ranks below it). Each camera's runs are kept in
+    rank order, so those above a run are a bisection away: a day of an hourly job on
+    96 cameras asked 2,400 times, each over every run on the camera (0.045 s of a
+    0.12 s count under cProfile)."""
 
     def __init__(self, schedules: Sequence[FrameSchedule]) -> None:
-        self.on: dict[str, list[FrameSchedule]] = {}
-        for plan in schedules:
+        self.ranks = {id(plan): _rank(plan) for plan in schedules}
+        on: dict[str, list[tuple[tuple[int, int, datetime], int, FrameSchedule]]] = {}
+        for order, plan in enumerate(schedules):
             if plan.verbs == ("relay",):
                 continue  # a relay schedule switches an output; it does not drive the head
             for name in plan.camera_names:
-                self.on.setdefault(name, []).append(plan)
-        self.ranks = {id(plan): _rank(plan) for plan in schedules}
-        self.spans: dict[int, dict[str, tuple[int, int]]] = {}
+                on.setdefault(name, []).append((self.ranks[id(plan)], order, plan))
+        self.on_ranks: dict[str, list[tuple[int, int, datetime]]] = {}
+        self.on: dict[str, list[FrameSchedule]] = {}
+        self.on_starts: dict[str, list[int]] = {}
+        for name, runs in on.items():
+            runs.sort(key=_first)  # stable: the schedules' order at a tie
+            self.on_ranks[name] = [rank for rank, _, _ in runs]
+            self.on[name] = [plan for _, _, plan in runs]
+            self.on_starts[name] = [_epoch_us(plan.start) for _, _, plan in runs]
+        self.holds: dict[tuple[int, str], tuple[int, int] | None] = {}
 
     def against(
-        self, plan: FrameSchedule, camera: str, *, returning: bool
+        self, plan: FrameSchedule, camera: str, *, returning: bool, until: int
     ) -> list[tuple[int, int, bool]]:
         """``(start, end, higher)`` of the other runs' holds on ``camera`` that may hold
-        back a command of ``plan``: those ranked above it, and with ``returning`` all."""
+        back a command of ``plan`` due by ``until`` (epoch µs): those ranked above it,
+        and with ``returning`` all, that start by then."""
         mine = self.ranks.get(id(plan)) or _rank(plan)
+        runs, starts = self.on.get(camera, []), self.on_starts.get(camera, [])
+        above = bisect_right(self.on_ranks.get(camera, []), mine)
         out: list[tuple[int, int, bool]] = []
-        for other in self.on.get(camera, ()):
-            if other is plan:
+        for position in range(0 if returning else above, len(runs)):
+            other = runs[position]
+            if other is plan or starts[position] > until:
                 continue
-            higher = self.ranks[id(other)] > mine
-            if not (higher or returning):
-                continue
-            spans = self.spans.get(id(other))
-            if spans is None:
-                spans = self.spans[id(other)] = {
-                    name: (
-                        _epoch_us(other.start + timedelta(seconds=lo)),
-                        _epoch_us(other.start + timedelta(seconds=hi)),
-                    )
-                    for name, (lo, hi) in other.extents().items()
-                }
-            span = spans.get(camera)
-            if span is not None:
-                out.append((*span, higher))
+            hold = self._hold(other, camera)
+            if hold is not None:
+                out.append((*hold, position >= above))
         return out
+
+    def _hold(self, plan: FrameSchedule, camera: str) -> tuple[int, int] | None:
+        """When ``plan`` holds ``camera``: its first step to its end position (µs)."""
+        key = (id(plan), camera)
+        if key not in self.holds:
+            rows = plan.rows[plan.camera_names.index(camera)]
+            hold = None
+            if rows.span_starts:
+                base = _epoch_us(plan.start)
+                lo, hi = min(rows.span_starts), max(rows.span_ends)
+                hold = (base + lo * 1000, base + hi * 1000)
+            self.holds[key] = hold
+        return self.holds[key]
 
 
 def _blocked(
@@ -451,7 +466,7 @@ def _blocked(
         returning = plan.end_labels[camera].startswith("end: return")
         blocked: set[int] = set()
         for a_us, b_us, higher in holds.against(
-            plan, plan.camera_names[camera], returning=returning
+            plan, plan.camera_names[camera], returning=returning, until=latest
         ):
             if a_us > latest:
                 continue
@@ -493,7 +508,7 @@ def _ms_up_from(micros: int) -> int:
 
 
 def _epoch_us(instant: datetime) -> int:
-    delta = instant.astimezone(UTC) - datetime(1970, 1, 1, tzinfo=UTC)
+    delta = instant.astimezone(UTC) - _EPOCH
     return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
 
 
@@ -705,35 +720,58 @@ def busiest(items: list[int], window: int, shift: int = 0) -> tuple[int, int]:
     Events are counted per whole window first; a window lies within two whole ones,
     so only where two neighbours hold at least the best found so far is counted
     exactly, busiest first. A day's 465,000 frames: 0.05 s, where a bisection from
-    every event took 0.2 s (cProfile).
+    every event took 0.2 s (cProfile). With more events than whole windows, the
+    windows' edges are found by bisection instead of each event's window counted:
+    the bench day's frames, 0.056 s against 0.087 s (timeit).
     """
     if not items:
         return 0, 0
     # Plain ms are their own times: copying a day's 465,000 of them took 0.05 s.
     times = [event >> shift for event in items] if shift else items
-    per = Counter(map(floordiv, times, repeat(window)))
-    following = map(per.get, map((1).__add__, per), repeat(0))
-    bounds = dict(zip(per, map(add, per.values(), following), strict=True))
-    best, first = 0, 0
+    lowest, highest = times[0] // window, times[-1] // window
+    wholes: Sequence[int]
+    if highest - lowest < len(times):
+        wholes = range(lowest, highest + 1)
+        edges = range(lowest * window, (highest + 2) * window, window)
+        marks = list(map(bisect_left, repeat(times), edges))
+        counts = list(map(sub, marks[1:], marks))
+        pairs = list(map(add, counts, [*counts[1:], 0]))
+    else:
+        per = Counter(map(floordiv, times, repeat(window)))  # in time order: sorted input
+        wholes = list(per)
+        following = map(per.get, map((1).__add__, per), repeat(0))
+        pairs = list(map(add, per.values(), following))
     # The fullest pair first sets a high bar; then, in time order, only pairs that
     # reach it are counted (the earliest of equal windows wins).
-    top = max(bounds, key=bounds.__getitem__)
-    for whole in (top, *sorted(bounds)):
-        if bounds[whole] < best:
-            continue
-        lo = bisect_left(times, whole * window)
-        hi = bisect_left(times, (whole + 1) * window, lo)
-        for index in range(lo, hi):
-            count = bisect_left(times, times[index] + window, index) - index
-            if count > best or (count == best and index < first):
-                best, first = count, index
+    top = wholes[pairs.index(max(pairs))]
+    best, first = _fullest_from(times, window, top, 0, 0)
+    for at in compress(range(len(pairs)), map(ge, pairs, repeat(best))):
+        if pairs[at] >= best:
+            best, first = _fullest_from(times, window, wholes[at], best, first)
     return best, first
 
 
+def _fullest_from(
+    times: list[int], window: int, whole: int, best: int, first: int
+) -> tuple[int, int]:
+    """:func:`busiest`'s ``(count, first index)`` so far, with the windows that open in
+    whole window ``whole`` counted."""
+    lo = bisect_left(times, whole * window)
+    hi = bisect_left(times, (whole + 1) * window, lo)
+    for index in range(lo, hi):
+        count = bisect_left(times, times[index] + window, index) - index
+        if count > best or (count == best and index < first):
+            best, first = count, index
+    return best, first
+
+
+_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
 def _at_ms(epoch_ms: int) -> datetime:
-    return datetime(1970, 1, 1, tzinfo=UTC) + timedelta(milliseconds=epoch_ms)
+    return _EPOCH + timedelta(milliseconds=epoch_ms)
 
 
 def _epoch_ms(instant: datetime) -> int:
-    delta = instant.astimezone(UTC) - datetime(1970, 1, 1, tzinfo=UTC)
+    delta = instant.astimezone(UTC) - _EPOCH
     return (delta.days * 86_400 + delta.seconds) * 1000 + delta.microseconds // 1000

@@ -224,6 +224,7 @@ def test_a_tally_of_the_wash_over_the_walk() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(
+    # More events than whole windows (counted by their edges) and fewer (one by one).
     times=st.lists(st.integers(0, 5_000), max_size=200),
     window=st.sampled_from([1, 7, 250, 1000]),
 )
@@ -234,3 +235,4 @@ def test_the_busiest_window_is_the_earliest_of_the_fullest(times: list[int], win
     counts = [sum(1 for u in plain[i:] if u < t + window) for i, t in enumerate(plain)]
     expected = (max(counts), counts.index(max(counts))) if counts else (0, 0)
     assert busiest(items, window, 4) == expected
+    assert busiest(plain, window) == expected, "plain ms"
