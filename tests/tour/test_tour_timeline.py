@@ -224,8 +224,15 @@ def test_a_tally_of_the_wash_over_the_walk() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(
-    # More events than whole windows (counted by their edges) and fewer (one by one).
-    times=st.lists(st.integers(0, 5_000), max_size=200),
+    # More events than whole windows (counted by their edges) and fewer (one by one);
+    # some bunched at the edges of whole windows, where the fullest straddles two.
+    times=st.lists(
+        st.one_of(
+            st.integers(0, 5_000),
+            st.builds(lambda k, d: max(0, k * 1000 + d), st.integers(0, 5), st.integers(-3, 3)),
+        ),
+        max_size=200,
+    ),
     window=st.sampled_from([1, 7, 250, 1000]),
 )
 def test_the_busiest_window_is_the_earliest_of_the_fullest(times: list[int], window: int) -> None:
