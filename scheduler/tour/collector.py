@@ -8,10 +8,12 @@ its full passes walk everything alive, so a load pays for them again and again. 
 load leaves in cycles is collected on the next pass once the collector runs again.
 
 ``bbv tour preview`` runs paused from start to end: its plans are freed before the
-collector runs again. A compile alone is not paused: its rows (tuples of ints) are
-untracked by the collector's first look at them, which on passes along the way costs
-the bench day 0.06 s of 0.35 s, but once the collector is back on, its first pass
-over the day's 920,000 rows at once took 0.2-0.6 s.
+collector runs again. A compile alone is not paused: a plan is a few columns of ints
+a camera (scheduler.tour.compiler.CameraRows), which gives the collector next to
+nothing to walk (the bench day compiles in 0.095 s with it on or off). Its merged
+rows, 920,000 tuples of ints for that day, are built only when asked for; when they
+were what a compile built, passes along the way cost it 0.06 s of 0.35 s, and the
+collector's first pass over them once back on took 0.2-0.6 s.
 """
 
 from __future__ import annotations

@@ -245,11 +245,10 @@ class FrameSchedule:
     into ``command_table`` and the routine's steps. ``events`` and ``span_rows`` (the
     cameras' rows merged, as tuples of ints) and ``commands`` and ``spans`` (as
     values) are built from them on first use. A day of 96 cameras is ~460,000
-    commands: its columns are a tuple a camera where its merged rows are 920,000
-    tuples, which cost a compile 0.13 s to build and 0.10 s to sort, and whose first
-    pass of the cyclic collector took 0.2-0.6 s more (cProfile, the bench site). What
-    reads a plan a camera at a time (the engine's tracks, the preview's counts) never
-    builds them.
+    commands: eight tuples a camera as columns, where its merged rows are 920,000
+    tuples, which cost a compile 0.13 s to build and 0.10 s to sort (cProfile, the
+    bench site) and the cyclic collector a pass over each. What reads a plan a camera
+    at a time (the engine's tracks, the preview's counts and loads) never builds them.
     """
 
     source: str
