@@ -43,7 +43,6 @@ from datetime import date, datetime, timedelta
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
-from scheduler.bus.lanes import Lane
 from scheduler.bus.lease import Lease
 from scheduler.bus.report import Answer, await_report
 from scheduler.bus.ticket import TicketState
@@ -58,6 +57,7 @@ from scheduler.engine.fedjournal import fed
 from scheduler.engine.lines import Lines
 from scheduler.engine.manual import MANUAL, ManualDesk
 from scheduler.engine.ownership import Claim, Handover, Ownership, Rank
+from scheduler.engine.pausing import PAUSE, Pauses
 from scheduler.engine.recorder import Records
 from scheduler.engine.runner import Runner, RunnerState, holder_of
 from scheduler.engine.safety import RelayJournal
@@ -66,7 +66,7 @@ from scheduler.engine.startpolicy import Join, Skip
 from scheduler.engine.topology import BusChanges, bus_changes
 from scheduler.engine.triggers import DEFAULT_HORIZON, ClockTriggers, Firing, Triggers, upcoming
 from scheduler.errors import BbvError, EngineError, NotFoundError
-from scheduler.protocol import Command, GotoPreset, ReportPosition
+from scheduler.protocol import Command, ReportPosition
 from scheduler.protocol.frame import ADDRESS_MAX, ADDRESS_MIN
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import FrameSchedule, compile_occurrence
@@ -88,7 +88,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SAFETY = "safety"
-PAUSE = "pause"
 _RANKS = {"tour": Rank.TOUR, "maintenance": Rank.MAINTENANCE}
 #: the engine's thread wakes at least this often (it is woken early whenever needed)
 _MAX_SLEEP_S = 5.0
@@ -205,6 +204,7 @@ class Engine:
         self._next_id = 1
         self.desk = ManualDesk(self)
         self.alarms = AlarmDesk(self)
+        self.pauses = Pauses(self)
         self._loaded: Loaded | None = None
         self.state = "starting"
         self.started_wall: datetime | None = None
@@ -781,25 +781,9 @@ class Engine:
             names = self._cameras_named(cameras)
             now = self.clock.monotonic()
             until = None if duration_s is None else now + duration_s
-            homes = self.site.defaults.on_pause == "home"
-            for name in names:
-                change = self.ownership.claim(name, Rank.PAUSE, PAUSE, now, until=until)
-                if change is not None:
-                    self.apply(change, now)
-                owner = self.ownership.owner(name)
-                cam = self.site.cameras[name]
-                if homes and owner is not None and owner.holder == PAUSE and cam.home:
-                    self.unit_of(name).guard.submit(
-                        cam.address, GotoPreset(cam.home), lane=Lane.MANUAL, tag="pause"
-                    )
+            every = cameras is None
+            self.pauses.pause(names, now, until, every=every, for_s=duration_s, actor=actor)
             ends = None if until is None else self.wall_of(until, now)
-            self.records.audit(
-                actor=actor,
-                action="pause",
-                camera=None if cameras is None else ",".join(names),
-                detail={"for_s": duration_s},
-                at=self.clock.now(),
-            )
             self._wake.set()
         which = "every camera" if cameras is None else ", ".join(names)
         return {
@@ -814,22 +798,7 @@ class Engine:
         with self._lock:
             self._check_running()
             names = self._cameras_named(cameras)
-            now = self.clock.monotonic()
-            resumed = []
-            for name in names:
-                if self.ownership.claim_of(name, PAUSE) is None:
-                    continue
-                resumed.append(name)
-                change = self.ownership.release(name, PAUSE)
-                if change is not None:
-                    self.apply(change, now)
-            self.records.audit(
-                actor=actor,
-                action="resume",
-                camera=None if cameras is None else ",".join(names),
-                detail=None,
-                at=self.clock.now(),
-            )
+            resumed = self.pauses.resume(names, every=cameras is None, actor=actor)
             self._wake.set()
         text = ", ".join(resumed) if resumed else "nothing was paused"
         return {"cameras": resumed, "message": f"resumed: {text}"}
@@ -906,15 +875,7 @@ class Engine:
 
     def paused(self) -> dict[str, str | None]:
         """Paused cameras and when their pause ends (ISO; None: until resumed)."""
-        now = self.clock.monotonic()
-        out: dict[str, str | None] = {}
-        for name in self.site.cameras:
-            claim = self.ownership.claim_of(name, PAUSE)
-            if claim is not None:
-                out[name] = (
-                    None if claim.until is None else self.wall_of(claim.until, now).isoformat()
-                )
-        return out
+        return self.pauses.paused()
 
     def _cameras_named(self, refs: list[str] | None) -> list[str]:
         if refs is None:
