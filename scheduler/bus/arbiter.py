@@ -174,6 +174,7 @@ class BusArbiter:
         self._pacer_request = pacer
         self._pacer: SharedPacer | None = None
         self._step_earliest: float | None = None
+        self._ready_slack: float | None = None  # the last step's: see WakeTuner.ready
         # The thread's plan, made atomically with its decision: awake (it will decide
         # again before sleeping), or asleep until a time (None: until woken).
         self._awake = True
@@ -424,8 +425,11 @@ class BusArbiter:
             raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
         return self._step()
 
-    def _step(self) -> float | None:
+    def _step(self, window: float = 0.0) -> float | None:
+        """One step; a frame that may start within ``window`` seconds is chosen now and
+        written on its instant (software pacing)."""
         self._step_earliest = None
+        self._ready_slack = None
         now, wall = self._clock.monotonic(), self._clock.now()
         if self._state is PortState.CLOSED:
             raise BusError(f"the arbiter for {self.url} is not open")
@@ -450,15 +454,21 @@ class BusArbiter:
                 return resume
             # A frame handed over now starts when the wire frees: that is its "now".
             line_now = max(now, free)
+            window = 0.0
         with self._lock:
             self._awake = True
-            action = self._core.next_action(line_now, wall)
+            action = self._core.next_action(line_now, wall, window)
             if isinstance(action, Send):
                 self._in_flight = action.item
             else:
                 self._update_idle()
                 self._plan(action.until)
         if isinstance(action, Send):
+            if not uart:
+                ready = self._clock.monotonic()
+                self._ready_slack = action.earliest - ready
+                if action.at > ready and not self._hold_until(action):
+                    return self._step(window)  # a more urgent frame came meanwhile: it goes
             sent = self._send(action, line_now if uart else None)
             if sent and uart:
                 # The UART paces the frame just queued; look again half a frame before
@@ -472,12 +482,29 @@ class BusArbiter:
                 # The spacing floor keeps the next frame at least (1 - slack) slots off,
                 # so the next step is a wait: decide it now, and tell the listeners once
                 # for both (with core's lane tuple, pump() went from 46 to 42 us a frame).
-                return self._step()
+                slack = self._ready_slack
+                next_at = self._step()
+                self._ready_slack = slack
+                return next_at
             self._finish_step()
             return self._clock.monotonic()
         self._finish_step()
         self._step_earliest = action.earliest
         return action.until
+
+    def _hold_until(self, action: Send) -> bool:
+        """Spin until the chosen frame may start (at most the decision window); whether
+        it still goes: a more urgent frame queued meanwhile takes its place."""
+        at = action.at
+        monotonic = self._clock.monotonic
+        while monotonic() < at:
+            pass
+        with self._lock:
+            if not self._core.preempted(action):
+                return True
+            self._in_flight = None
+            self._core.requeue(action.item)
+        return False
 
     def _send(self, action: Send, line_start: float | None) -> bool:
         """Write one frame; whether it went. ``line_start`` (UART pacing) is when it
@@ -589,47 +616,41 @@ class BusArbiter:
 
     # The thread ---------------------------------------------------------------------------
 
-    def paced_step(self) -> tuple[float | None, float | None]:
-        """One step for the shared pacer: when to step next, and the soonest a frame may
-        start (see :class:`~scheduler.bus.pacer.Paced`)."""
+    def paced_step(self, window: float = 0.0) -> tuple[float | None, float | None, float | None]:
+        """One step for the shared pacer (see :class:`~scheduler.bus.pacer.Paced`)."""
         if self._stopping:
-            return None, None
-        next_at = self._step()
-        return next_at, self._step_earliest
+            return None, None, None
+        next_at = self._step(window)
+        return next_at, self._step_earliest, self._ready_slack
 
     def _run(self) -> None:
         if isinstance(self._clock, SystemClock):
             tune_thread()
+        aimed = False
         while not self._stopping:
             self._wake.clear()
             try:
-                next_at = self._step()
+                next_at = self._step(self._tuner.window)
             except Exception:
                 # A bug must not kill the line's only writer, nor spin: log and pause.
                 log.exception("bus %s: arbiter step failed", self.url)
                 next_at = self._clock.monotonic() + _STEP_FAILURE_PAUSE
+            if aimed:
+                self._tuner.ready(self._ready_slack)
             if self._stopping:
                 break
-            self._sleep_until(next_at)
+            aimed = self._sleep_until(self._tuner.step_at(next_at, self._step_earliest))
 
-    def _sleep_until(self, next_at: float | None) -> None:
-        """Sleep until the step's time (aimed by the tuner) or a wake; spin only the
-        last, bounded stretch of a wake-up that came before the frame may start."""
-        if next_at is None:
+    def _sleep_until(self, step_at: float | None) -> bool:
+        """Sleep until ``step_at`` or a wake; whether the sleep ran its course (the
+        next step is then the one it was aimed at)."""
+        if step_at is None:
             self._clock.wait(self._wake, None)
-            return
-        earliest = self._step_earliest
-        now = self._clock.monotonic()
-        if earliest is not None and self._tuner.spin(earliest - now):
-            while self._clock.monotonic() < earliest and not self._wake.is_set():
-                pass
-            return
-        until = next_at if earliest is None else self._tuner.aim(next_at)
-        timeout = until - now
+            return False
+        timeout = step_at - self._clock.monotonic()
         if timeout <= 0:
-            return
-        if not self._clock.wait(self._wake, timeout):
-            self._tuner.overslept(self._clock.monotonic() - until)
+            return False
+        return not self._clock.wait(self._wake, timeout)
 
     # Internals ------------------------------------------------------------------------
 

@@ -55,18 +55,28 @@ _LANES = tuple(Lane)  # iterating the enum class itself costs a generator per st
 
 @dataclass(frozen=True, slots=True)
 class Send:
-    """Put ``item`` on the wire now; ``planned`` is the start the schedule booked."""
+    """Put ``item`` on the wire at ``at`` (the step's ``now`` unless it decided ahead);
+    ``planned`` is the start the schedule booked, ``earliest`` the soonest the frame
+    could lawfully start (it may be past: the step came late), ``rank`` the lane it
+    was chosen in and ``mark`` the submissions seen when it was chosen (see
+    :meth:`BusCore.preempted`)."""
 
     item: QueuedFrame
     planned: float
+    at: float = -math.inf
+    earliest: float = -math.inf
+    rank: int = 0
+    mark: int = 0
 
 
 @dataclass(frozen=True, slots=True)
 class Wait:
     """Nothing to send before ``until`` (monotonic seconds; None: until a submission).
 
-    ``earliest`` is the soonest a step could act (a frame may start a tolerance before
-    its slot, never before the spacing floor): a waker that aims early stops there."""
+    ``earliest`` is the soonest the next frame could start (a tolerance before its
+    slot, never before the spacing floor; None when no frame waits on the line's pace
+    or a frame's own time): a step run up to the decision window before it sends it.
+    ``until`` also covers a queued frame's deadline, when it is dropped."""
 
     until: float | None
     earliest: float | None = None
@@ -125,6 +135,10 @@ class BusCore:
         # every step was ~10% of a saturated bus's samples. Keyed by the queue's version.
         self._chains_at = -1
         self._chains: tuple[dict[int, tuple[Lane, QueuedFrame]], set[int]] = ({}, set())
+        # Submissions counted as they are queued, and per lane the count at its latest:
+        # a frame chosen ahead of its start is put back if a more urgent one came since.
+        self._enqueued = 0
+        self._lane_mark = [0] * len(_LANES)
 
     # Submission -----------------------------------------------------------------
 
@@ -179,6 +193,8 @@ class BusCore:
             self._drop(old, DropReason.SUPERSEDED, now, wall)
         item.ticket._add_copy()
         self.queue.add(item)
+        self._enqueued += 1
+        self._lane_mark[item.lane] = self._enqueued
 
     def cancel(self, match: Callable[[QueuedFrame], bool], now: float, wall: datetime) -> int:
         """Drop every queued frame ``match`` accepts; how many were dropped."""
@@ -196,15 +212,20 @@ class BusCore:
 
     # The step ----------------------------------------------------------------------
 
-    def next_action(self, now: float, wall: datetime) -> Action:
-        """What to do at ``now``: a frame to send, or how long nothing can happen."""
+    def next_action(self, now: float, wall: datetime, window: float = 0.0) -> Action:
+        """What to do at ``now``: a frame to send, or how long nothing can happen.
+
+        With a ``window``, a frame that may start within that many seconds is chosen
+        now, to be written at ``Send.at`` (the caller waits until then): the decision
+        takes time, the write should not."""
         expiry = self.expire(now, wall)
         if not len(self.queue):
             return Wait(None)
         line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
-        if line.earliest > now + EPSILON:
-            return Wait(_earliest(line.target, expiry), _earliest(line.earliest, expiry))
-        reach = now + self.tolerance + EPSILON
+        horizon = now + window
+        if line.earliest > horizon + EPSILON:
+            return Wait(_earliest(line.target, expiry), _earliest(line.earliest))
+        reach = horizon + self.tolerance + EPSILON
         self.queue.release(reach)
         promoted, blocked = self._relay_chains()
         best: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
@@ -232,17 +253,26 @@ class BusCore:
             if free <= reach and (best is None or key < best[0]):
                 best = (key, head, pacing.ready_time(head.not_before, free))
         if best is not None:
-            _, item, ready = best
+            key, item, ready = best
             self.queue.remove(item)
-            planned = pacing.planned_start(self._due, ready, now, self.tolerance, self.slot)
-            return Send(item, planned)
+            earliest = max(line.earliest, ready - self.tolerance)
+            at = earliest if earliest > now + EPSILON else now
+            planned = pacing.planned_start(self._due, ready, at, self.tolerance, self.slot)
+            return Send(item, planned, at, earliest, key[0], self._enqueued)
         pending = self.queue.next_not_before()
         if pending is not None:
             soonest = min(soonest, pending)
         return Wait(
             _earliest(max(line.target, soonest), expiry),
-            _earliest(max(line.earliest, soonest - self.tolerance), expiry),
+            _earliest(max(line.earliest, soonest - self.tolerance)),
         )
+
+    def preempted(self, send: Send) -> bool:
+        """Whether a frame of a more urgent lane than ``send``'s was queued since it was
+        chosen: a frame chosen ahead of its start then goes back (with ``requeue``), so
+        that a stop still waits behind at most the frame on the wire."""
+        marks = self._lane_mark
+        return any(marks[rank] > send.mark for rank in range(send.rank))
 
     def soonest_start(self, item: QueuedFrame, now: float) -> float:
         """A lower bound of when ``item`` could start (relay order aside)."""

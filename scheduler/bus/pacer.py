@@ -15,14 +15,19 @@ reading would block the thread, and must not hold up other lines) keep their own
 thread.
 
 The pacer's thread waits on an event with the injected clock and never polls: a line
-that is due wakes it through :meth:`SharedPacer.kick`. Timing within a sleep follows
-:mod:`scheduler.bus.waker` (aim at the slot less the median oversleep, spin only a
-short bounded stretch).
+that is due wakes it through :meth:`SharedPacer.kick`. Each line's next step sits in a
+heap by time, so a wake-up costs the lines it steps, not the lines it holds. A line
+is stepped a learned lead before its next frame may start (:mod:`scheduler.bus.waker`):
+the step chooses the frame, spins the rest of the way and writes on the instant.
+Lines that come due while others are stepped are taken in the same wake-up, in the
+order of their times.
 """
 
 from __future__ import annotations
 
 import contextlib
+import heapq
+import itertools
 import logging
 import math
 import sys
@@ -65,10 +70,18 @@ class Paced(Protocol):
 
     url: str
 
-    def paced_step(self) -> tuple[float | None, float | None]:
-        """Do what is due; when to step next (None: on a kick) and the soonest a frame
-        may start (None: no frame is waiting on the line's pace)."""
+    def paced_step(self, window: float = 0.0) -> tuple[float | None, float | None, float | None]:
+        """Do what is due, choosing a frame that may start within ``window`` seconds;
+        when to step next (None: on a kick), the soonest its next frame may start
+        (None: no frame waits on the line's pace), and how long before it could start
+        the frame just sent was ready (None: none was; negative: after)."""
         ...
+
+
+# Heap entries: (time, version, line). Versions are drawn from one counter, and an entry
+# is live while its version is the line's current one: each step, and a removal, makes
+# the line's older entries stale.
+_Entry = tuple[float, int, Paced]
 
 
 class SharedPacer:
@@ -84,10 +97,13 @@ class SharedPacer:
         self._lock = threading.Lock()
         self._stepping = threading.Lock()  # held while a line's step runs
         self._wake = threading.Event()
-        self._lines: dict[Paced, tuple[float | None, float | None]] = {}
-        self._kicked: set[Paced] = set()
+        self._versions: dict[Paced, int] = {}
+        self._heap: list[_Entry] = []
+        self._version = itertools.count()
+        self._kicked: dict[Paced, None] = {}  # in kick order
         self._thread: threading.Thread | None = None
         self._tuner = WakeTuner(learn=isinstance(self.clock, SystemClock))
+        self._aimed = False  # the last sleep ran its course: the heap's head is its aim
 
     @classmethod
     def default(cls) -> SharedPacer:
@@ -103,12 +119,13 @@ class SharedPacer:
 
     def __len__(self) -> int:
         with self._lock:
-            return len(self._lines)
+            return len(self._versions)
 
     def add(self, line: Paced) -> None:
         """Step ``line`` from now on (its first step at once)."""
         with self._lock:
-            self._lines[line] = (-math.inf, None)
+            self._versions[line] = next(self._version)
+            self._kicked[line] = None
             if self._threaded and (self._thread is None or not self._thread.is_alive()):
                 self._thread = threading.Thread(target=self._run, name="bbv-bus pacer", daemon=True)
                 self._thread.start()
@@ -117,8 +134,8 @@ class SharedPacer:
     def remove(self, line: Paced) -> None:
         """Stop stepping ``line``; returns once no step of it runs."""
         with self._lock:
-            self._lines.pop(line, None)
-            self._kicked.discard(line)
+            self._versions.pop(line, None)
+            self._kicked.pop(line, None)
         if threading.current_thread() is not self._thread:
             with self._stepping:
                 pass
@@ -126,71 +143,91 @@ class SharedPacer:
     def kick(self, line: Paced) -> None:
         """Step ``line`` as soon as possible (something was submitted or cancelled)."""
         with self._lock:
-            if line not in self._lines:
+            if line not in self._versions:
                 return
-            self._kicked.add(line)
+            self._kicked[line] = None
         self._wake.set()
 
     def run_due(self) -> float | None:
-        """Step every line that is due now; the soonest next step of any (None: only a
-        kick can make anything happen). The thread's loop; tests call it by hand."""
-        return self._run_due()[0]
-
-    def _run_due(self) -> tuple[float | None, float | None]:
-        """``run_due``, with the soonest-a-frame-may-start of the line due first."""
-        now = self.clock.monotonic()
-        with self._lock:
-            kicked, self._kicked = self._kicked, set()
-            due = [
-                line
-                for line, (at, _) in self._lines.items()
-                if line in kicked or (at is not None and at <= now + _EPSILON)
-            ]
-        if due:
+        """Step every line that is due now (and those that come due meanwhile); the
+        soonest next step of any (None: only a kick can make anything happen). The
+        thread's loop; tests call it by hand."""
+        aimed, self._aimed = self._aimed, False
+        stepped: set[Paced] = set()
+        window = self._tuner.window
+        while True:
+            line = self._next_due(stepped)
+            if line is None:
+                break
+            stepped.add(line)
             with self._stepping:
-                for line in due:
-                    try:
-                        plan = line.paced_step()
-                    except Exception:
-                        # A bug must not stop every line nor spin: log, pause this one.
-                        log.exception("bus %s: arbiter step failed", line.url)
-                        plan = (self.clock.monotonic() + _STEP_FAILURE_PAUSE, None)
-                    with self._lock:
-                        if line in self._lines:
-                            self._lines[line] = plan
+                try:
+                    until, earliest, slack = line.paced_step(window)
+                except Exception:
+                    # A bug must not stop every line nor spin: log, pause this one.
+                    log.exception("bus %s: arbiter step failed", line.url)
+                    until = self.clock.monotonic() + _STEP_FAILURE_PAUSE
+                    earliest = slack = None
+            if aimed:
+                # The first step after a sleep that ran its course is the one it aimed at.
+                self._tuner.ready(slack)
+                aimed = False
+            step_at = self._tuner.step_at(until, earliest)
+            with self._lock:
+                if line in self._versions:
+                    version = next(self._version)
+                    self._versions[line] = version
+                    if step_at is not None:
+                        heapq.heappush(self._heap, (step_at, version, line))
         with self._lock:
             if self._kicked:
-                return -math.inf, None
-            soonest: tuple[float | None, float | None] = (None, None)
-            for at, earliest in self._lines.values():
-                if at is not None and (soonest[0] is None or at < soonest[0]):
-                    soonest = (at, earliest)
-        return soonest
+                return -math.inf
+            return self._head()
+
+    def _next_due(self, stepped: set[Paced]) -> Paced | None:
+        """The next line to step now: a kicked one, else the soonest due that this
+        wake-up has not stepped yet (one that asks again at once waits for the next)."""
+        with self._lock:
+            for line in self._kicked:
+                if line not in stepped:
+                    del self._kicked[line]
+                    return line
+            head = self._head()
+            if head is None or head > self.clock.monotonic() + _EPSILON:
+                return None
+            line = self._heap[0][2]
+            if line in stepped:
+                return None
+            heapq.heappop(self._heap)
+            return line
+
+    def _head(self) -> float | None:
+        """The soonest live step time (stale entries dropped). Lock held."""
+        heap, versions = self._heap, self._versions
+        while heap:
+            at, version, line = heap[0]
+            if versions.get(line) == version:
+                return at
+            heapq.heappop(heap)
+        return None
 
     def _run(self) -> None:
         if isinstance(self.clock, SystemClock):
             tune_thread()
         while True:
             self._wake.clear()
-            soonest, earliest = self._run_due()
+            soonest = self.run_due()
             with self._lock:
-                if not self._lines:
+                if not self._versions:
                     self._thread = None
                     return
-            self._sleep_until(soonest, earliest)
+            self._sleep_until(soonest)
 
-    def _sleep_until(self, soonest: float | None, earliest: float | None) -> None:
+    def _sleep_until(self, soonest: float | None) -> None:
         if soonest is None:
             self.clock.wait(self._wake, None)
             return
-        now = self.clock.monotonic()
-        if earliest is not None and self._tuner.spin(earliest - now):
-            while self.clock.monotonic() < earliest and not self._wake.is_set():
-                pass
-            return
-        until = soonest if earliest is None else self._tuner.aim(soonest)
-        timeout = until - now
+        timeout = soonest - self.clock.monotonic()
         if timeout <= 0:
             return
-        if not self.clock.wait(self._wake, timeout):
-            self._tuner.overslept(self.clock.monotonic() - until)
+        self._aimed = not self.clock.wait(self._wake, timeout)

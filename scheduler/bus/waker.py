@@ -13,30 +13,40 @@ at most the frame on the wire and the one queued.
 **Software pacing** (a pty, ``socket://``, ``rfc2217://``, ``sim://``: ports that take
 bytes at once or whose buffer says nothing about the wire): the thread sleeps to the
 slot. A frame may start from ``tolerance`` before its slot, and lateness up to a
-slot is made up by the frames after it (see :mod:`scheduler.bus.pacing`), so the
-sleep aims at the slot minus the learned median oversleep of timer wake-ups. Measured
-on a 2-vCPU Linux VM with the thread's timer slack at 1 us, a sleep of 8 ms woke 55 us
-late at the median, 80 us at p90 and 100-130 us at p99: with the tolerance (83 us at
-9600 8N1) nearly all land in time, and a spin is needed only for a wake-up that comes
-before the frame may start (the median aim lands half of them early when the line is
-catching up at its spacing floor, and on fast lines). That spin is bounded
-(``SPIN_MAX``); anything earlier sleeps again. The busy poll this replaces cost about
-0.7 ms of CPU a frame and held the interpreter lock meanwhile.
+slot is made up by the frames after it (see :mod:`scheduler.bus.pacing`). What counts
+is when the write begins, not when the thread wakes: after a wake-up the step still
+has to choose the frame (tens of microseconds of Python), and on a line catching up at
+its spacing floor every microsecond between the soonest lawful start and the write is
+lost. So a step is run ``lead`` before that instant and the decision is made ahead:
+the frame is chosen, the step spins the rest of the way (at most ``SPIN_MAX``) and
+writes on the instant. The lead is learned: it grows when a frame was ready late and
+shrinks when it was early, four to one, so it settles where about one frame in five is
+ready late (by a few microseconds) and the spin is short for the rest. It takes in the
+timer's oversleep (55 us median, 100-130 us p99 for an 8 ms sleep on a 2-vCPU VM with
+the thread's timer slack at 1 us), the interpreter lock and the decision itself.
+Aiming the wake-up at the slot and deciding only once it had come put the write 90-140
+us after the soonest start on average (bench/multibus.py): more than the 83 us a frame
+the floor can make up, so the lines fell steadily behind and lost what they carried.
 
-A fake clock's waits are exact, so on one the thread sleeps straight to the slot.
+A fake clock's waits are exact and the decision takes no time on it: there the step is
+run at the slot itself, with no lead and no spin.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 
-#: a wake-up this close before the soonest instant a frame may start spins the rest
-SPIN_MAX = 0.0002
-#: how far one sample moves the learned oversleep. It tracks the median, not the mean:
-#: a wake-up 1.7 ms late once in a few hundred pulled a mean to 87 us while the median
-#: was 50 us, and the aim then woke most frames early.
-MEDIAN_STEP = 0.000002
-MAX_OVERSLEEP = 0.002
+#: the most a step decides ahead of the soonest instant its frame may start, and so
+#: the longest it spins before writing
+SPIN_MAX = 0.0003
+#: the learned lead's bound (below SPIN_MAX: a step run at its lead always decides)
+LEAD_MAX = 0.00025
+LEAD_INITIAL = 0.00008
+#: how far one sample moves the lead: up when the frame was ready late, down when
+#: early; four to one settles where one frame in five is ready late
+LEAD_UP = 0.000004
+LEAD_DOWN = 0.000001
 
 
 class Pacing(enum.Enum):
@@ -47,28 +57,34 @@ class Pacing(enum.Enum):
 
 
 class WakeTuner:
-    """Learned oversleep of timer wake-ups, and where to aim a sleep before a slot."""
+    """When to run a line's step, and how far ahead a step decides (learned)."""
 
     def __init__(self, *, learn: bool) -> None:
         self.learn = learn
-        self.oversleep = 0.0
+        self.lead = LEAD_INITIAL if learn else 0.0
 
-    def aim(self, slot: float) -> float:
-        """The instant to sleep until for a frame due to start at ``slot``: the learned
-        median oversleep before it. Exact waits (a fake clock's) go to the slot."""
-        return slot - self.oversleep if self.learn else slot
+    @property
+    def window(self) -> float:
+        """How far ahead of the soonest start a step chooses its frame (and spins)."""
+        return SPIN_MAX if self.learn else 0.0
 
-    def spin(self, remaining: float) -> bool:
-        """Whether ``remaining`` seconds before a frame may start are spun, not slept."""
-        return self.learn and 0.0 < remaining <= SPIN_MAX
+    def step_at(self, until: float | None, earliest: float | None) -> float | None:
+        """When to run the next step of a line that waits until ``until`` (None: until
+        woken) and whose next frame may start at ``earliest`` (None: no frame waits on
+        the line's pace): the lead before ``earliest``, and never after ``until``."""
+        if until is None or earliest is None or not self.learn:
+            return until
+        return min(until, earliest - self.lead)
 
-    def overslept(self, late: float) -> None:
-        """A timed wait ended ``late`` seconds after it was asked to."""
-        if self.learn:
-            if late > self.oversleep:
-                self.oversleep = min(MAX_OVERSLEEP, self.oversleep + MEDIAN_STEP)
-            elif late < self.oversleep:
-                self.oversleep = max(0.0, self.oversleep - MEDIAN_STEP)
+    def ready(self, slack: float | None) -> None:
+        """A step run at its lead had its frame ready ``slack`` seconds before the
+        frame could start (negative: after); None or not finite: nothing learned."""
+        if not self.learn or slack is None or not math.isfinite(slack):
+            return
+        if slack < 0:
+            self.lead = min(LEAD_MAX, self.lead + LEAD_UP)
+        else:
+            self.lead = max(0.0, self.lead - LEAD_DOWN)
 
 
 def uart_handover(wire_free: float, frame_time: float) -> float:

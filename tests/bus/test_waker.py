@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 
 from scheduler.bus.waker import (
-    MEDIAN_STEP,
+    LEAD_DOWN,
+    LEAD_MAX,
+    LEAD_UP,
     SPIN_MAX,
     WakeTuner,
     uart_handover,
@@ -16,41 +18,63 @@ FT = 80 / 9600
 TOL = 0.01 * FT
 
 
-def test_exact_waits_go_to_the_slot() -> None:
+def test_exact_waits_step_at_the_slot_and_decide_nothing_ahead() -> None:
     tuner = WakeTuner(learn=False)
-    assert tuner.aim(10.0) == 10.0
-    assert not tuner.spin(0.0001)
-    tuner.overslept(0.001)
-    assert tuner.oversleep == 0.0
-
-
-def test_a_sleep_aims_the_median_wake_up_at_the_slot() -> None:
-    tuner = WakeTuner(learn=True)
-    tuner.oversleep = 0.00005
-    assert tuner.aim(10.0) == pytest.approx(10.0 - 0.00005)
+    assert tuner.step_at(10.0, 9.9999) == 10.0
+    assert tuner.window == 0.0
+    tuner.ready(-0.001)
+    assert tuner.lead == 0.0
 
 
 @pytest.mark.parametrize(
-    ("remaining", "spun", "why"),
+    ("until", "earliest", "expected", "why"),
     [
-        (0.0, False, "nothing left: go"),
-        (0.00005, True, "a wake-up 50 us before the window: spin it"),
-        (SPIN_MAX, True, "the bound itself"),
-        (SPIN_MAX * 1.01, False, "longer: sleep again"),
-        (-0.001, False, "already inside the window"),
+        (None, None, None, "nothing to do: until woken"),
+        (10.0, None, 10.0, "no frame waits on the line's pace (a deadline, a retry)"),
+        (10.0, 9.9999, 9.9999 - 0.0001, "the lead before the soonest start"),
+        (10.0, 10.5, 10.0, "never after until (a deadline comes first)"),
     ],
 )
-def test_only_a_short_stretch_is_spun(remaining: float, spun: bool, why: str) -> None:
-    assert WakeTuner(learn=True).spin(remaining) is spun, why
-
-
-def test_the_learned_oversleep_tracks_the_median_not_the_outliers() -> None:
+def test_a_step_is_run_the_lead_before_its_frame_may_start(
+    until: float | None, earliest: float | None, expected: float | None, why: str
+) -> None:
     tuner = WakeTuner(learn=True)
-    # 60 us typical, with one wake-up in twenty 2 ms late (a busy VM).
-    samples = [0.002 if i % 20 == 0 else 0.00006 for i in range(2000)]
-    for late in samples:
-        tuner.overslept(late)
-    assert tuner.oversleep == pytest.approx(0.00006, abs=2 * MEDIAN_STEP)
+    tuner.lead = 0.0001
+    assert tuner.step_at(until, earliest) == (
+        None if expected is None else pytest.approx(expected)
+    ), why
+
+
+def test_a_step_run_at_its_lead_always_decides() -> None:
+    assert 0 < LEAD_MAX < SPIN_MAX
+    assert WakeTuner(learn=True).window == SPIN_MAX
+
+
+def test_the_lead_settles_where_one_frame_in_five_is_ready_late() -> None:
+    tuner = WakeTuner(learn=True)
+    # From a step's time to its frame being ready: 20-119 us evenly, one in fifty 3 ms
+    # (a stall no lead should chase).
+    delays = [0.003 if i % 50 == 0 else (20 + (i * 37) % 100) * 1e-6 for i in range(20000)]
+    for delay in delays:
+        tuner.ready(tuner.lead - delay)
+    ordered = sorted(delays)
+    p80 = ordered[int(0.8 * len(ordered))]
+    assert tuner.lead == pytest.approx(p80, abs=10e-6)
+    late = sum(delay > tuner.lead for delay in delays) / len(delays)
+    assert 0.15 < late < 0.25
+
+
+def test_the_lead_is_bounded() -> None:
+    tuner = WakeTuner(learn=True)
+    for _ in range(round(2 * LEAD_MAX / LEAD_UP)):
+        tuner.ready(-0.01)
+    assert tuner.lead == LEAD_MAX
+    for _ in range(round(2 * LEAD_MAX / LEAD_DOWN)):
+        tuner.ready(0.01)
+    assert tuner.lead == 0.0
+    tuner.ready(None)
+    tuner.ready(float("-inf"))  # a frame that waited on nothing (an idle line)
+    assert tuner.lead == 0.0
 
 
 def test_uart_hand_over_half_a_frame_before_the_wire_frees() -> None:
