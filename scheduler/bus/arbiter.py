@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping
 from types import TracebackType
 
 from scheduler.bus import pacing
-from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send
+from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send, Wait
 from scheduler.bus.events import DropReason, LatePolicy, Listener, PortEvent, PortState
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import SharedPacer, tune_thread
@@ -155,7 +155,7 @@ class BusArbiter:
         self._idle = threading.Event()
         self._idle.set()
         self._waiters: set[threading.Event] = set()
-        self._listeners: list[Listener] = []
+        self._listeners: tuple[Listener, ...] = ()  # replaced, never changed in place
         self._transport: Transport | None = None
         self._state = PortState.CLOSED
         self._in_flight: QueuedFrame | None = None
@@ -407,12 +407,14 @@ class BusArbiter:
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener(event)`` for every SentFrame, DroppedFrame and PortEvent."""
         with self._lock:
-            self._listeners.append(listener)
+            self._listeners = (*self._listeners, listener)
 
     def remove_listener(self, listener: Listener) -> None:
         with self._lock:
             if listener in self._listeners:
-                self._listeners.remove(listener)
+                listeners = list(self._listeners)
+                listeners.remove(listener)
+                self._listeners = tuple(listeners)
 
     # One step ---------------------------------------------------------------------------
 
@@ -469,25 +471,12 @@ class BusArbiter:
                 self._ready_slack = action.earliest - ready
                 if action.at > ready and not self._hold_until(action):
                     return self._step(window)  # a more urgent frame came meanwhile: it goes
-            sent = self._send(action, line_now if uart else None)
-            if sent and uart:
-                # The UART paces the frame just queued; look again half a frame before
-                # it leaves the wire. A submission meanwhile could not start sooner.
-                handover = uart_handover(self._wire_free, self.frame_time)
-                with self._lock:
-                    self._plan(handover)
-                self._finish_step()
-                return handover
-            if sent:
-                # The spacing floor keeps the next frame at least (1 - slack) slots off,
-                # so the next step is a wait: decide it now, and tell the listeners once
-                # for both (with core's lane tuple, pump() went from 46 to 42 us a frame).
-                slack = self._ready_slack
-                next_at = self._step()
-                self._ready_slack = slack
-                return next_at
+            after = self._send(action, line_now if uart else None)
             self._finish_step()
-            return self._clock.monotonic()
+            if after is None:
+                return self._clock.monotonic()  # the port failed: the lost branch next
+            self._step_earliest = after.earliest
+            return after.until
         self._finish_step()
         self._step_earliest = action.earliest
         return action.until
@@ -506,9 +495,10 @@ class BusArbiter:
             self._core.requeue(action.item)
         return False
 
-    def _send(self, action: Send, line_start: float | None) -> bool:
-        """Write one frame; whether it went. ``line_start`` (UART pacing) is when it
-        starts on the wire, behind what the driver still holds."""
+    def _send(self, action: Send, line_start: float | None) -> Wait | None:
+        """Write one frame; the wait after it, or None when it did not go.
+        ``line_start`` (UART pacing) is when it starts on the wire, behind what the
+        driver still holds."""
         transport = self._transport
         began = self._clock.monotonic()
         try:
@@ -520,7 +510,7 @@ class BusArbiter:
                 self._in_flight = None
                 self._core.requeue(action.item)
                 self._lose(err, self._clock.monotonic())
-            return False
+            return None
         ended = self._clock.monotonic()
         if line_start is not None:
             # A write that blocked may have put the bytes out only as it returned.
@@ -531,7 +521,16 @@ class BusArbiter:
             self._in_flight = None
             self._core.commit(action, began, ended, self._clock.now())
             self._update_idle()
-        return True
+            if line_start is None:
+                # The spacing floor keeps the next frame at least (1 - slack) slots off:
+                # the next step is a wait, known without deciding again.
+                after = self._core.next_wait()
+            else:
+                # The UART paces the frame just queued; look again half a frame before
+                # it leaves the wire. A submission meanwhile could not start sooner.
+                after = Wait(uart_handover(self._wire_free, self.frame_time))
+            self._plan(after.until)
+        return after
 
     def _uart_free(self, now: float) -> float | None:
         """When the UART's transmit buffer will be empty, from its ``out_waiting``; None
@@ -731,7 +730,7 @@ class BusArbiter:
     def _dispatch(self) -> None:
         with self._lock:
             events = self._core.take_events()
-            listeners = list(self._listeners)
+            listeners = self._listeners
         for event in events:
             for listener in listeners:
                 try:
@@ -740,6 +739,10 @@ class BusArbiter:
                     log.exception("bus %s: listener %r failed", self.url, listener)
 
     def _notify_room(self) -> None:
+        # A submitter adds its event under the lock before it sleeps, and the room it
+        # waits for was made under the lock before this: an empty set here is safe.
+        if not self._waiters:
+            return
         with self._lock:
             waiters = list(self._waiters)
         for room in waiters:

@@ -17,8 +17,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from datetime import datetime
+from typing import NamedTuple
 
 from scheduler.bus import pacing
 from scheduler.bus.events import (
@@ -53,8 +53,9 @@ DEFAULT_CAPACITY = 256
 _LANES = tuple(Lane)  # iterating the enum class itself costs a generator per step
 
 
-@dataclass(frozen=True, slots=True)
-class Send:
+# Send and Wait are made once or twice a frame: named tuples, which cost a third of a
+# frozen dataclass to make.
+class Send(NamedTuple):
     """Put ``item`` on the wire at ``at`` (the step's ``now`` unless it decided ahead);
     ``planned`` is the start the schedule booked, ``earliest`` the soonest the frame
     could lawfully start (it may be past: the step came late), ``rank`` the lane it
@@ -69,8 +70,7 @@ class Send:
     mark: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class Wait:
+class Wait(NamedTuple):
     """Nothing to send before ``until`` (monotonic seconds; None: until a submission).
 
     ``earliest`` is the soonest the next frame could start (a tolerance before its
@@ -273,6 +273,19 @@ class BusCore:
         that a stop still waits behind at most the frame on the wire."""
         marks = self._lane_mark
         return any(marks[rank] > send.mark for rank in range(send.rank))
+
+    def next_wait(self) -> Wait:
+        """The wait after a frame was booked (``commit``): the spacing floor keeps the
+        next one at least (1 - slack) slots off, so nothing can go at once and nothing
+        has expired since the step that chose it."""
+        if not len(self.queue):
+            return Wait(None)
+        line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
+        expiry = None
+        if self.late_policy is LatePolicy.DROP:
+            deadline = self.queue.next_deadline()
+            expiry = None if deadline is None else deadline + 2 * EPSILON
+        return Wait(_earliest(line.target, expiry), _earliest(line.earliest))
 
     def soonest_start(self, item: QueuedFrame, now: float) -> float:
         """A lower bound of when ``item`` could start (relay order aside)."""

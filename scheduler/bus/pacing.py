@@ -32,6 +32,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import NamedTuple
 
 from scheduler.errors import LineFormatError
 from scheduler.protocol.frame import FRAME_LEN
@@ -150,8 +151,7 @@ class LineTiming:
         return (copies - 1) * max(self.repeat_gap, after) + after
 
 
-@dataclass(frozen=True, slots=True)
-class Slot:
+class Slot(NamedTuple):
     """When the next frame should start on the line, and the soonest it may."""
 
     target: float

@@ -88,11 +88,12 @@ class QueuedFrame:
     queued: bool = field(default=False, init=False)  # in the queue now
     released: bool = field(default=False, init=False)  # in its lane's ready list
     generation: int = field(default=0, init=False)  # bumped on each add: stale heap entries
+    #: the EDF key: the latest deadline, or the not-before time when there is none (a
+    #: field, not a property: it is read a dozen times a frame)
+    deadline: float = field(default=0.0, init=False)
 
-    @property
-    def deadline(self) -> float:
-        """The EDF key: the latest deadline, or the not-before time when there is none."""
-        return self.not_before if self.latest is None else self.latest
+    def __post_init__(self) -> None:
+        self.deadline = self.not_before if self.latest is None else self.latest
 
     @property
     def sort_key(self) -> tuple[float, int]:
@@ -101,10 +102,6 @@ class QueuedFrame:
     @property
     def order_rank(self) -> tuple[float, int, int]:
         return (self.not_before, self.origin, self.copy)
-
-
-def _sort_key(item: QueuedFrame) -> tuple[float, int]:
-    return (item.deadline, item.seq)
 
 
 # Heap entries: (time, seq, generation, item). An entry is live while its item is queued
@@ -130,6 +127,9 @@ class FrameQueue:
             raise ValueError(f"queue capacity must be at least 1, got {capacity}")
         self.capacity = capacity
         self._ready: dict[Lane, list[QueuedFrame]] = {lane: [] for lane in Lane}
+        # Each ready list's sort keys beside it: bisect compares tuples in C instead of
+        # calling a key function a dozen times a frame.
+        self._ready_keys: dict[Lane, list[tuple[float, int]]] = {lane: [] for lane in Lane}
         self._pending: dict[Lane, list[_Entry]] = {lane: [] for lane in Lane}
         self._depth: dict[Lane, int] = dict.fromkeys(Lane, 0)
         self._items: dict[int, QueuedFrame] = {}
@@ -180,11 +180,12 @@ class FrameQueue:
         del self._items[item.seq]
         self._depth[item.lane] -= 1
         if item.released:
-            ready = self._ready[item.lane]
-            at = bisect.bisect_left(ready, item.sort_key, key=_sort_key)
+            ready, keys = self._ready[item.lane], self._ready_keys[item.lane]
+            at = bisect.bisect_left(keys, (item.deadline, item.seq))
             while ready[at] is not item:
                 at += 1
             del ready[at]
+            del keys[at]
             item.released = False
         for index, key in ((self._groups, item.group), (self._chains, item.order)):
             if key is not None:
@@ -204,7 +205,11 @@ class FrameQueue:
                 item = entry[3]
                 if _live(entry) and not item.released:
                     item.released = True
-                    bisect.insort(self._ready[lane], item, key=_sort_key)
+                    key = (item.deadline, item.seq)
+                    keys = self._ready_keys[lane]
+                    at = bisect.bisect_right(keys, key)
+                    keys.insert(at, key)
+                    self._ready[lane].insert(at, item)
 
     def ready(self, lane: Lane) -> list[QueuedFrame]:
         """The lane's released frames, most urgent first (do not modify)."""
