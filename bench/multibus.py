@@ -11,8 +11,14 @@ spacing the arbiter booked; for the process, the CPU time it used while saturate
 a share of one core, and that CPU per frame sent. With ``--load`` a busy process
 started by the bench keeps the other core loaded meanwhile.
 
+Each count is then run again as a bare loop, the floor the arbiters are measured
+against on the same machine in the same minute: one thread writes a ready frame to
+every pty when its line allows, by the same pacing arithmetic (:mod:`scheduler.bus.
+pacing`) and the same learned lead and bounded spin (:mod:`scheduler.bus.waker`), with
+no queue, no decision, no producer and no events (``--no-bare`` skips it).
+
 Run:  .venv/bin/python bench/multibus.py [--buses 1,4,16] [--duration 10] [--load]
-                                        [--own-threads] [--json]
+                                        [--own-threads] [--no-bare] [--json]
 """
 
 from __future__ import annotations
@@ -28,17 +34,21 @@ import selectors
 import sys
 import threading
 import time
+import tty
 from contextlib import ExitStack
 from typing import Any
 
 from bus import _busy, _traffic  # the single-bus bench beside this one
 
+from scheduler.bus import pacing
 from scheduler.bus.arbiter import BusArbiter
 from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
+from scheduler.bus.pacer import tune_thread
 from scheduler.bus.pacing import LineFormat
+from scheduler.bus.waker import WakeTuner
 from scheduler.errors import QueueFullError
-from scheduler.protocol import FrameReader, Garbage
+from scheduler.protocol import FrameReader, Garbage, encode
 
 TARGET_THROUGHPUT = 0.99
 TARGET_CPU_16 = 0.25  # share of one core for 16 buses
@@ -94,6 +104,83 @@ def _produce(buses: list[BusArbiter], until: float, halt: threading.Event) -> No
             except QueueFullError:
                 pass
         halt.wait(0.25)
+
+
+def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float]]:
+    """Write a frame to every line as soon as its pace allows until ``until``, as the
+    arbiters do but with nothing else to do; each line's write starts."""
+    tune_thread()
+    slot, slack = fmt.frame_time(), pacing.DEFAULT_SLACK
+    tolerance = slack * slot
+    frames = [encode(address, command).to_bytes() for address, command in _traffic(6)]
+    tuner = WakeTuner(learn=True)
+    count = len(fds)
+    due: list[float | None] = [None] * count
+    last: list[float | None] = [None] * count
+    starts: list[list[float]] = [[] for _ in fds]
+    aimed = False
+    while True:
+        now = time.monotonic()
+        if now >= until:
+            return starts
+        ready = [(pacing.next_slot(due[i], last[i], slot, slack).earliest, i) for i in range(count)]
+        batch = sorted((e, i) for e, i in ready if e <= now + tuner.window)
+        if batch:
+            if aimed:
+                tuner.ready(batch[0][0] - time.monotonic())
+            for earliest, i in batch:
+                while time.monotonic() < earliest:
+                    pass
+                began = time.monotonic()
+                os.write(fds[i], frames[len(starts[i]) % len(frames)])
+                planned = pacing.planned_start(due[i], -math.inf, began, tolerance, slot)
+                due[i] = pacing.next_due(planned, began, slot)
+                last[i] = began
+                starts[i].append(began)
+            aimed = False
+            continue
+        soonest = min(e for e, _ in ready)
+        step_at = tuner.step_at(soonest, soonest)
+        assert step_at is not None
+        timeout = step_at - time.monotonic()
+        aimed = timeout > 0
+        if aimed:
+            time.sleep(timeout)
+
+
+def _run_bare(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
+    pairs = [os.openpty() for _ in range(count)]
+    masters = [m for m, _ in pairs]
+    parent_end, child_end = multiprocessing.Pipe(duplex=False)
+    child = multiprocessing.get_context("fork").Process(
+        target=_reader, args=(masters, [s for _, s in pairs], child_end), daemon=True
+    )
+    child.start()
+    for master in masters:
+        os.close(master)
+    fds = []
+    for _, slave in pairs:
+        tty.setraw(slave)  # as pyserial opens a port: bytes pass unchanged
+        os.set_blocking(slave, False)
+        fds.append(slave)
+    begin = time.monotonic()
+    cpu0 = time.process_time()
+    starts = _bare_loop(fds, fmt, begin + duration)
+    cpu1, wall1 = time.process_time(), time.monotonic()
+    for fd in fds:
+        os.close(fd)
+    parent_end.recv() if parent_end.poll(10) else None
+    child.join(5)
+    wall0 = begin + 0.5  # measured from the same point as the arbiters
+    limit = fmt.frames_per_second()
+    ratios = [_rate([t for t in line if wall0 <= t <= wall1]) / limit for line in starts]
+    frames = sum(len(line) for line in starts)
+    return {
+        "throughput_min": min(ratios),
+        "throughput_mean": sum(ratios) / count,
+        "cpu_share_of_a_core": (cpu1 - cpu0) / (wall1 - begin),
+        "cpu_per_frame_us": (cpu1 - cpu0) / frames * 1e6 if frames else math.nan,
+    }
 
 
 def _rate(times: list[float]) -> float:
@@ -214,6 +301,13 @@ def _report(results: list[dict[str, Any]], loaded: bool) -> None:
             f" ({','.join(r['threads'])} thread)"
         )
         print(f"       RSS {r['rss_mb']:.1f} MB, {r['threads_alive']} threads")
+        bare = r.get("bare_loop")
+        if bare:
+            print(
+                f"       bare loop: thru min/mean {bare['throughput_min']:.4f} / "
+                f"{bare['throughput_mean']:.4f}, CPU {bare['cpu_share_of_a_core']:.1%} "
+                f"({bare['cpu_per_frame_us']:.0f} us a frame)"
+            )
         if r["garbage_bytes"]:
             print(f"       {r['garbage_bytes']} garbage byte(s) read")
     for r in results:
@@ -234,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--own-threads", action="store_true", help="a thread per bus, not the shared pacer"
     )
+    parser.add_argument(
+        "--no-bare", action="store_true", help="skip the bare-loop run of each count"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     fmt = LineFormat()
@@ -244,7 +341,10 @@ def main(argv: list[str] | None = None) -> int:
             hog = multiprocessing.get_context("fork").Process(target=_busy, daemon=True)
             hog.start()
         try:
-            results.append(_run(count, args.duration, fmt, own_threads=args.own_threads))
+            result = _run(count, args.duration, fmt, own_threads=args.own_threads)
+            if not args.no_bare:
+                result["bare_loop"] = _run_bare(count, args.duration, fmt)
+            results.append(result)
         finally:
             if hog is not None:
                 hog.kill()

@@ -173,7 +173,12 @@ class BusArbiter:
         self._wire_free = -math.inf  # UART pacing: when the last queued frame has left
         self._pacer_request = pacer
         self._pacer: SharedPacer | None = None
-        self._step_earliest: float | None = None
+        # The step in progress (see _prepare, _emit, _complete).
+        self._chosen: Send | None = None
+        self._line_start: float | None = None
+        self._written: tuple[float, float] | None = None
+        self._write_error: BaseException | None = None
+        self._next: tuple[float | None, float | None] = (None, None)
         self._ready_slack: float | None = None  # the last step's: see WakeTuner.ready
         # The thread's plan, made atomically with its decision: awake (it will decide
         # again before sleeping), or asleep until a time (None: until woken).
@@ -425,27 +430,44 @@ class BusArbiter:
         fake clock (never while the thread runs)."""
         if self.running and not self._on_writer_thread():
             raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
-        return self._step()
+        return self._step()[0]
 
-    def _step(self, window: float = 0.0) -> float | None:
-        """One step; a frame that may start within ``window`` seconds is chosen now and
-        written on its instant (software pacing)."""
-        self._step_earliest = None
+    def _step(self, window: float = 0.0) -> tuple[float | None, float | None]:
+        """One step (prepare, emit, complete); when to step next, and the soonest the
+        next frame may start (None: no frame waits on the line's pace)."""
+        while self._prepare(window) is not None and not self._emit():
+            pass  # a more urgent frame came while the chosen one waited: choose again
+        return self._complete()
+
+    # A step comes in three parts, so that the shared pacer can choose the frames of
+    # every line that is due before it writes any of them, and book them after: the
+    # writes of lines in phase then follow each other within microseconds.
+
+    def _prepare(self, window: float) -> float | None:
+        """Decide what is due now, choosing a frame that may start within ``window``
+        seconds; the soonest that frame may start (it may be past), or None when none
+        goes now (``_complete`` then says when to step next)."""
+        self._chosen = None
+        self._written = None
+        self._write_error = None
         self._ready_slack = None
+        self._next = (None, None)
         now, wall = self._clock.monotonic(), self._clock.now()
         if self._state is PortState.CLOSED:
             raise BusError(f"the arbiter for {self.url} is not open")
         if self._state is PortState.LOST:
             next_at = self._while_lost(now)
             if next_at is not None:
-                return next_at
+                self._next = (next_at, None)
+                return None
             now = self._clock.monotonic()
         uart = self._pacing is Pacing.UART
         line_now = now
         if uart:
             free = self._uart_free(now)
             if free is None:
-                return self._clock.monotonic()  # the port failed: the lost branch next
+                self._next = (self._clock.monotonic(), None)  # the port failed: lost next
+                return None
             if free - now > self.frame_time + EPSILON:
                 # More than a frame still queued in the driver (a burst from elsewhere,
                 # a stalled adapter): let it drain to one before adding another.
@@ -453,7 +475,8 @@ class BusArbiter:
                 with self._lock:
                     self._plan(resume)
                 self._finish_step()
-                return resume
+                self._next = (resume, None)
+                return None
             # A frame handed over now starts when the wire frees: that is its "now".
             line_now = max(now, free)
             window = 0.0
@@ -465,21 +488,77 @@ class BusArbiter:
             else:
                 self._update_idle()
                 self._plan(action.until)
-        if isinstance(action, Send):
-            if not uart:
-                ready = self._clock.monotonic()
-                self._ready_slack = action.earliest - ready
-                if action.at > ready and not self._hold_until(action):
-                    return self._step(window)  # a more urgent frame came meanwhile: it goes
-            after = self._send(action, line_now if uart else None)
+        if not isinstance(action, Send):
             self._finish_step()
-            if after is None:
-                return self._clock.monotonic()  # the port failed: the lost branch next
-            self._step_earliest = after.earliest
-            return after.until
+            self._next = (action.until, action.earliest)
+            return None
+        self._chosen = action
+        self._line_start = line_now if uart else None
+        if not uart:
+            self._ready_slack = action.earliest - self._clock.monotonic()
+        return action.earliest
+
+    def _emit(self) -> bool:
+        """Write the chosen frame on its instant (spinning up to it); False when a more
+        urgent frame was queued meanwhile: the chosen one is back in the queue."""
+        send = self._chosen
+        if send is None:
+            return True
+        ahead = self._line_start is None and send.at > self._clock.monotonic()
+        if ahead and not self._hold_until(send):
+            self._chosen = None
+            self._next = (self._clock.monotonic(), None)
+            return False
+        transport = self._transport
+        began = self._clock.monotonic()
+        try:
+            if transport is None:
+                raise BusError(f"port {self.url} is not open")
+            transport.write(send.item.data)
+        except Exception as err:
+            self._write_error = err
+            return True
+        self._written = (began, self._clock.monotonic())
+        return True
+
+    def _complete(self) -> tuple[float | None, float | None]:
+        """Book the frame written (or the port's loss) and tell the listeners; when to
+        step next, and the soonest the next frame may start."""
+        send, self._chosen = self._chosen, None
+        if send is None:
+            return self._next
+        written, self._written = self._written, None
+        if written is None:
+            err = self._write_error or BusError(f"port {self.url}: the frame was not written")
+            self._write_error = None
+            with self._lock:
+                self._in_flight = None
+                self._core.requeue(send.item)
+                self._lose(err, self._clock.monotonic())
+            self._finish_step()
+            return self._clock.monotonic(), None  # the lost branch next
+        began, ended = written
+        line_start = self._line_start
+        if line_start is not None:
+            # A write that blocked may have put the bytes out only as it returned.
+            start = line_start if ended - began <= self._core.tolerance else max(line_start, ended)
+            began = ended = start
+            self._wire_free = start + self.frame_time
+        with self._lock:
+            self._in_flight = None
+            self._core.commit(send, began, ended, self._clock.now())
+            self._update_idle()
+            if line_start is None:
+                # The spacing floor keeps the next frame at least (1 - slack) slots off:
+                # the next step is a wait, known without deciding again.
+                after = self._core.next_wait()
+            else:
+                # The UART paces the frame just queued; look again half a frame before
+                # it leaves the wire. A submission meanwhile could not start sooner.
+                after = Wait(uart_handover(self._wire_free, self.frame_time))
+            self._plan(after.until)
         self._finish_step()
-        self._step_earliest = action.earliest
-        return action.until
+        return after.until, after.earliest
 
     def _hold_until(self, action: Send) -> bool:
         """Spin until the chosen frame may start (at most the decision window); whether
@@ -494,43 +573,6 @@ class BusArbiter:
             self._in_flight = None
             self._core.requeue(action.item)
         return False
-
-    def _send(self, action: Send, line_start: float | None) -> Wait | None:
-        """Write one frame; the wait after it, or None when it did not go.
-        ``line_start`` (UART pacing) is when it starts on the wire, behind what the
-        driver still holds."""
-        transport = self._transport
-        began = self._clock.monotonic()
-        try:
-            if transport is None:
-                raise BusError(f"port {self.url} is not open")
-            transport.write(action.item.data)
-        except Exception as err:
-            with self._lock:
-                self._in_flight = None
-                self._core.requeue(action.item)
-                self._lose(err, self._clock.monotonic())
-            return None
-        ended = self._clock.monotonic()
-        if line_start is not None:
-            # A write that blocked may have put the bytes out only as it returned.
-            start = line_start if ended - began <= self._core.tolerance else max(line_start, ended)
-            began = ended = start
-            self._wire_free = start + self.frame_time
-        with self._lock:
-            self._in_flight = None
-            self._core.commit(action, began, ended, self._clock.now())
-            self._update_idle()
-            if line_start is None:
-                # The spacing floor keeps the next frame at least (1 - slack) slots off:
-                # the next step is a wait, known without deciding again.
-                after = self._core.next_wait()
-            else:
-                # The UART paces the frame just queued; look again half a frame before
-                # it leaves the wire. A submission meanwhile could not start sooner.
-                after = Wait(uart_handover(self._wire_free, self.frame_time))
-            self._plan(after.until)
-        return after
 
     def _uart_free(self, now: float) -> float | None:
         """When the UART's transmit buffer will be empty, from its ``out_waiting``; None
@@ -615,12 +657,19 @@ class BusArbiter:
 
     # The thread ---------------------------------------------------------------------------
 
-    def paced_step(self, window: float = 0.0) -> tuple[float | None, float | None, float | None]:
-        """One step for the shared pacer (see :class:`~scheduler.bus.pacer.Paced`)."""
+    def paced_prepare(self, window: float) -> float | None:
+        """The first part of a step for the shared pacer (see
+        :class:`~scheduler.bus.pacer.Paced`)."""
         if self._stopping:
-            return None, None, None
-        next_at = self._step(window)
-        return next_at, self._step_earliest, self._ready_slack
+            self._chosen, self._next = None, (None, None)
+            return None
+        return self._prepare(window)
+
+    def paced_emit(self) -> bool:
+        return self._emit()
+
+    def paced_complete(self) -> tuple[float | None, float | None]:
+        return self._complete()
 
     def _run(self) -> None:
         if isinstance(self._clock, SystemClock):
@@ -629,16 +678,16 @@ class BusArbiter:
         while not self._stopping:
             self._wake.clear()
             try:
-                next_at = self._step(self._tuner.window)
+                next_at, earliest = self._step(self._tuner.window)
             except Exception:
                 # A bug must not kill the line's only writer, nor spin: log and pause.
                 log.exception("bus %s: arbiter step failed", self.url)
-                next_at = self._clock.monotonic() + _STEP_FAILURE_PAUSE
+                next_at, earliest = self._clock.monotonic() + _STEP_FAILURE_PAUSE, None
             if aimed:
                 self._tuner.ready(self._ready_slack)
             if self._stopping:
                 break
-            aimed = self._sleep_until(self._tuner.step_at(next_at, self._step_earliest))
+            aimed = self._sleep_until(self._tuner.step_at(next_at, earliest))
 
     def _sleep_until(self, step_at: float | None) -> bool:
         """Sleep until ``step_at`` or a wake; whether the sleep ran its course (the

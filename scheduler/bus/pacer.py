@@ -66,15 +66,25 @@ def tune_thread() -> None:
 
 
 class Paced(Protocol):
-    """What the pacer asks of a line (an arbiter)."""
+    """What the pacer asks of a line (an arbiter): a step in three parts."""
 
     url: str
 
-    def paced_step(self, window: float = 0.0) -> tuple[float | None, float | None, float | None]:
-        """Do what is due, choosing a frame that may start within ``window`` seconds;
-        when to step next (None: on a kick), the soonest its next frame may start
-        (None: no frame waits on the line's pace), and how long before it could start
-        the frame just sent was ready (None: none was; negative: after)."""
+    def paced_prepare(self, window: float) -> float | None:
+        """Decide what is due, choosing a frame that may start within ``window``
+        seconds; the soonest that frame may start (it may be past), or None when no
+        frame goes now."""
+        ...
+
+    def paced_emit(self) -> bool:
+        """Write the chosen frame on its instant; False when it went back to the queue
+        (a more urgent frame came meanwhile: the line asks to be stepped again)."""
+        ...
+
+    def paced_complete(self) -> tuple[float | None, float | None]:
+        """Book what was written and tell the listeners; when to step next (None: on a
+        kick), and the soonest the next frame may start (None: no frame waits on the
+        line's pace)."""
         ...
 
 
@@ -151,55 +161,91 @@ class SharedPacer:
     def run_due(self) -> float | None:
         """Step every line that is due now (and those that come due meanwhile); the
         soonest next step of any (None: only a kick can make anything happen). The
-        thread's loop; tests call it by hand."""
+        thread's loop; tests call it by hand.
+
+        The lines due together are stepped in three rounds: every one chooses its
+        frame, then the frames are written in the order they may start, then each line
+        books its own. Between two writes there is then only the write."""
         aimed, self._aimed = self._aimed, False
         stepped: set[Paced] = set()
         window = self._tuner.window
-        while True:
-            line = self._next_due(stepped)
-            if line is None:
-                break
-            stepped.add(line)
+        while lines := self._take_due(stepped):
+            stepped.update(lines)
             with self._stepping:
-                try:
-                    until, earliest, slack = line.paced_step(window)
-                except Exception:
-                    # A bug must not stop every line nor spin: log, pause this one.
-                    log.exception("bus %s: arbiter step failed", line.url)
-                    until = self.clock.monotonic() + _STEP_FAILURE_PAUSE
-                    earliest = slack = None
-            if aimed:
-                # The first step after a sleep that ran its course is the one it aimed at.
-                self._tuner.ready(slack)
+                chosen: list[tuple[float, int, Paced]] = []
+                for order, line in enumerate(lines):
+                    try:
+                        earliest = line.paced_prepare(window)
+                    except Exception:
+                        self._failed(line)
+                        continue
+                    if earliest is None:
+                        self._complete(line)
+                    else:
+                        chosen.append((earliest, order, line))
+                chosen.sort()
+                if chosen and aimed:
+                    # The first write after a sleep that ran its course is its aim.
+                    self._tuner.ready(chosen[0][0] - self.clock.monotonic())
                 aimed = False
-            step_at = self._tuner.step_at(until, earliest)
-            with self._lock:
-                if line in self._versions:
-                    version = next(self._version)
-                    self._versions[line] = version
-                    if step_at is not None:
-                        heapq.heappush(self._heap, (step_at, version, line))
+                written = []
+                for _, _, line in chosen:
+                    try:
+                        line.paced_emit()
+                    except Exception:
+                        self._failed(line)
+                    else:
+                        written.append(line)
+                for line in written:
+                    self._complete(line)
         with self._lock:
             if self._kicked:
                 return -math.inf
             return self._head()
 
-    def _next_due(self, stepped: set[Paced]) -> Paced | None:
-        """The next line to step now: a kicked one, else the soonest due that this
-        wake-up has not stepped yet (one that asks again at once waits for the next)."""
+    def _complete(self, line: Paced) -> None:
+        try:
+            until, earliest = line.paced_complete()
+        except Exception:
+            self._failed(line)
+        else:
+            self._schedule(line, until, earliest)
+
+    def _failed(self, line: Paced) -> None:
+        # A bug must not stop every line nor spin: log, pause this one.
+        log.exception("bus %s: arbiter step failed", line.url)
+        self._schedule(line, self.clock.monotonic() + _STEP_FAILURE_PAUSE, None)
+
+    def _schedule(self, line: Paced, until: float | None, earliest: float | None) -> None:
+        """Put the line's next step in the heap: a lead before its next frame may start."""
+        step_at = self._tuner.step_at(until, earliest)
         with self._lock:
-            for line in self._kicked:
-                if line not in stepped:
-                    del self._kicked[line]
-                    return line
-            head = self._head()
-            if head is None or head > self.clock.monotonic() + _EPSILON:
-                return None
-            line = self._heap[0][2]
-            if line in stepped:
-                return None
-            heapq.heappop(self._heap)
-            return line
+            if line in self._versions:
+                version = next(self._version)
+                self._versions[line] = version
+                if step_at is not None:
+                    heapq.heappush(self._heap, (step_at, version, line))
+
+    def _take_due(self, stepped: set[Paced]) -> list[Paced]:
+        """The lines to step now: the kicked ones, and those whose time has come or
+        comes within the join, that this wake-up has not stepped yet (one that asks
+        again at once waits for the next), in the order of their times."""
+        with self._lock:
+            lines = [line for line in self._kicked if line not in stepped]
+            for line in lines:
+                del self._kicked[line]
+            now = self.clock.monotonic() + _EPSILON
+            if lines or ((head := self._head()) is not None and head <= now):
+                now += self._tuner.join  # the lines close behind join this round
+            heap = self._heap
+            while (head := self._head()) is not None and head <= now:
+                line = heap[0][2]
+                if line in stepped:
+                    break
+                heapq.heappop(heap)
+                if line not in lines:
+                    lines.append(line)
+            return lines
 
     def _head(self) -> float | None:
         """The soonest live step time (stale entries dropped). Lock held."""

@@ -20,6 +20,7 @@ buffer drains as fast as the other side reads), ``socket://``, ``rfc2217://``,
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import os
 import re
@@ -38,8 +39,32 @@ if sys.platform != "win32":
 else:  # pragma: no cover - the project runs on POSIX; Windows ports take the slow path
     PosixSerial = None
 
+
 from scheduler.bus.pacing import LineFormat
 from scheduler.errors import PortLostError, TransportError
+
+
+def _locked_write() -> Callable[[int, bytes, int], int] | None:
+    """libc's ``write`` called without releasing the interpreter lock (None where
+    there is no such libc). ``os.write`` releases it for every call: any thread that
+    waits for the lock takes it, and the writer then waits up to the switch interval
+    to get it back, once per frame. With 16 lines stepped by one thread and another
+    thread submitting, the writes of one round no longer followed each other but came
+    ~0.5 ms apart. A non-blocking write of one frame returns in microseconds, so it
+    is made holding the lock."""
+    if sys.platform == "win32":  # pragma: no cover
+        return None
+    try:
+        libc = ctypes.PyDLL(None, use_errno=True)
+        write = libc.write
+    except (OSError, AttributeError):  # pragma: no cover - no dynamic libc
+        return None
+    write.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
+    write.restype = ctypes.c_ssize_t
+    return write
+
+
+_LOCKED_WRITE = _locked_write()
 
 # serial_for_url looks up "<package>.protocol_<scheme>" in these packages, in order.
 SIM_HANDLER_PACKAGE = "scheduler.sim"
@@ -178,9 +203,13 @@ class SerialTransport:
         # call, ~40% of a write's 40 us on a pty) only for a write the driver cuts short.
         self._fd: int | None = None
         self._uart_paced = False
+        self._locked_write: Callable[[int, bytes, int], int] | None = None
         if PosixSerial is not None and isinstance(port, PosixSerial) and port.fd is not None:
             self._fd = port.fd
             self._uart_paced = is_device_path(url) and not is_pty(port.fd, url)
+            with contextlib.suppress(OSError):
+                if not os.get_blocking(port.fd):
+                    self._locked_write = _LOCKED_WRITE
 
     @property
     def uart_paced(self) -> bool:
@@ -205,7 +234,7 @@ class SerialTransport:
     def write(self, data: bytes) -> None:
         if self._fd is not None:
             try:
-                done = os.write(self._fd, data)
+                done = self._write_fd(self._fd, data)
             except BlockingIOError:
                 done = 0
             except OSError as err:
@@ -222,6 +251,19 @@ class SerialTransport:
             raise PortLostError(f"port {self._url} lost: {_reason(err)}") from err
         if written is not None and written != len(data):
             raise PortLostError(f"port {self._url}: wrote {written} of {len(data)} bytes")
+
+    def _write_fd(self, fd: int, data: bytes) -> int:
+        """One write to the port's descriptor: how many bytes it took."""
+        write = self._locked_write
+        if write is None:
+            return os.write(fd, data)
+        done = write(fd, data, len(data))
+        if done >= 0:
+            return done
+        code = ctypes.get_errno()
+        if code in (errno.EAGAIN, errno.EINTR):
+            return 0  # the driver's buffer is full: pyserial's loop waits for room
+        raise OSError(code, os.strerror(code))
 
     def read(self, size: int, timeout: float | None) -> bytes:
         try:

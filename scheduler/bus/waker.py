@@ -37,11 +37,15 @@ from __future__ import annotations
 import enum
 import math
 
+#: the learned lead's bound: time to choose the frames of every line due together
+LEAD_MAX = 0.0003
+#: a line whose step comes this soon after another's is stepped with it (the shared
+#: pacer): its frame is chosen in the same round and written right after, instead of
+#: waiting for a wake-up of its own, and the lines it joins stay in phase
+JOIN = 0.0001
 #: the most a step decides ahead of the soonest instant its frame may start, and so
-#: the longest it spins before writing
-SPIN_MAX = 0.0003
-#: the learned lead's bound (below SPIN_MAX: a step run at its lead always decides)
-LEAD_MAX = 0.00025
+#: the longest it spins before writing (a step run at its lead, or joined, decides)
+SPIN_MAX = LEAD_MAX + JOIN + 0.0001
 LEAD_INITIAL = 0.00008
 #: how far one sample moves the lead: up when the frame was ready late, down when
 #: early; four to one settles where one frame in five is ready late
@@ -67,6 +71,11 @@ class WakeTuner:
     def window(self) -> float:
         """How far ahead of the soonest start a step chooses its frame (and spins)."""
         return SPIN_MAX if self.learn else 0.0
+
+    @property
+    def join(self) -> float:
+        """How soon after a due step another is taken in the same round."""
+        return JOIN if self.learn else 0.0
 
     def step_at(self, until: float | None, earliest: float | None) -> float | None:
         """When to run the next step of a line that waits until ``until`` (None: until

@@ -123,10 +123,10 @@ def test_a_closed_line_leaves_the_pacer_and_the_rest_go_on(
 def test_a_line_whose_step_fails_is_paused_not_the_others(
     buses: list[BusArbiter], lines: list[FakeLine], pacer: SharedPacer, clock: FakeClock
 ) -> None:
-    def broken() -> tuple[float | None, float | None]:
+    def broken(window: float) -> float | None:
         raise RuntimeError("a bug")
 
-    buses[0].paced_step = broken  # type: ignore[method-assign]
+    buses[0].paced_prepare = broken  # type: ignore[method-assign]
     t0 = clock.monotonic()
     for bus in buses:
         for i in range(5):

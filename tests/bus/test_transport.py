@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
+import select
 import socket
 from collections.abc import Iterator
 
@@ -252,3 +253,31 @@ def test_is_pty_for_a_pty_slave(pty_pair: tuple[int, str]) -> None:
         assert is_pty(fd, path)
     finally:
         os.close(fd)
+
+
+@pytest.mark.slow
+def test_a_full_pty_buffer_waits_then_times_out_as_a_lost_port(
+    pty_pair: tuple[int, str],
+) -> None:
+    # Nobody reads the other side: the non-blocking write soon takes only part of a
+    # frame, or nothing; the rest waits for room in pyserial's loop, up to the timeout.
+    master, path = pty_pair
+    port = open_transport(path, write_timeout=0.05)
+    written = 0
+    try:
+        with pytest.raises(PortLostError, match="write timed out"):
+            for _ in range(100_000):
+                port.write(GOTO_3)
+                written += len(GOTO_3)
+        received = b""
+        while chunk := _read_ready(master):
+            received += chunk
+        assert len(received) >= written  # every frame that returned was taken whole
+        assert received[:written] == GOTO_3 * (written // len(GOTO_3))
+    finally:
+        port.close()
+
+
+def _read_ready(fd: int) -> bytes:
+    ready, _, _ = select.select([fd], [], [], 0.05)
+    return os.read(fd, 65536) if ready else b""
