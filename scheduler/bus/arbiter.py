@@ -350,7 +350,7 @@ class BusArbiter:
                 self._check_open()
                 now = self._clock.monotonic()
                 if self._core.admits(item, now):
-                    self._core.enqueue(item, now, self._clock.now())
+                    self._core.enqueue(item, now, self._clock.now)
                     if self._idle.is_set():
                         self._idle.clear()
                     wake = self._needs_wake(item, now)
@@ -452,7 +452,7 @@ class BusArbiter:
         self._write_error = None
         self._ready_slack = None
         self._next = (None, None)
-        now, wall = self._clock.monotonic(), self._clock.now()
+        now = self._clock.monotonic()
         if self._state is PortState.CLOSED:
             raise BusError(f"the arbiter for {self.url} is not open")
         if self._state is PortState.LOST:
@@ -482,7 +482,7 @@ class BusArbiter:
             window = 0.0
         with self._lock:
             self._awake = True
-            action = self._core.next_action(line_now, wall, window)
+            action = self._core.next_action(line_now, self._clock.now, window)
             if isinstance(action, Send):
                 self._in_flight = action.item
             else:

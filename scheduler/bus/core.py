@@ -32,6 +32,7 @@ from scheduler.bus.events import (
 from scheduler.bus.lanes import Lane
 from scheduler.bus.queue import (
     FrameQueue,
+    Key,
     QueuedFrame,
     coalescing_group,
     conflict_key,
@@ -42,7 +43,7 @@ from scheduler.bus.ticket import Ticket
 from scheduler.bus.waker import Pacing
 from scheduler.clock import Clock
 from scheduler.errors import BusError, LineFormatError
-from scheduler.protocol import Command, encode
+from scheduler.protocol import Command, Frame, encode
 
 # Float instants (a fake clock's advance_to, sums of slots) can land a hair short of a
 # deadline; anything within this counts as reached, so a step never waits for nothing.
@@ -88,6 +89,30 @@ Action = Send | Wait
 def _earliest(*times: float | None) -> float | None:
     finite = [t for t in times if t is not None and not math.isinf(t)]
     return min(finite) if finite else None
+
+
+#: the wall-clock time, or how to read it: reading it costs microseconds, and most steps
+#: and submissions drop nothing and need none
+Wall = datetime | Callable[[], datetime]
+
+
+def _wall(wall: Wall) -> datetime:
+    return wall if isinstance(wall, datetime) else wall()
+
+
+_Encoded = tuple[Frame, bytes, Key | None, Key | None, Key | None]
+_ENCODINGS_MAX = 4096  # distinct (address, command) pairs kept; a site uses a few hundred
+
+
+def _encode(address: int, command: Command) -> _Encoded:
+    frame = encode(address, command)
+    return (
+        frame,
+        frame.to_bytes(),
+        coalescing_group(address, command),
+        order_key(address, command),
+        conflict_key(address, command),
+    )
 
 
 class BusCore:
@@ -139,6 +164,7 @@ class BusCore:
         # a frame chosen ahead of its start is put back if a more urgent one came since.
         self._enqueued = 0
         self._lane_mark = [0] * len(_LANES)
+        self._encodings: dict[tuple[int, Command], _Encoded] = {}
 
     # Submission -----------------------------------------------------------------
 
@@ -156,7 +182,7 @@ class BusCore:
         copies: int | None = None,
     ) -> QueuedFrame:
         """A queue entry (with its ticket) for one submission; raises on bad values."""
-        frame = encode(address, command)
+        frame, data, group, order, conflict = self._encoded(address, command)
         if latest is not None and latest < not_before:
             raise BusError(f"latest deadline {latest:.3f} is before not-before {not_before:.3f}")
         count = self.redundancy.get(command.kind, 1) if copies is None else copies
@@ -170,27 +196,40 @@ class BusCore:
             address=address,
             command=command,
             frame=frame,
-            data=frame.to_bytes(),
-            lane=Lane(lane),
+            data=data,
+            lane=lane if type(lane) is Lane else Lane(lane),
             not_before=not_before,
             latest=latest,
             tag=tag,
             ticket=ticket,
             copies=count,
             coalesce=coalesce,
-            group=coalescing_group(address, command),
-            order=order_key(address, command),
-            conflict=conflict_key(address, command),
+            group=group,
+            order=order,
+            conflict=conflict,
         )
+
+    def _encoded(self, address: int, command: Command) -> _Encoded:
+        """The frame, its bytes and its queue keys, made once per address and command
+        (encoding and validating a frame was a fifth of a submission)."""
+        try:
+            cached = self._encodings.get((address, command))
+        except TypeError:  # a command with an unhashable field: made every time
+            return _encode(address, command)
+        if cached is None:
+            if len(self._encodings) >= _ENCODINGS_MAX:
+                self._encodings.clear()
+            cached = self._encodings[(address, command)] = _encode(address, command)
+        return cached
 
     def admits(self, item: QueuedFrame, now: float) -> bool:
         """Room in the item's lane, or an older frame it would replace."""
         return self.queue.has_room(item.lane) or bool(self.queue.replaceable_by(item, now))
 
-    def enqueue(self, item: QueuedFrame, now: float, wall: datetime) -> None:
+    def enqueue(self, item: QueuedFrame, now: float, wall: Wall) -> None:
         """Queue ``item``, replacing what it supersedes. Capacity is the caller's check."""
         for old in self.queue.replaceable_by(item, now):
-            self._drop(old, DropReason.SUPERSEDED, now, wall)
+            self._drop(old, DropReason.SUPERSEDED, now, _wall(wall))
         item.ticket._add_copy()
         self.queue.add(item)
         self._enqueued += 1
@@ -212,7 +251,7 @@ class BusCore:
 
     # The step ----------------------------------------------------------------------
 
-    def next_action(self, now: float, wall: datetime, window: float = 0.0) -> Action:
+    def next_action(self, now: float, wall: Wall, window: float = 0.0) -> Action:
         """What to do at ``now``: a frame to send, or how long nothing can happen.
 
         With a ``window``, a frame that may start within that many seconds is chosen
@@ -362,12 +401,12 @@ class BusCore:
 
     # Internals -----------------------------------------------------------------------
 
-    def expire(self, now: float, wall: datetime) -> float | None:
+    def expire(self, now: float, wall: Wall) -> float | None:
         """Drop frames past their latest deadline (policy DROP); the next such deadline."""
         if self.late_policy is not LatePolicy.DROP:
             return None
         for item in self.queue.past_deadline(now - EPSILON):
-            self._drop(item, DropReason.LATE, now, wall)
+            self._drop(item, DropReason.LATE, now, _wall(wall))
         deadline = self.queue.next_deadline()
         # Wake just after it: at the deadline itself the frame may still lawfully go.
         return None if deadline is None else deadline + 2 * EPSILON
