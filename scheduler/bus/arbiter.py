@@ -423,14 +423,16 @@ class BusArbiter:
 
     # One step ---------------------------------------------------------------------------
 
-    def pump(self) -> float | None:
+    def pump(self, window: float = 0.0) -> float | None:
         """Do what is due now (send at most one frame, or retry the port); return the
         monotonic time the next step is due, or None when only a submission can make
-        anything happen. The thread runs the same step; tests call this by hand on a
-        fake clock (never while the thread runs)."""
+        anything happen. With a ``window``, a frame that may start within that many
+        seconds is chosen now and written on its instant, as the thread does. The
+        thread runs the same step; tests call this by hand on a fake clock (never while
+        the thread runs)."""
         if self.running and not self._on_writer_thread():
             raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
-        return self._step()[0]
+        return self._step(window)[0]
 
     def _step(self, window: float = 0.0) -> tuple[float | None, float | None]:
         """One step (prepare, emit, complete); when to step next, and the soonest the
@@ -564,9 +566,12 @@ class BusArbiter:
         """Spin until the chosen frame may start (at most the decision window); whether
         it still goes: a more urgent frame queued meanwhile takes its place."""
         at = action.at
-        monotonic = self._clock.monotonic
-        while monotonic() < at:
-            pass
+        if isinstance(self._clock, SystemClock):
+            monotonic = self._clock.monotonic
+            while monotonic() < at:
+                pass
+        else:
+            self._clock.sleep(at - self._clock.monotonic())  # an injected clock's wait
         with self._lock:
             if not self._core.preempted(action):
                 return True

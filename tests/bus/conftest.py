@@ -39,6 +39,8 @@ class FakeTransport:
             self.is_open = False
             raise PortLostError("port fake://line lost: input/output error (unplugged?)")
         self._line.writes.append((self._clock.monotonic(), bytes(data)))
+        if self._line.on_write is not None:
+            self._line.on_write()
         if self._line.stall:
             stall, self._line.stall = self._line.stall, 0.0
             self._clock.advance(stall)
@@ -60,6 +62,7 @@ class FakeLine:
         self.refuse = 0  # refuse this many opens
         self.fail_writes = 0  # fail this many writes (the port vanishes)
         self.stall = 0.0  # the next write blocks this long
+        self.on_write: Callable[[], None] | None = None  # called after each write
 
     def __call__(self) -> FakeTransport:
         self.opens.append(self.clock.monotonic())

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 import pytest
 
 from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import SharedPacer
 from scheduler.clock import SystemClock
@@ -168,3 +169,44 @@ def test_a_fake_clock_keeps_its_own_thread_unless_given_a_pacer(
         assert not bus.shared
     finally:
         bus.close(drain=False)
+
+
+def test_lines_due_together_are_all_written_before_any_is_booked(
+    buses: list[BusArbiter], lines: list[FakeLine], pacer: SharedPacer, clock: FakeClock
+) -> None:
+    # Between two lines' writes there is only the write: each line's choice comes
+    # before the first, and its booking (and its listeners) after the last.
+    log: list[str] = []
+    for index, (bus, line) in enumerate(zip(buses, lines, strict=True)):
+        line.on_write = lambda index=index: log.append(f"write {index}")
+        bus.add_listener(
+            lambda event, index=index: (
+                log.append(f"sent {index}") if isinstance(event, SentFrame) else None
+            )
+        )
+    t0 = clock.monotonic()
+    for bus in buses:
+        for i in range(3):
+            bus.submit(1 + i, GotoPreset(1), coalesce=False, not_before=t0 + FT)
+    run(pacer, clock, t0 + FT / 2)
+    assert log == []
+    clock.advance_to(t0 + FT)
+    pacer.run_due()
+    assert log == ["write 0", "write 1", "write 2", "sent 0", "sent 1", "sent 2"]
+
+
+def test_a_line_closed_and_opened_again_is_stepped_once_on_its_own_schedule(
+    clock: FakeClock, pacer: SharedPacer
+) -> None:
+    line = FakeLine(clock)
+    name = f"fake://again-{next(_names)}"
+    first = BusArbiter(line, clock=clock, name=name, pacer=pacer).start()
+    first.submit(1, GotoPreset(1), not_before=clock.monotonic() + 0.5)
+    first.close(drain=False)
+    again = BusArbiter(line, clock=clock, name=name, pacer=pacer).start()
+    t0 = clock.monotonic()
+    for i in range(5):
+        again.submit(1 + i, GotoPreset(2), coalesce=False)
+    run(pacer, clock, t0 + 1.0)
+    assert gaps(line.starts()) == pytest.approx([FT] * 4, abs=1e-9)
+    again.close(drain=False)
