@@ -46,7 +46,7 @@ from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import tune_thread
 from scheduler.bus.pacing import LineFormat
-from scheduler.bus.waker import WakeTuner
+from scheduler.bus.waker import WRITE_GUARD, WakeTuner
 from scheduler.errors import QueueFullError
 from scheduler.protocol import FrameReader, Garbage, encode
 
@@ -123,13 +123,19 @@ def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float
         now = time.monotonic()
         if now >= until:
             return starts
-        ready = [(pacing.next_slot(due[i], last[i], slot, slack).earliest, i) for i in range(count)]
-        batch = sorted((e, i) for e, i in ready if e <= now + tuner.window)
+        slots = [pacing.next_slot(due[i], last[i], slot, slack) for i in range(count)]
+        # As the shared pacer does: every line whose step has come (a lead before its
+        # slot, or within the join after that), written in the order of their slots.
+        horizon = now + tuner.lead + tuner.join
+        batch = sorted(
+            (s.target, s.earliest, i) for i, s in enumerate(slots) if s.target <= horizon
+        )
         if batch:
             if aimed:
                 tuner.ready(batch[0][0] - time.monotonic())
-            for earliest, i in batch:
-                while time.monotonic() < earliest:
+            aimed = False
+            for _, earliest, i in batch:
+                while time.monotonic() < earliest + WRITE_GUARD:
                     pass
                 began = time.monotonic()
                 os.write(fds[i], frames[len(starts[i]) % len(frames)])
@@ -137,9 +143,8 @@ def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float
                 due[i] = pacing.next_due(planned, began, slot)
                 last[i] = began
                 starts[i].append(began)
-            aimed = False
             continue
-        soonest = min(e for e, _ in ready)
+        soonest = min(s.target for s in slots)
         step_at = tuner.step_at(soonest, soonest)
         assert step_at is not None
         timeout = step_at - time.monotonic()

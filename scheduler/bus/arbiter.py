@@ -53,7 +53,7 @@ from scheduler.bus.transport import (
     normalise_url,
     open_transport,
 )
-from scheduler.bus.waker import Pacing, WakeTuner, uart_handover, uart_wire_free
+from scheduler.bus.waker import WRITE_GUARD, Pacing, WakeTuner, uart_handover, uart_wire_free
 from scheduler.clock import Clock, SystemClock
 from scheduler.errors import BusError, QueueFullError, SecondWriterError
 from scheduler.protocol import Command
@@ -435,8 +435,8 @@ class BusArbiter:
         return self._step(window)[0]
 
     def _step(self, window: float = 0.0) -> tuple[float | None, float | None]:
-        """One step (prepare, emit, complete); when to step next, and the soonest the
-        next frame may start (None: no frame waits on the line's pace)."""
+        """One step (prepare, emit, complete); when to step next, and when the next
+        frame should start (None: nothing is queued)."""
         while self._prepare(window) is not None and not self._emit():
             pass  # a more urgent frame came while the chosen one waited: choose again
         return self._complete()
@@ -447,8 +447,8 @@ class BusArbiter:
 
     def _prepare(self, window: float) -> float | None:
         """Decide what is due now, choosing a frame that may start within ``window``
-        seconds; the soonest that frame may start (it may be past), or None when none
-        goes now (``_complete`` then says when to step next)."""
+        seconds; when that frame should start (it may be past), or None when none goes
+        now (``_complete`` then says when to step next)."""
         self._chosen = None
         self._written = None
         self._write_error = None
@@ -492,13 +492,13 @@ class BusArbiter:
                 self._plan(action.until)
         if not isinstance(action, Send):
             self._finish_step()
-            self._next = (action.until, action.earliest)
+            self._next = (action.until, action.target)
             return None
         self._chosen = action
         self._line_start = line_now if uart else None
         if not uart:
-            self._ready_slack = action.earliest - self._clock.monotonic()
-        return action.earliest
+            self._ready_slack = action.target - self._clock.monotonic()
+        return action.target
 
     def _emit(self) -> bool:
         """Write the chosen frame on its instant (spinning up to it); False when a more
@@ -506,8 +506,7 @@ class BusArbiter:
         send = self._chosen
         if send is None:
             return True
-        ahead = self._line_start is None and send.at > self._clock.monotonic()
-        if ahead and not self._hold_until(send):
+        if self._line_start is None and not self._hold_until(send):
             self._chosen = None
             self._next = (self._clock.monotonic(), None)
             return False
@@ -525,7 +524,7 @@ class BusArbiter:
 
     def _complete(self) -> tuple[float | None, float | None]:
         """Book the frame written (or the port's loss) and tell the listeners; when to
-        step next, and the soonest the next frame may start."""
+        step next, and when the next frame should start."""
         send, self._chosen = self._chosen, None
         if send is None:
             return self._next
@@ -560,18 +559,24 @@ class BusArbiter:
                 after = Wait(uart_handover(self._wire_free, self.frame_time))
             self._plan(after.until)
         self._finish_step()
-        return after.until, after.earliest
+        return after.until, after.target
 
     def _hold_until(self, action: Send) -> bool:
-        """Spin until the chosen frame may start (at most the decision window); whether
-        it still goes: a more urgent frame queued meanwhile takes its place."""
-        at = action.at
+        """Wait, spinning, until the chosen frame may start (at most the decision
+        window); whether it still goes: a more urgent frame queued meanwhile takes its
+        place."""
         if isinstance(self._clock, SystemClock):
+            at = action.at + WRITE_GUARD
             monotonic = self._clock.monotonic
+            if monotonic() >= at:
+                return True  # the step came after it: nothing was held
             while monotonic() < at:
                 pass
         else:
-            self._clock.sleep(at - self._clock.monotonic())  # an injected clock's wait
+            remaining = action.at - self._clock.monotonic()
+            if remaining <= 0:
+                return True
+            self._clock.sleep(remaining)  # an injected clock's wait
         with self._lock:
             if not self._core.preempted(action):
                 return True
@@ -683,16 +688,16 @@ class BusArbiter:
         while not self._stopping:
             self._wake.clear()
             try:
-                next_at, earliest = self._step(self._tuner.window)
+                next_at, target = self._step(self._tuner.window)
             except Exception:
                 # A bug must not kill the line's only writer, nor spin: log and pause.
                 log.exception("bus %s: arbiter step failed", self.url)
-                next_at, earliest = self._clock.monotonic() + _STEP_FAILURE_PAUSE, None
+                next_at, target = self._clock.monotonic() + _STEP_FAILURE_PAUSE, None
             if aimed:
                 self._tuner.ready(self._ready_slack)
             if self._stopping:
                 break
-            aimed = self._sleep_until(self._tuner.step_at(next_at, earliest))
+            aimed = self._sleep_until(self._tuner.step_at(next_at, target))
 
     def _sleep_until(self, step_at: float | None) -> bool:
         """Sleep until ``step_at`` or a wake; whether the sleep ran its course (the

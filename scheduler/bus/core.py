@@ -57,16 +57,16 @@ _LANES = tuple(Lane)  # iterating the enum class itself costs a generator per st
 # Send and Wait are made once or twice a frame: named tuples, which cost a third of a
 # frozen dataclass to make.
 class Send(NamedTuple):
-    """Put ``item`` on the wire at ``at`` (the step's ``now`` unless it decided ahead);
-    ``planned`` is the start the schedule booked, ``earliest`` the soonest the frame
-    could lawfully start (it may be past: the step came late), ``rank`` the lane it
-    was chosen in and ``mark`` the submissions seen when it was chosen (see
-    :meth:`BusCore.preempted`)."""
+    """Put ``item`` on the wire, not before ``at`` (the soonest it may start: past
+    unless the step decided ahead); ``planned`` is the start the schedule booked,
+    ``target`` when the frame should start (past when the step came late), ``rank``
+    the lane it was chosen in and ``mark`` the submissions seen when it was chosen
+    (see :meth:`BusCore.preempted`)."""
 
     item: QueuedFrame
     planned: float
     at: float = -math.inf
-    earliest: float = -math.inf
+    target: float = -math.inf
     rank: int = 0
     mark: int = 0
 
@@ -74,13 +74,13 @@ class Send(NamedTuple):
 class Wait(NamedTuple):
     """Nothing to send before ``until`` (monotonic seconds; None: until a submission).
 
-    ``earliest`` is the soonest the next frame could start (a tolerance before its
-    slot, never before the spacing floor; None when no frame waits on the line's pace
-    or a frame's own time): a step run up to the decision window before it sends it.
-    ``until`` also covers a queued frame's deadline, when it is dropped."""
+    ``target`` is when the next frame should start (its slot, or its own time on an
+    idle line; None when nothing is queued): it may start a tolerance before, never
+    before the spacing floor, and a step run up to the decision window before it
+    sends it. ``until`` also covers a queued frame's deadline, when it is dropped."""
 
     until: float | None
-    earliest: float | None = None
+    target: float | None = None
 
 
 Action = Send | Wait
@@ -263,7 +263,7 @@ class BusCore:
         line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
         horizon = now + window
         if line.earliest > horizon + EPSILON:
-            return Wait(_earliest(line.target, expiry), _earliest(line.earliest))
+            return Wait(_earliest(line.target, expiry), _earliest(line.target))
         reach = horizon + self.tolerance + EPSILON
         self.queue.release(reach)
         promoted, blocked = self._relay_chains()
@@ -294,17 +294,15 @@ class BusCore:
         if best is not None:
             key, item, ready = best
             self.queue.remove(item)
-            earliest = max(line.earliest, ready - self.tolerance)
-            at = earliest if earliest > now + EPSILON else now
-            planned = pacing.planned_start(self._due, ready, at, self.tolerance, self.slot)
-            return Send(item, planned, at, earliest, key[0], self._enqueued)
+            soonest = max(line.earliest, ready - self.tolerance)
+            begins = soonest if soonest > now + EPSILON else now
+            planned = pacing.planned_start(self._due, ready, begins, self.tolerance, self.slot)
+            return Send(item, planned, soonest, max(line.target, ready), key[0], self._enqueued)
         pending = self.queue.next_not_before()
         if pending is not None:
             soonest = min(soonest, pending)
-        return Wait(
-            _earliest(max(line.target, soonest), expiry),
-            _earliest(max(line.earliest, soonest - self.tolerance)),
-        )
+        target = max(line.target, soonest)
+        return Wait(_earliest(target, expiry), _earliest(target))
 
     def preempted(self, send: Send) -> bool:
         """Whether a frame of a more urgent lane than ``send``'s was queued since it was
@@ -324,7 +322,7 @@ class BusCore:
         if self.late_policy is LatePolicy.DROP:
             deadline = self.queue.next_deadline()
             expiry = None if deadline is None else deadline + 2 * EPSILON
-        return Wait(_earliest(line.target, expiry), _earliest(line.earliest))
+        return Wait(_earliest(line.target, expiry), _earliest(line.target))
 
     def soonest_start(self, item: QueuedFrame, now: float) -> float:
         """A lower bound of when ``item`` could start (relay order aside)."""

@@ -72,8 +72,8 @@ class Paced(Protocol):
 
     def paced_prepare(self, window: float) -> float | None:
         """Decide what is due, choosing a frame that may start within ``window``
-        seconds; the soonest that frame may start (it may be past), or None when no
-        frame goes now."""
+        seconds; when that frame should start (it may be past), or None when no frame
+        goes now."""
         ...
 
     def paced_emit(self) -> bool:
@@ -83,8 +83,7 @@ class Paced(Protocol):
 
     def paced_complete(self) -> tuple[float | None, float | None]:
         """Book what was written and tell the listeners; when to step next (None: on a
-        kick), and the soonest the next frame may start (None: no frame waits on the
-        line's pace)."""
+        kick), and when the next frame should start (None: nothing is queued)."""
         ...
 
 
@@ -164,7 +163,7 @@ class SharedPacer:
         thread's loop; tests call it by hand.
 
         The lines due together are stepped in three rounds: every one chooses its
-        frame, then the frames are written in the order they may start, then each line
+        frame, then the frames are written in the order of their times, then each line
         books its own. Between two writes there is then only the write."""
         aimed, self._aimed = self._aimed, False
         stepped: set[Paced] = set()
@@ -175,14 +174,14 @@ class SharedPacer:
                 chosen: list[tuple[float, int, Paced]] = []
                 for order, line in enumerate(lines):
                     try:
-                        earliest = line.paced_prepare(window)
+                        target = line.paced_prepare(window)
                     except Exception:
                         self._failed(line)
                         continue
-                    if earliest is None:
+                    if target is None:
                         self._complete(line)
                     else:
-                        chosen.append((earliest, order, line))
+                        chosen.append((target, order, line))
                 chosen.sort()
                 if chosen and aimed:
                     # The first write after a sleep that ran its course is its aim.
@@ -205,20 +204,20 @@ class SharedPacer:
 
     def _complete(self, line: Paced) -> None:
         try:
-            until, earliest = line.paced_complete()
+            until, target = line.paced_complete()
         except Exception:
             self._failed(line)
         else:
-            self._schedule(line, until, earliest)
+            self._schedule(line, until, target)
 
     def _failed(self, line: Paced) -> None:
         # A bug must not stop every line nor spin: log, pause this one.
         log.exception("bus %s: arbiter step failed", line.url)
         self._schedule(line, self.clock.monotonic() + _STEP_FAILURE_PAUSE, None)
 
-    def _schedule(self, line: Paced, until: float | None, earliest: float | None) -> None:
-        """Put the line's next step in the heap: a lead before its next frame may start."""
-        step_at = self._tuner.step_at(until, earliest)
+    def _schedule(self, line: Paced, until: float | None, target: float | None) -> None:
+        """Put the line's next step in the heap: a lead before its next frame's time."""
+        step_at = self._tuner.step_at(until, target)
         with self._lock:
             if line in self._versions:
                 version = next(self._version)

@@ -47,6 +47,10 @@ JOIN = 0.0001
 #: the longest it spins before writing (a step run at its lead, or joined, decides)
 SPIN_MAX = LEAD_MAX + JOIN + 0.0001
 LEAD_INITIAL = 0.00008
+#: a frame chosen ahead is written this long after the instant it may start: the
+#: instant is the spacing floor to the microsecond, and a clock read a moment later
+#: around the write itself (bench/bus.py stamps every write call) must see it kept
+WRITE_GUARD = 0.00001
 #: how far one sample moves the lead: up when the frame was ready late, down when
 #: early; four to one settles where one frame in five is ready late
 LEAD_UP = 0.000004
@@ -77,17 +81,17 @@ class WakeTuner:
         """How soon after a due step another is taken in the same round."""
         return JOIN if self.learn else 0.0
 
-    def step_at(self, until: float | None, earliest: float | None) -> float | None:
+    def step_at(self, until: float | None, target: float | None) -> float | None:
         """When to run the next step of a line that waits until ``until`` (None: until
-        woken) and whose next frame may start at ``earliest`` (None: no frame waits on
-        the line's pace): the lead before ``earliest``, and never after ``until``."""
-        if until is None or earliest is None or not self.learn:
+        woken) and whose next frame should start at ``target`` (None: nothing queued):
+        the lead before ``target``, and never after ``until``."""
+        if until is None or target is None or not self.learn:
             return until
-        return min(until, earliest - self.lead)
+        return min(until, target - self.lead)
 
     def ready(self, slack: float | None) -> None:
         """A step run at its lead had its frame ready ``slack`` seconds before the
-        frame could start (negative: after); None or not finite: nothing learned."""
+        frame should start (negative: after); None or not finite: nothing learned."""
         if not self.learn or slack is None or not math.isfinite(slack):
             return
         if slack < 0:

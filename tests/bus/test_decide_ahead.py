@@ -42,9 +42,12 @@ def queue(core: BusCore, address: int, command: Command, at: float, lane: Lane) 
 
 
 def sent(core: BusCore, now: float, window: float = 0.0) -> Send:
+    """The frame chosen at ``now``, written as the arbiter does: at once, or at its
+    instant when that is still to come."""
     action = core.next_action(now, WALL, window)
     assert isinstance(action, Send)
-    core.commit(action, action.at, action.at, WALL)
+    begins = max(now, action.at)
+    core.commit(action, begins, begins, WALL)
     return action
 
 
@@ -58,10 +61,10 @@ def core() -> BusCore:
 
 def test_without_a_window_a_frame_goes_at_the_step_itself(core: BusCore) -> None:
     first = sent(core, 1.0)
-    assert first.at == 1.0
+    assert first.at <= 1.0, "it could have gone already: it goes at once"
     early = core.next_action(1.0 + FT - 2 * TOL, WALL)
     assert isinstance(early, Wait)
-    assert early.earliest == pytest.approx(1.0 + FT - TOL)
+    assert early.target == pytest.approx(1.0 + FT)
 
 
 @pytest.mark.parametrize(
@@ -81,23 +84,24 @@ def test_a_frame_that_may_start_within_the_window_is_chosen_ahead(
     if decided:
         assert isinstance(action, Send), why
         assert action.at == pytest.approx(soonest), "never before it may start"
-        assert action.earliest == pytest.approx(soonest)
+        assert action.target == pytest.approx(1.0 + FT), "its slot"
         assert action.planned == pytest.approx(1.0 + FT), "booked at its slot"
     else:
         assert isinstance(action, Wait), why
-        assert action.earliest == pytest.approx(soonest)
+        assert action.target == pytest.approx(1.0 + FT)
 
 
-def test_a_step_that_comes_late_writes_at_once_and_says_how_late(core: BusCore) -> None:
+def test_a_step_that_comes_late_writes_at_once(core: BusCore) -> None:
     sent(core, 1.0)
     action = core.next_action(1.0 + FT + 0.001, WALL, WINDOW)
     assert isinstance(action, Send)
-    assert action.at == pytest.approx(1.0 + FT + 0.001)
-    assert action.earliest == pytest.approx(1.0 + FT - TOL)
+    assert action.at == pytest.approx(1.0 + FT - TOL), "past: written at once"
+    assert action.target == pytest.approx(1.0 + FT)
+    assert action.planned == pytest.approx(1.0 + FT), "1 ms late is carried"
 
 
 def test_frames_chosen_ahead_keep_the_spacing_floor_and_the_schedule() -> None:
-    # Steps run anywhere from the window before the soonest start to after it: the
+    # Steps run anywhere from the window before the frame's slot to after it: the
     # writes never come closer than (1 - slack) slots, and lateness (0.3 ms in seven
     # frames, less than the 6 x 83 us the floor makes up meanwhile) is made up.
     core = BusCore(LineFormat(), capacity=512)
@@ -109,11 +113,12 @@ def test_frames_chosen_ahead_keep_the_spacing_floor_and_the_schedule() -> None:
     while len(core.queue):
         action = core.next_action(now, WALL, WINDOW)
         if isinstance(action, Wait):
-            assert action.earliest is not None
-            now = action.earliest + next(offsets)
+            assert action.target is not None
+            now = action.target + next(offsets)
             continue
-        starts.append(action.at)
-        core.commit(action, action.at, action.at, WALL)
+        begins = max(now, action.at)
+        starts.append(begins)
+        core.commit(action, begins, begins, WALL)
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     assert min(gaps) >= (1 - 0.01) * FT - 1e-9
     # 400 frames in 399 slots and the lateness of the last step, no more.
@@ -136,7 +141,7 @@ def test_waiting_for_a_deadline_is_no_frame_start() -> None:
     core.enqueue(item, 1.0, WALL)
     queue(core, 4, GotoPreset(2), 5.0, Lane.SCHEDULED)
     action = core.next_action(1.0, WALL, WINDOW)
-    assert action == Wait(pytest.approx(2.0 + 2e-9), pytest.approx(2.0 - TOL))
+    assert action == Wait(pytest.approx(2.0 + 2e-9), pytest.approx(2.0))
 
 
 @pytest.mark.parametrize(
