@@ -3,7 +3,9 @@
 :class:`BusCore` is driven step by step. ``next_action(now)`` answers "send this frame"
 or "wait until T" (None: until something is submitted); after the write, ``commit``
 books it. Every instant comes in as an argument, so tests drive it on a fake clock and
-the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it.
+the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it. Given a decision
+window, ``next_action`` chooses a frame that may start within it, to be written at
+``Send.at``; ``preempted`` says whether a more urgent frame has been queued since.
 
 Choosing the next frame: among the frames that are ready (not-before reached and the
 address's minimum gap passed), the most urgent lane wins, then the earliest deadline,

@@ -3,24 +3,22 @@
 Each :class:`~scheduler.bus.arbiter.BusArbiter` stays the only writer of its line; what
 is shared is the thread that runs their steps. A line whose port takes bytes at once
 and never blocks for long (a pty, ``sim://``, ``loop://``) is stepped by the process's
-one :class:`SharedPacer` thread instead of a thread of its own: it sleeps until the
-soonest slot of all its lines, runs the step of every line that is due, and sleeps
-again. Lines started together stay in phase (their slots are absolute deadlines), so
-one wake-up serves several frames, and no two bus threads hand the interpreter lock
-back and forth around every write: with 16 lines in one process each write returned
-only ~100 us after it began under a profiler, the lock being taken by another bus
-thread meanwhile. A real serial port (UART-paced: the UART keeps time, the thread
-wakes once a frame with 4 ms to spare) and a network port (a device server that stops
-reading would block the thread, and must not hold up other lines) keep their own
-thread.
+one :class:`SharedPacer` thread instead of a thread of its own, so that no two bus
+threads hand the interpreter lock back and forth around every write. A real serial
+port (UART-paced: the UART keeps time, the thread wakes once a frame with 4 ms to
+spare) and a network port (a device server that stops reading would block the thread,
+and must not hold up other lines) keep their own thread.
 
-The pacer's thread waits on an event with the injected clock and never polls: a line
-that is due wakes it through :meth:`SharedPacer.kick`. Each line's next step sits in a
-heap by time, so a wake-up costs the lines it steps, not the lines it holds. A line
-is stepped a learned lead before its next frame may start (:mod:`scheduler.bus.waker`):
-the step chooses the frame, spins the rest of the way and writes on the instant.
-Lines that come due while others are stepped are taken in the same wake-up, in the
-order of their times.
+The thread waits on an event with the injected clock and never polls: a line that is
+due wakes it through :meth:`SharedPacer.kick`. Each line's next step sits in a heap by
+time (a learned lead before its next frame's slot, :mod:`scheduler.bus.waker`), so a
+wake-up costs the lines it steps, not the lines it holds. The lines whose step has
+come, and those whose step comes within ``JOIN`` after, are stepped together in three
+rounds: each chooses its frame, the frames are written in the order of their slots
+(each on the instant it may start), then each line books its own and tells its
+listeners. Between two writes there is only the write: stepped one after the other,
+16 lines in phase spread their writes over 1-1.5 ms, and the last ones, served late
+every slot, fell behind their schedule. Lines in phase share one wake-up.
 """
 
 from __future__ import annotations

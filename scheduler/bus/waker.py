@@ -15,18 +15,19 @@ bytes at once or whose buffer says nothing about the wire): the thread sleeps to
 slot. A frame may start from ``tolerance`` before its slot, and lateness up to a
 slot is made up by the frames after it (see :mod:`scheduler.bus.pacing`). What counts
 is when the write begins, not when the thread wakes: after a wake-up the step still
-has to choose the frame (tens of microseconds of Python), and on a line catching up at
-its spacing floor every microsecond between the soonest lawful start and the write is
-lost. So a step is run ``lead`` before that instant and the decision is made ahead:
-the frame is chosen, the step spins the rest of the way (at most ``SPIN_MAX``) and
-writes on the instant. The lead is learned: it grows when a frame was ready late and
-shrinks when it was early, four to one, so it settles where about one frame in five is
-ready late (by a few microseconds) and the spin is short for the rest. It takes in the
-timer's oversleep (55 us median, 100-130 us p99 for an 8 ms sleep on a 2-vCPU VM with
-the thread's timer slack at 1 us), the interpreter lock and the decision itself.
-Aiming the wake-up at the slot and deciding only once it had come put the write 90-140
-us after the soonest start on average (bench/multibus.py): more than the 83 us a frame
-the floor can make up, so the lines fell steadily behind and lost what they carried.
+has to choose the frame (tens of microseconds of Python, more for several lines at
+once), and on a line catching up at its spacing floor every microsecond between the
+soonest lawful start and the write is lost. So a step is run ``lead`` before its
+frame's slot and decides ahead: it chooses the frame, spins the rest of the way (at
+most ``SPIN_MAX``) and writes on the instant the frame may start. The lead is learned:
+it grows when a frame was ready after its slot and shrinks when it was before, four
+to one, so it settles where about one frame in five is ready late, and then by less
+than the tolerance mostly; it takes in the timer's oversleep (55 us median, 100-130
+us p99 for an 8 ms sleep on a 2-vCPU VM with the thread's timer slack at 1 us), the
+interpreter lock and the decision. Aiming the wake-up at the slot and deciding only
+once it had come put the write 90-140 us after the soonest start on average with 16
+lines (bench/multibus.py): more than the 83 us a frame the floor can make up, so the
+lines fell steadily behind, and every stall then cost what they carried.
 
 A fake clock's waits are exact and the decision takes no time on it: there the step is
 run at the slot itself, with no lead and no spin.
