@@ -16,9 +16,9 @@ wake-up costs the lines it steps, not the lines it holds. The lines whose step h
 come, and those whose step comes within ``JOIN`` after, are stepped together in three
 rounds: each chooses its frame, the frames are written in the order of their slots
 (each on the instant it may start), then each line books its own and tells its
-listeners. Between two writes there is only the write: stepped one after the other,
-16 lines in phase spread their writes over 1-1.5 ms, and the last ones, served late
-every slot, fell behind their schedule. Lines in phase share one wake-up.
+listeners. Between two writes there is only the write: stepped one after the other
+(60-100 us a step on a 2-vCPU VM), the last of 16 lines in phase wrote 1-1.5 ms after
+the first, every slot, and fell behind its schedule. Lines in phase share a wake-up.
 """
 
 from __future__ import annotations
