@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping
 from types import TracebackType
 
 from scheduler.bus import pacing
-from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send
+from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send, Wait
 from scheduler.bus.events import DropReason, LatePolicy, Listener, PortEvent, PortState
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import SharedPacer, tune_thread
@@ -53,7 +53,7 @@ from scheduler.bus.transport import (
     normalise_url,
     open_transport,
 )
-from scheduler.bus.waker import Pacing, WakeTuner, uart_handover, uart_wire_free
+from scheduler.bus.waker import WRITE_GUARD, Pacing, WakeTuner, uart_handover, uart_wire_free
 from scheduler.clock import Clock, SystemClock
 from scheduler.errors import BusError, QueueFullError, SecondWriterError
 from scheduler.protocol import Command
@@ -155,7 +155,7 @@ class BusArbiter:
         self._idle = threading.Event()
         self._idle.set()
         self._waiters: set[threading.Event] = set()
-        self._listeners: list[Listener] = []
+        self._listeners: tuple[Listener, ...] = ()  # replaced, never changed in place
         self._transport: Transport | None = None
         self._state = PortState.CLOSED
         self._in_flight: QueuedFrame | None = None
@@ -173,7 +173,13 @@ class BusArbiter:
         self._wire_free = -math.inf  # UART pacing: when the last queued frame has left
         self._pacer_request = pacer
         self._pacer: SharedPacer | None = None
-        self._step_earliest: float | None = None
+        # The step in progress (see _prepare, _emit, _complete).
+        self._chosen: Send | None = None
+        self._line_start: float | None = None
+        self._written: tuple[float, float] | None = None
+        self._write_error: BaseException | None = None
+        self._next: tuple[float | None, float | None] = (None, None)
+        self._ready_slack: float | None = None  # the last step's: see WakeTuner.ready
         # The thread's plan, made atomically with its decision: awake (it will decide
         # again before sleeping), or asleep until a time (None: until woken).
         self._awake = True
@@ -344,7 +350,7 @@ class BusArbiter:
                 self._check_open()
                 now = self._clock.monotonic()
                 if self._core.admits(item, now):
-                    self._core.enqueue(item, now, self._clock.now())
+                    self._core.enqueue(item, now, self._clock.now)
                     if self._idle.is_set():
                         self._idle.clear()
                     wake = self._needs_wake(item, now)
@@ -406,40 +412,64 @@ class BusArbiter:
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener(event)`` for every SentFrame, DroppedFrame and PortEvent."""
         with self._lock:
-            self._listeners.append(listener)
+            self._listeners = (*self._listeners, listener)
 
     def remove_listener(self, listener: Listener) -> None:
         with self._lock:
             if listener in self._listeners:
-                self._listeners.remove(listener)
+                listeners = list(self._listeners)
+                listeners.remove(listener)
+                self._listeners = tuple(listeners)
 
     # One step ---------------------------------------------------------------------------
 
-    def pump(self) -> float | None:
+    def pump(self, window: float = 0.0) -> float | None:
         """Do what is due now (send at most one frame, or retry the port); return the
         monotonic time the next step is due, or None when only a submission can make
-        anything happen. The thread runs the same step; tests call this by hand on a
-        fake clock (never while the thread runs)."""
+        anything happen. With a ``window``, a frame that may start within that many
+        seconds is chosen now and written on its instant, as the thread does. The
+        thread runs the same step; tests call this by hand on a fake clock (never while
+        the thread runs)."""
         if self.running and not self._on_writer_thread():
             raise BusError(f"the arbiter for {self.url} runs its own thread: do not pump it")
-        return self._step()
+        return self._step(window)[0]
 
-    def _step(self) -> float | None:
-        self._step_earliest = None
-        now, wall = self._clock.monotonic(), self._clock.now()
+    def _step(self, window: float = 0.0) -> tuple[float | None, float | None]:
+        """One step (prepare, emit, complete); when to step next, and when the next
+        frame should start (None: nothing is queued)."""
+        while self._prepare(window) is not None and not self._emit():
+            pass  # a more urgent frame came while the chosen one waited: choose again
+        return self._complete()
+
+    # A step comes in three parts, so that the shared pacer can choose the frames of
+    # every line that is due before it writes any of them, and book them after: the
+    # writes of lines in phase then follow each other within microseconds.
+
+    def _prepare(self, window: float) -> float | None:
+        """Decide what is due now, choosing a frame that may start within ``window``
+        seconds; when that frame should start (it may be past), or None when none goes
+        now (``_complete`` then says when to step next)."""
+        self._chosen = None
+        self._written = None
+        self._write_error = None
+        self._ready_slack = None
+        self._next = (None, None)
+        now = self._clock.monotonic()
         if self._state is PortState.CLOSED:
             raise BusError(f"the arbiter for {self.url} is not open")
         if self._state is PortState.LOST:
             next_at = self._while_lost(now)
             if next_at is not None:
-                return next_at
+                self._next = (next_at, None)
+                return None
             now = self._clock.monotonic()
         uart = self._pacing is Pacing.UART
         line_now = now
         if uart:
             free = self._uart_free(now)
             if free is None:
-                return self._clock.monotonic()  # the port failed: the lost branch next
+                self._next = (self._clock.monotonic(), None)  # the port failed: lost next
+                return None
             if free - now > self.frame_time + EPSILON:
                 # More than a frame still queued in the driver (a burst from elsewhere,
                 # a stalled adapter): let it drain to one before adding another.
@@ -447,54 +477,69 @@ class BusArbiter:
                 with self._lock:
                     self._plan(resume)
                 self._finish_step()
-                return resume
+                self._next = (resume, None)
+                return None
             # A frame handed over now starts when the wire frees: that is its "now".
             line_now = max(now, free)
+            window = 0.0
         with self._lock:
             self._awake = True
-            action = self._core.next_action(line_now, wall)
+            action = self._core.next_action(line_now, self._clock.now, window)
             if isinstance(action, Send):
                 self._in_flight = action.item
             else:
                 self._update_idle()
                 self._plan(action.until)
-        if isinstance(action, Send):
-            sent = self._send(action, line_now if uart else None)
-            if sent and uart:
-                # The UART paces the frame just queued; look again half a frame before
-                # it leaves the wire. A submission meanwhile could not start sooner.
-                handover = uart_handover(self._wire_free, self.frame_time)
-                with self._lock:
-                    self._plan(handover)
-                self._finish_step()
-                return handover
-            if sent:
-                # The spacing floor keeps the next frame at least (1 - slack) slots off,
-                # so the next step is a wait: decide it now, and tell the listeners once
-                # for both (with core's lane tuple, pump() went from 46 to 42 us a frame).
-                return self._step()
+        if not isinstance(action, Send):
             self._finish_step()
-            return self._clock.monotonic()
-        self._finish_step()
-        self._step_earliest = action.earliest
-        return action.until
+            self._next = (action.until, action.target)
+            return None
+        self._chosen = action
+        self._line_start = line_now if uart else None
+        if not uart:
+            self._ready_slack = action.target - self._clock.monotonic()
+        return action.target
 
-    def _send(self, action: Send, line_start: float | None) -> bool:
-        """Write one frame; whether it went. ``line_start`` (UART pacing) is when it
-        starts on the wire, behind what the driver still holds."""
+    def _emit(self) -> bool:
+        """Write the chosen frame on its instant (spinning up to it); False when a more
+        urgent frame was queued meanwhile: the chosen one is back in the queue."""
+        send = self._chosen
+        if send is None:
+            return True
+        if self._line_start is None and not self._hold_until(send):
+            self._chosen = None
+            self._next = (self._clock.monotonic(), None)
+            return False
         transport = self._transport
         began = self._clock.monotonic()
         try:
             if transport is None:
                 raise BusError(f"port {self.url} is not open")
-            transport.write(action.item.data)
+            transport.write(send.item.data)
         except Exception as err:
+            self._write_error = err
+            return True
+        self._written = (began, self._clock.monotonic())
+        return True
+
+    def _complete(self) -> tuple[float | None, float | None]:
+        """Book the frame written (or the port's loss) and tell the listeners; when to
+        step next, and when the next frame should start."""
+        send, self._chosen = self._chosen, None
+        if send is None:
+            return self._next
+        written, self._written = self._written, None
+        if written is None:
+            err = self._write_error or BusError(f"port {self.url}: the frame was not written")
+            self._write_error = None
             with self._lock:
                 self._in_flight = None
-                self._core.requeue(action.item)
+                self._core.requeue(send.item)
                 self._lose(err, self._clock.monotonic())
-            return False
-        ended = self._clock.monotonic()
+            self._finish_step()
+            return self._clock.monotonic(), None  # the lost branch next
+        began, ended = written
+        line_start = self._line_start
         if line_start is not None:
             # A write that blocked may have put the bytes out only as it returned.
             start = line_start if ended - began <= self._core.tolerance else max(line_start, ended)
@@ -502,9 +547,42 @@ class BusArbiter:
             self._wire_free = start + self.frame_time
         with self._lock:
             self._in_flight = None
-            self._core.commit(action, began, ended, self._clock.now())
+            self._core.commit(send, began, ended, self._clock.now())
             self._update_idle()
-        return True
+            if line_start is None:
+                # The spacing floor keeps the next frame at least (1 - slack) slots off:
+                # the next step is a wait, known without deciding again.
+                after = self._core.next_wait()
+            else:
+                # The UART paces the frame just queued; look again half a frame before
+                # it leaves the wire. A submission meanwhile could not start sooner.
+                after = Wait(uart_handover(self._wire_free, self.frame_time))
+            self._plan(after.until)
+        self._finish_step()
+        return after.until, after.target
+
+    def _hold_until(self, action: Send) -> bool:
+        """Wait, spinning, until the chosen frame may start (at most the decision
+        window); whether it still goes: a more urgent frame queued meanwhile takes its
+        place."""
+        if isinstance(self._clock, SystemClock):
+            at = action.at + WRITE_GUARD
+            monotonic = self._clock.monotonic
+            if monotonic() >= at:
+                return True  # the step came after it: nothing was held
+            while monotonic() < at:
+                pass
+        else:
+            remaining = action.at - self._clock.monotonic()
+            if remaining <= 0:
+                return True
+            self._clock.sleep(remaining)  # an injected clock's wait
+        with self._lock:
+            if not self._core.preempted(action):
+                return True
+            self._in_flight = None
+            self._core.requeue(action.item)
+        return False
 
     def _uart_free(self, now: float) -> float | None:
         """When the UART's transmit buffer will be empty, from its ``out_waiting``; None
@@ -589,47 +667,48 @@ class BusArbiter:
 
     # The thread ---------------------------------------------------------------------------
 
-    def paced_step(self) -> tuple[float | None, float | None]:
-        """One step for the shared pacer: when to step next, and the soonest a frame may
-        start (see :class:`~scheduler.bus.pacer.Paced`)."""
+    def paced_prepare(self, window: float) -> float | None:
+        """The first part of a step for the shared pacer (see
+        :class:`~scheduler.bus.pacer.Paced`)."""
         if self._stopping:
-            return None, None
-        next_at = self._step()
-        return next_at, self._step_earliest
+            self._chosen, self._next = None, (None, None)
+            return None
+        return self._prepare(window)
+
+    def paced_emit(self) -> bool:
+        return self._emit()
+
+    def paced_complete(self) -> tuple[float | None, float | None]:
+        return self._complete()
 
     def _run(self) -> None:
         if isinstance(self._clock, SystemClock):
             tune_thread()
+        aimed = False
         while not self._stopping:
             self._wake.clear()
             try:
-                next_at = self._step()
+                next_at, target = self._step(self._tuner.window)
             except Exception:
                 # A bug must not kill the line's only writer, nor spin: log and pause.
                 log.exception("bus %s: arbiter step failed", self.url)
-                next_at = self._clock.monotonic() + _STEP_FAILURE_PAUSE
+                next_at, target = self._clock.monotonic() + _STEP_FAILURE_PAUSE, None
+            if aimed:
+                self._tuner.ready(self._ready_slack)
             if self._stopping:
                 break
-            self._sleep_until(next_at)
+            aimed = self._sleep_until(self._tuner.step_at(next_at, target))
 
-    def _sleep_until(self, next_at: float | None) -> None:
-        """Sleep until the step's time (aimed by the tuner) or a wake; spin only the
-        last, bounded stretch of a wake-up that came before the frame may start."""
-        if next_at is None:
+    def _sleep_until(self, step_at: float | None) -> bool:
+        """Sleep until ``step_at`` or a wake; whether the sleep ran its course (the
+        next step is then the one it was aimed at)."""
+        if step_at is None:
             self._clock.wait(self._wake, None)
-            return
-        earliest = self._step_earliest
-        now = self._clock.monotonic()
-        if earliest is not None and self._tuner.spin(earliest - now):
-            while self._clock.monotonic() < earliest and not self._wake.is_set():
-                pass
-            return
-        until = next_at if earliest is None else self._tuner.aim(next_at)
-        timeout = until - now
+            return False
+        timeout = step_at - self._clock.monotonic()
         if timeout <= 0:
-            return
-        if not self._clock.wait(self._wake, timeout):
-            self._tuner.overslept(self._clock.monotonic() - until)
+            return False
+        return not self._clock.wait(self._wake, timeout)
 
     # Internals ------------------------------------------------------------------------
 
@@ -710,7 +789,7 @@ class BusArbiter:
     def _dispatch(self) -> None:
         with self._lock:
             events = self._core.take_events()
-            listeners = list(self._listeners)
+            listeners = self._listeners
         for event in events:
             for listener in listeners:
                 try:
@@ -719,6 +798,10 @@ class BusArbiter:
                     log.exception("bus %s: listener %r failed", self.url, listener)
 
     def _notify_room(self) -> None:
+        # A submitter adds its event under the lock before it sleeps, and the room it
+        # waits for was made under the lock before this: an empty set here is safe.
+        if not self._waiters:
+            return
         with self._lock:
             waiters = list(self._waiters)
         for room in waiters:

@@ -3,7 +3,9 @@
 :class:`BusCore` is driven step by step. ``next_action(now)`` answers "send this frame"
 or "wait until T" (None: until something is submitted); after the write, ``commit``
 books it. Every instant comes in as an argument, so tests drive it on a fake clock and
-the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it.
+the thread in :mod:`scheduler.bus.arbiter` is a thin loop around it. Given a decision
+window, ``next_action`` chooses a frame that may start within it, to be written at
+``Send.at``; ``preempted`` says whether a more urgent frame has been queued since.
 
 Choosing the next frame: among the frames that are ready (not-before reached and the
 address's minimum gap passed), the most urgent lane wins, then the earliest deadline,
@@ -21,8 +23,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from datetime import datetime
+from typing import NamedTuple
 
 from scheduler.bus import pacing
 from scheduler.bus.events import (
@@ -36,6 +38,7 @@ from scheduler.bus.events import (
 from scheduler.bus.lanes import Lane
 from scheduler.bus.queue import (
     FrameQueue,
+    Key,
     QueuedFrame,
     coalescing_group,
     conflict_key,
@@ -46,7 +49,7 @@ from scheduler.bus.ticket import Ticket
 from scheduler.bus.waker import Pacing
 from scheduler.clock import Clock
 from scheduler.errors import BusError, LineFormatError
-from scheduler.protocol import Command, encode
+from scheduler.protocol import Command, Frame, encode
 
 # Float instants (a fake clock's advance_to, sums of slots) can land a hair short of a
 # deadline; anything within this counts as reached, so a step never waits for nothing.
@@ -57,23 +60,33 @@ DEFAULT_CAPACITY = 256
 _LANES = tuple(Lane)  # iterating the enum class itself costs a generator per step
 
 
-@dataclass(frozen=True, slots=True)
-class Send:
-    """Put ``item`` on the wire now; ``planned`` is the start the schedule booked."""
+# Send and Wait are made once or twice a frame: named tuples, which cost a third of a
+# frozen dataclass to make.
+class Send(NamedTuple):
+    """Put ``item`` on the wire, not before ``at`` (the soonest it may start: past
+    unless the step decided ahead); ``planned`` is the start the schedule booked,
+    ``target`` when the frame should start (past when the step came late), ``rank``
+    the lane it was chosen in and ``mark`` the submissions seen when it was chosen
+    (see :meth:`BusCore.preempted`)."""
 
     item: QueuedFrame
     planned: float
+    at: float = -math.inf
+    target: float = -math.inf
+    rank: int = 0
+    mark: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class Wait:
+class Wait(NamedTuple):
     """Nothing to send before ``until`` (monotonic seconds; None: until a submission).
 
-    ``earliest`` is the soonest a step could act (a frame may start a tolerance before
-    its slot, never before the spacing floor): a waker that aims early stops there."""
+    ``target`` is when the next frame should start (its slot, or its own time on an
+    idle line; None when nothing is queued): it may start a tolerance before, never
+    before the spacing floor, and a step run up to the decision window before it
+    sends it. ``until`` also covers a queued frame's deadline, when it is dropped."""
 
     until: float | None
-    earliest: float | None = None
+    target: float | None = None
 
 
 Action = Send | Wait
@@ -82,6 +95,30 @@ Action = Send | Wait
 def _earliest(*times: float | None) -> float | None:
     finite = [t for t in times if t is not None and not math.isinf(t)]
     return min(finite) if finite else None
+
+
+#: the wall-clock time, or how to read it: reading it costs microseconds, and most steps
+#: and submissions drop nothing and need none
+Wall = datetime | Callable[[], datetime]
+
+
+def _wall(wall: Wall) -> datetime:
+    return wall if isinstance(wall, datetime) else wall()
+
+
+_Encoded = tuple[Frame, bytes, Key | None, Key | None, Key | None]
+_ENCODINGS_MAX = 4096  # distinct (address, command) pairs kept; a site uses a few hundred
+
+
+def _encode(address: int, command: Command) -> _Encoded:
+    frame = encode(address, command)
+    return (
+        frame,
+        frame.to_bytes(),
+        coalescing_group(address, command),
+        order_key(address, command),
+        conflict_key(address, command),
+    )
 
 
 class BusCore:
@@ -132,6 +169,11 @@ class BusCore:
         # every step was ~10% of a saturated bus's samples. Keyed by the queue's version.
         self._chains_at = -1
         self._chains: tuple[dict[int, tuple[Lane, QueuedFrame]], set[int]] = ({}, set())
+        # Submissions counted as they are queued, and per lane the count at its latest:
+        # a frame chosen ahead of its start is put back if a more urgent one came since.
+        self._enqueued = 0
+        self._lane_mark = [0] * len(_LANES)
+        self._encodings: dict[tuple[int, Command], _Encoded] = {}
 
     # Submission -----------------------------------------------------------------
 
@@ -149,7 +191,7 @@ class BusCore:
         copies: int | None = None,
     ) -> QueuedFrame:
         """A queue entry (with its ticket) for one submission; raises on bad values."""
-        frame = encode(address, command)
+        frame, data, group, order, conflict = self._encoded(address, command)
         if latest is not None and latest < not_before:
             raise BusError(f"latest deadline {latest:.3f} is before not-before {not_before:.3f}")
         count = self.redundancy.get(command.kind, 1) if copies is None else copies
@@ -163,29 +205,44 @@ class BusCore:
             address=address,
             command=command,
             frame=frame,
-            data=frame.to_bytes(),
-            lane=Lane(lane),
+            data=data,
+            lane=lane if type(lane) is Lane else Lane(lane),
             not_before=not_before,
             latest=latest,
             tag=tag,
             ticket=ticket,
             copies=count,
             coalesce=coalesce,
-            group=coalescing_group(address, command),
-            order=order_key(address, command),
-            conflict=conflict_key(address, command),
+            group=group,
+            order=order,
+            conflict=conflict,
         )
+
+    def _encoded(self, address: int, command: Command) -> _Encoded:
+        """The frame, its bytes and its queue keys, made once per address and command
+        (encoding and validating a frame was a fifth of a submission)."""
+        try:
+            cached = self._encodings.get((address, command))
+        except TypeError:  # a command with an unhashable field: made every time
+            return _encode(address, command)
+        if cached is None:
+            if len(self._encodings) >= _ENCODINGS_MAX:
+                self._encodings.clear()
+            cached = self._encodings[(address, command)] = _encode(address, command)
+        return cached
 
     def admits(self, item: QueuedFrame, now: float) -> bool:
         """Room in the item's lane, or an older frame it would replace."""
         return self.queue.has_room(item.lane) or bool(self.queue.replaceable_by(item, now))
 
-    def enqueue(self, item: QueuedFrame, now: float, wall: datetime) -> None:
+    def enqueue(self, item: QueuedFrame, now: float, wall: Wall) -> None:
         """Queue ``item``, replacing what it supersedes. Capacity is the caller's check."""
         for old in self.queue.replaceable_by(item, now):
-            self._drop(old, DropReason.SUPERSEDED, now, wall)
+            self._drop(old, DropReason.SUPERSEDED, now, _wall(wall))
         item.ticket._add_copy()
         self.queue.add(item)
+        self._enqueued += 1
+        self._lane_mark[item.lane] = self._enqueued
 
     def cancel(self, match: Callable[[QueuedFrame], bool], now: float, wall: datetime) -> int:
         """Drop every queued frame ``match`` accepts; how many were dropped."""
@@ -203,15 +260,20 @@ class BusCore:
 
     # The step ----------------------------------------------------------------------
 
-    def next_action(self, now: float, wall: datetime) -> Action:
-        """What to do at ``now``: a frame to send, or how long nothing can happen."""
+    def next_action(self, now: float, wall: Wall, window: float = 0.0) -> Action:
+        """What to do at ``now``: a frame to send, or how long nothing can happen.
+
+        With a ``window``, a frame that may start within that many seconds is chosen
+        now, to be written at ``Send.at`` (the caller waits until then): the decision
+        takes time, the write should not."""
         expiry = self.expire(now, wall)
         if not len(self.queue):
             return Wait(None)
         line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
-        if line.earliest > now + EPSILON:
-            return Wait(_earliest(line.target, expiry), _earliest(line.earliest, expiry))
-        reach = now + self.tolerance + EPSILON
+        horizon = now + window
+        if line.earliest > horizon + EPSILON:
+            return Wait(_earliest(line.target, expiry), _earliest(line.target))
+        reach = horizon + self.tolerance + EPSILON
         self.queue.release(reach)
         promoted, blocked = self._relay_chains()
         best: tuple[tuple[int, float, int], QueuedFrame, float] | None = None
@@ -249,17 +311,37 @@ class BusCore:
         elif best is not None:
             self._passed_over_upto = 0
         if best is not None:
-            _, item, ready = best
+            key, item, ready = best
             self.queue.remove(item)
-            planned = pacing.planned_start(self._due, ready, now, self.tolerance, self.slot)
-            return Send(item, planned)
+            soonest = max(line.earliest, ready - self.tolerance)
+            begins = soonest if soonest > now + EPSILON else now
+            planned = pacing.planned_start(self._due, ready, begins, self.tolerance, self.slot)
+            return Send(item, planned, soonest, max(line.target, ready), key[0], self._enqueued)
         pending = self.queue.next_not_before()
         if pending is not None:
             soonest = min(soonest, pending)
-        return Wait(
-            _earliest(max(line.target, soonest), expiry),
-            _earliest(max(line.earliest, soonest - self.tolerance), expiry),
-        )
+        target = max(line.target, soonest)
+        return Wait(_earliest(target, expiry), _earliest(target))
+
+    def preempted(self, send: Send) -> bool:
+        """Whether a frame of a more urgent lane than ``send``'s was queued since it was
+        chosen: a frame chosen ahead of its start then goes back (with ``requeue``), so
+        that a stop still waits behind at most the frame on the wire."""
+        marks = self._lane_mark
+        return any(marks[rank] > send.mark for rank in range(send.rank))
+
+    def next_wait(self) -> Wait:
+        """The wait after a frame was booked (``commit``): the spacing floor keeps the
+        next one at least (1 - slack) slots off, so nothing can go at once and nothing
+        has expired since the step that chose it."""
+        if not len(self.queue):
+            return Wait(None)
+        line = pacing.next_slot(self._due, self._last_start, self.slot, self.slack)
+        expiry = None
+        if self.late_policy is LatePolicy.DROP:
+            deadline = self.queue.next_deadline()
+            expiry = None if deadline is None else deadline + 2 * EPSILON
+        return Wait(_earliest(line.target, expiry), _earliest(line.target))
 
     def soonest_start(self, item: QueuedFrame, now: float) -> float:
         """A lower bound of when ``item`` could start (relay order aside)."""
@@ -336,12 +418,12 @@ class BusCore:
 
     # Internals -----------------------------------------------------------------------
 
-    def expire(self, now: float, wall: datetime) -> float | None:
+    def expire(self, now: float, wall: Wall) -> float | None:
         """Drop frames past their latest deadline (policy DROP); the next such deadline."""
         if self.late_policy is not LatePolicy.DROP:
             return None
         for item in self.queue.past_deadline(now - EPSILON):
-            self._drop(item, DropReason.LATE, now, wall)
+            self._drop(item, DropReason.LATE, now, _wall(wall))
         deadline = self.queue.next_deadline()
         # Wake just after it: at the deadline itself the frame may still lawfully go.
         return None if deadline is None else deadline + 2 * EPSILON
