@@ -292,7 +292,7 @@ class BusCore:
                 candidate = (key, item, pacing.ready_time(item.not_before, free))
                 if best is None or key < best[0]:
                     best = candidate
-                if key[0] == Lane.SCHEDULED and item.not_before <= now + EPSILON:
+                if key[0] == Lane.SCHEDULED and item.not_before <= horizon + EPSILON:
                     due_tour = candidate
                 break  # the ready list is in EDF order: the rest of this lane can wait
         # A relay's first frame lifted to a more urgent lane competes there too, even if
