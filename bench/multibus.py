@@ -153,7 +153,11 @@ def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float
             time.sleep(timeout)
 
 
-def _run_bare(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
+def _ptys_read_elsewhere(
+    count: int,
+) -> tuple[list[tuple[int, int]], multiprocessing.connection.Connection, Any]:
+    """``count`` ptys whose device sides a reader process (:func:`_reader`) reads: the
+    pairs (this process keeps the slaves), the pipe its stamps come back on, the child."""
     pairs = [os.openpty() for _ in range(count)]
     masters = [m for m, _ in pairs]
     parent_end, child_end = multiprocessing.Pipe(duplex=False)
@@ -163,6 +167,11 @@ def _run_bare(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
     child.start()
     for master in masters:
         os.close(master)
+    return pairs, parent_end, child
+
+
+def _run_bare(count: int, duration: float, fmt: LineFormat) -> dict[str, Any]:
+    pairs, parent_end, child = _ptys_read_elsewhere(count)
     fds = []
     for _, slave in pairs:
         tty.setraw(slave)  # as pyserial opens a port: bytes pass unchanged
@@ -193,16 +202,8 @@ def _rate(times: list[float]) -> float:
 
 
 def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> dict[str, Any]:
-    pairs = [os.openpty() for _ in range(count)]
-    masters = [m for m, _ in pairs]
+    pairs, parent_end, child = _ptys_read_elsewhere(count)
     paths = [os.ttyname(s) for _, s in pairs]
-    parent_end, child_end = multiprocessing.Pipe(duplex=False)
-    child = multiprocessing.get_context("fork").Process(
-        target=_reader, args=(masters, [s for _, s in pairs], child_end), daemon=True
-    )
-    child.start()
-    for master in masters:
-        os.close(master)
     sent: list[list[float]] = [[] for _ in range(count)]
 
     def listener(index: int) -> Any:

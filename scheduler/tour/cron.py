@@ -217,6 +217,11 @@ def cron_walls(expr: str, first: datetime, last: datetime) -> Iterator[datetime]
     if sets is not None:
         yield from sets.walls(first, last)
         return
+    yield from trigger_walls(expr, first, last)
+
+
+def trigger_walls(expr: str, first: datetime, last: datetime) -> Iterator[datetime]:
+    """The same fire times as APScheduler's trigger gives them, one at a time."""
     trigger = _trigger(expr)
     now = first.replace(tzinfo=UTC)
     stop = last.replace(tzinfo=UTC)

@@ -8,7 +8,6 @@ message), whether one ever fires, and every fire time over random stretches.
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from itertools import islice
 
@@ -17,23 +16,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from scheduler.tour import cron
-from scheduler.tour.cron import check_cron, cron_fields, cron_walls
+from scheduler.tour.cron import check_cron, cron_fields, cron_walls, trigger_walls
 
 PROPERTY = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-_ONE_US = timedelta(microseconds=1)
-
-
-def trigger_walls(expr: str, first: datetime, last: datetime) -> Iterator[datetime]:
-    """The fire times as APScheduler's trigger gives them, one at a time."""
-    trigger = cron._trigger(expr)
-    now, stop = first.replace(tzinfo=UTC), last.replace(tzinfo=UTC)
-    previous = None
-    while True:
-        fire = trigger.get_next_fire_time(previous, now)
-        if fire is None or fire > stop:
-            return
-        yield fire.replace(tzinfo=None)
-        previous, now = fire, fire + _ONE_US
 
 
 def trigger_check(expr: str) -> str:
