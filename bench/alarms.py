@@ -154,6 +154,42 @@ def once_each(fire: Callable[[bool], None], lateness: Callable[[], list[float]])
     return taken
 
 
+def after_flood(
+    engine: Engine,
+    line: SimLine,
+    plans: list[list[bool]],
+    took: float,
+    lateness: Callable[[], list[float]],
+) -> tuple[list[float], list[float], int]:
+    """The flood's end, ``took`` seconds after it began: the tours' lateness over the
+    flood second and the two after it, again over 3 s without events (this machine's
+    noise), and how many alarms are in the state their last event asked for (on: it
+    holds its camera, c50 onwards, and its goto was the last frame to it; off: the
+    tour has it)."""
+    time.sleep(max(0.0, 3.0 - took))
+    during = lateness()
+    time.sleep(1.5)  # a goto held back (one a second a camera) goes meanwhile
+    lateness()
+    time.sleep(3.0)
+    after = lateness()
+    right = 0
+    status = {c["camera"]: c for c in engine.status()["cameras"]}
+    for k, plan in enumerate(plans):
+        camera, wanted, address = f"c{50 + k}", plan[-1], 50 + k
+        on = engine.alarms.book.is_on(f"flood{k}")
+        owner = status[camera]["owner"]
+        alarm_gotos = [
+            r.at
+            for r in line.received
+            if r.address == address and r.command == GotoPreset(ALARM_PRESET)
+        ]
+        last_any = [r.at for r in line.received if r.address == address and r.command]
+        at_preset = bool(alarm_gotos) and last_any[-1] == alarm_gotos[-1]
+        if on == wanted and (owner == "alarm") == wanted and (at_preset or not wanted):
+            right += 1
+    return during, after, right
+
+
 def flood(
     engine: Engine, line: SimLine, events: int, lateness: Callable[[], list[float]]
 ) -> dict[str, Any]:
@@ -193,27 +229,7 @@ def flood(
     for thread in threads:
         thread.join()
     took = time.monotonic() - start
-    time.sleep(max(0.0, 3.0 - took))
-    during = lateness()
-    time.sleep(1.5)  # a goto held back (one a second a camera) goes meanwhile
-    lateness()
-    time.sleep(3.0)
-    after = lateness()  # a second run without events, for the noise of this machine
-    right = 0
-    status = {c["camera"]: c for c in engine.status()["cameras"]}
-    for k in range(FLOOD_ALARMS):
-        camera, wanted = f"c{50 + k}", plans[k][-1]
-        on = engine.alarms.book.is_on(f"flood{k}")
-        owner = status[camera]["owner"]
-        last_alarm_goto = [
-            r.at
-            for r in line.received
-            if r.address == 50 + k and r.command == GotoPreset(ALARM_PRESET)
-        ]
-        last_any = [r.at for r in line.received if r.address == 50 + k and r.command]
-        at_preset = bool(last_alarm_goto) and last_any[-1] == last_alarm_goto[-1]
-        if on == wanted and (owner == "alarm") == wanted and (at_preset or not wanted):
-            right += 1
+    during, after, right = after_flood(engine, line, plans, took, lateness)
     return {
         "events": sum(sent),
         "seconds": round(took, 3),

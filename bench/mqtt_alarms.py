@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import paho.mqtt.client as paho
-from alarms import once_each  # the alarm bench beside this one
+from alarms import ALARM_PRESET, FLOOD_ALARMS, after_flood, once_each  # the alarm bench
 from mqtt import forget, private_broker  # the MQTT goto bench beside this one
 from paho.mqtt.enums import CallbackAPIVersion
 from soak import (  # the soak bench beside this one
@@ -73,9 +73,7 @@ from scheduler.sim.line import SimLine, TraceEvent
 from scheduler.tour.model import Mqtt
 
 CAMERAS = 96
-ALARM_PRESET = 9  # the tour walks presets 1-4: a goto 9 is an alarm's
 TURNS = 10  # latency alarms, on c1-c10
-FLOOD_ALARMS = 4  # on c50-c53
 EVERY_S = 1.05  # an alarm's next start comes after its camera's one-a-second goto
 WAIT_S = 5.0
 
@@ -219,27 +217,7 @@ def flood(
     conn.send(messages)
     done: float = answer(conn, 10 * WAIT_S)
     took = done - start
-    time.sleep(max(0.0, 3.0 - took))
-    during = lateness()
-    time.sleep(1.5)  # a goto held back (one a second a camera) goes meanwhile
-    lateness()
-    time.sleep(3.0)
-    after = lateness()  # a run without events again, for the noise of this machine
-    right = 0
-    status = {c["camera"]: c for c in engine.status()["cameras"]}
-    for k in range(FLOOD_ALARMS):
-        camera, wanted, address = f"c{50 + k}", plans[k][-1], 50 + k
-        on = engine.alarms.book.is_on(f"flood{k}")
-        owner = status[camera]["owner"]
-        alarm_gotos = [
-            r.at
-            for r in line.received
-            if r.address == address and r.command == GotoPreset(ALARM_PRESET)
-        ]
-        last_any = [r.at for r in line.received if r.address == address and r.command]
-        at_preset = bool(alarm_gotos) and last_any[-1] == alarm_gotos[-1]
-        if on == wanted and (owner == "alarm") == wanted and (at_preset or not wanted):
-            right += 1
+    during, after, right = after_flood(engine, line, plans, took, lateness)
     return {
         "events": len(messages),
         "seconds": round(took, 3),
