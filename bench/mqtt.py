@@ -170,6 +170,30 @@ def forget(host: str, port: int, topics: list[str]) -> None:
     client.loop_stop()
 
 
+def tear_down(
+    conn: Connection,
+    child: Any,
+    *,
+    bridge: MqttBridge,
+    engine: Engine,
+    recorder: Recorder,
+    config: Mqtt,
+    prefix: str,
+    cameras: int,
+) -> None:
+    """Stop a bench's publisher process, bridge, engine and recorder, and remove what
+    the bridge left retained under ``prefix`` (availability, pause, cameras c1-cN)."""
+    with contextlib.suppress(OSError):
+        conn.send(None)
+    child.join(timeout=WAIT_S)
+    bridge.stop()
+    engine.stop()
+    recorder.stop()
+    topics = [f"{prefix}/availability", f"{prefix}/pause/state"]
+    topics += [f"{prefix}/camera/c{i}/state" for i in range(1, cameras + 1)]
+    forget(config.host, config.port, topics)
+
+
 def measure(count: int, send: Callable[[int], float], wire: Wire) -> list[float]:
     """Latencies of ``count`` gotos; ``send`` sends one and says when it began."""
     out = []
@@ -254,15 +278,16 @@ def phase(loaded: bool, count: int, broker: str) -> dict[str, Any]:
                 "tour_lateness_p99_ms": before["scheduled_lateness_p99_ms"],
             }
         finally:
-            with contextlib.suppress(OSError):
-                ours.send(None)
-            child.join(timeout=WAIT_S)
-            bridge.stop()
-            engine.stop()
-            recorder.stop()
-            topics = [f"{prefix}/availability", f"{prefix}/pause/state"]
-            topics += [f"{prefix}/camera/c{i}/state" for i in range(1, CAMERAS + 1)]
-            forget(config.host, config.port, topics)
+            tear_down(
+                ours,
+                child,
+                bridge=bridge,
+                engine=engine,
+                recorder=recorder,
+                config=config,
+                prefix=prefix,
+                cameras=CAMERAS,
+            )
 
 
 @contextlib.contextmanager

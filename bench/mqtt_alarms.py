@@ -36,7 +36,6 @@ Run:  .venv/bin/python bench/mqtt_alarms.py [--events 200] [--flood 1000] [--dwe
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import math
@@ -55,7 +54,7 @@ from typing import Any
 
 import paho.mqtt.client as paho
 from alarms import ALARM_PRESET, FLOOD_ALARMS, after_flood, once_each  # the alarm bench
-from mqtt import forget, private_broker  # the MQTT goto bench beside this one
+from mqtt import private_broker, tear_down  # the MQTT goto bench beside this one
 from paho.mqtt.enums import CallbackAPIVersion
 from soak import (  # the soak bench beside this one
     TourLateness,
@@ -289,15 +288,16 @@ def run(events: int, flood_events: int, dwell: float, broker: str) -> dict[str, 
                 out[f"{phase}_rss_mb"] = round(rss, 1)
                 out[f"{phase}_rss_peak_mb"] = round(peak, 1)
             finally:
-                with contextlib.suppress(OSError):
-                    ours.send(None)
-                child.join(timeout=WAIT_S)
-                bridge.stop()
-                engine.stop()
-                recorder.stop()
-                topics = [f"{prefix}/availability", f"{prefix}/pause/state"]
-                topics += [f"{prefix}/camera/c{i}/state" for i in range(1, CAMERAS + 1)]
-                forget(config.host, config.port, topics)
+                tear_down(
+                    ours,
+                    child,
+                    bridge=bridge,
+                    engine=engine,
+                    recorder=recorder,
+                    config=config,
+                    prefix=prefix,
+                    cameras=CAMERAS,
+                )
     return out
 
 

@@ -92,17 +92,7 @@ def live() -> Iterator[Live]:
     line = SimLine.named(name)
     wire = Wire(line)
     text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
-    clock = SystemClock()
-    recorder = Recorder(clock)
-    recorder.start()
-    engine = Engine(
-        TextSource({"site.yaml": text}),
-        clock=clock,
-        journal=MemoryJournal(),
-        records=Records(None, recorder, engine="mqtt-test"),
-        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
-    )
-    engine.start()
+    engine, recorder = _started({"site.yaml": text})
     watcher = Watcher(host, port, [f"{prefix}/#"])
     assert engine.site.mqtt is not None
     bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
@@ -116,6 +106,22 @@ def live() -> Iterator[Live]:
         recorder.stop()
         watcher.close()
         clear_prefix(host, port, prefix)
+
+
+def _started(texts: dict[str, str]) -> tuple[Engine, Recorder]:
+    """An engine on ``texts`` with the system clock and a recorder of its own, started."""
+    clock = SystemClock()
+    recorder = Recorder(clock)
+    recorder.start()
+    engine = Engine(
+        TextSource(texts),
+        clock=clock,
+        journal=MemoryJournal(),
+        records=Records(None, recorder, engine="mqtt-test"),
+        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
+    )
+    engine.start()
+    return engine, recorder
 
 
 def test_a_goto_published_reaches_the_simulated_receiver(live: Live) -> None:
@@ -191,17 +197,7 @@ def test_the_engine_drives_on_without_a_broker() -> None:
     text = SITE.format(
         port=f"sim://{name}", host="127.0.0.1", broker=free_port(), prefix="bbvtest/x", more=""
     )
-    clock = SystemClock()
-    recorder = Recorder(clock)
-    recorder.start()
-    engine = Engine(
-        TextSource({"site.yaml": text}),
-        clock=clock,
-        journal=MemoryJournal(),
-        records=Records(None, recorder, engine="mqtt-test"),
-        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
-    )
-    engine.start()
+    engine, recorder = _started({"site.yaml": text})
     assert engine.site.mqtt is not None
     bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
     bridge.start()
@@ -304,17 +300,7 @@ def test_an_alarm_fires_during_a_pause_over_mqtt_and_the_resume_hands_back() -> 
         """
     )
     text = SITE.format(port=f"sim://{name}", host=host, broker=port, prefix=prefix, more="")
-    clock = SystemClock()
-    recorder = Recorder(clock)
-    recorder.start()
-    engine = Engine(
-        TextSource({"site.yaml": text, "routines.yaml": routines}),
-        clock=clock,
-        journal=MemoryJournal(),
-        records=Records(None, recorder, engine="mqtt-test"),
-        options=EngineOptions(engine_id="mqtt-test", home_on_stop=False),
-    )
-    engine.start()
+    engine, recorder = _started({"site.yaml": text, "routines.yaml": routines})
     watcher = Watcher(host, port, [f"{prefix}/#"])
     assert engine.site.mqtt is not None
     bridge = MqttBridge(engine.site.mqtt, engine, reconnect_s=(1, 2))
