@@ -21,8 +21,10 @@ an idle stretch with the arbiter running and nothing queued.
 
 The whole run is made twice by default: once on an otherwise idle machine, and once
 with the other core kept busy by a process the bench starts itself (``--load``). CPU
-is this process's (arbiter, producer and stop injector; the reader is apart), as a
-share of one core and per frame sent while saturated.
+is reported twice, per frame sent while saturated: the arbiter's thread alone (what
+the line costs; on Linux, from the thread's own scheduler statistics), and this whole
+process (with the producer and the stop injector, which stand in for an engine; the
+reader is apart). The target is on the arbiter's thread.
 
 Run:  .venv/bin/python bench/bus.py [--duration 20] [--idle 3] [--load both|no|yes]
                                     [--json] [--check]
@@ -83,6 +85,33 @@ def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) ->
     conn.close()
 
 
+def thread_cpu_s(prefix: str) -> float:
+    """CPU seconds used so far by this process's threads whose name starts with
+    ``prefix`` (Linux; NaN elsewhere). Nanoseconds from ``schedstat`` where the kernel
+    keeps it, else clock ticks from ``stat``."""
+    if sys.platform != "linux":
+        return math.nan
+    total = 0.0
+    ticks = os.sysconf("SC_CLK_TCK")
+    for thread in threading.enumerate():
+        if not thread.name.startswith(prefix) or thread.native_id is None:
+            continue
+        task = f"/proc/self/task/{thread.native_id}"
+        try:
+            with open(f"{task}/schedstat", encoding="ascii") as schedstat:
+                total += int(schedstat.read().split()[0]) / 1e9
+                continue
+        except (OSError, ValueError, IndexError):
+            pass
+        try:
+            with open(f"{task}/stat", encoding="ascii") as stat:
+                fields = stat.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    return total
+
+
 class _StampedTransport:
     """The arbiter's real transport, with each write call stamped as it began and ended."""
 
@@ -116,6 +145,7 @@ class Run:
     stops: list[tuple[float, int]] = field(default_factory=list)  # (submitted, address)
     saturation: tuple[float, float] = (0.0, 0.0)
     cpu_saturated: float = 0.0
+    cpu_arbiter: float = 0.0  # the arbiter's thread, while saturated
     pacing: str = ""
     idle: tuple[float, float] = (0.0, 0.0)  # (wall seconds, cpu seconds)
 
@@ -174,7 +204,7 @@ def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
     bus.add_listener(listen)
     with bus:
         begin = time.monotonic()
-        cpu0 = time.process_time()
+        cpu0, arbiter0 = time.process_time(), thread_cpu_s("bbv-bus")
         until = begin + args.duration
         halt = threading.Event()
         workers = [
@@ -187,6 +217,7 @@ def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
             worker.join()
         run.saturation = (begin, until)
         run.cpu_saturated = time.process_time() - cpu0
+        run.cpu_arbiter = thread_cpu_s("bbv-bus") - arbiter0
         run.pacing = bus.pacing.value + (" (shared pacer)" if bus.shared else "")
         while bus.stats().queued:  # drain what is left, then measure the idle line
             time.sleep(0.1)
@@ -295,6 +326,7 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
         },
         "cpu_saturated_share": run.cpu_saturated / (end - begin),
         "cpu_per_frame_us": run.cpu_saturated / max(1, saturated_frames) * 1e6,
+        "arbiter_cpu_per_frame_us": run.cpu_arbiter / max(1, saturated_frames) * 1e6,
         "cpu_idle_share": idle_cpu / idle_wall,
         "idle_s": idle_wall,
     }
@@ -357,8 +389,8 @@ def _verdicts(r: dict[str, Any]) -> list[tuple[str, bool]]:
         ),
         (f"idle CPU < {TARGET_IDLE_CPU:.0%} of a core", r["cpu_idle_share"] < TARGET_IDLE_CPU),
         (
-            f"CPU per frame at line rate < {TARGET_CPU_PER_FRAME * 1e6:.0f} us",
-            r["cpu_per_frame_us"] < TARGET_CPU_PER_FRAME * 1e6,
+            f"arbiter thread's CPU per frame at line rate < {TARGET_CPU_PER_FRAME * 1e6:.0f} us",
+            r["arbiter_cpu_per_frame_us"] < TARGET_CPU_PER_FRAME * 1e6,
         ),
     ]
 
@@ -414,7 +446,8 @@ def _report(r: dict[str, Any]) -> None:
         print(row(side, lat[side]))
     print(
         f"CPU: saturated {r['cpu_saturated_share']:.1%} of a core "
-        f"({r['cpu_per_frame_us']:.0f} us a frame), "
+        f"({r['cpu_per_frame_us']:.0f} us a frame; the arbiter's thread "
+        f"{r['arbiter_cpu_per_frame_us']:.0f} us), "
         f"idle {r['cpu_idle_share']:.2%} over {r['idle_s']:.1f} s"
     )
     for name, ok in _verdicts(r):

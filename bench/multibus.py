@@ -1,9 +1,13 @@
 """Many buses from one process: 1, 4 and 16 saturated lines on ptys, and what they cost.
 
 Each bus is a :class:`BusArbiter` writing to its own pty at 9600 8N1 (120 frames/s);
-one producer thread keeps every bus's scheduled lane full, as an engine thread would.
-A separate reader process (so that it competes for no interpreter lock) reads every
-pty and stamps each chunk with ``time.monotonic_ns``.
+one producer thread keeps every bus's scheduled lane busy, as an engine thread would:
+every 5 ms it tops each bus up to 6 queued frames (50 ms of its line), a few
+submissions a bus, as an engine's runners submit a few steps at a time
+(``--feed-every 0.25 --depth 256`` fills the queues in bursts of hundreds of frames
+instead, each holding the interpreter lock for 10-16 ms). The time each of its
+batches took is reported. A separate reader process (so that it competes for no
+interpreter lock) reads every pty and stamps each chunk with ``time.monotonic_ns``.
 
 Per bus it reports the throughput ratio (frames/s over the line limit) from the
 arbiter's own starts and from the reader's stamps, and the smallest start-to-start
@@ -19,6 +23,7 @@ no queue, no decision, no producer and no events (``--no-bare`` skips it).
 
 Run:  .venv/bin/python bench/multibus.py [--buses 1,4,16] [--duration 10] [--load]
                                         [--own-threads] [--no-bare] [--json]
+                                        [--feed-every 0.005] [--depth 6]
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import threading
 import time
 import tty
 from contextlib import ExitStack
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus import _busy, _traffic  # the single-bus bench beside this one
@@ -46,6 +52,7 @@ from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import tune_thread
 from scheduler.bus.pacing import LineFormat
+from scheduler.bus.stats import percentile
 from scheduler.bus.waker import WRITE_GUARD, WakeTuner
 from scheduler.errors import QueueFullError
 from scheduler.protocol import FrameReader, Garbage, encode
@@ -89,21 +96,39 @@ def _reader(
     conn.close()
 
 
-def _produce(buses: list[BusArbiter], until: float, halt: threading.Event) -> None:
-    # Top every lane up, then sleep while they drain a little: each bus stays saturated
-    # and the producer wakes a few times a second, not once per frame.
+def _produce(
+    buses: list[BusArbiter],
+    sent: list[list[float]],
+    feed: Feed,
+    until: float,
+    halt: threading.Event,
+) -> None:
+    # Wake every ``feed.every`` seconds and top each bus up to ``feed.depth`` queued
+    # frames, as an engine's runners submit a few steps at a time: the lines stay
+    # saturated, and no batch holds the interpreter lock for long.
     traffic = _traffic(6)
-    counters = [0] * len(buses)
+    submitted = [0] * len(buses)
     while time.monotonic() < until and not halt.is_set():
+        began = time.perf_counter()
         for index, bus in enumerate(buses):
             try:
-                while True:
-                    address, command = traffic[counters[index] % len(traffic)]
+                for _ in range(feed.depth - (submitted[index] - len(sent[index]))):
+                    address, command = traffic[submitted[index] % len(traffic)]
                     bus.submit(address, command, lane=Lane.SCHEDULED, block=False, coalesce=False)
-                    counters[index] += 1
+                    submitted[index] += 1
             except QueueFullError:
                 pass
-        halt.wait(0.25)
+        feed.batches.append(time.perf_counter() - began)
+        halt.wait(feed.every)
+
+
+@dataclass
+class Feed:
+    """How the producer feeds the lines, and how long each of its batches took."""
+
+    every: float
+    depth: int
+    batches: list[float] = field(default_factory=list)
 
 
 def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float]]:
@@ -201,7 +226,9 @@ def _rate(times: list[float]) -> float:
     return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else math.nan
 
 
-def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> dict[str, Any]:
+def _run(
+    count: int, duration: float, fmt: LineFormat, feed: Feed, *, own_threads: bool
+) -> dict[str, Any]:
     pairs, parent_end, child = _ptys_read_elsewhere(count)
     paths = [os.ttyname(s) for _, s in pairs]
     sent: list[list[float]] = [[] for _ in range(count)]
@@ -222,7 +249,7 @@ def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> 
         halt = threading.Event()
         begin = time.monotonic()
         until = begin + duration
-        producer = threading.Thread(target=_produce, args=(buses, until, halt))
+        producer = threading.Thread(target=_produce, args=(buses, sent, feed, until, halt))
         producer.start()
         time.sleep(0.5)  # the lanes fill and every line is busy: measure from here
         cpu0, wall0 = time.process_time(), time.monotonic()
@@ -273,6 +300,12 @@ def _run(count: int, duration: float, fmt: LineFormat, *, own_threads: bool) -> 
         "cpu_per_frame_us": cpu / frames * 1e6 if frames else math.nan,
         "rss_mb": rss,
         "threads_alive": thread_count,
+        "feed": {
+            "every_s": feed.every,
+            "depth": feed.depth,
+            "batch_ms_p50": percentile(feed.batches, 50) * 1e3,
+            "batch_ms_max": max(feed.batches, default=math.nan) * 1e3,
+        },
     }
 
 
@@ -307,6 +340,12 @@ def _report(results: list[dict[str, Any]], loaded: bool) -> None:
             f" ({','.join(r['threads'])} thread)"
         )
         print(f"       RSS {r['rss_mb']:.1f} MB, {r['threads_alive']} threads")
+        f = r["feed"]
+        print(
+            f"       producer: a batch every {f['every_s'] * 1e3:.0f} ms topping each bus up "
+            f"to {f['depth']} queued, each batch {f['batch_ms_p50']:.2f} ms p50, "
+            f"{f['batch_ms_max']:.2f} ms max"
+        )
         bare = r.get("bare_loop")
         if bare:
             print(
@@ -337,8 +376,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-bare", action="store_true", help="skip the bare-loop run of each count"
     )
+    parser.add_argument(
+        "--feed-every",
+        type=float,
+        default=0.005,
+        help="seconds between the producer's batches (0.005; 0.25 tops the queues up in "
+        "bursts of hundreds of frames)",
+    )
+    parser.add_argument(
+        "--depth", type=int, default=6, help="frames the producer keeps queued per bus (6)"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
+    if not 0 < args.feed_every <= 1 or not 1 <= args.depth <= 256:
+        parser.error("--feed-every must be 0-1 s and --depth 1-256 frames")
     fmt = LineFormat()
     results = []
     for count in (int(n) for n in args.buses.split(",")):
@@ -347,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
             hog = multiprocessing.get_context("fork").Process(target=_busy, daemon=True)
             hog.start()
         try:
-            result = _run(count, args.duration, fmt, own_threads=args.own_threads)
+            feed = Feed(args.feed_every, args.depth)
+            result = _run(count, args.duration, fmt, feed, own_threads=args.own_threads)
             if not args.no_bare:
                 result["bare_loop"] = _run_bare(count, args.duration, fmt)
             results.append(result)

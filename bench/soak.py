@@ -53,6 +53,8 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+from bus import thread_cpu_s  # the single-bus bench beside this one
+
 from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacing import LineFormat
@@ -206,22 +208,6 @@ def make_engine(folder: Path) -> tuple[Engine, Recorder]:
         options=EngineOptions(engine_id="soak", home_on_stop=False),
     )
     return engine, recorder
-
-
-def thread_cpu_s(prefix: str) -> float:
-    """CPU seconds of this process's threads whose name starts with ``prefix``."""
-    total = 0.0
-    ticks = os.sysconf("SC_CLK_TCK")
-    for thread in threading.enumerate():
-        if not thread.name.startswith(prefix) or thread.native_id is None:
-            continue
-        try:
-            with open(f"/proc/self/task/{thread.native_id}/stat", encoding="ascii") as stat:
-                fields = stat.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
-    return total
 
 
 def cpu_s() -> float:

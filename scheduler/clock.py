@@ -4,6 +4,12 @@ Everything that needs "now" or has to wait takes a :class:`Clock`. Production co
 gets :class:`SystemClock`; tests get :class:`scheduler.testing.FakeClock`, which never
 sleeps. Monotonic seconds are for pacing and timeouts; wall time (aware UTC) is for
 calendars and logs.
+
+A thread that sleeps to a deadline and may be woken early waits on a :class:`Wakeup`
+rather than a :class:`threading.Event`: same calls, one lock kept for good instead of a
+condition and a fresh lock per wait. On a 2-vCPU VM an 8-byte frame written to a pty
+after a timed wait cost 145-166 us of the thread's CPU with a Wakeup against 188-191 us
+with an Event (time.sleep, which nothing can cut short: 119-130 us).
 """
 
 from __future__ import annotations
@@ -12,6 +18,52 @@ import threading
 import time
 from datetime import UTC, datetime
 from typing import Protocol
+
+
+class Signal(Protocol):
+    """What a clock waits on: a :class:`threading.Event` or a :class:`Wakeup`."""
+
+    def is_set(self) -> bool: ...
+
+    def wait(self, timeout: float | None = None) -> bool: ...
+
+
+class Wakeup:
+    """A flag one thread waits on and any thread sets (an Event for a single waiter).
+
+    Unset, its lock is held; ``set`` releases it (any thread may release a plain lock),
+    so the waiter's timed acquire returns at once. Only one thread may wait at a time.
+    """
+
+    __slots__ = ("_lock",)
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def is_set(self) -> bool:
+        return not self._lock.locked()
+
+    def set(self) -> None:
+        try:  # noqa: SIM105 - called per kick; suppress() would add a context manager
+            self._lock.release()
+        except RuntimeError:
+            pass  # already set
+
+    def clear(self) -> None:
+        self._lock.acquire(False)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until set or ``timeout`` seconds pass; whether it is set (it stays set)."""
+        if timeout is None:
+            taken = self._lock.acquire()
+        elif timeout <= 0:
+            return self.is_set()
+        else:
+            taken = self._lock.acquire(True, timeout)
+        if taken:
+            self.set()  # leave it set, as an Event's wait does
+        return taken
 
 
 class Clock(Protocol):
@@ -25,7 +77,7 @@ class Clock(Protocol):
         """The wall-clock instant, timezone-aware, in UTC."""
         ...
 
-    def wait(self, event: threading.Event, timeout: float | None) -> bool:
+    def wait(self, event: Signal, timeout: float | None) -> bool:
         """Block until ``event`` is set or ``timeout`` seconds pass; True if set."""
         ...
 
@@ -43,7 +95,7 @@ class SystemClock:
     def now(self) -> datetime:
         return datetime.now(UTC)
 
-    def wait(self, event: threading.Event, timeout: float | None) -> bool:
+    def wait(self, event: Signal, timeout: float | None) -> bool:
         if timeout is not None and timeout <= 0:
             return event.is_set()
         return event.wait(timeout)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import threading
 from datetime import UTC, datetime, timedelta
 
+from scheduler.clock import Signal
+
 
 class FakeClock:
     """A deterministic clock; refuses to go backwards."""
@@ -58,7 +60,7 @@ class FakeClock:
                 self._elapsed = target
                 self._lock.notify_all()
 
-    def wait(self, event: threading.Event, timeout: float | None) -> bool:
+    def wait(self, event: Signal, timeout: float | None) -> bool:
         """Wait for ``event`` until ``timeout`` seconds of this clock pass; whether it is set.
 
         Without a timeout the wait blocks on the event for real. With ``autojump`` the

@@ -54,7 +54,7 @@ from scheduler.bus.transport import (
     open_transport,
 )
 from scheduler.bus.waker import WRITE_GUARD, Pacing, WakeTuner, uart_handover, uart_wire_free
-from scheduler.clock import Clock, SystemClock
+from scheduler.clock import Clock, SystemClock, Wakeup
 from scheduler.errors import BusError, QueueFullError, SecondWriterError
 from scheduler.protocol import Command
 from scheduler.protocol.frame import check_address
@@ -151,7 +151,7 @@ class BusArbiter:
         )
         self._retry_initial, self._retry_max = retry_initial, retry_max
         self._lock = threading.Lock()
-        self._wake = threading.Event()
+        self._wake = Wakeup()
         self._idle = threading.Event()
         self._idle.set()
         self._waiters: set[threading.Event] = set()

@@ -33,7 +33,7 @@ import threading
 from typing import Protocol
 
 from scheduler.bus.waker import WakeTuner
-from scheduler.clock import Clock, SystemClock
+from scheduler.clock import Clock, SystemClock, Wakeup
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ class SharedPacer:
         self._threaded = threaded
         self._lock = threading.Lock()
         self._stepping = threading.Lock()  # held while a line's step runs
-        self._wake = threading.Event()
+        self._wake = Wakeup()
         self._versions: dict[Paced, int] = {}
         self._heap: list[_Entry] = []
         self._version = itertools.count()
