@@ -39,7 +39,7 @@ from types import TracebackType
 
 from scheduler.bus import pacing
 from scheduler.bus.core import DEFAULT_CAPACITY, DEFAULT_REPEAT_GAP, EPSILON, BusCore, Send, Wait
-from scheduler.bus.events import DropReason, LatePolicy, Listener, PortEvent, PortState
+from scheduler.bus.events import BusEvent, DropReason, LatePolicy, Listener, PortEvent, PortState
 from scheduler.bus.lanes import Lane
 from scheduler.bus.pacer import SharedPacer, tune_thread
 from scheduler.bus.queue import QueuedFrame
@@ -558,7 +558,9 @@ class BusArbiter:
                 # it leaves the wire. A submission meanwhile could not start sooner.
                 after = Wait(uart_handover(self._wire_free, self.frame_time))
             self._plan(after.until)
-        self._finish_step()
+            events, listeners = self._core.take_events(), self._listeners
+        self._deliver(events, listeners)
+        self._notify_room()
         return after.until, after.target
 
     def _hold_until(self, action: Send) -> bool:
@@ -577,6 +579,10 @@ class BusArbiter:
             if remaining <= 0:
                 return True
             self._clock.sleep(remaining)  # an injected clock's wait
+        # Read without the lock first (a few ints): a frame queued just after this look
+        # waits as if it had come just after the write.
+        if not self._core.preempted(action):
+            return True
         with self._lock:
             if not self._core.preempted(action):
                 return True
@@ -790,6 +796,9 @@ class BusArbiter:
         with self._lock:
             events = self._core.take_events()
             listeners = self._listeners
+        self._deliver(events, listeners)
+
+    def _deliver(self, events: list[BusEvent], listeners: tuple[Listener, ...]) -> None:
         for event in events:
             for listener in listeners:
                 try:

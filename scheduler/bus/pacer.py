@@ -166,7 +166,10 @@ class SharedPacer:
         aimed, self._aimed = self._aimed, False
         stepped: set[Paced] = set()
         window = self._tuner.window
-        while lines := self._take_due(stepped):
+        while True:
+            lines, soonest = self._take_due(stepped)
+            if not lines:
+                return soonest
             stepped.update(lines)
             with self._stepping:
                 chosen: list[tuple[float, int, Paced]] = []
@@ -195,10 +198,6 @@ class SharedPacer:
                         written.append(line)
                 for line in written:
                     self._complete(line)
-        with self._lock:
-            if self._kicked:
-                return -math.inf
-            return self._head()
 
     def _complete(self, line: Paced) -> None:
         try:
@@ -223,10 +222,12 @@ class SharedPacer:
                 if step_at is not None:
                     heapq.heappush(self._heap, (step_at, version, line))
 
-    def _take_due(self, stepped: set[Paced]) -> list[Paced]:
+    def _take_due(self, stepped: set[Paced]) -> tuple[list[Paced], float | None]:
         """The lines to step now: the kicked ones, and those whose time has come or
         comes within the join, that this wake-up has not stepped yet (one that asks
-        again at once waits for the next), in the order of their times."""
+        again at once waits for the next), in the order of their times. With none, when
+        the next step is due (-inf: a line stepped in this wake-up was kicked again;
+        None: only a kick can make anything happen)."""
         with self._lock:
             lines = [line for line in self._kicked if line not in stepped]
             for line in lines:
@@ -242,7 +243,9 @@ class SharedPacer:
                 heapq.heappop(heap)
                 if line not in lines:
                     lines.append(line)
-            return lines
+            if lines:
+                return lines, None
+            return [], -math.inf if self._kicked else self._head()
 
     def _head(self) -> float | None:
         """The soonest live step time (stale entries dropped). Lock held."""
@@ -260,10 +263,11 @@ class SharedPacer:
         while True:
             self._wake.clear()
             soonest = self.run_due()
-            with self._lock:
-                if not self._versions:
-                    self._thread = None
-                    return
+            if not self._versions:  # read without the lock first: one lock less a wake-up
+                with self._lock:
+                    if not self._versions:
+                        self._thread = None
+                        return
             self._sleep_until(soonest)
 
     def _sleep_until(self, soonest: float | None) -> None:
