@@ -23,11 +23,12 @@ lease is contested (the database out of reach while a standby waits) is fenced u
 the lease is known to be this engine's again (:meth:`Engine.check_leases`).
 
 Alarms (:meth:`Engine.event`) live in :mod:`scheduler.engine.alarmdesk` (what an
-event does to an alarm is :mod:`scheduler.engine.alarms`' to say), manual control in
-:mod:`scheduler.engine.manual`, the bus plumbing in
-:mod:`scheduler.engine.buses`. Tests drive the same engine single-threaded on a fake
-clock (:mod:`scheduler.engine.testing`): ``start(threads=False)``, then
-:meth:`Engine.tick` and the arbiters' ``pump()`` in turn.
+event does to an alarm is :mod:`scheduler.engine.alarms`' to say), the pause in
+:mod:`scheduler.engine.pausing`, manual control in :mod:`scheduler.engine.manual`, the
+bus plumbing in :mod:`scheduler.engine.buses`; what a reload changes is worked out by
+:mod:`scheduler.engine.changes` and :mod:`scheduler.engine.topology` (pure). Tests
+drive the same engine single-threaded on a fake clock (:mod:`scheduler.engine.testing`):
+``start(threads=False)``, then :meth:`Engine.tick` and the arbiters' ``pump()`` in turn.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from scheduler.engine.agenda import Agenda
 from scheduler.engine.alarmdesk import AlarmDesk, alarm_of
 from scheduler.engine.alarms import MqttTrigger, mqtt_triggers
 from scheduler.engine.buses import ArbiterFactory, BusUnit, default_arbiter, open_bus
+from scheduler.engine.changes import definition_changes, routine_in
 from scheduler.engine.control import EngineStoppingError, ReadOnlySourceError
 from scheduler.engine.fedjournal import fed
 from scheduler.engine.lines import Lines
@@ -487,7 +489,7 @@ class Engine:
         self._triggers.plan(upcoming(self.bundle, self.clock.now(), self.options.horizon))
 
     def _plan_joins(
-        self, bundle: Bundle, wall: datetime, only: set[str] | None = None
+        self, bundle: Bundle, wall: datetime, only: Iterable[str] | None = None
     ) -> list[_Prepared]:
         """What the calendar says runs at ``wall`` (:func:`startpolicy.joins`),
         compiled; no lock held. ``only``: just these routines."""
@@ -951,21 +953,10 @@ class Engine:
         lines = bus_changes(old.site, new.site)
         if lines and not self.lines.can_move():
             raise self._refuse(f"{lines.describe()}: restart the engine to drive the new lines")
-        # Changed routines, ones with nothing running, and every one that drives a camera
-        # of a bus being reopened are compiled off the lock.
-        changed = sorted(
-            {r.name for r in new.routines() if self._routine_in(old, r.name) != r}
-            | {r.name for r in old.routines() if self._routine_in(new, r.name) is None}
-            | {
-                n
-                for n in new.alarms.keys() | old.alarms.keys()
-                if new.alarms.get(n) != old.alarms.get(n)
-            }
-        )
-        touched = {n for n, c in new.site.cameras.items() if c.bus in lines.touched}
-        again = set(changed) | {r.name for r in new.routines() if r.name not in live}
-        again |= {r.name for r in new.routines() if touched & set(new.cameras_of(r))}
-        joins = self._plan_joins(new, self.clock.now(), only=again)
+        # What changed is compiled again off the lock (see scheduler.engine.changes).
+        diff = definition_changes(old, new, live=live, touched=lines.touched)
+        changed = list(diff.changed)
+        joins = self._plan_joins(new, self.clock.now(), only=diff.again)
         try:
             added = self.lines.open_added(new.site, lines)
         except EngineError as err:
@@ -993,7 +984,7 @@ class Engine:
         wall = self.clock.now()
         stopped = 0
         for runner in list(self._runners.values()):
-            fresh = self._routine_in(new, runner.routine.name)
+            fresh = routine_in(new, runner.routine.name)
             moving = runner.bus in lines.touched
             if runner.state is not RunnerState.DONE and (fresh != runner.routine or moving):
                 unit = self.unit_of(runner.camera)
@@ -1046,12 +1037,8 @@ class Engine:
             + (f"; {lines.describe()}: reopening on the new lines" if lines else ""),
         }
 
-    @staticmethod
-    def _routine_in(bundle: Bundle, name: str) -> Routine | None:
-        return bundle.tours.get(name) or bundle.jobs.get(name)
-
     def _routine(self, name: str) -> Routine | None:
-        return self._routine_in(self.bundle, name)
+        return routine_in(self.bundle, name)
 
     def _set_fault(self, message: str | None) -> None:
         self.fault = message
