@@ -11,9 +11,11 @@ interpreter lock) reads every pty and stamps each chunk with ``time.monotonic_ns
 
 Per bus it reports the throughput ratio (frames/s over the line limit) from the
 arbiter's own starts and from the reader's stamps, and the smallest start-to-start
-spacing the arbiter booked; for the process, the CPU time it used while saturated as
-a share of one core, and that CPU per frame sent. With ``--load`` a busy process
-started by the bench keeps the other core loaded meanwhile.
+spacing the arbiter booked, and where the line's time went (frame times lost to frames
+a little late and to stalls, and made up at the spacing floor); for the process, the
+CPU time it used while saturated as a share of one core, and that CPU per frame sent.
+With ``--load`` a busy process started by the bench keeps the other core loaded
+meanwhile.
 
 Each count is then run again as a bare loop, the floor the arbiters are measured
 against on the same machine in the same minute: one thread writes a ready frame to
@@ -271,6 +273,11 @@ def _run(
     limit = fmt.frames_per_second()
     ft = fmt.frame_time()
     own_ratios, reader_ratios, min_spacing = [], [], []
+    # Where the line's time went: every gap over a frame time is lost time, made up
+    # (up to the pacing's slack) by gaps under it. Stalls (a gap of 1.2 frame times
+    # and more) are the thread held up; the rest, frames a little late.
+    late = stalled = made_up = 0.0
+    stalls = 0
     for index in range(count):
         window = [t for t in sent[index] if wall0 <= t <= wall1]
         own_ratios.append(_rate(window) / limit)
@@ -278,6 +285,14 @@ def _run(
         reader_ratios.append(_rate(wire) / limit)
         gaps = [(b - a) / ft for a, b in itertools.pairwise(window)]
         min_spacing.append(min(gaps) if gaps else math.nan)
+        for gap in gaps:
+            if gap < 1.0:
+                made_up += 1.0 - gap
+            elif gap < 1.2:
+                late += gap - 1.0
+            else:
+                stalled += gap - 1.0
+                stalls += 1
     frames = frames1 - frames0
     cpu = cpu1 - cpu0
     wall = wall1 - wall0
@@ -295,6 +310,12 @@ def _run(
             "reader_mean": sum(reader_ratios) / count,
         },
         "min_spacing_frame_times": min(min_spacing),
+        "per_bus_frame_times": {
+            "lost_late": late / count,
+            "lost_to_stalls": stalled / count,
+            "stalls": stalls / count,
+            "made_up": made_up / count,
+        },
         "garbage_bytes": sum(garbage),
         "cpu_share_of_a_core": cpu / wall,
         "cpu_per_frame_us": cpu / frames * 1e6 if frames else math.nan,
@@ -340,6 +361,12 @@ def _report(results: list[dict[str, Any]], loaded: bool) -> None:
             f" ({','.join(r['threads'])} thread)"
         )
         print(f"       RSS {r['rss_mb']:.1f} MB, {r['threads_alive']} threads")
+        lost = r["per_bus_frame_times"]
+        print(
+            f"       per bus, in frame times: {lost['lost_late']:.1f} lost to frames a little "
+            f"late, {lost['lost_to_stalls']:.1f} to {lost['stalls']:.1f} stalls (gaps of 1.2 "
+            f"and more), {lost['made_up']:.1f} made up at the spacing floor"
+        )
         f = r["feed"]
         print(
             f"       producer: a batch every {f['every_s'] * 1e3:.0f} ms topping each bus up "

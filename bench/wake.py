@@ -41,6 +41,7 @@ from scheduler.bus.pacing import LineFormat
 from scheduler.bus.stats import percentile
 from scheduler.clock import Signal, Wakeup
 from scheduler.protocol import GotoPreset, encode
+from scheduler.testing import NullPort
 
 
 def _reader(fd: int, slave: int) -> None:
@@ -74,22 +75,6 @@ def _bare_writer(fd: int, period: float, frames: int, how: str) -> list[float]:
     return costs
 
 
-class _Null:
-    """A port that takes every frame and sends nothing back."""
-
-    url = "null://wake"
-    is_open = True
-
-    def write(self, data: bytes) -> None:
-        pass
-
-    def read(self, size: int, timeout: float | None) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
-
-
 class _SteppedClock:
     """A clock the bench moves by hand: no lock, no sleep, so that it costs nothing."""
 
@@ -113,7 +98,7 @@ class _SteppedClock:
 def _steps(frames: int, nap: float) -> list[float]:
     """CPU seconds of each arbiter step, each after ``nap`` seconds of real sleep."""
     clock = _SteppedClock()
-    bus = BusArbiter(_Null, LineFormat(), clock, name="null://wake", pacer=False)
+    bus = BusArbiter(NullPort, LineFormat(), clock, name="null://port", pacer=False)
     sent: list[object] = []
     bus.add_listener(sent.append)
     bus.open()

@@ -8,6 +8,9 @@ not detect idleness, as trio's autojump clock does), and then says whether the e
 was set. Two threads waiting at once each add their own timeout. So autojump suits
 code with one thread that waits on the clock (an arbiter's own thread, a retry loop);
 tests with several threads advance the clock themselves.
+
+:class:`NullPort` is a port (a :class:`~scheduler.bus.transport.Transport`) that takes
+every frame and answers nothing: for measuring or driving an arbiter with no line.
 """
 
 from __future__ import annotations
@@ -82,3 +85,21 @@ class FakeClock:
 
     def sleep(self, seconds: float) -> None:
         self.wait(threading.Event(), max(0.0, seconds))
+
+
+class NullPort:
+    """A port that takes every frame at once and never answers."""
+
+    is_open = True
+
+    def __init__(self, url: str = "null://port") -> None:
+        self.url = url
+
+    def write(self, data: bytes) -> None:
+        pass
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        return b""
+
+    def close(self) -> None:
+        pass

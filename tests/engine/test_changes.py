@@ -8,19 +8,8 @@ from scheduler.engine.changes import DefinitionChanges, definition_changes, rout
 from scheduler.tour.loader import load_texts
 from scheduler.tour.model import Bundle
 
-SITE = """\
-site:
-  name: s
-  timezone: UTC
-  location: {latitude: 51.5, longitude: 0.0}
-  buses:
-    main: {port: "sim://main"}
-    yard: {port: "sim://yard"}
-  cameras:
-    gate: {address: 1, bus: main, home: 1}
-    quay: {address: 2, bus: main, home: 1, wash_preset: 20}
-    shed: {address: 1, bus: yard, home: 1}
-"""
+from .test_topology import SITE  # two buses: two cameras on main, one on yard
+
 ROUTINES = """\
 tours:
   night:
@@ -30,13 +19,14 @@ tours:
   sheds:
     cameras: [shed]
     schedule: {window: {from: "22:00", to: "06:00"}}
+    end: stay
     steps: [{goto: 3, dwell: 10s}]
 jobs:
   rinse:
     cameras: [quay]
     schedule: {at: "03:00"}
     end: stay
-    steps: [{wash: 8s}]
+    steps: [{wiper: 8s}]
 alarms:
   pir:
     on: {event: pir}

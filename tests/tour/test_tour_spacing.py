@@ -21,7 +21,7 @@ from scheduler.bus.lanes import Lane
 from scheduler.bus.transport import Transport
 from scheduler.engine.buses import arbiter_for
 from scheduler.protocol import Command, GotoPreset, Stop, describe
-from scheduler.testing import FakeClock
+from scheduler.testing import FakeClock, NullPort
 from scheduler.tour.calendar import Occurrence
 from scheduler.tour.compiler import (
     FrameSchedule,
@@ -203,26 +203,12 @@ def test_the_example_tours_keep_the_spacing() -> None:
 # --- against the arbiter itself -----------------------------------------------------
 
 
-class _Port:
-    url = "test://port"
-    is_open = True
-
-    def write(self, data: bytes) -> None:
-        pass
-
-    def read(self, size: int, timeout: float | None) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
-
-
 def _lateness(site: Site, due: Sequence[tuple[float, Command]]) -> list[float]:
     """Play commands to one address on an idle arbiter set up like the site's bus (a
     fake clock); the lateness of each command's first frame."""
     clock = FakeClock(T0)
     bus = site.buses["main"]
-    port: Transport = _Port()
+    port: Transport = NullPort("test://port")
     # The arbiter the engine builds for the bus, on a port of the test's own.
     arbiter = arbiter_for(bus, clock, port=lambda: port, name=f"test://{id(due)}")
     seen: list[BusEvent] = []
