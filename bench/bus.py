@@ -86,9 +86,10 @@ def _reader(fd: int, slave: int, conn: multiprocessing.connection.Connection) ->
 
 
 def thread_cpu_s(prefix: str) -> float:
-    """CPU seconds used so far by this process's threads whose name starts with
-    ``prefix`` (Linux; NaN elsewhere). Nanoseconds from ``schedstat`` where the kernel
-    keeps it, else clock ticks from ``stat``."""
+    """CPU seconds used so far by this process's live threads whose name starts with
+    ``prefix`` (Linux; NaN elsewhere): nanoseconds from ``schedstat`` where the kernel
+    keeps it (a kernel without scheduler statistics reads 0 there), else clock ticks
+    from ``stat``. A thread that ends between two readings drops out of the second."""
     if sys.platform != "linux":
         return math.nan
     total = 0.0
@@ -99,10 +100,12 @@ def thread_cpu_s(prefix: str) -> float:
         task = f"/proc/self/task/{thread.native_id}"
         try:
             with open(f"{task}/schedstat", encoding="ascii") as schedstat:
-                total += int(schedstat.read().split()[0]) / 1e9
-                continue
+                ran_ns = int(schedstat.read().split()[0])
         except (OSError, ValueError, IndexError):
-            pass
+            ran_ns = 0
+        if ran_ns > 0:
+            total += ran_ns / 1e9
+            continue
         try:
             with open(f"{task}/stat", encoding="ascii") as stat:
                 fields = stat.read().rsplit(")", 1)[1].split()
@@ -146,6 +149,7 @@ class Run:
     saturation: tuple[float, float] = (0.0, 0.0)
     cpu_saturated: float = 0.0
     cpu_arbiter: float = 0.0  # the arbiter's thread, while saturated
+    cpu_until: float = 0.0  # when both CPU figures were read
     pacing: str = ""
     idle: tuple[float, float] = (0.0, 0.0)  # (wall seconds, cpu seconds)
 
@@ -218,6 +222,7 @@ def _drive(path: str, fmt: LineFormat, args: argparse.Namespace) -> Run:
         run.saturation = (begin, until)
         run.cpu_saturated = time.process_time() - cpu0
         run.cpu_arbiter = thread_cpu_s("bbv-bus") - arbiter0
+        run.cpu_until = time.monotonic()  # the workers stop a little after ``until``
         run.pacing = bus.pacing.value + (" (shared pacer)" if bus.shared else "")
         while bus.stats().queued:  # drain what is left, then measure the idle line
             time.sleep(0.1)
@@ -286,7 +291,8 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
     delivery = {i: (seen[i][0] - writes[i][1]) * 1e3 for i in window if writes and i < len(seen)}
     short = _short_reader_gaps(window, seen, writes, delivery, ft)
     idle_wall, idle_cpu = run.idle
-    saturated_frames = sum(1 for e in run.sent if begin <= e.at_monotonic <= end)
+    # CPU was read once the workers had stopped: per frame sent up to that moment.
+    cpu_frames = sum(1 for e in run.sent if begin <= e.at_monotonic <= run.cpu_until)
     return {
         "pacing": run.pacing,
         "line": str(fmt),
@@ -324,9 +330,9 @@ def _analyse(run: Run, chunks: list[tuple[int, bytes]], fmt: LineFormat) -> dict
                 "max": max(latencies_wire, default=math.nan),
             },
         },
-        "cpu_saturated_share": run.cpu_saturated / (end - begin),
-        "cpu_per_frame_us": run.cpu_saturated / max(1, saturated_frames) * 1e6,
-        "arbiter_cpu_per_frame_us": run.cpu_arbiter / max(1, saturated_frames) * 1e6,
+        "cpu_saturated_share": run.cpu_saturated / (run.cpu_until - begin),
+        "cpu_per_frame_us": run.cpu_saturated / max(1, cpu_frames) * 1e6,
+        "arbiter_cpu_per_frame_us": run.cpu_arbiter / max(1, cpu_frames) * 1e6,
         "cpu_idle_share": idle_cpu / idle_wall,
         "idle_s": idle_wall,
     }

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing
 import os
 import sys
@@ -37,6 +38,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from scheduler.bus.arbiter import BusArbiter
+from scheduler.bus.events import BusEvent, SentFrame
 from scheduler.bus.pacing import LineFormat
 from scheduler.bus.stats import percentile
 from scheduler.clock import Signal, Wakeup
@@ -56,7 +58,8 @@ def _reader(fd: int, slave: int) -> None:
 
 
 def _bare_writer(fd: int, period: float, frames: int, how: str) -> list[float]:
-    """CPU seconds of each iteration: sleep to the next deadline, write one frame."""
+    """CPU seconds of each iteration that slept to its deadline and wrote one frame (an
+    iteration already past its deadline writes at once and is not counted)."""
     data = encode(1, GotoPreset(1)).to_bytes()
     signal: Wakeup | threading.Event = Wakeup() if how == "wakeup" else threading.Event()
     costs: list[float] = []
@@ -65,11 +68,14 @@ def _bare_writer(fd: int, period: float, frames: int, how: str) -> list[float]:
         began = time.thread_time_ns()
         deadline += period
         remaining = deadline - time.monotonic()
-        if remaining > 0:
-            if how == "sleep":
-                time.sleep(remaining)
-            else:
-                signal.wait(remaining)
+        if remaining <= 0:
+            os.write(fd, data)
+            deadline = time.monotonic()  # behind: start again from now
+            continue
+        if how == "sleep":
+            time.sleep(remaining)
+        else:
+            signal.wait(remaining)
         os.write(fd, data)
         costs.append((time.thread_time_ns() - began) / 1e9)
     return costs
@@ -96,10 +102,11 @@ class _SteppedClock:
 
 
 def _steps(frames: int, nap: float) -> list[float]:
-    """CPU seconds of each arbiter step, each after ``nap`` seconds of real sleep."""
+    """CPU seconds of each arbiter step that sent a frame, each after ``nap`` seconds
+    of real sleep."""
     clock = _SteppedClock()
     bus = BusArbiter(NullPort, LineFormat(), clock, name="null://port", pacer=False)
-    sent: list[object] = []
+    sent: list[BusEvent] = []
     bus.add_listener(sent.append)
     bus.open()
     costs: list[float] = []
@@ -110,9 +117,12 @@ def _steps(frames: int, nap: float) -> list[float]:
             while len(costs) < frames:
                 if nap:
                     time.sleep(nap)
+                before = len(sent)
                 began = time.thread_time_ns()
                 step_at = bus.pump()
-                costs.append((time.thread_time_ns() - began) / 1e9)
+                cost = (time.thread_time_ns() - began) / 1e9
+                if any(isinstance(e, SentFrame) for e in sent[before:]):
+                    costs.append(cost)  # a step that only worked out a wait is not one
                 if step_at is None:
                     break
                 clock.at = max(clock.at, step_at)
@@ -122,6 +132,8 @@ def _steps(frames: int, nap: float) -> list[float]:
 
 
 def _summary(costs: list[float]) -> dict[str, float]:
+    if not costs:
+        return dict.fromkeys(("p50_us", "mean_us", "p99_us"), math.nan)
     return {
         "p50_us": percentile(costs, 50) * 1e6,
         "mean_us": sum(costs) / len(costs) * 1e6,

@@ -32,7 +32,8 @@ class Wakeup:
     """A flag one thread waits on and any thread sets (an Event for a single waiter).
 
     Unset, its lock is held; ``set`` releases it (any thread may release a plain lock),
-    so the waiter's timed acquire returns at once. Only one thread may wait at a time.
+    so the waiter's timed acquire returns at once. ``wait`` and ``clear`` belong to the
+    one waiting thread; any thread may ``set``.
     """
 
     __slots__ = ("_lock",)
