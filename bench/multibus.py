@@ -98,6 +98,15 @@ def _reader(
     conn.close()
 
 
+@dataclass
+class Feed:
+    """How the producer feeds the lines, and how long each of its batches took."""
+
+    every: float
+    depth: int
+    batches: list[float] = field(default_factory=list)
+
+
 def _produce(
     buses: list[BusArbiter],
     sent: list[list[float]],
@@ -122,15 +131,6 @@ def _produce(
                 pass
         feed.batches.append(time.perf_counter() - began)
         halt.wait(feed.every)
-
-
-@dataclass
-class Feed:
-    """How the producer feeds the lines, and how long each of its batches took."""
-
-    every: float
-    depth: int
-    batches: list[float] = field(default_factory=list)
 
 
 def _bare_loop(fds: list[int], fmt: LineFormat, until: float) -> list[list[float]]:

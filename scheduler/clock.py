@@ -7,9 +7,9 @@ calendars and logs.
 
 A thread that sleeps to a deadline and may be woken early waits on a :class:`Wakeup`
 rather than a :class:`threading.Event`: same calls, one lock kept for good instead of a
-condition and a fresh lock per wait. On a 2-vCPU VM an 8-byte frame written to a pty
-after a timed wait cost 145-166 us of the thread's CPU with a Wakeup against 188-191 us
-with an Event (time.sleep, which nothing can cut short: 119-130 us).
+condition and a fresh lock per wait. ``bench/wake.py`` measures it: on a 2-vCPU VM a
+timed wait and an 8-byte write to a pty cost the thread 80-121 us of CPU on a Wakeup
+against 138-155 us on an Event (``time.sleep``, which nothing can cut short: 82-116 us).
 """
 
 from __future__ import annotations
